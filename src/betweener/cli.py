@@ -1,0 +1,154 @@
+"""The ``betweener`` command."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+DESCRIPTION = """\
+Betweener: a neural motion rig. Give it two poses and it generates the motion
+between them; add joint-level constraints to shape it.
+
+Motion files are BVH (usually centimeters), NPZ or JSON (betweener.motion/1);
+the world is Y up, in meters, quaternions (w, x, y, z). See docs/ for the
+conventions and formats.
+"""
+
+EXAMPLES = """\
+examples:
+  betweener convert take.bvh take.npz          BVH -> arrays (global/local, meters)
+  betweener convert take.npz take.bvh          and back
+  betweener convert take.bvh take.json         BVH -> betweener.motion/1
+  betweener prepare bandai-namco-2 --source ../shared/data/bandai-namco-2/data.tar.xz --out data/bn2
+  betweener prepare lafan1 --source path/to/lafan1 --out data/lafan1
+  betweener prepare bvh --source my_takes/ --out data/mine
+"""
+
+
+BANDAI_NAMCO_2_TAKES = 2902
+
+
+def _unit(value: str) -> str | float:
+    try:
+        return float(value)
+    except ValueError:
+        return value
+
+
+def cmd_convert(args: argparse.Namespace) -> int:
+    from .bvh import read_bvh
+    from .motion import Motion, load_motion, save_motion
+
+    src, dst = Path(args.input), Path(args.output)
+    if src.suffix.lower() == ".bvh":
+        motion = Motion.from_bvh(read_bvh(src, unit=_unit(args.unit)), source=str(src))
+    else:
+        motion = load_motion(src)
+    if dst.suffix.lower() in (".npz", ".json"):
+        motion = motion.with_contacts()
+    save_motion(motion, dst, unit=_unit(args.out_unit or args.unit), order=args.order)
+    print(f"{src} -> {dst}: {motion.num_frames} frames, {motion.skeleton.num_joints} joints, {motion.fps:g} fps")
+    return 0
+
+
+def cmd_prepare(args: argparse.Namespace) -> int:
+    from .contacts import ContactThresholds
+    from .prepare import (iter_folder_bvh, iter_tar_bvh, prepare, split_by_take_number,
+                          split_lafan1)
+
+    source = Path(args.source)
+    if not source.exists():
+        print(f"error: --source {source} does not exist", file=sys.stderr)
+        return 2
+    thresholds = ContactThresholds(speed=args.contact_speed, height=args.contact_height)
+    if source.is_dir():
+        names = [str(p.relative_to(source)) for p in sorted(source.rglob("*")) if p.suffix.lower() == ".bvh"]
+        items, total = iter_folder_bvh(source), len(names)
+    else:  # an archive is streamed, so its size is known only for the dataset we ship instructions for
+        names, items = None, iter_tar_bvh(source)
+        total = BANDAI_NAMCO_2_TAKES if args.dataset == "bandai-namco-2" else None
+    if args.dataset == "lafan1":
+        if names is None:
+            print("error: lafan1 --source must be the folder of its BVH files", file=sys.stderr)
+            return 2
+        table = split_lafan1(names)
+        split_of = table.__getitem__
+    else:
+        split_of = split_by_take_number
+    start = time.perf_counter()
+    index = prepare(items, args.out, split_of, args.dataset, total=total, unit=_unit(args.unit),
+                    thresholds=thresholds, workers=args.workers, progress=not args.quiet)
+    seconds = time.perf_counter() - start
+    for split, info in index["splits"].items():
+        print(f"{split:>10}: {info['takes']:5d} takes, {info['frames']:7d} frames")
+    print(f"wrote {args.out} in {seconds:.1f} s")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="betweener", description=DESCRIPTION, epilog=EXAMPLES,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"betweener {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("convert", help="convert a motion between BVH, NPZ and betweener.motion/1 JSON",
+                       formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
+Convert a motion file; the formats follow the file endings.
+
+  .bvh   Biovision hierarchy; read in --unit, written in --out-unit (default: --unit).
+  .npz   global_positions [T,J,3] (m), global_rotations [T,J,4], local_rotations [T,J,4],
+         root_positions [T,3], parents, joints, offsets [J,3] (m), feet, contacts [T,F], fps.
+  .json  betweener.motion/1 (contracts.md).
+
+A static BVH root at the origin with identity rotation and one child (the
+Bandai-Namco joint_Root) is dropped, so its child becomes the root. Position
+channels of other joints are read as fixed bone offsets. Contacts are
+detected from foot speed and height (docs/data.md).""")
+    p.add_argument("input", help="input motion (.bvh, .npz or .json)")
+    p.add_argument("output", help="output motion (.bvh, .npz or .json)")
+    p.add_argument("--unit", default="cm", help="unit of BVH files: m, cm, mm, in or meters per unit (default: cm)")
+    p.add_argument("--out-unit", default=None, help="unit of the BVH written (default: --unit)")
+    p.add_argument("--order", default="ZXY", help="Euler channel order of the BVH written (default: ZXY)")
+    p.set_defaults(func=cmd_convert)
+
+    p = sub.add_parser("prepare", help="prepare a motion dataset into a training cache",
+                       formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
+Convert every take of a dataset, compute foot contacts, split it and write a
+cache folder: index.json plus train.npz, validation.npz and test.npz.
+
+  bandai-namco-2  the .tar.xz archive (read directly) or its unpacked folder;
+                  split by take number: ..._NNN divisible by 10 -> test, ending in 5 -> validation.
+  lafan1          the folder of LAFAN1 BVH files; subject5 -> test, every tenth other take -> validation.
+  bvh             any folder of BVH files sharing one skeleton; split by take number as above.""")
+    p.add_argument("dataset", choices=["bandai-namco-2", "lafan1", "bvh"])
+    p.add_argument("--source", required=True, help="archive or folder of BVH files")
+    p.add_argument("--out", required=True, help="cache folder to write")
+    p.add_argument("--unit", default="cm", help="unit of the BVH files (default: cm)")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--contact-speed", type=float, default=0.6, help="contact: max foot speed, m/s (default 0.6)")
+    p.add_argument("--contact-height", type=float, default=0.05,
+                   help="contact: max height above the joint's rest height, m (default 0.05)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_prepare)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError, KeyError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

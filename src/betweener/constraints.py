@@ -1,0 +1,316 @@
+"""Constraints: which (frame, joint) values are given, for training, evaluation and requests.
+
+A constraint set is a :class:`Masks`: keyframes (whole poses, always the
+first and last frame) plus sparse joint-level entries for global positions,
+global orientations and foot contacts. Keyframe frames are set in every
+mask on every joint.
+
+- Training (:func:`sample_training_masks`): each window draws p uniformly in
+  [0, p_max] (p_max = 10%, the paper's section 5); every interior (frame,
+  joint) entry is then a position constraint with probability p, and,
+  independently, a rotation constraint and (feet only) a contact constraint.
+- Evaluation (:func:`sample_eval_constraints`): the protocols of
+  contracts.md: ``in-distribution`` (5% positions and rotations), ``ood``
+  (1%, positions moved by up to 0.28 m and rotations turned by up to 0.5 rad,
+  errors measured against the moved values) and the sweep ``ratio-0``,
+  ``ratio-10``, ``ratio-15``, ``ratio-20`` (percent).
+- Requests (:func:`parse_request`): ``betweener.request/1``, validated so
+  that every error names its field.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Annotated, Any
+
+import torch
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from .rotations import axis_angle_to_matrix, quaternion_normalize, quaternion_to_matrix
+from .skeleton import Skeleton
+
+REQUEST_FORMAT = "betweener.request/1"
+MAX_REQUEST_FRAMES = 10_000
+MAX_CONSTRAINTS = 100_000
+
+
+@dataclass
+class Masks:
+    """Which entries are given, each (B, T, J) bool, and the keyframes (B, T) bool."""
+
+    keyframes: torch.Tensor
+    position: torch.Tensor
+    rotation: torch.Tensor
+    contact: torch.Tensor
+
+    def constrained(self) -> "Masks":
+        """The sparse constraints alone: these masks without the keyframe frames."""
+        interior = ~self.keyframes[..., None]
+        return Masks(torch.zeros_like(self.keyframes), self.position & interior,
+                     self.rotation & interior, self.contact & interior)
+
+
+def keyframe_masks(batch: int, frames: int, joints: int, keyframes=(0, -1), device=None) -> Masks:
+    """Masks with only whole-pose keyframes (default: first and last frame)."""
+    key = torch.zeros(batch, frames, dtype=torch.bool, device=device)
+    key[:, list(keyframes)] = True
+    full = key[..., None].expand(batch, frames, joints).clone()
+    return Masks(key, full, full.clone(), full.clone())
+
+
+def sample_training_masks(batch: int, frames: int, joints: int, feet: tuple[int, ...], p_max: float = 0.1,
+                          generator: torch.Generator | None = None, device=None) -> Masks:
+    """Keyframes at the ends plus random interior constraints (see the module docstring)."""
+    masks = keyframe_masks(batch, frames, joints, device=device)
+    p = torch.rand(batch, 1, 1, generator=generator) * p_max                     # (B, 1, 1)
+    draws = torch.rand(3, batch, frames, joints, generator=generator) < p        # (3, B, T, J)
+    draws[:, :, [0, -1]] = False
+    is_foot = torch.zeros(joints, dtype=torch.bool)
+    is_foot[list(feet)] = True
+    draws[2] &= is_foot
+    draws = draws.to(device)
+    return Masks(masks.keyframes, masks.position | draws[0], masks.rotation | draws[1], masks.contact | draws[2])
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """An evaluation constraint protocol (contracts.md)."""
+
+    name: str
+    probability: float
+    position_offset: float = 0.0   # max length of the random move of each position, m
+    rotation_angle: float = 0.0    # max angle of the random turn of each rotation, rad
+
+
+PROTOCOLS = {
+    "in-distribution": Protocol("in-distribution", 0.05),
+    "ood": Protocol("ood", 0.01, position_offset=0.28, rotation_angle=0.5),
+    "ratio-0": Protocol("ratio-0", 0.0),
+    "ratio-10": Protocol("ratio-10", 0.10),
+    "ratio-15": Protocol("ratio-15", 0.15),
+    "ratio-20": Protocol("ratio-20", 0.20),
+}
+
+
+def protocol(name: str) -> Protocol:
+    try:
+        return PROTOCOLS[name]
+    except KeyError:
+        raise ValueError(f"unknown protocol '{name}'; choose one of {', '.join(PROTOCOLS)}") from None
+
+
+def sample_eval_constraints(positions: torch.Tensor, rotations: torch.Tensor, proto: Protocol,
+                            generator: torch.Generator) -> tuple[Masks, torch.Tensor, torch.Tensor]:
+    """Constraints for evaluation windows under a protocol.
+
+    Args:
+        positions: (B, T, J, 3) true global positions; rotations: (B, T, J, 3, 3).
+
+    Returns:
+        masks (keyframes at the ends; interior position and rotation entries
+        each with the protocol's probability, no contacts), and the target
+        positions and rotations: the truth, moved on constrained entries as
+        the protocol says (the truth itself elsewhere).
+    """
+    b, t, j = positions.shape[:3]
+    masks = keyframe_masks(b, t, j, device=positions.device)
+    draws = torch.rand(2, b, t, j, generator=generator) < proto.probability
+    draws[:, :, [0, -1]] = False
+    draws = draws.to(positions.device)
+    masks = Masks(masks.keyframes, masks.position | draws[0], masks.rotation | draws[1], masks.contact)
+    target_pos, target_rot = positions, rotations
+    if proto.position_offset > 0:
+        direction = torch.randn(b, t, j, 3, generator=generator, dtype=positions.dtype)
+        direction = direction / direction.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+        length = torch.rand(b, t, j, 1, generator=generator, dtype=positions.dtype) * proto.position_offset
+        target_pos = positions + torch.where(draws[0][..., None], direction * length, torch.zeros_like(positions))
+    if proto.rotation_angle > 0:
+        axis = torch.randn(b, t, j, 3, generator=generator, dtype=rotations.dtype)
+        axis = axis / axis.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+        angle = torch.rand(b, t, j, 1, generator=generator, dtype=rotations.dtype) * proto.rotation_angle
+        turned = axis_angle_to_matrix(axis * angle) @ rotations
+        target_rot = torch.where(draws[1][..., None, None], turned, rotations)
+    return masks, target_pos, target_rot
+
+
+# ---- betweener.request/1 -----------------------------------------------------
+
+class RequestError(ValueError):
+    """A request that cannot be carried out; the message names the field."""
+
+
+def _finite(v: list[float]) -> list[float]:
+    if not all(math.isfinite(x) for x in v):
+        raise ValueError("must be finite numbers")
+    return v
+
+
+def _nonzero(q: list[float]) -> list[float]:
+    if math.sqrt(sum(x * x for x in q)) < 1e-8:
+        raise ValueError("quaternion must not be zero")
+    return q
+
+
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3), AfterValidator(_finite)]
+Quat = Annotated[list[float], Field(min_length=4, max_length=4), AfterValidator(_finite), AfterValidator(_nonzero)]
+
+
+class _Strict(BaseModel):
+    # strict: a string is not a number and 1 is not true; unknown fields are typos
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+
+class Keyframe(_Strict):
+    frame: int
+    root_position: Vec3
+    rotations: dict[str, Quat]
+
+
+class Constraint(_Strict):
+    frame: int
+    joint: str
+    position: Vec3 | None = None
+    rotation: Quat | None = None
+    contact: bool | None = None
+
+
+class Options(_Strict):
+    exact: bool = False
+
+
+class Request(_Strict):
+    format: str
+    frames: int = Field(ge=2, le=MAX_REQUEST_FRAMES)
+    keyframes: list[Keyframe] = Field(min_length=2)
+    constraints: list[Constraint] = Field(default_factory=list, max_length=MAX_CONSTRAINTS)
+    base_motion: dict[str, Any] | None = None
+    options: Options = Field(default_factory=Options)
+
+    @field_validator("format")
+    @classmethod
+    def _format(cls, v: str) -> str:
+        if v != REQUEST_FORMAT:
+            raise ValueError(f"expected '{REQUEST_FORMAT}'")
+        return v
+
+
+@dataclass
+class RequestArrays:
+    """A validated request as tensors (float64) on the model's skeleton.
+
+    Attributes:
+        frames: T.
+        keyframe_frames: sorted keyframe frame indices (K,).
+        keyframe_rotations: (K, J, 4) local quaternions; keyframe_roots: (K, 3).
+        masks: Masks with batch 1 (keyframes set in every mask; constraints added).
+        positions: (1, T, J, 3) global position constraint values (0 elsewhere).
+        rotations: (1, T, J, 3, 3) global orientation constraint values (identity elsewhere).
+        contacts: (1, T, J) contact constraint values (0 elsewhere).
+        exact: options.exact.
+        base_motion: the raw base motion object, or None.
+    """
+
+    frames: int
+    keyframe_frames: list[int]
+    keyframe_rotations: torch.Tensor
+    keyframe_roots: torch.Tensor
+    masks: Masks
+    positions: torch.Tensor
+    rotations: torch.Tensor
+    contacts: torch.Tensor
+    exact: bool
+    base_motion: dict | None
+
+
+def _loc(loc: tuple) -> str:
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out or "request"
+
+
+def parse_request(data: Any, skeleton: Skeleton) -> RequestArrays:
+    """Validate a ``betweener.request/1`` object against a skeleton.
+
+    Raises:
+        RequestError: naming the first offending fields and why; nothing is
+        returned for a request with any error.
+    """
+    if not isinstance(data, dict):
+        raise RequestError(f"request: expected a JSON object, got {type(data).__name__}")
+    try:
+        req = Request.model_validate(data)
+    except ValidationError as e:
+        lines = [f"{_loc(err['loc'])}: {err['msg']}" for err in e.errors()[:10]]
+        raise RequestError("invalid request: " + "; ".join(lines)) from None
+    t, j = req.frames, skeleton.num_joints
+    errors = []
+    seen_frames = {}
+    for k, key in enumerate(req.keyframes):
+        where = f"keyframes[{k}]"
+        if not 0 <= key.frame < t:
+            errors.append(f"{where}.frame: {key.frame} is outside 0..{t - 1}")
+        if key.frame in seen_frames:
+            errors.append(f"{where}.frame: frame {key.frame} already has a keyframe (keyframes[{seen_frames[key.frame]}])")
+        seen_frames[key.frame] = k
+        unknown = sorted(set(key.rotations) - set(skeleton.joints))
+        missing = [n for n in skeleton.joints if n not in key.rotations]
+        if unknown:
+            errors.append(f"{where}.rotations: unknown joints {', '.join(unknown)}")
+        if missing:
+            errors.append(f"{where}.rotations: missing joints {', '.join(missing)}")
+    for end in (0, t - 1):
+        if end not in seen_frames:
+            errors.append(f"keyframes: frame {end} must have a keyframe (the first and last frame are required)")
+    seen = set()
+    for c_i, con in enumerate(req.constraints):
+        where = f"constraints[{c_i}]"
+        if not 0 <= con.frame < t:
+            errors.append(f"{where}.frame: {con.frame} is outside 0..{t - 1}")
+        elif con.frame in seen_frames:
+            errors.append(f"{where}.frame: frame {con.frame} is a keyframe, whose whole pose is already given")
+        if con.joint not in skeleton.joints:
+            errors.append(f"{where}.joint: unknown joint '{con.joint}'")
+            continue
+        kinds = [k for k in ("position", "rotation", "contact") if getattr(con, k) is not None]
+        if not kinds:
+            errors.append(f"{where}: give at least one of position, rotation, contact")
+        if con.contact is not None and skeleton.index(con.joint) not in skeleton.feet:
+            feet = ", ".join(skeleton.joints[f] for f in skeleton.feet) or "none"
+            errors.append(f"{where}.contact: '{con.joint}' is not a foot (feet: {feet})")
+        for kind in kinds:
+            if (con.frame, con.joint, kind) in seen:
+                errors.append(f"{where}.{kind}: a {kind} constraint on {con.joint} at frame {con.frame} is already given")
+            seen.add((con.frame, con.joint, kind))
+    if req.base_motion is not None:
+        frames = req.base_motion.get("rotations")
+        if req.base_motion.get("format") != "betweener.motion/1":
+            errors.append("base_motion.format: expected 'betweener.motion/1'")
+        elif not isinstance(frames, list) or len(frames) != t:
+            errors.append(f"base_motion.rotations: expected {t} frames")
+    if errors:
+        raise RequestError("invalid request: " + "; ".join(errors[:20]))
+
+    keys = sorted(req.keyframes, key=lambda k: k.frame)
+    key_rot = torch.tensor([[key.rotations[n] for n in skeleton.joints] for key in keys], dtype=torch.float64)
+    key_root = torch.tensor([key.root_position for key in keys], dtype=torch.float64)
+    frames_k = [key.frame for key in keys]
+    masks = keyframe_masks(1, t, j, keyframes=frames_k)
+    positions = torch.zeros(1, t, j, 3, dtype=torch.float64)
+    rotations = torch.eye(3, dtype=torch.float64).expand(1, t, j, 3, 3).clone()
+    contacts = torch.zeros(1, t, j, dtype=torch.float64)
+    for con in req.constraints:
+        ji = skeleton.index(con.joint)
+        if con.position is not None:
+            masks.position[0, con.frame, ji] = True
+            positions[0, con.frame, ji] = torch.tensor(con.position, dtype=torch.float64)
+        if con.rotation is not None:
+            masks.rotation[0, con.frame, ji] = True
+            q = quaternion_normalize(torch.tensor(con.rotation, dtype=torch.float64))
+            rotations[0, con.frame, ji] = quaternion_to_matrix(q)
+        if con.contact is not None:
+            masks.contact[0, con.frame, ji] = True
+            contacts[0, con.frame, ji] = float(con.contact)
+    return RequestArrays(t, frames_k, quaternion_normalize(key_rot), key_root, masks, positions, rotations,
+                         contacts, req.options.exact, req.base_motion)

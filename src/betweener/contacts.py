@@ -1,0 +1,63 @@
+"""Foot contact labels from foot speed and height.
+
+A foot is in contact on a frame when the foot joint or any joint below it
+(the toes) is both slow and low:
+
+- speed: the joint's speed, by central differences over the frames, is under
+  ``speed`` (m/s);
+- height: the joint's height above the floor is under ``height`` (m) plus
+  that joint's rest height, where the floor is the take's lowest foot height
+  (a low percentile over all frames and foot joints, so a stray frame does
+  not set it) and a joint's rest height is its own low percentile above the
+  floor: the ankle of a standing foot sits higher than its toe.
+
+The thresholds are tuned on the Bandai-Namco takes (see docs/data.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .skeleton import Skeleton
+
+
+@dataclass(frozen=True)
+class ContactThresholds:
+    speed: float = 0.6        # m/s; a planted foot moves less than 2 cm/frame at 30 fps
+    height: float = 0.05      # m above the joint's rest height
+    percentile: float = 2.0   # low percentile that sets the floor and rest heights
+
+
+def foot_contacts(global_positions: np.ndarray, skeleton: Skeleton, fps: float,
+                  thresholds: ContactThresholds = ContactThresholds(), up_axis: int = 1) -> np.ndarray:
+    """Contact labels (T, F) in {0, 1} for the skeleton's feet (F = len(skeleton.feet)).
+
+    Args:
+        global_positions: (T, J, 3) global joint positions in meters, Y up.
+    """
+    t = global_positions.shape[0]
+    if not skeleton.feet:
+        return np.zeros((t, 0))
+    if t < 2:
+        return np.ones((t, len(skeleton.feet)))
+    groups = [_subtree(skeleton, f) for f in skeleton.feet]
+    joints = sorted({j for g in groups for j in g})
+    height = global_positions[:, joints, up_axis]  # (T, K)
+    floor = np.percentile(height, thresholds.percentile)
+    rest = np.percentile(height, thresholds.percentile, axis=0) - floor  # (K,)
+    low = (height - floor) < (rest + thresholds.height)
+    speed = np.linalg.norm(np.gradient(global_positions[:, joints], axis=0), axis=-1) * fps  # (T, K)
+    planted = low & (speed < thresholds.speed)
+    column = {j: k for k, j in enumerate(joints)}
+    return np.stack([planted[:, [column[j] for j in g]].any(axis=1) for g in groups], axis=1).astype(np.float64)
+
+
+def _subtree(skeleton: Skeleton, root: int) -> list[int]:
+    """A joint and every joint below it."""
+    out = [root]
+    for j in range(root + 1, skeleton.num_joints):
+        if skeleton.parents[j] in out:
+            out.append(j)
+    return out

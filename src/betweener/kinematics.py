@@ -1,0 +1,73 @@
+"""Forward kinematics and the global <-> local orientation conversions.
+
+Rotations here are matrices (..., J, 3, 3) acting on column vectors; see
+``rotations.py`` for the conventions. ``parents`` is in topological order
+(``parents[i] < i``), so one pass from the root outwards suffices.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+
+
+def _check(rot: torch.Tensor, parents: Sequence[int]) -> None:
+    if rot.shape[-2:] != (3, 3) or rot.dim() < 3 or rot.shape[-3] != len(parents):
+        raise ValueError(f"rotations: expected (..., {len(parents)}, 3, 3), got {tuple(rot.shape)}")
+
+
+def forward_kinematics(
+    local_rotations: torch.Tensor,
+    root_positions: torch.Tensor,
+    offsets: torch.Tensor,
+    parents: Sequence[int],
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Local rotations and root position -> global orientations and positions.
+
+    Args:
+        local_rotations: (..., J, 3, 3) each joint's rotation in its parent's frame.
+        root_positions: (..., 3) global position of the root joint.
+        offsets: (J, 3) or (..., J, 3) rest offsets of each joint from its parent.
+        parents: J parent indices, -1 for the root.
+
+    Returns:
+        global_rotations (..., J, 3, 3) and global_positions (..., J, 3).
+    """
+    _check(local_rotations, parents)
+    offsets = offsets.to(local_rotations)
+    grot: list[torch.Tensor] = []
+    gpos: list[torch.Tensor] = []
+    for j, p in enumerate(parents):
+        if p < 0:
+            grot.append(local_rotations[..., j, :, :])
+            gpos.append(root_positions)
+        else:
+            grot.append(grot[p] @ local_rotations[..., j, :, :])
+            gpos.append(gpos[p] + (grot[p] @ offsets[..., j, :, None])[..., 0])
+    return torch.stack(grot, dim=-3), torch.stack(gpos, dim=-2)
+
+
+def global_to_local(global_rotations: torch.Tensor, parents: Sequence[int]) -> torch.Tensor:
+    """Global orientations (..., J, 3, 3) -> local rotations (..., J, 3, 3).
+
+    The local rotation of joint j is ``R_parent^T @ R_j`` (the root keeps its
+    global orientation). Global matrices must be orthonormal, as those from
+    ``rotation_6d_to_matrix`` are, so the transpose is the inverse.
+    """
+    _check(global_rotations, parents)
+    device = global_rotations.device
+    index = torch.tensor([max(p, 0) for p in parents], device=device)
+    is_root = torch.tensor([p < 0 for p in parents], device=device)[:, None, None]
+    eye = torch.eye(3, dtype=global_rotations.dtype, device=device)
+    parent_rot = torch.where(is_root, eye, global_rotations.index_select(-3, index))
+    return parent_rot.transpose(-1, -2) @ global_rotations
+
+
+def local_to_global(local_rotations: torch.Tensor, parents: Sequence[int]) -> torch.Tensor:
+    """Local rotations (..., J, 3, 3) -> global orientations (..., J, 3, 3), without positions."""
+    _check(local_rotations, parents)
+    grot: list[torch.Tensor] = []
+    for j, p in enumerate(parents):
+        grot.append(local_rotations[..., j, :, :] if p < 0 else grot[p] @ local_rotations[..., j, :, :])
+    return torch.stack(grot, dim=-3)

@@ -1,0 +1,34 @@
+"""Shared fixtures: the sample takes and small generated skeletons."""
+
+from pathlib import Path
+
+import pytest
+
+SAMPLES = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "samples"
+
+
+def sample_files() -> list[Path]:
+    return sorted(SAMPLES.glob("*.bvh")) if SAMPLES.is_dir() else []
+
+
+@pytest.fixture(scope="session")
+def samples() -> list[Path]:
+    files = sample_files()
+    if not files:
+        pytest.skip(f"sample takes not found at {SAMPLES}")
+    return files
+
+
+@pytest.fixture(scope="session")
+def walk(samples) -> Path:
+    return next(p for p in samples if "walk_normal" in p.name)
+
+
+@pytest.fixture(scope="session")
+def sample_cache(tmp_path_factory, samples) -> Path:
+    """A cache prepared from the sample takes (all in the train split)."""
+    from betweener.prepare import iter_folder_bvh, prepare
+
+    out = tmp_path_factory.mktemp("cache")
+    prepare(iter_folder_bvh(SAMPLES), out, lambda name: "train", "samples", progress=False, workers=1)
+    return out

@@ -1,0 +1,128 @@
+import math
+
+import pytest
+import torch
+
+from betweener.constraints import Masks, keyframe_masks, sample_training_masks
+from betweener.data import (FEATURES, MotionCache, WindowSampler, features, initial_guess, interpolate_positions,
+                            interpolate_rotations, mirror_local, yaw_matrix)
+from betweener.kinematics import forward_kinematics
+from betweener.rotations import matrix_geodesic_distance, quaternion_slerp, quaternion_to_matrix, matrix_to_quaternion
+
+
+@pytest.fixture(scope="module")
+def cache(sample_cache):
+    return MotionCache(sample_cache, "train")
+
+
+def test_windows_are_canonical_and_consistent(cache):
+    sampler = WindowSampler(cache, batch_size=16, seed=1)
+    for _ in range(5):
+        w = sampler.sample()
+        b, t, j = w.shape
+        assert 10 <= t <= 30 and b == 16 and j == 21
+        # root over the origin of the ground plane at the first frame, height kept
+        torch.testing.assert_close(w.root_positions[:, 0, [0, 2]], torch.zeros(b, 2), atol=1e-5, rtol=0)
+        assert (w.root_positions[:, 0, 1] > 0.5).all()
+        # facing +Z: the left hip is on +X
+        hip_l, hip_r = cache.skeleton.index("UpperLeg_L"), cache.skeleton.index("UpperLeg_R")
+        across = w.positions[:, 0, hip_l] - w.positions[:, 0, hip_r]
+        assert (across[:, 0] > 0).all()
+        torch.testing.assert_close(across[:, 2], torch.zeros(b), atol=1e-5, rtol=0)
+        # global quantities are the forward kinematics of the local ones
+        grot, gpos = forward_kinematics(w.local_rotations, w.root_positions, w.offsets[:, None],
+                                        cache.skeleton.parents)
+        torch.testing.assert_close(gpos, w.positions, atol=1e-5, rtol=0)
+        torch.testing.assert_close(grot, w.rotations, atol=1e-5, rtol=0)
+
+
+def test_sampler_is_reproducible_and_resumable(cache):
+    a, b = WindowSampler(cache, batch_size=4, seed=7), WindowSampler(cache, batch_size=4, seed=7)
+    a.sample()
+    state = a.state_dict()
+    first = a.sample()
+    b.load_state_dict(state)
+    torch.testing.assert_close(b.sample().positions, first.positions)
+
+
+def test_windows_at_known_start_match_the_take(cache):
+    start = int(cache.take_starts[0])
+    w = cache.windows(torch.tensor([start]), 12)
+    turned = quaternion_to_matrix(cache.local_rotations[start:start + 12, 1:].double()).float()
+    torch.testing.assert_close(w.local_rotations[0, :, 1:], turned, atol=1e-6, rtol=0)  # only the root turns
+
+
+def test_mirroring(cache):
+    sampler = WindowSampler(cache, batch_size=8, seed=3, mirror=True)
+    n = sampler.reflections
+    sk = cache.skeleton
+    idx = cache.take_starts[:1] + torch.arange(20)
+    lrot = quaternion_to_matrix(cache.local_rotations[idx].double())[None]
+    root = cache.root_positions[idx].double()[None]
+    contacts = cache.contacts[idx][None]
+    m_lrot, m_root, m_contacts = mirror_local(lrot, root, contacts, sk, n.double())
+    # twice is the identity
+    back = mirror_local(m_lrot, m_root, m_contacts, sk, n.double())
+    torch.testing.assert_close(back[0], lrot)
+    torch.testing.assert_close(back[1], root)
+    # the mirrored motion's joint positions are the reflected positions of the mirror joints
+    offsets = torch.as_tensor(sk.offsets)
+    _, gpos = forward_kinematics(lrot, root, offsets, sk.parents)
+    _, m_gpos = forward_kinematics(m_lrot, m_root, offsets, sk.parents)
+    flip = torch.tensor([-1.0, 1.0, 1.0], dtype=torch.float64)
+    # (to the skeleton's own asymmetry: its right shin is offset 0.4 mm from the mirrored left one)
+    torch.testing.assert_close(m_gpos, gpos[..., list(sk.mirror), :] * flip, atol=1e-3, rtol=0)
+    torch.testing.assert_close(m_contacts, contacts[..., list(sk.mirror)])
+    # mirrored local rotations stay close to what real joints do (same rest frames)
+    assert float(matrix_geodesic_distance(m_lrot, lrot).mean()) < 0.3
+    w = sampler.sample()
+    assert w.shape[0] == 8
+
+
+def test_features_layout():
+    pos = torch.randn(2, 5, 3, 3)
+    rot = torch.eye(3).expand(2, 5, 3, 3, 3)
+    con = torch.rand(2, 5, 3)
+    f = features(pos, rot, con)
+    assert f.shape == (2, 5, 3, FEATURES)
+    torch.testing.assert_close(f[..., :3], pos)
+    torch.testing.assert_close(f[..., 3:9], torch.tensor([1.0, 0, 0, 0, 1, 0]).expand(2, 5, 3, 6))
+    torch.testing.assert_close(f[..., 9], con)
+
+
+def test_interpolation_by_hand():
+    # one joint, 5 frames, known at frames 0, 1 and 4
+    values = torch.tensor([0.0, 1.0, 99.0, 99.0, 4.0]).view(1, 5, 1, 1)
+    mask = torch.tensor([True, True, False, False, True]).view(1, 5, 1)
+    out = interpolate_positions(values, mask)
+    torch.testing.assert_close(out.flatten(), torch.tensor([0.0, 1.0, 2.0, 3.0, 4.0]))
+    # orientations: a half turn about Y split into equal steps
+    angles = torch.tensor([0.0, 0.0, 0.0, 0.0, 3.0])
+    rot = yaw_matrix(angles).view(1, 5, 1, 3, 3)
+    mask = torch.tensor([True, False, False, False, True]).view(1, 5, 1)
+    got = interpolate_rotations(rot, mask)
+    expect = yaw_matrix(torch.tensor([0.0, 0.75, 1.5, 2.25, 3.0])).view(1, 5, 1, 3, 3)
+    torch.testing.assert_close(got, expect, atol=1e-5, rtol=0)
+
+
+def test_initial_guess_keeps_known_values(cache):
+    w = WindowSampler(cache, batch_size=6, seed=5).sample()
+    b, t, j = w.shape
+    masks = sample_training_masks(b, t, j, cache.skeleton.feet, p_max=0.3, generator=torch.Generator().manual_seed(0))
+    pos, rot, con = initial_guess(w.positions, w.rotations, w.contacts, masks, cache.skeleton.feet)
+    torch.testing.assert_close(pos[masks.position], w.positions[masks.position])
+    assert float(matrix_geodesic_distance(rot[masks.rotation], w.rotations[masks.rotation]).max()) < 1e-3
+    feet = list(cache.skeleton.feet)
+    unknown_foot = ~masks.contact[..., feet]
+    assert (con[..., feet][unknown_foot] == 0.5).all()
+    torch.testing.assert_close(con[..., feet][~unknown_foot], w.contacts[..., feet][~unknown_foot])
+    others = [i for i in range(j) if i not in feet]
+    assert (con[..., others] == 0).all()
+    # with keyframes only, an interior frame is the blend of the two ends
+    only = keyframe_masks(b, t, j)
+    pos, _, _ = initial_guess(w.positions, w.rotations, w.contacts, only, cache.skeleton.feet)
+    mid = (t - 1) / 2
+    k = t // 2
+    expect = w.positions[:, 0] + (w.positions[:, -1] - w.positions[:, 0]) * (k / (t - 1))
+    torch.testing.assert_close(pos[:, k], expect, atol=1e-5, rtol=0)
+    assert mid > 0

@@ -1,0 +1,113 @@
+import numpy as np
+import pytest
+import torch
+
+from betweener.bvh import read_bvh
+from betweener.kinematics import forward_kinematics, global_to_local, local_to_global
+from betweener.motion import Motion
+from betweener.rotations import quaternion_to_matrix, random_quaternion
+
+
+def _elementary(axis: str, deg: np.ndarray) -> np.ndarray:
+    """(T,) degrees -> (T, 3, 3) rotation about one axis (column vectors)."""
+    a = np.deg2rad(deg)
+    c, s = np.cos(a), np.sin(a)
+    o, z = np.ones_like(a), np.zeros_like(a)
+    if axis == "X":
+        m = [[o, z, z], [z, c, -s], [z, s, c]]
+    elif axis == "Y":
+        m = [[c, z, s], [z, o, z], [-s, z, c]]
+    else:
+        m = [[c, -s, z], [s, c, z], [z, z, o]]
+    return np.moveaxis(np.array(m), (0, 1), (-2, -1))
+
+
+def independent_fk(path) -> dict[str, np.ndarray]:
+    """Global joint positions (T, 3) in meters per joint name, straight from the
+    channels: translation = position channels (else OFFSET), rotation = the
+    product of the rotation channels in file order."""
+    b = read_bvh(path)
+    t = b.num_frames
+    glob_r, glob_p, out = [], [], {}
+    col = 0
+    for j, name in enumerate(b.names):
+        trans = np.broadcast_to(b.offsets[j], (t, 3)).copy()
+        rot = np.broadcast_to(np.eye(3), (t, 3, 3)).copy()
+        for ch in b.channels[j]:
+            v = b.motion[:, col]
+            col += 1
+            if ch.endswith("position"):
+                trans[:, "XYZ".index(ch[0])] = v
+            else:
+                rot = rot @ _elementary(ch[0], v)
+        p = b.parents[j]
+        if p < 0:
+            gr, gp = rot, trans
+        else:
+            gr = glob_r[p] @ rot
+            gp = glob_p[p] + np.einsum("tij,tj->ti", glob_r[p], trans)
+        glob_r.append(gr)
+        glob_p.append(gp)
+        out[name] = gp
+    return out
+
+
+def test_fk_matches_independent_implementation_on_samples(samples):
+    for path in samples:
+        motion = Motion.from_bvh(read_bvh(path))
+        _, gpos = motion.global_transforms()
+        expected = independent_fk(path)
+        assert motion.skeleton.joints[0] == "Hips"  # the static joint_Root is dropped
+        for j, name in enumerate(motion.skeleton.joints):
+            np.testing.assert_allclose(gpos[:, j], expected[name], atol=1e-5, err_msg=f"{path.name} {name}")
+
+
+def _random_chain(j=7, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    parents = [-1] + [int(torch.randint(0, i, (1,), generator=g)) for i in range(1, j)]
+    offsets = torch.randn(j, 3, generator=g, dtype=torch.float64)
+    return parents, offsets
+
+
+def test_fk_single_bone_by_hand():
+    # root at (1, 0, 0) turned 90 degrees about Z; the child sits 1 m along the root's x axis
+    parents = [-1, 0]
+    offsets = torch.tensor([[0.0, 0, 0], [1.0, 0, 0]], dtype=torch.float64)
+    rz = torch.tensor([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]], dtype=torch.float64)
+    lrot = torch.stack([rz, torch.eye(3, dtype=torch.float64)])
+    grot, gpos = forward_kinematics(lrot, torch.tensor([1.0, 0, 0], dtype=torch.float64), offsets, parents)
+    torch.testing.assert_close(gpos[1], torch.tensor([1.0, 1.0, 0], dtype=torch.float64))
+    torch.testing.assert_close(grot[1], rz)
+
+
+def test_global_to_local_inverts_local_to_global():
+    parents, offsets = _random_chain()
+    lrot = quaternion_to_matrix(random_quaternion((4, 5, len(parents)), dtype=torch.float64))
+    grot = local_to_global(lrot, parents)
+    torch.testing.assert_close(global_to_local(grot, parents), lrot)
+    grot_fk, _ = forward_kinematics(lrot, torch.zeros(4, 5, 3, dtype=torch.float64), offsets, parents)
+    torch.testing.assert_close(grot_fk, grot)
+
+
+def test_fk_keeps_bone_lengths_and_batches():
+    parents, offsets = _random_chain()
+    lrot = quaternion_to_matrix(random_quaternion((2, 3, len(parents)), dtype=torch.float64))
+    root = torch.randn(2, 3, 3, dtype=torch.float64)
+    _, gpos = forward_kinematics(lrot, root, offsets, parents)
+    assert gpos.shape == (2, 3, len(parents), 3)
+    for j, p in enumerate(parents[1:], start=1):
+        torch.testing.assert_close((gpos[..., j, :] - gpos[..., p, :]).norm(dim=-1),
+                                   offsets[j].norm().expand(2, 3))
+
+
+def test_fk_gradients_flow_to_rotations():
+    parents, offsets = _random_chain()
+    lrot = quaternion_to_matrix(random_quaternion((len(parents),), dtype=torch.float64)).requires_grad_()
+    _, gpos = forward_kinematics(lrot, torch.zeros(3, dtype=torch.float64), offsets, parents)
+    gpos.sum().backward()
+    assert torch.isfinite(lrot.grad).all() and lrot.grad.abs().sum() > 0
+
+
+def test_fk_rejects_wrong_shapes():
+    with pytest.raises(ValueError, match="expected"):
+        forward_kinematics(torch.zeros(5, 3, 3), torch.zeros(3), torch.zeros(4, 3), [-1, 0, 1, 2])
