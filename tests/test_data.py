@@ -4,10 +4,10 @@ import pytest
 import torch
 
 from betweener.constraints import Masks, keyframe_masks, sample_training_masks
-from betweener.data import (FEATURES, MotionCache, WindowSampler, features, initial_guess, interpolate_positions,
-                            interpolate_rotations, mirror_local, yaw_matrix)
+from betweener.data import (FEATURES, MotionCache, Windows, WindowSampler, features, initial_guess,
+                            interpolate_positions, interpolate_rotations, mirror_windows, yaw_matrix)
 from betweener.kinematics import forward_kinematics
-from betweener.rotations import matrix_geodesic_distance, quaternion_slerp, quaternion_to_matrix, matrix_to_quaternion
+from betweener.rotations import matrix_geodesic_distance, quaternion_geodesic_distance, quaternion_slerp, quaternion_to_matrix, matrix_to_quaternion
 
 
 @pytest.fixture(scope="module")
@@ -30,10 +30,10 @@ def test_windows_are_canonical_and_consistent(cache):
         assert (across[:, 0] > 0).all()
         torch.testing.assert_close(across[:, 2], torch.zeros(b), atol=1e-5, rtol=0)
         # global quantities are the forward kinematics of the local ones
-        grot, gpos = forward_kinematics(w.local_rotations, w.root_positions, w.offsets[:, None],
+        grot, gpos = forward_kinematics(w.local_rotation_matrices(), w.root_positions, w.offsets[:, None],
                                         cache.skeleton.parents)
         torch.testing.assert_close(gpos, w.positions, atol=1e-5, rtol=0)
-        torch.testing.assert_close(grot, w.rotations, atol=1e-5, rtol=0)
+        torch.testing.assert_close(grot, w.rotation_matrices(), atol=1e-5, rtol=0)
 
 
 def test_sampler_is_reproducible_and_resumable(cache):
@@ -48,40 +48,38 @@ def test_sampler_is_reproducible_and_resumable(cache):
 def test_windows_at_known_start_match_the_take(cache):
     start = int(cache.take_starts[0])
     w = cache.windows(torch.tensor([start]), 12)
-    turned = quaternion_to_matrix(cache.local_rotations[start:start + 12, 1:].double()).float()
-    torch.testing.assert_close(w.local_rotations[0, :, 1:], turned, atol=1e-6, rtol=0)  # only the root turns
+    torch.testing.assert_close(w.local_rotations[0, :, 1:], cache.local_rotations[start:start + 12, 1:])  # only the root turns
 
 
 def test_mirroring(cache):
     sampler = WindowSampler(cache, batch_size=8, seed=3, mirror=True)
-    n = sampler.reflections
     sk = cache.skeleton
-    idx = cache.take_starts[:1] + torch.arange(20)
-    lrot = quaternion_to_matrix(cache.local_rotations[idx].double())[None]
-    root = cache.root_positions[idx].double()[None]
-    contacts = cache.contacts[idx][None]
-    m_lrot, m_root, m_contacts = mirror_local(lrot, root, contacts, sk, n.double())
+    idx = cache.take_starts[:1, None] + torch.arange(20)  # (1, 20)
+    w = Windows(cache.local_rotations[idx], cache.root_positions[idx], cache.positions[idx],
+                cache.rotations[idx], cache.contacts[idx], cache.take_offsets[:1])
+    m = mirror_windows(w, sk, sampler.reflections)
     # twice is the identity
-    back = mirror_local(m_lrot, m_root, m_contacts, sk, n.double())
-    torch.testing.assert_close(back[0], lrot)
-    torch.testing.assert_close(back[1], root)
-    # the mirrored motion's joint positions are the reflected positions of the mirror joints
-    offsets = torch.as_tensor(sk.offsets)
-    _, gpos = forward_kinematics(lrot, root, offsets, sk.parents)
-    _, m_gpos = forward_kinematics(m_lrot, m_root, offsets, sk.parents)
-    flip = torch.tensor([-1.0, 1.0, 1.0], dtype=torch.float64)
-    # (to the skeleton's own asymmetry: its right shin is offset 0.4 mm from the mirrored left one)
-    torch.testing.assert_close(m_gpos, gpos[..., list(sk.mirror), :] * flip, atol=1e-3, rtol=0)
-    torch.testing.assert_close(m_contacts, contacts[..., list(sk.mirror)])
-    # mirrored local rotations stay close to what real joints do (same rest frames)
-    assert float(matrix_geodesic_distance(m_lrot, lrot).mean()) < 0.3
-    w = sampler.sample()
-    assert w.shape[0] == 8
+    back = mirror_windows(m, sk, sampler.reflections)
+    torch.testing.assert_close(back.rotation_matrices(), w.rotation_matrices(), atol=1e-5, rtol=0)
+    torch.testing.assert_close(back.local_rotation_matrices(), w.local_rotation_matrices(), atol=1e-5, rtol=0)
+    torch.testing.assert_close(back.positions, w.positions)
+    # positions are the reflected positions of the mirror joints, and forward
+    # kinematics of the mirrored rotations lands on them (to the skeleton's own
+    # asymmetry: its right shin is offset 0.4 mm from the mirrored left one)
+    flip = torch.tensor([-1.0, 1.0, 1.0])
+    torch.testing.assert_close(m.positions, w.positions[..., list(sk.mirror), :] * flip)
+    grot, gpos = forward_kinematics(m.local_rotation_matrices(), m.root_positions, m.offsets[:, None], sk.parents)
+    torch.testing.assert_close(gpos, m.positions, atol=1e-3, rtol=0)
+    torch.testing.assert_close(grot, m.rotation_matrices(), atol=1e-5, rtol=0)
+    torch.testing.assert_close(m.contacts, w.contacts[..., list(sk.mirror)])
+    # mirrored local rotations stay close to what the real joints do (same rest frames)
+    assert float(matrix_geodesic_distance(m.local_rotation_matrices(), w.local_rotation_matrices()).mean()) < 0.3
+    assert sampler.sample().shape[0] == 8
 
 
 def test_features_layout():
     pos = torch.randn(2, 5, 3, 3)
-    rot = torch.eye(3).expand(2, 5, 3, 3, 3)
+    rot = torch.tensor([1.0, 0, 0, 0]).expand(2, 5, 3, 4)
     con = torch.rand(2, 5, 3)
     f = features(pos, rot, con)
     assert f.shape == (2, 5, 3, FEATURES)
@@ -98,9 +96,9 @@ def test_interpolation_by_hand():
     torch.testing.assert_close(out.flatten(), torch.tensor([0.0, 1.0, 2.0, 3.0, 4.0]))
     # orientations: a half turn about Y split into equal steps
     angles = torch.tensor([0.0, 0.0, 0.0, 0.0, 3.0])
-    rot = yaw_matrix(angles).view(1, 5, 1, 3, 3)
+    rot = matrix_to_quaternion(yaw_matrix(angles)).view(1, 5, 1, 4)
     mask = torch.tensor([True, False, False, False, True]).view(1, 5, 1)
-    got = interpolate_rotations(rot, mask)
+    got = quaternion_to_matrix(interpolate_rotations(rot, mask))
     expect = yaw_matrix(torch.tensor([0.0, 0.75, 1.5, 2.25, 3.0])).view(1, 5, 1, 3, 3)
     torch.testing.assert_close(got, expect, atol=1e-5, rtol=0)
 
@@ -111,7 +109,7 @@ def test_initial_guess_keeps_known_values(cache):
     masks = sample_training_masks(b, t, j, cache.skeleton.feet, p_max=0.3, generator=torch.Generator().manual_seed(0))
     pos, rot, con = initial_guess(w.positions, w.rotations, w.contacts, masks, cache.skeleton.feet)
     torch.testing.assert_close(pos[masks.position], w.positions[masks.position])
-    assert float(matrix_geodesic_distance(rot[masks.rotation], w.rotations[masks.rotation]).max()) < 1e-3
+    assert float(quaternion_geodesic_distance(rot[masks.rotation], w.rotations[masks.rotation]).max()) < 1e-4
     feet = list(cache.skeleton.feet)
     unknown_foot = ~masks.contact[..., feet]
     assert (con[..., feet][unknown_foot] == 0.5).all()
@@ -121,8 +119,6 @@ def test_initial_guess_keeps_known_values(cache):
     # with keyframes only, an interior frame is the blend of the two ends
     only = keyframe_masks(b, t, j)
     pos, _, _ = initial_guess(w.positions, w.rotations, w.contacts, only, cache.skeleton.feet)
-    mid = (t - 1) / 2
     k = t // 2
     expect = w.positions[:, 0] + (w.positions[:, -1] - w.positions[:, 0]) * (k / (t - 1))
     torch.testing.assert_close(pos[:, k], expect, atol=1e-5, rtol=0)
-    assert mid > 0

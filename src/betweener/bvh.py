@@ -6,11 +6,10 @@ Euler angles stay in degrees, exactly as in the file.  Lengths (offsets, End
 Sites and position channels) are converted to meters on reading and back to
 the file unit on writing.
 
-The MOTION block is parsed with a vectorised numpy decoder (several tens of
-millions of values per second for the usual fixed-point files); only when
-that fast path sees something unusual does it fall back to a line-by-line
-scan, which either parses the block anyway or raises a :class:`BvhError`
-naming the offending line.
+The MOTION block goes through numpy's C text reader in one call (the whole
+block at once); only when that fast path does not accept the block cleanly
+does a strict line-by-line scan run, which raises a :class:`BvhError` naming
+the offending line.
 """
 
 from __future__ import annotations
@@ -193,19 +192,10 @@ class Bvh:
 _NUM_RE = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?\Z", re.ASCII)
 _FRAMES_RE = re.compile(r"frames\s*:\s*(.*?)\s*\Z", re.IGNORECASE)
 _FRAME_TIME_RE = re.compile(r"frame\s*time\s*:\s*(.*?)\s*\Z", re.IGNORECASE)
-_TOKEN_RE = re.compile(rb"\S+")
-
-_WS_BYTES = b" \t\n\x0b\x0c"
-_DECIMAL_BYTES = b"0123456789+-." + _WS_BYTES
-_WS_TABLE = np.zeros(256, dtype=bool)
-_WS_TABLE[list(_WS_BYTES)] = True
-_POW10_INT = 10 ** np.arange(19, dtype=np.int64)
-_POW10_FLOAT = 10.0 ** np.arange(23, dtype=np.float64)  # exact powers of ten
-_EXACT_INT = 2**53
 
 
 def _number(tok: str, src: str, line: int, what: str = "value") -> float:
-    """Strict float conversion: no nan/inf, no underscores, ASCII only."""
+    """Strict float conversion: plain decimal / scientific notation only, finite."""
     if _NUM_RE.match(tok):
         v = float(tok)
         if math.isfinite(v):
@@ -214,7 +204,7 @@ def _number(tok: str, src: str, line: int, what: str = "value") -> float:
     try:
         v = float(tok)
     except ValueError:
-        v = 0.0
+        pass
     else:
         if not math.isfinite(v):
             raise BvhError(f"non-finite {what} {tok!r}", src, line)
@@ -239,16 +229,25 @@ def _describe(node: _Node) -> str:
     return f"{node.kind} {node.name!r}"
 
 
+def _unbalanced(node: _Node, where: str) -> str:
+    return f"unbalanced braces: missing '}}' for {_describe(node)} opened at line {node.line} ({where})"
+
+
 def parse_bvh(text: str, source: str = "<string>", unit: str | float = "cm") -> Bvh:
-    """Parse BVH text.  ``unit`` is the unit of the file's lengths."""
+    """Parse BVH text.  ``unit`` is the unit of the file's lengths (see :func:`unit_scale`).
+
+    Raises :class:`BvhError` (``"{source}:{line}: {reason}"``) for malformed input.
+    """
     scale = unit_scale(unit)
     src = str(source)
     if text.startswith("\ufeff"):
         text = text[1:]
     if "\r" in text:
         text = text.replace("\r\n", "\n").replace("\r", "\n")
-    if not text.strip():
-        raise BvhError("empty file", src, 1)
+    lines = text.split("\n")
+    nlines = len(lines)
+    # number of the last line of the file (a final "\n" does not start a new line)
+    last_line = nlines - 1 if nlines > 1 and lines[-1] == "" else nlines
 
     names: list[str] = []
     name_lines: dict[str, int] = {}
@@ -256,23 +255,19 @@ def parse_bvh(text: str, source: str = "<string>", unit: str | float = "cm") -> 
     nodes: list[_Node] = []
     end_sites: dict[int, np.ndarray] = {}
     stack: list[_Node] = []
-    pending: _Node | None = None  # header seen, waiting for "{"
+    pending: _Node | None = None  # ROOT/JOINT/End Site seen, waiting for "{"
     root_done = False
     seen_hierarchy = False
+    motion_line = 0
 
-    n = len(text)
-    pos = 0
-    lineno = 0
-    motion_line = None
-    while pos < n:
-        nl = text.find("\n", pos)
-        end = n if nl < 0 else nl
-        line = text[pos:end]
-        pos = end + 1
-        lineno += 1
+    i = 0
+    while i < nlines:
+        line = lines[i]
+        i += 1
         toks = line.split()
         if not toks:
             continue
+        lineno = i
         kw = toks[0]
         ukw = kw.upper()
         if not seen_hierarchy:
@@ -290,10 +285,9 @@ def parse_bvh(text: str, source: str = "<string>", unit: str | float = "cm") -> 
 
         if ukw in ("ROOT", "JOINT"):
             rest = line.strip()[len(kw):].strip()
-            opened = False
-            if rest.endswith("{"):
+            opened = rest.endswith("{")
+            if opened:
                 rest = rest[:-1].rstrip()
-                opened = True
             if not rest:
                 raise BvhError(f"{ukw} without a name", src, lineno)
             if ukw == "ROOT":
@@ -308,9 +302,7 @@ def parse_bvh(text: str, source: str = "<string>", unit: str | float = "cm") -> 
                 parent = stack[-1].index
             if rest in name_lines:
                 raise BvhError(
-                    f"duplicate joint name {rest!r} (first defined at line {name_lines[rest]})",
-                    src,
-                    lineno,
+                    f"duplicate joint name {rest!r} (first defined at line {name_lines[rest]})", src, lineno
                 )
             name_lines[rest] = lineno
             node = _Node(ukw, len(names), lineno, rest)
@@ -321,8 +313,8 @@ def parse_bvh(text: str, source: str = "<string>", unit: str | float = "cm") -> 
                 stack.append(node)
             else:
                 pending = node
-        elif ukw == "END" and len(toks) >= 2 and toks[1].upper() == "SITE":
-            extra = toks[2:]
+        elif ukw == "ENDSITE" or (ukw == "END" and len(toks) >= 2 and toks[1].upper() == "SITE"):
+            extra = toks[1:] if ukw == "ENDSITE" else toks[2:]
             if extra not in ([], ["{"]):
                 raise BvhError(f"unexpected text after End Site: {' '.join(extra)!r}", src, lineno)
             if not stack or stack[-1].kind == "End Site":
@@ -331,13 +323,13 @@ def parse_bvh(text: str, source: str = "<string>", unit: str | float = "cm") -> 
             if owner.index in end_sites:
                 raise BvhError(f"second End Site in {_describe(owner)}", src, lineno)
             node = _Node("End Site", owner.index, lineno, owner.name)
-            end_sites[owner.index] = None  # type: ignore[assignment]  # filled at "}"
+            end_sites[owner.index] = np.zeros(3)  # replaced by the OFFSET when the block closes
             if extra:
                 stack.append(node)
             else:
                 pending = node
         elif kw == "{":
-            raise BvhError("unexpected '{'", src, lineno)
+            raise BvhError("unexpected '{' (no ROOT, JOINT or End Site before it)", src, lineno)
         elif kw.startswith("}"):
             if any(c != "}" for c in "".join(toks)):
                 raise BvhError(f"unexpected text {line.strip()!r}", src, lineno)
@@ -349,13 +341,13 @@ def parse_bvh(text: str, source: str = "<string>", unit: str | float = "cm") -> 
                     raise BvhError(f"{_describe(node)} has no OFFSET", src, node.line)
                 if node.kind == "End Site":
                     end_sites[node.index] = node.offset
-                else:
-                    if node.channels is None:
-                        if node.kind == "ROOT":
-                            raise BvhError(f"ROOT {node.name!r} has no CHANNELS", src, node.line)
-                        node.channels = ()
+                    continue
+                if node.channels is None:
                     if node.kind == "ROOT":
-                        root_done = True
+                        raise BvhError(f"ROOT {node.name!r} has no CHANNELS", src, node.line)
+                    node.channels = ()
+                if node.kind == "ROOT":
+                    root_done = True
         elif ukw == "OFFSET":
             if not stack:
                 raise BvhError("OFFSET outside of a joint block", src, lineno)
@@ -373,16 +365,14 @@ def parse_bvh(text: str, source: str = "<string>", unit: str | float = "cm") -> 
                 raise BvhError("CHANNELS inside an End Site block", src, lineno)
             if node.channels is not None:
                 raise BvhError(f"second CHANNELS in {_describe(node)}", src, lineno)
-            if len(toks) < 2 or not toks[1].isdigit() or not toks[1].isascii():
+            if len(toks) < 2 or not (toks[1].isascii() and toks[1].isdigit()):
                 got = toks[1] if len(toks) > 1 else "nothing"
                 raise BvhError(f"CHANNELS count must be a non-negative integer, got {got!r}", src, lineno)
             count = int(toks[1])
             listed = toks[2:]
             if count != len(listed):
-                raise BvhError(
-                    f"CHANNELS declares {count} channels but lists {len(listed)}", src, lineno
-                )
-            chans = []
+                raise BvhError(f"CHANNELS declares {count} channels but lists {len(listed)}", src, lineno)
+            chans: list[str] = []
             for c in listed:
                 canon = _CHANNEL_LOOKUP.get(c.lower())
                 if canon is None:
@@ -395,12 +385,7 @@ def parse_bvh(text: str, source: str = "<string>", unit: str | float = "cm") -> 
             node.channels = tuple(chans)
         elif ukw == "MOTION" and len(toks) == 1:
             if stack:
-                raise BvhError(
-                    f"unbalanced braces: missing '}}' for {_describe(stack[-1])} "
-                    f"opened at line {stack[-1].line}",
-                    src,
-                    lineno,
-                )
+                raise BvhError(_unbalanced(stack[-1], "MOTION reached"), src, lineno)
             if not names:
                 raise BvhError("no ROOT joint before MOTION", src, lineno)
             motion_line = lineno
@@ -408,70 +393,62 @@ def parse_bvh(text: str, source: str = "<string>", unit: str | float = "cm") -> 
         else:
             raise BvhError(f"unexpected {kw!r}", src, lineno)
 
-    if motion_line is None:
+    if not motion_line:
+        if not seen_hierarchy:
+            raise BvhError("empty file", src, 1)
         if pending is not None:
-            raise BvhError(f"expected '{{' after {_describe(pending)}, reached end of file", src, lineno)
+            raise BvhError(f"expected '{{' after {_describe(pending)}, reached end of file", src, last_line)
         if stack:
-            raise BvhError(
-                f"unbalanced braces: missing '}}' for {_describe(stack[-1])} "
-                f"opened at line {stack[-1].line} (end of file)",
-                src,
-                lineno,
-            )
+            raise BvhError(_unbalanced(stack[-1], "end of file"), src, last_line)
         if not names:
-            raise BvhError("no ROOT joint (and no MOTION section)", src, lineno)
-        raise BvhError("missing MOTION section", src, lineno)
+            raise BvhError("no ROOT joint (and no MOTION section)", src, last_line)
+        raise BvhError("missing MOTION section", src, last_line)
 
-    # --- Frames: / Frame Time:
-    nframes: int | None = None
+    # --- "Frames:" and "Frame Time:" (either order, blank lines allowed)
+    nframes = -1
     frames_line = 0
-    frame_time: float | None = None
-    while nframes is None or frame_time is None:
-        if pos >= n:
-            missing = "Frames:" if nframes is None else "Frame Time:"
-            raise BvhError(f"missing '{missing}' line after MOTION (end of file)", src, lineno)
-        nl = text.find("\n", pos)
-        end = n if nl < 0 else nl
-        line = text[pos:end].strip()
-        pos = end + 1
-        lineno += 1
+    frame_time = 0.0
+    while nframes < 0 or frame_time <= 0.0:
+        missing = "Frames:" if nframes < 0 else "Frame Time:"
+        if i >= nlines:
+            raise BvhError(f"missing '{missing}' line after MOTION (end of file)", src, max(last_line, motion_line))
+        line = lines[i].strip()
+        i += 1
         if not line:
             continue
         m = _FRAMES_RE.match(line)
         if m:
-            if nframes is not None:
-                raise BvhError("second 'Frames:' line", src, lineno)
+            if nframes >= 0:
+                raise BvhError("second 'Frames:' line", src, i)
             val = m.group(1)
             if not (val.isascii() and val.isdigit()):
-                raise BvhError(f"Frames must be a non-negative integer, got {val!r}", src, lineno)
+                raise BvhError(f"Frames must be a non-negative integer, got {val!r}", src, i)
             nframes = int(val)
-            frames_line = lineno
+            frames_line = i
             continue
         m = _FRAME_TIME_RE.match(line)
         if m:
-            if frame_time is not None:
-                raise BvhError("second 'Frame Time:' line", src, lineno)
+            if frame_time > 0.0:
+                raise BvhError("second 'Frame Time:' line", src, i)
             val = m.group(1)
             if not val:
-                raise BvhError("Frame Time has no value", src, lineno)
-            ft = _number(val, src, lineno, "Frame Time")
+                raise BvhError("Frame Time has no value", src, i)
+            ft = _number(val, src, i, "Frame Time")
             if not ft > 0.0:
-                raise BvhError(f"Frame Time must be positive, got {val!r}", src, lineno)
+                raise BvhError(f"Frame Time must be positive, got {val!r}", src, i)
             frame_time = ft
             continue
-        missing = "Frames:" if nframes is None else "Frame Time:"
-        raise BvhError(f"expected '{missing}' line, got {line!r}", src, lineno)
+        raise BvhError(f"expected '{missing}' line, got {line!r}", src, i)
 
-    channels = [node.channels for node in nodes]
-    nch = sum(len(c) for c in channels)  # type: ignore[arg-type]
-    block = text[pos:] if pos < n else ""
-    motion = _parse_motion(block, lineno + 1, nframes, nch, src, frames_line)
+    channels: list[tuple[str, ...]] = [node.channels for node in nodes]  # type: ignore[misc]
+    nch = sum(len(c) for c in channels)
+    motion = _parse_motion(lines, i, last_line, nframes, nch, src, frames_line)
 
     bvh = Bvh(
         names=names,
         parents=np.array(parents, dtype=np.int64),
         offsets=np.array([node.offset for node in nodes], dtype=np.float64).reshape(-1, 3),
-        channels=channels,  # type: ignore[arg-type]
+        channels=channels,
         end_sites=end_sites,
         frame_time=frame_time,
         motion=motion,
@@ -484,7 +461,7 @@ def parse_bvh(text: str, source: str = "<string>", unit: str | float = "cm") -> 
 
 
 def read_bvh(path: str | os.PathLike, unit: str | float = "cm") -> Bvh:
-    """Read and parse a BVH file; errors name ``str(path)``."""
+    """Read and parse a BVH file (UTF-8 / ASCII); errors name ``str(path)``."""
     src = str(path)
     data = Path(path).read_bytes()
     try:
@@ -498,134 +475,41 @@ def read_bvh(path: str | os.PathLike, unit: str | float = "cm") -> Bvh:
 # ---- MOTION block
 
 
-def _parse_motion(block: str, first_line: int, nframes: int, nch: int, src: str, frames_line: int) -> np.ndarray:
-    try:
-        raw = block.encode("ascii")
-    except UnicodeEncodeError:
-        raw = None
-    values = None
-    if raw is not None:
-        leftover = raw.translate(None, _DECIMAL_BYTES)
-        if not leftover:
-            values = _fast_decimal(raw, nframes, nch)
-        elif not leftover.translate(None, b"eE"):
-            values = _fast_generic(block, nframes, nch)
-    if values is None:
-        values = _scan_motion(block, first_line, nframes, nch, src, frames_line)
-    return values
+def _parse_motion(
+    lines: list[str], start: int, last_line: int, nframes: int, nch: int, src: str, frames_line: int
+) -> np.ndarray:
+    """Frame lines are ``lines[start:]`` (0-based index, so line numbers start at start+1).
 
-
-def _fast_decimal(raw: bytes, nframes: int, nch: int) -> np.ndarray | None:
-    """Vectorised decoder for plain decimals ``[+-]digits[.digits]``.
-
-    Returns None when anything is off (grammar, counts); the caller then runs the
-    line scan which either parses the block or reports the error.  The result is
-    bit-identical to ``float(token)``: the digits form an integer m < 2**53 and
-    m / 10**k (k <= 22) is a single correctly rounded IEEE division.
+    Fast path: numpy's C text reader over the whole block (it skips blank lines
+    and rejects rows whose column count changes).  Anything it does not accept
+    cleanly -- a conversion error, a column change, a shape other than
+    (nframes, nch), nan/inf -- sends us to the line-by-line scan, which raises
+    a BvhError naming the offending line.
     """
-    b = np.frombuffer(raw, dtype=np.uint8)
-    if b.size == 0:
-        return np.zeros((0, nch)) if nframes == 0 else None
-    ws = _WS_TABLE[b]
-    tok = ~ws
-    starts = tok.copy()
-    starts[1:] &= ws[:-1]
-    start_idx = np.flatnonzero(starts)
-    ntok = start_idx.size
-    if ntok != nframes * nch:
-        return None
-    if ntok == 0:
-        return np.zeros((0, nch))
-
-    # tokens per line
-    newlines = np.flatnonzero(b == 10)
-    tok_line = np.searchsorted(newlines, start_idx)
-    per_line = np.bincount(tok_line)
-    per_line = per_line[per_line > 0]
-    if per_line.size != nframes or (per_line != nch).any():
-        return None
-
-    c = b[tok]
-    starts_c = starts[tok]
-    cs = np.flatnonzero(starts_c)  # token starts in the compacted array
-    isdig = (c >= 48) & (c <= 57)
-    isdot = c == 46
-    issign = (c == 43) | (c == 45)
-    nsign = int(np.count_nonzero(issign))
-    first = c[cs]
-    if nsign and nsign != int(np.count_nonzero((first == 43) | (first == 45))):
-        return None  # a sign that is not the first character of its token
-    ndots = np.add.reduceat(isdot.view(np.uint8), cs)  # uint8 sums wrap; guard below
-    ndots_total = int(np.count_nonzero(isdot))
-    if ndots_total and (ndots > 1).any():
-        return None
-    if int(ndots.sum(dtype=np.int64)) != ndots_total:
-        return None  # wrapped uint8 sum: some token has many dots
-    cd = np.cumsum(isdig, dtype=np.int64)
-    last = np.empty_like(cs)
-    last[:-1] = cs[1:] - 1
-    last[-1] = c.size - 1
-    dig_end = cd[last]
-    ndig = dig_end - (cd[cs] - isdig[cs])
-    if ndig.min() < 1:
-        return None
-    if ndig.max() > 18:
-        return None  # int64 mantissa would overflow; generic path is exact
-    tid = np.cumsum(starts_c, dtype=np.int64)
-    tid -= 1
-    p = dig_end[tid] - cd  # digits after this one within the token (0..18)
-    contrib = (c.astype(np.int64) - 48) * _POW10_INT[p]
-    contrib[~isdig] = 0
-    mant = np.add.reduceat(contrib, cs)
-    if ndots_total:
-        dot_cd = np.add.reduceat(np.where(isdot, cd, 0), cs)
-        frac = np.where(ndots == 1, dig_end - dot_cd, 0)
-    else:
-        frac = np.zeros(ntok, dtype=np.int64)
-    vals = mant.astype(np.float64)
-    vals /= _POW10_FLOAT[frac]
-    if nsign:
-        neg = first == 45
-        vals[neg] = -vals[neg]
-    big = np.flatnonzero(mant >= _EXACT_INT)
-    for i in big:  # > 15 significant digits: let Python round it
-        vals[i] = float(_TOKEN_RE.match(raw, int(start_idx[i])).group())
-    return vals.reshape(nframes, nch)
+    block = lines[start:]
+    if nframes > 0 and any(s and not s.isspace() for s in block):
+        try:
+            values = np.loadtxt(block, dtype=np.float64, comments=None, ndmin=2)
+        except ValueError:
+            pass
+        else:
+            if values.shape == (nframes, nch) and np.isfinite(values).all():
+                return values
+    return _scan_motion(block, start + 1, last_line, nframes, nch, src, frames_line)
 
 
-def _fast_generic(block: str, nframes: int, nch: int) -> np.ndarray | None:
-    """Tokens made only of ``0-9 + - . e E``: Python floats, per-line counts checked."""
-    counts = 0
-    tokens: list[str] = []
-    for line in block.split("\n"):
-        t = line.split()
-        if t:
-            if len(t) != nch:
-                return None
-            tokens.extend(t)
-            counts += 1
-    if counts != nframes:
-        return None
-    try:
-        vals = np.fromiter(map(float, tokens), dtype=np.float64, count=len(tokens))
-    except ValueError:
-        return None
-    if not np.isfinite(vals).all():
-        return None
-    return vals.reshape(nframes, nch)
-
-
-def _scan_motion(block: str, first_line: int, nframes: int, nch: int, src: str, frames_line: int) -> np.ndarray:
+def _scan_motion(
+    block: list[str], first_line: int, last_line: int, nframes: int, nch: int, src: str, frames_line: int
+) -> np.ndarray:
     """Slow, strict line-by-line parse that names the offending line."""
-    lines = block.split("\n")
     rows: list[list[float]] = []
-    for k, line in enumerate(lines):
+    for k, line in enumerate(block):
         toks = line.split()
         if not toks:
             continue
         ln = first_line + k
         if len(rows) == nframes:
-            found = nframes + sum(1 for rest in lines[k:] if rest.split())
+            found = nframes + sum(1 for rest in block[k:] if not rest.isspace() and rest)
             raise BvhError(
                 f"frame count mismatch: 'Frames: {nframes}' (line {frames_line}) "
                 f"but the file has {found} frame lines",
@@ -633,19 +517,14 @@ def _scan_motion(block: str, first_line: int, nframes: int, nch: int, src: str, 
                 ln,
             )
         if len(toks) != nch:
-            raise BvhError(
-                f"frame {len(rows) + 1}: expected {nch} values, got {len(toks)}", src, ln
-            )
+            raise BvhError(f"frame {len(rows) + 1}: expected {nch} values, got {len(toks)}", src, ln)
         rows.append([_number(t, src, ln) for t in toks])
     if len(rows) < nframes:
-        last = first_line + len(lines) - 1
-        if lines[-1] == "":
-            last -= 1
         raise BvhError(
             f"truncated MOTION: 'Frames: {nframes}' (line {frames_line}) expected "
             f"{nframes} frames, found {len(rows)}",
             src,
-            max(last, frames_line),
+            max(last_line, frames_line),
         )
     if not rows:
         return np.zeros((0, nch))

@@ -25,7 +25,8 @@ import torch
 
 from .constraints import Masks
 from .kinematics import forward_kinematics
-from .rotations import matrix_to_quaternion, matrix_to_rotation_6d, quaternion_slerp, quaternion_to_matrix
+from .rotations import (matrix_to_quaternion, quaternion_apply, quaternion_invert, quaternion_multiply,
+                        quaternion_slerp, quaternion_to_matrix, quaternion_to_rotation_6d)
 from .skeleton import Skeleton
 
 FEATURES = 10  # position 3 + 6D orientation 6 + contact 1
@@ -36,11 +37,13 @@ MIN_FRAMES, MAX_FRAMES = 10, 30
 class Windows:
     """A batch of windows of equal length T (all tensors on one device).
 
+    Rotations are unit quaternions (w, x, y, z); ``*_matrices`` give matrices.
+
     Attributes:
-        local_rotations: (B, T, J, 3, 3) rotation of each joint in its parent's frame.
+        local_rotations: (B, T, J, 4) rotation of each joint in its parent's frame.
         root_positions: (B, T, 3) meters.
         positions: (B, T, J, 3) global joint positions, meters.
-        rotations: (B, T, J, 3, 3) global joint orientations.
+        rotations: (B, T, J, 4) global joint orientations.
         contacts: (B, T, J) foot contact labels (0 on joints that are not feet).
         offsets: (B, J, 3) bone offsets, meters.
     """
@@ -57,22 +60,36 @@ class Windows:
         b, t, j = self.positions.shape[:3]
         return b, t, j
 
+    def rotation_matrices(self) -> torch.Tensor:
+        """(B, T, J, 3, 3) global orientations."""
+        return quaternion_to_matrix(self.rotations)
+
+    def local_rotation_matrices(self) -> torch.Tensor:
+        """(B, T, J, 3, 3) local rotations."""
+        return quaternion_to_matrix(self.local_rotations)
+
 
 def features(positions: torch.Tensor, rotations: torch.Tensor, contacts: torch.Tensor) -> torch.Tensor:
-    """(B, T, J, 3), (B, T, J, 3, 3), (B, T, J) -> node features (B, T, J, 10)."""
-    return torch.cat([positions, matrix_to_rotation_6d(rotations), contacts[..., None]], dim=-1)
+    """Positions (B, T, J, 3), global orientations as quaternions (B, T, J, 4)
+    and contacts (B, T, J) -> node features (B, T, J, 10)."""
+    out = positions.new_empty(*positions.shape[:-1], FEATURES)  # filling in place beats cat here
+    out[..., :3] = positions
+    out[..., 3:9] = quaternion_to_rotation_6d(rotations)
+    out[..., 9] = contacts
+    return out
 
 
 def _known_neighbours(mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """For a (B, T, J) mask whose first and last frames are set: the previous and
     next known frame of every entry (B, T, J) and the blend weight towards the next."""
     t = mask.shape[1]
-    frames = torch.arange(t, device=mask.device).view(1, t, 1).expand_as(mask)
-    prev = torch.where(mask, frames, torch.zeros_like(frames)).cummax(dim=1).values
-    nxt = torch.where(mask, frames, torch.full_like(frames, t - 1)).flip(1).cummin(dim=1).values.flip(1)
-    span = (nxt - prev).clamp(min=1)
-    weight = (frames - prev).to(torch.float32) / span
-    return prev, nxt, weight
+    frames = torch.arange(t, device=mask.device, dtype=torch.int32).view(1, t, 1)
+    known = mask.to(torch.int32)
+    # an unknown entry contributes 0, which stands for frame 0 (resp. T-1): known by contract
+    prev = (known * frames).cummax(dim=1).values
+    nxt = (t - 1) - (known * (t - 1 - frames)).flip(1).cummax(dim=1).values.flip(1)
+    weight = (frames - prev).to(torch.float32) / (nxt - prev).clamp(min=1).to(torch.float32)
+    return prev.long(), nxt.long(), weight
 
 
 def interpolate_positions(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -90,12 +107,11 @@ def interpolate_positions(values: torch.Tensor, mask: torch.Tensor) -> torch.Ten
 
 
 def interpolate_rotations(rotations: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Slerp each joint's known orientations (B, T, J, 3, 3) over time; see interpolate_positions."""
+    """Slerp each joint's known orientations (B, T, J, 4) over time; see interpolate_positions."""
     prev, nxt, w = _known_neighbours(mask)
-    q = matrix_to_quaternion(rotations)  # (B, T, J, 4)
-    a = q.gather(1, prev[..., None].expand(*prev.shape, 4))
-    b = q.gather(1, nxt[..., None].expand(*nxt.shape, 4))
-    return quaternion_to_matrix(quaternion_slerp(a, b, w[..., None].to(q.dtype)))
+    a = rotations.gather(1, prev[..., None].expand(*prev.shape, 4))
+    b = rotations.gather(1, nxt[..., None].expand(*nxt.shape, 4))
+    return quaternion_slerp(a, b, w[..., None].to(rotations.dtype))
 
 
 def initial_guess(positions: torch.Tensor, rotations: torch.Tensor, contacts: torch.Tensor,
@@ -103,9 +119,10 @@ def initial_guess(positions: torch.Tensor, rotations: torch.Tensor, contacts: to
     """The paper's initial motion: known values kept, the rest interpolated.
 
     Values at unmasked entries are ignored, so constraint values (perturbed or
-    not) are passed in place of the truth at masked entries. Returns positions
-    (B, T, J, 3), orientations (B, T, J, 3, 3) and contacts (B, T, J): known
-    contacts kept, 0.5 where unknown on a foot, 0 on every other joint.
+    not) are passed in place of the truth at masked entries. Takes and
+    returns positions (B, T, J, 3), global orientations as quaternions
+    (B, T, J, 4) and contacts (B, T, J): known contacts kept, 0.5 where
+    unknown on a foot, 0 on every other joint.
     """
     pos = interpolate_positions(positions, masks.position)
     rot = interpolate_rotations(rotations, masks.rotation)
@@ -141,6 +158,9 @@ class MotionCache:
         if self.skeleton.feet:
             self.contacts[:, list(self.skeleton.feet)] = contacts
         self.frame_take = torch.repeat_interleave(torch.arange(len(self.take_starts)), self.take_lengths)
+        # global quantities once for the whole split, so windows need no forward kinematics
+        self.rotations, self.positions = _global_frames(self.local_rotations, self.root_positions,
+                                                        self.take_offsets[self.frame_take], self.skeleton)
         self._starts: dict[int, torch.Tensor] = {}
 
     @property
@@ -150,10 +170,8 @@ class MotionCache:
     def window_starts(self, frames: int) -> torch.Tensor:
         """Every first frame at which a window of ``frames`` fits inside one take."""
         if frames not in self._starts:
-            ends = self.take_starts + self.take_lengths
-            starts = [torch.arange(s, e - frames + 1) for s, e in zip(self.take_starts.tolist(), ends.tolist())
-                      if e - s >= frames]
-            self._starts[frames] = torch.cat(starts) if starts else torch.zeros(0, dtype=torch.long)
+            left = (self.take_starts + self.take_lengths)[self.frame_take] - torch.arange(self.num_frames)
+            self._starts[frames] = (left >= frames).nonzero()[:, 0]  # frames left in the take, this one included
         return self._starts[frames]
 
     def windows(self, starts: torch.Tensor, frames: int, mirror: torch.Tensor | None = None,
@@ -164,19 +182,35 @@ class MotionCache:
         per-joint ``reflections`` of :func:`mirror_reflections`.
         """
         idx = starts[:, None] + torch.arange(frames)  # (B, T)
-        lrot = quaternion_to_matrix(self.local_rotations[idx])  # (B, T, J, 3, 3)
-        root = self.root_positions[idx]                        # (B, T, 3)
-        contacts = self.contacts[idx]                          # (B, T, J)
-        offsets = self.take_offsets[self.frame_take[starts]]   # (B, J, 3)
+        w = Windows(self.local_rotations[idx], self.root_positions[idx], self.positions[idx],
+                    self.rotations[idx], self.contacts[idx], self.take_offsets[self.frame_take[starts]])
         if mirror is not None and bool(mirror.any()):
             if reflections is None:
                 raise ValueError("mirroring needs the skeleton's reflections (see mirror_reflections)")
-            m_lrot, m_root, m_contacts = mirror_local(lrot, root, contacts, self.skeleton, reflections)
-            pick = mirror.view(-1, 1, 1)
-            lrot = torch.where(pick[..., None, None], m_lrot, lrot)
-            root = torch.where(pick, m_root, root)
-            contacts = torch.where(pick, m_contacts, contacts)
-        return canonicalize(lrot, root, contacts, offsets, self.skeleton)
+            chosen = mirror.nonzero()[:, 0]
+            m = mirror_windows(_select(w, chosen), self.skeleton, reflections)
+            for name in ("local_rotations", "root_positions", "positions", "rotations", "contacts"):
+                getattr(w, name)[chosen] = getattr(m, name)
+        return canonicalize(w, self.skeleton)
+
+
+def _select(w: Windows, index: torch.Tensor) -> Windows:
+    return Windows(w.local_rotations[index], w.root_positions[index], w.positions[index], w.rotations[index],
+                   w.contacts[index], w.offsets[index])
+
+
+def _global_frames(local_rotations: torch.Tensor, root_positions: torch.Tensor, offsets: torch.Tensor,
+                   skeleton: Skeleton, chunk: int = 65536) -> tuple[torch.Tensor, torch.Tensor]:
+    """Global quaternions (N, J, 4) and positions (N, J, 3) of N frames, in chunks."""
+    rot, pos = [], []
+    for i in range(0, len(root_positions), chunk):
+        grot, gpos = forward_kinematics(quaternion_to_matrix(local_rotations[i:i + chunk]),
+                                        root_positions[i:i + chunk], offsets[i:i + chunk], skeleton.parents)
+        rot.append(matrix_to_quaternion(grot))
+        pos.append(gpos)
+    if not rot:
+        return local_rotations.clone(), torch.zeros(*local_rotations.shape[:2], 3)
+    return torch.cat(rot), torch.cat(pos)
 
 
 def facing_joints(skeleton: Skeleton) -> tuple[int, int] | None:
@@ -192,26 +226,40 @@ def facing_joints(skeleton: Skeleton) -> tuple[int, int] | None:
     return (out[0], out[1]) if out[0] != out[1] else None
 
 
-def canonicalize(local_rotations: torch.Tensor, root_positions: torch.Tensor, contacts: torch.Tensor,
-                 offsets: torch.Tensor, skeleton: Skeleton) -> Windows:
+def canonicalize(w: Windows, skeleton: Skeleton) -> Windows:
     """Move and turn windows so that frame 0 has the root over the origin facing +Z."""
-    grot, gpos = forward_kinematics(local_rotations, root_positions, offsets[:, None], skeleton.parents)
     pair = facing_joints(skeleton)
     if pair is None:  # no legs to tell left from right: use the root's own z axis
-        forward = grot[:, 0, 0, :, 2]
+        forward = quaternion_apply(w.rotations[:, 0, 0], torch.tensor([0.0, 0.0, 1.0]).to(w.positions))
     else:
-        across = gpos[:, 0, pair[0]] - gpos[:, 0, pair[1]]
-        forward = torch.linalg.cross(across, torch.tensor([0.0, 1.0, 0.0]).to(across).expand_as(across))
-    yaw = torch.atan2(forward[:, 0], forward[:, 2])  # (B,)
-    turn = yaw_matrix(-yaw)                          # (B, 3, 3)
-    origin = root_positions[:, 0] * torch.tensor([1.0, 0.0, 1.0]).to(root_positions)
-    turn_t = turn[:, None, None]                     # (B, 1, 1, 3, 3)
-    positions = (turn_t @ (gpos - origin[:, None, None])[..., None])[..., 0]
-    rotations = turn_t @ grot
-    root = (turn[:, None] @ (root_positions - origin[:, None])[..., None])[..., 0]
-    lrot = local_rotations.clone()
-    lrot[:, :, 0] = turn[:, None] @ local_rotations[:, :, 0]
-    return Windows(lrot, root, positions, rotations, contacts, offsets)
+        across = w.positions[:, 0, pair[0]] - w.positions[:, 0, pair[1]]  # (B, 3)
+        forward = torch.stack([-across[:, 2], torch.zeros_like(across[:, 0]), across[:, 0]], -1)  # across x up
+    yaw = -torch.atan2(forward[:, 0], forward[:, 2])  # (B,) the turn that faces +Z
+    b, t, j = w.shape
+    # One turn per window, so both the positions and the quaternions are turned
+    # by a batched matrix product: far cheaper than elementwise products here.
+    turn = yaw_matrix(yaw).to(w.positions)                                     # (B, 3, 3)
+    origin = w.root_positions[:, :1] * torch.tensor([1.0, 0.0, 1.0]).to(w.positions)  # (B, 1, 3)
+    positions = ((w.positions.reshape(b, t * j, 3) - origin) @ turn.transpose(1, 2)).view(b, t, j, 3)
+    root = (w.root_positions - origin) @ turn.transpose(1, 2)                   # (B, T, 3)
+    left = _left_multiplication(yaw_quaternion(yaw).to(w.rotations)).transpose(1, 2)  # (B, 4, 4)
+    rotations = (w.rotations.reshape(b, t * j, 4) @ left).view(b, t, j, 4)
+    local = w.local_rotations.clone()
+    local[:, :, 0] = w.local_rotations[:, :, 0] @ left
+    return Windows(local, root, positions, rotations, w.contacts, w.offsets)
+
+
+def yaw_quaternion(angle: torch.Tensor) -> torch.Tensor:
+    """Rotations about +Y by ``angle`` (...,) radians -> quaternions (..., 4)."""
+    half = angle / 2
+    zero = torch.zeros_like(angle)
+    return torch.stack([torch.cos(half), zero, torch.sin(half), zero], -1)
+
+
+def _left_multiplication(p: torch.Tensor) -> torch.Tensor:
+    """(..., 4) -> (..., 4, 4) matrices L with L @ q = p * q (Hamilton product)."""
+    w, x, y, z = p.unbind(-1)
+    return torch.stack([w, -x, -y, -z, x, w, -z, y, y, z, w, -x, z, -y, x, w], -1).view(*p.shape[:-1], 4, 4)
 
 
 def yaw_matrix(angle: torch.Tensor) -> torch.Tensor:
@@ -259,17 +307,25 @@ def mirror_reflections(skeleton: Skeleton, local_rotations: torch.Tensor) -> tor
     return chosen
 
 
-def mirror_local(local_rotations: torch.Tensor, root_positions: torch.Tensor, contacts: torch.Tensor,
-                 skeleton: Skeleton, reflections: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Mirror (..., T, J, 3, 3) local rotations, (..., T, 3) root positions and
-    (..., T, J) contacts left/right (see mirror_reflections)."""
-    m_axis = torch.tensor([-1.0, 1.0, 1.0]).to(reflections)
-    parent_sign = torch.stack([reflections[p] if p >= 0 else m_axis for p in skeleton.parents])  # (J, 3)
-    signs = (parent_sign[:, :, None] * reflections[:, None, :]).to(local_rotations)  # (J, 3, 3)
+def mirror_windows(w: Windows, skeleton: Skeleton, reflections: torch.Tensor) -> Windows:
+    """Mirror windows left/right across the world YZ plane (see mirror_reflections).
+
+    Global orientations become ``M R_m(j) N_j = (M R_m(j) M)(M N_j)``: the
+    first factor flips the quaternion's y and z, the second is a fixed
+    half turn (or the identity) per joint. Positions are the mirror joints'
+    reflected positions; local rotations follow from the global ones.
+    """
     perm = list(skeleton.mirror)
-    lrot = local_rotations[..., perm, :, :] * signs
-    root = root_positions * m_axis.to(root_positions)
-    return lrot, root, contacts[..., perm]
+    flip = torch.tensor([1.0, 1.0, -1.0, -1.0]).to(w.rotations)
+    m_axis = torch.tensor([-1.0, 1.0, 1.0])
+    fixed = matrix_to_quaternion(torch.diag_embed(m_axis * reflections.cpu())).to(w.rotations)  # (J, 4)
+    grot = quaternion_multiply(w.rotations[..., perm, :] * flip, fixed)
+    parents = [max(p, 0) for p in skeleton.parents]
+    local = quaternion_multiply(quaternion_invert(grot[..., parents, :]), grot)
+    local[..., 0, :] = grot[..., 0, :]
+    x_flip = m_axis.to(w.positions)
+    return Windows(local, w.root_positions * x_flip, w.positions[..., perm, :] * x_flip, grot,
+                   w.contacts[..., perm], w.offsets)
 
 
 class WindowSampler:

@@ -33,8 +33,12 @@ def position_errors(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tens
 
 
 def rotation_errors(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """(..., 3, 3), (..., 3, 3) -> (...) geodesic angles in radians."""
-    return matrix_geodesic_distance(predicted, target)
+    """(..., 3, 3), (..., 3, 3) -> (...) geodesic angles in radians.
+
+    In float64: the arccos clamp that keeps training gradients finite would
+    add up to 5e-4 rad to every float32 entry.
+    """
+    return matrix_geodesic_distance(predicted.double(), target.double())
 
 
 def masked_sum(errors: torch.Tensor, mask: torch.Tensor) -> tuple[float, int]:

@@ -219,8 +219,17 @@ def rotation_6d_to_matrix(d6: torch.Tensor) -> torch.Tensor:
 
 
 def quaternion_to_rotation_6d(q: torch.Tensor) -> torch.Tensor:
-    """6D representation (..., 6) from quaternions (..., 4)."""
-    return matrix_to_rotation_6d(quaternion_to_matrix(q))
+    """6D representation (..., 6) from quaternions (..., 4); q is normalised first.
+
+    Equal to ``matrix_to_rotation_6d(quaternion_to_matrix(q))``, computing only
+    the two columns it keeps.
+    """
+    _check_shape(q, (4,), "quaternion_to_rotation_6d")
+    w, x, y, z = torch.unbind(quaternion_normalize(q), -1)
+    return torch.stack([
+        1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y),
+        2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x),
+    ], dim=-1)
 
 
 def rotation_6d_to_quaternion(d6: torch.Tensor) -> torch.Tensor:
@@ -372,8 +381,10 @@ def _half_angle_between(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 def quaternion_slerp(q0: torch.Tensor, q1: torch.Tensor, t: torch.Tensor | float) -> torch.Tensor:
     """Spherical linear interpolation between quaternions (..., 4), broadcasting.
 
-    Inputs are normalised, and q1 is negated when q0 . q1 < 0 so that the
-    path is the shortest arc between the rotations. ``t`` has shape (...) or
+    Inputs must be unit quaternions; unlike most functions here they are not
+    normalised, as slerp runs over every node of every training window. q1 is
+    negated when q0 . q1 < 0 so that the path is the shortest arc between the
+    rotations. ``t`` has shape (...) or
     (..., 1); a trailing size-1 axis is read as the latter when t has at least
     as many dimensions as the broadcast quaternions. t = 0 gives q0 and t = 1
     gives q1 (or -q1 when it was flipped). Nearly parallel inputs fall back to
@@ -381,21 +392,28 @@ def quaternion_slerp(q0: torch.Tensor, q1: torch.Tensor, t: torch.Tensor | float
     """
     _check_shape(q0, (4,), "quaternion_slerp (q0)")
     _check_shape(q1, (4,), "quaternion_slerp (q1)")
-    q0, q1 = quaternion_normalize(q0), quaternion_normalize(q1)
     t = torch.as_tensor(t, dtype=q0.dtype, device=q0.device)
     ndim = max(q0.dim(), q1.dim())
     if t.dim() == 0 or t.shape[-1] != 1 or t.dim() < ndim:
         t = t[..., None]
-    q1 = torch.where((q0 * q1).sum(-1, keepdim=True) < 0, -q1, q1)
-    theta = 2 * _half_angle_between(q0, q1)[..., None]
+    # Everything below works on the (..., 1) dot product and blend weights, so
+    # the only passes over whole quaternions are the dot and the final blend.
+    dot = (q0 * q1).sum(-1, keepdim=True)
+    sign = 1 - 2 * (dot < 0).to(q0.dtype)  # shortest arc: flip q1 onto q0's hemisphere
+    dot = (dot * sign).clamp(max=1.0)
+    # the angle between unit 4-vectors, half of it from |q0 - q1| / 2 by asin:
+    # well conditioned for dot in [0, 1], unlike acos near 1 (where nlerp takes over anyway)
+    theta = 2 * torch.asin(((1 - dot) / 2).clamp_min(torch.finfo(q0.dtype).tiny).sqrt())
     # nlerp deviates from slerp by O(theta^3), so below eps^(1/3) it is exact
     # to working precision while slerp would divide by sin(theta) ~ 0.
     parallel = theta < torch.finfo(q0.dtype).eps ** (1 / 3)
     theta = torch.where(parallel, torch.ones_like(theta), theta)
     sin_theta = torch.sin(theta)
-    slerp = (torch.sin((1 - t) * theta) * q0 + torch.sin(t * theta) * q1) / sin_theta
-    nlerp = quaternion_normalize(q0 + t * (q1 - q0))
-    return torch.where(parallel, nlerp, slerp)
+    # |(1 - t) q0 + t q1| for the nlerp branch, from the dot product alone
+    lerp_norm = ((1 - t) ** 2 + t ** 2 + 2 * t * (1 - t) * dot).clamp_min(torch.finfo(q0.dtype).tiny).sqrt()
+    a = torch.where(parallel, (1 - t) / lerp_norm, torch.sin((1 - t) * theta) / sin_theta)
+    b = torch.where(parallel, t / lerp_norm, torch.sin(t * theta) / sin_theta)
+    return a * q0 + (b * sign) * q1
 
 
 def quaternion_geodesic_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
