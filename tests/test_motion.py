@@ -102,3 +102,37 @@ def test_unknown_format_is_refused(tmp_path, walk):
     with pytest.raises(ValueError, match="unknown motion format"):
         save_motion(load_motion(walk), tmp_path / "x.fbx")
     assert main(["convert", str(walk), str(tmp_path / "x.fbx")]) == 1
+
+
+def test_partial_rotation_channels_and_any_order():
+    text = """HIERARCHY
+ROOT A
+{
+ OFFSET 0 0 0
+ CHANNELS 4 Xposition Yposition Zposition Yrotation
+ JOINT B
+ {
+  OFFSET 0 10 0
+  CHANNELS 2 Zrotation Xrotation
+  JOINT C
+  {
+   OFFSET 0 10 0
+   CHANNELS 3 Xrotation Yrotation Zrotation
+   End Site
+   {
+    OFFSET 0 5 0
+   }
+  }
+ }
+}
+MOTION
+Frames: 1
+Frame Time: 0.04
+0 0 0 90 90 0 0 0 0
+"""
+    m = Motion.from_bvh(parse_bvh(text))
+    _, gpos = m.global_transforms()
+    # A turns 90 about Y (no effect on the Y bone), B turns 90 about Z: C lies along -X of A's frame,
+    # and A's 90 about Y maps -X to +Z
+    np.testing.assert_allclose(gpos[0, 2], [0.0, 0.1, 0.1], atol=1e-12)
+    assert m.fps == pytest.approx(25.0)

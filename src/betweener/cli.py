@@ -88,6 +88,8 @@ def cmd_prepare(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .contacts import ContactThresholds
+
     parser = argparse.ArgumentParser(prog="betweener", description=DESCRIPTION, epilog=EXAMPLES,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     from . import __version__
@@ -115,6 +117,7 @@ detected from foot speed and height (docs/data.md).""")
     p.add_argument("--order", default="ZXY", help="Euler channel order of the BVH written (default: ZXY)")
     p.set_defaults(func=cmd_convert)
 
+    contact = ContactThresholds()
     p = sub.add_parser("prepare", help="prepare a motion dataset into a training cache",
                        formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
 Convert every take of a dataset, compute foot contacts, split it and write a
@@ -129,9 +132,10 @@ cache folder: index.json plus train.npz, validation.npz and test.npz.
     p.add_argument("--out", required=True, help="cache folder to write")
     p.add_argument("--unit", default="cm", help="unit of the BVH files (default: cm)")
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
-    p.add_argument("--contact-speed", type=float, default=0.6, help="contact: max foot speed, m/s (default 0.6)")
-    p.add_argument("--contact-height", type=float, default=0.05,
-                   help="contact: max height above the joint's rest height, m (default 0.05)")
+    p.add_argument("--contact-speed", type=float, default=contact.speed,
+                   help=f"contact: max foot speed, m/s (default {contact.speed})")
+    p.add_argument("--contact-height", type=float, default=contact.height,
+                   help=f"contact: max height above the joint's rest height, m (default {contact.height})")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_prepare)
     return parser

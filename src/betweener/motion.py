@@ -21,8 +21,9 @@ from . import bvh as bvh_format
 from .contacts import foot_contacts
 from .kinematics import forward_kinematics, local_to_global
 from .rotations import (
-    euler_to_quaternion,
+    axis_angle_to_quaternion,
     matrix_to_quaternion,
+    quaternion_multiply,
     quaternion_normalize,
     quaternion_to_euler,
     quaternion_to_matrix,
@@ -109,8 +110,7 @@ class Motion:
         rot[..., 0] = 1.0
         for i in range(j):
             if any(c.endswith("rotation") for c in data.channels[i]):
-                angles = np.deg2rad(data.rotations_deg(i))
-                rot[:, i] = euler_to_quaternion(torch.from_numpy(angles), data.rotation_order(i)).numpy()
+                rot[:, i] = channel_rotations(np.deg2rad(data.rotations_deg(i)), data.rotation_order(i))
         positions = [data.positions(i) for i in range(j)]
         root_pos = positions[0] if positions[0] is not None else data.offsets[:1]
         static_root = (
@@ -219,6 +219,19 @@ class Motion:
             skeleton = Skeleton.from_hierarchy(d["joints"], parents, offsets)
         contacts = np.asarray(d["contacts"], dtype=np.float64) if d.get("contacts") else None
         return cls(skeleton, rot.numpy(), root, float(d["fps"]), contacts)
+
+
+def channel_rotations(angles: np.ndarray, axes: str) -> np.ndarray:
+    """BVH rotation channels (T, k) radians about ``axes`` (k letters, file
+    order) -> quaternions (T, 4): the product of the elementary rotations in
+    that order, so any number of channels (one, two, three or more) reads right."""
+    q = torch.zeros(angles.shape[0], 4, dtype=torch.float64)
+    q[:, 0] = 1.0
+    for k, axis in enumerate(axes):
+        v = torch.zeros(angles.shape[0], 3, dtype=torch.float64)
+        v[:, "XYZ".index(axis)] = torch.from_numpy(angles[:, k])
+        q = quaternion_multiply(q, axis_angle_to_quaternion(v))
+    return q.numpy()
 
 
 def _atomic_write(path: str | os.PathLike, write) -> None:

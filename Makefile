@@ -1,0 +1,15 @@
+# make run   - install and run the main job
+# make test  - install and run every test
+.PHONY: install run test bench
+
+install:
+	@scripts/install.sh
+
+run: install
+	@scripts/demo.sh
+
+test: install
+	.venv/bin/python -m pytest -n 2
+
+bench: install
+	.venv/bin/python benchmarks/sampler.py --cache data/bn2
