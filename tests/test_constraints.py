@@ -98,6 +98,7 @@ def test_parse_valid_request():
     (lambda r: r["constraints"][0].update(joint="Tail"), "constraints[0].joint: unknown joint 'Tail'"),
     (lambda r: r["constraints"][0].update(frame=10), "constraints[0].frame: 10 is outside 0..9"),
     (lambda r: r["constraints"][0].update(frame=9), "constraints[0].frame: frame 9 is a keyframe"),
+    (lambda r: r["constraints"][1].update(frame=0), "constraints[1].frame: frame 0 is a keyframe"),
     (lambda r: r["keyframes"].pop(), "keyframes"),
     (lambda r: r["keyframes"][1].update(frame=8), "frame 9 must have a keyframe"),
     (lambda r: r["keyframes"][0]["rotations"].pop("Head"), "keyframes[0].rotations: missing joints Head"),
@@ -120,6 +121,14 @@ def test_bad_requests_name_the_field(mutate, message):
     with pytest.raises(RequestError) as e:
         parse_request(r, SK)
     assert message in str(e.value)
+
+
+def test_contact_on_a_keyframe_is_allowed():
+    r = _request()
+    r["constraints"].append({"frame": 0, "joint": "Foot_R", "contact": False})
+    a = parse_request(r, SK)
+    assert a.given_contacts[0, 0, 6] and not a.given_contacts[0, 0, 4]
+    assert a.contacts[0, 0, 6] == 0.0
 
 
 def test_request_must_be_an_object():

@@ -87,6 +87,59 @@ def cmd_prepare(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train(args: argparse.Namespace) -> int:
+    import json
+
+    from .model import PRESETS
+    from .train import TrainConfig, load_checkpoint, train
+
+    if args.config is None and args.resume:
+        cfg = TrainConfig.from_dict(load_checkpoint(args.resume)["train_config"])
+    elif args.config in (None, "cpu"):
+        cfg = TrainConfig()
+    elif args.config == "paper":
+        cfg = TrainConfig(model=PRESETS["paper"], out="runs/paper")
+    else:
+        cfg = TrainConfig.from_dict(json.loads(Path(args.config).read_text()))
+    for name in ("data", "out", "steps", "batch_size", "eval_every"):
+        if getattr(args, name) is not None:
+            setattr(cfg, name, getattr(args, name))
+    release = args.release
+    if release is None and args.resume and Path(args.resume).resolve().parent.name == "models":
+        release = args.resume  # continuing the released model: improvements replace it
+    last = train(cfg, resume=args.resume, release=release, max_steps=args.max_steps,
+                 max_minutes=args.max_minutes, progress=not args.quiet)
+    if last:
+        print(f"step {last['step']}: validation L2P {last['val_l2p']:.4f} m = {last['val_l2p_ratio']:.3f} x "
+              f"interpolation ({last['windows_seen']} windows seen)")
+    return 0
+
+
+def cmd_inbetween(args: argparse.Namespace) -> int:
+    from .inference import Inbetweener, run_file
+
+    rig = Inbetweener.load(args.checkpoint)
+    n = run_file(rig, args.request, args.output, args.bvh)
+    print(f"{args.request} -> {args.output}: {n} motion{'s' if n != 1 else ''}"
+          + (f", {args.bvh}" if args.bvh else ""))
+    return 0
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    import json
+
+    from .inference import Inbetweener
+
+    info = Inbetweener.load(args.checkpoint).info()
+    if args.json:
+        print(json.dumps(info))
+    else:
+        print(f"{len(info['joints'])} joints at {info['fps']:g} fps; feet: {', '.join(info['feet'])}")
+        print("joints: " + ", ".join(info["joints"]))
+        print("config: " + ", ".join(f"{k}={v}" for k, v in info["config"].items()))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .contacts import ContactThresholds
 
@@ -138,6 +191,49 @@ cache folder: index.json plus train.npz, validation.npz and test.npz.
                    help=f"contact: max height above the joint's rest height, m (default {contact.height})")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_prepare)
+
+    p = sub.add_parser("train", help="train SKEL-Betweener on a prepared cache (resumable)",
+                       formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
+Train SKEL-Betweener. --config is a preset (cpu, paper) or a JSON file of
+TrainConfig fields (src/betweener/train.py); --resume continues a checkpoint
+exactly (model, optimizer, schedule, RNG, data position) with its own config.
+Every --eval-every steps the fixed validation windows are measured and
+OUT/last.pt, OUT/log.csv and OUT/training_curve.png are written; OUT/best.pt
+and the --release file when validation L2P improved. Resuming a checkpoint
+under models/ releases improvements back into it.
+
+Runs data-parallel with PyTorch's own launcher:
+  torchrun --nproc_per_node=2 -m betweener train --config cpu""")
+    p.add_argument("--config", default=None, help="cpu (default), paper, or a JSON file")
+    p.add_argument("--resume", default=None, help="checkpoint to continue")
+    p.add_argument("--release", default=None, help="write the best checkpoint here as it improves")
+    p.add_argument("--data", default=None, help="prepared cache folder (default data/bn2)")
+    p.add_argument("--out", default=None, help="run folder (default runs/cpu)")
+    p.add_argument("--steps", type=int, default=None, help="length of the schedule, in steps")
+    p.add_argument("--batch-size", type=int, default=None)
+    p.add_argument("--eval-every", type=int, default=None)
+    p.add_argument("--max-steps", type=int, default=None, help="stop this run after so many steps")
+    p.add_argument("--max-minutes", type=float, default=None, help="stop this run after so many minutes")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("inbetween", help="generate the motion for betweener.request/1 requests",
+                       formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
+Answer betweener.request/1 requests (contracts.md) with betweener.motion/1
+motions: one .json request gives one .json motion, a .jsonl batch (one
+request per line) gives a .jsonl of motions in the same order. An invalid
+request is refused with the field and the reason; nothing is written then.""")
+    p.add_argument("request", help="request .json or batch .jsonl")
+    p.add_argument("-o", "--output", required=True, help="motion .json (or .jsonl for a batch)")
+    p.add_argument("--bvh", default=None, help="also write the motion as BVH (single request)")
+    p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
+    p.set_defaults(func=cmd_inbetween)
+
+    p = sub.add_parser("info", help="the bundled model's skeleton and config")
+    p.add_argument("--json", action="store_true",
+                   help='print {"joints", "parents", "offsets" (m), "fps", "feet", "config"} as JSON')
+    p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
+    p.set_defaults(func=cmd_info)
     return parser
 
 
@@ -149,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError, KeyError) as e:
+    except (ValueError, FileNotFoundError, KeyError) as e:  # RequestError and BvhError are ValueErrors
         print(f"error: {e}", file=sys.stderr)
         return 1
 

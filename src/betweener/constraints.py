@@ -202,11 +202,13 @@ class RequestArrays:
     Attributes:
         frames: T.
         keyframe_frames: sorted keyframe frame indices (K,).
-        keyframe_rotations: (K, J, 4) local quaternions; keyframe_roots: (K, 3).
+        keyframe_rotations: (K, J, 4) local quaternions as sent (normalised only if
+            they were not unit to 1e-6); keyframe_roots: (K, 3).
         masks: Masks with batch 1 (keyframes set in every mask; constraints added).
         positions: (1, T, J, 3) global position constraint values (0 elsewhere).
         rotations: (1, T, J, 3, 3) global orientation constraint values (identity elsewhere).
         contacts: (1, T, J) contact constraint values (0 elsewhere).
+        given_contacts: (1, T, J) bool, the contacts the request gave (keyframes have none of their own).
         exact: options.exact.
         base_motion: the raw base motion object, or None.
     """
@@ -219,6 +221,7 @@ class RequestArrays:
     positions: torch.Tensor
     rotations: torch.Tensor
     contacts: torch.Tensor
+    given_contacts: torch.Tensor
     exact: bool
     base_motion: dict | None
 
@@ -268,8 +271,9 @@ def parse_request(data: Any, skeleton: Skeleton) -> RequestArrays:
         where = f"constraints[{c_i}]"
         if not 0 <= con.frame < t:
             errors.append(f"{where}.frame: {con.frame} is outside 0..{t - 1}")
-        elif con.frame in seen_frames:
-            errors.append(f"{where}.frame: frame {con.frame} is a keyframe, whose whole pose is already given")
+        elif con.frame in seen_frames and (con.position is not None or con.rotation is not None):
+            errors.append(f"{where}.frame: frame {con.frame} is a keyframe, whose whole pose is already given "
+                          "(only a contact may be added there)")
         if con.joint not in skeleton.joints:
             errors.append(f"{where}.joint: unknown joint '{con.joint}'")
             continue
@@ -300,6 +304,7 @@ def parse_request(data: Any, skeleton: Skeleton) -> RequestArrays:
     positions = torch.zeros(1, t, j, 3, dtype=torch.float64)
     rotations = torch.eye(3, dtype=torch.float64).expand(1, t, j, 3, 3).clone()
     contacts = torch.zeros(1, t, j, dtype=torch.float64)
+    given_contacts = torch.zeros(1, t, j, dtype=torch.bool)
     for con in req.constraints:
         ji = skeleton.index(con.joint)
         if con.position is not None:
@@ -310,7 +315,10 @@ def parse_request(data: Any, skeleton: Skeleton) -> RequestArrays:
             q = quaternion_normalize(torch.tensor(con.rotation, dtype=torch.float64))
             rotations[0, con.frame, ji] = quaternion_to_matrix(q)
         if con.contact is not None:
-            masks.contact[0, con.frame, ji] = True
+            masks.contact[0, con.frame, ji] = given_contacts[0, con.frame, ji] = True
             contacts[0, con.frame, ji] = float(con.contact)
-    return RequestArrays(t, frames_k, quaternion_normalize(key_rot), key_root, masks, positions, rotations,
-                         contacts, req.options.exact, req.base_motion)
+    # unit quaternions are kept bit for bit, so that keyframes come back exactly as sent
+    norm = key_rot.norm(dim=-1, keepdim=True)
+    key_rot = torch.where((norm - 1).abs() < 1e-6, key_rot, key_rot / norm)
+    return RequestArrays(t, frames_k, key_rot, key_root, masks, positions, rotations,
+                         contacts, given_contacts, req.options.exact, req.base_motion)

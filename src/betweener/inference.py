@@ -1,0 +1,182 @@
+"""In-betweening requests: ``betweener.request/1`` in, ``betweener.motion/1`` out.
+
+A request lives in the world frame; the model was trained on canonical
+windows. :class:`Inbetweener` turns the request into the canonical frame of
+its first keyframe (root over the origin, facing +Z, exactly as training
+windows are), runs the model, turns the motion back, and writes the
+requested keyframes back bit for bit.
+
+Keyframes carry no contact labels of their own; unless a request gives a
+``contact`` constraint on a keyframe frame, a foot counts as planted there
+when the lowest joint of the foot is within ``KEYFRAME_CONTACT_HEIGHT`` of
+the ground (y = 0).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .constraints import RequestArrays, RequestError, parse_request
+from .data import facing_joints, yaw_matrix, yaw_quaternion
+from .kinematics import forward_kinematics
+from .model import Inputs, SkelBetweener
+from .motion import Motion
+from .rotations import matrix_to_quaternion, quaternion_multiply, quaternion_to_matrix
+from .skeleton import Skeleton
+
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "models" / "skel-betweener-bn2.pt"
+KEYFRAME_CONTACT_HEIGHT = 0.1  # m; a planted Bandai-Namco toe sits about 4 cm up
+
+
+class Inbetweener:
+    """A loaded model answering requests on its skeleton."""
+
+    def __init__(self, model: SkelBetweener, skeleton: Skeleton, fps: float = 30.0):
+        self.model, self.skeleton, self.fps = model.eval(), skeleton, fps
+
+    @classmethod
+    def load(cls, checkpoint: str | Path | None = None) -> "Inbetweener":
+        from .train import load_model
+
+        path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
+        if not path.exists():
+            raise FileNotFoundError(f"no model at {path}; train one with 'betweener train' or pass --checkpoint")
+        model, skeleton, state = load_model(path)
+        return cls(model, skeleton)
+
+    def info(self) -> dict:
+        """The skeleton and config, as ``betweener info --json`` prints them."""
+        from dataclasses import asdict
+
+        sk = self.skeleton
+        return {"joints": list(sk.joints), "parents": list(sk.parents), "offsets": sk.offsets.tolist(),
+                "fps": self.fps, "feet": [sk.joints[f] for f in sk.feet], "config": asdict(self.model.cfg)}
+
+    def __call__(self, request: dict) -> dict:
+        """One request object -> one ``betweener.motion/1`` object (RequestError if it is invalid)."""
+        r = parse_request(request, self.skeleton)
+        if r.exact:
+            raise RequestError("options.exact: this model has no exact post-pass yet; send \"exact\": false")
+        if r.base_motion is not None:
+            raise RequestError("base_motion: motion editing (SKEL-Betweener*) is not available in this model")
+        return self.run(r).to_json_dict()
+
+    @torch.no_grad()
+    def run(self, r: RequestArrays) -> Motion:
+        sk, t = self.skeleton, r.frames
+        offsets = torch.as_tensor(sk.offsets, dtype=torch.float64)
+        key_rot_m = quaternion_to_matrix(r.keyframe_rotations)                          # (K, J, 3, 3)
+        key_grot, key_gpos = forward_kinematics(key_rot_m, r.keyframe_roots, offsets, sk.parents)
+        turn, origin = _canonical_frame(key_gpos[0], key_grot[0], sk)                   # (3, 3), (3,)
+        turn_q = matrix_to_quaternion(turn)
+
+        def to_canon(p):  # (..., 3) world -> canonical
+            return (p - origin) @ turn.T
+
+        frames = r.keyframe_frames
+        positions = to_canon(r.positions)
+        rotations = quaternion_multiply(turn_q, matrix_to_quaternion(r.rotations))      # (1, T, J, 4)
+        positions[0, frames] = to_canon(key_gpos)
+        rotations[0, frames] = quaternion_multiply(turn_q, matrix_to_quaternion(key_grot))
+        local = torch.zeros(1, t, sk.num_joints, 4, dtype=torch.float64)
+        local[..., 0] = 1.0
+        local[0, frames] = r.keyframe_rotations
+        local[0, frames, 0] = quaternion_multiply(turn_q, r.keyframe_rotations[:, 0])
+        root = torch.zeros(1, t, 3, dtype=torch.float64)
+        root[0, frames] = to_canon(r.keyframe_roots)
+        contacts, masks = r.contacts.clone(), r.masks
+        for k, f in enumerate(frames):
+            for foot in sk.feet:
+                if not r.given_contacts[0, f, foot]:
+                    lowest = key_gpos[k, _subtree(sk, foot), 1].min()
+                    contacts[0, f, foot] = float(lowest < KEYFRAME_CONTACT_HEIGHT)
+        inputs = Inputs(positions.float(), rotations.float(), contacts.float(), local.float(), root.float(),
+                        offsets.float()[None], masks)
+        out = self.model(inputs)
+        # back to the world frame, in float64
+        inv = turn.T
+        local_q = matrix_to_quaternion(out.local_rotations[0].double())                  # (T, J, 4)
+        local_q[:, 0] = quaternion_multiply(matrix_to_quaternion(inv), local_q[:, 0])
+        root_w = out.root_positions[0].double() @ turn + origin
+        local_q[frames] = r.keyframe_rotations
+        root_w[frames] = r.keyframe_roots
+        contacts_out = out.contacts[0, :, list(sk.feet)].double().numpy() if sk.feet else None
+        return Motion(sk, local_q.numpy(), root_w.numpy(), self.fps, contacts_out)
+
+
+def _canonical_frame(gpos: torch.Tensor, grot: torch.Tensor, sk: Skeleton) -> tuple[torch.Tensor, torch.Tensor]:
+    """The turn (3, 3) and origin (3,) that put a pose (J, 3) / (J, 3, 3) over the origin facing +Z."""
+    pair = facing_joints(sk)
+    if pair is None:
+        forward = grot[0, :, 2]
+    else:
+        across = gpos[pair[0]] - gpos[pair[1]]
+        forward = torch.stack([-across[2], torch.zeros_like(across[0]), across[0]])
+    yaw = -torch.atan2(forward[0], forward[2])
+    origin = gpos[0] * torch.tensor([1.0, 0.0, 1.0], dtype=gpos.dtype)
+    return yaw_matrix(yaw).to(gpos.dtype), origin
+
+
+def _subtree(sk: Skeleton, root: int) -> list[int]:
+    out = [root]
+    for j in range(root + 1, sk.num_joints):
+        if sk.parents[j] in out:
+            out.append(j)
+    return out
+
+
+def run_file(rig: Inbetweener, src: str | Path, dst: str | Path, bvh: str | Path | None = None) -> int:
+    """Answer a .json request (-> .json motion) or a .jsonl batch (-> .jsonl motions); returns the count."""
+    from .motion import save_motion
+
+    src, dst = Path(src), Path(dst)
+    text = src.read_text()
+    batch = src.suffix.lower() == ".jsonl"
+    lines = [ln for ln in text.splitlines() if ln.strip()] if batch else [text]
+    results = []
+    for i, line in enumerate(lines, start=1):
+        where = f"{src}:{i}" if batch else str(src)
+        try:
+            request = json.loads(line)
+        except json.JSONDecodeError as e:
+            raise RequestError(f"{where}: not JSON ({e})") from None
+        try:
+            results.append(rig(request))
+        except RequestError as e:
+            raise RequestError(f"{where}: {e}") from None
+    out = "\n".join(json.dumps(r) for r in results) + "\n" if batch else json.dumps(results[0])
+    tmp = dst.with_name(f".{dst.name}.tmp")
+    tmp.write_text(out)
+    tmp.replace(dst)
+    if bvh is not None:
+        if batch and len(results) > 1:
+            raise RequestError("--bvh takes a single request, not a batch")
+        save_motion(Motion.from_json_dict(results[0], rig.skeleton), bvh)
+    return len(results)
+
+
+def request_from_motion(motion: Motion, start: int, frames: int, positions=(), rotations=(), contacts=()) -> dict:
+    """A ``betweener.request/1`` that asks for ``frames`` frames of ``motion`` from ``start``:
+    its first and last frame as keyframes plus constraints taken from the motion itself.
+
+    ``positions`` / ``rotations`` / ``contacts`` list (frame, joint name) pairs,
+    frames counted from ``start``.
+    """
+    sk = motion.skeleton
+    grot, gpos = motion.global_transforms()
+
+    def keyframe(f: int) -> dict:
+        return {"frame": f, "root_position": motion.root_positions[start + f].tolist(),
+                "rotations": {n: motion.local_rotations[start + f, j].tolist() for j, n in enumerate(sk.joints)}}
+
+    constraints = [{"frame": f, "joint": n, "position": gpos[start + f, sk.index(n)].tolist()} for f, n in positions]
+    constraints += [{"frame": f, "joint": n, "rotation": grot[start + f, sk.index(n)].tolist()} for f, n in rotations]
+    if motion.contacts is not None:
+        constraints += [{"frame": f, "joint": n, "contact": bool(motion.contacts[start + f, sk.feet.index(sk.index(n))])}
+                        for f, n in contacts]
+    return {"format": "betweener.request/1", "frames": frames, "keyframes": [keyframe(0), keyframe(frames - 1)],
+            "constraints": constraints}

@@ -1,0 +1,353 @@
+"""SKEL-Betweener (Agrawal et al. 2024, section 3): joint encoder, skeletal
+transformer and joint decoder.
+
+Every node (t, j) of a window carries two vectors of width h: ``emb`` (who
+and where: the joint, the frame, which of its values are known) and
+``state`` (what: position, orientation, contact). A skeletal transformer
+layer lets each node attend to its spatial neighbours at the same frame
+(itself, its parent, its children) and to the same joint at nearby frames,
+with queries and keys from ``emb`` and values from ``state`` (eq. 4), then
+applies a feed-forward network with a residual (eq. 5).
+
+The neighbourhood is fixed, so the attention is computed per frame as a
+masked J x J block (J is the small, fixed joint count) plus one score per
+temporal offset: the cost is linear in T * J and no (T * J)^2 matrix is
+ever formed.
+
+Constrained nodes (a position or orientation given) have their encoded
+state re-injected at the input of every layer, so a constraint acts at
+every depth; the last layer's output is decoded as is, so their own
+orientation still gets refined from context.
+
+The decoder predicts corrections to the interpolated initial guess (its
+last layer starts at zero, so the untrained model returns the guess):
+global positions, global 6D orientations and foot contacts. Orientations
+become local rotations through the hierarchy, and the output motion is
+the root position plus local rotations through forward kinematics, so
+bone lengths are exact. Keyframe frames are returned exactly as given.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import torch
+from torch import nn
+
+from .constraints import Masks
+from .data import FEATURES, features, initial_guess
+from .kinematics import forward_kinematics, global_to_local
+from .rotations import matrix_geodesic_distance, quaternion_to_matrix, rotation_6d_to_matrix
+
+
+@dataclass
+class ModelConfig:
+    """Architecture of SKEL-Betweener; the defaults are the CPU preset.
+
+    The CPU preset is sized by measurement (docs/model.md): 8 layers with a
+    temporal radius of 2 reach 16 frames, more than half the longest window,
+    at several times the training throughput of 16 layers of radius 1.
+    """
+
+    width: int = 64             # h, the width of Node_emb and Node_state
+    layers: int = 8             # N skeletal transformer layers (paper: 18)
+    heads: int = 2
+    ffn_mult: int = 2           # hidden width of the feed-forward network, in units of h
+    time_encoding: int = 16     # channels of the sinusoidal frame encoding inside Node_emb
+    temporal_radius: int = 2    # attend to the same joint at t-r .. t+r (paper: 1)
+
+    def __post_init__(self):
+        if self.width % self.heads:
+            raise ValueError(f"width {self.width} must be a multiple of heads {self.heads}")
+        if self.width <= self.time_encoding + 3:
+            raise ValueError("width must exceed time_encoding + 3 (the masks)")
+
+
+PRESETS = {
+    "cpu": ModelConfig(),
+    "paper": ModelConfig(width=128, layers=18, heads=8, ffn_mult=4, time_encoding=32, temporal_radius=1),
+}
+
+
+def spatial_neighbours(parents: Sequence[int]) -> torch.Tensor:
+    """(J, J) bool: node j attends to node k at the same frame (self, parent, children)."""
+    j = len(parents)
+    adj = torch.eye(j, dtype=torch.bool)
+    for child, parent in enumerate(parents):
+        if parent >= 0:
+            adj[child, parent] = adj[parent, child] = True
+    return adj
+
+
+def frame_encoding(frames: int, channels: int, device=None) -> torch.Tensor:
+    """Sinusoidal encoding (T, C) of the frame index (Vaswani et al. 2017)."""
+    t = torch.arange(frames, dtype=torch.float32, device=device)[:, None]
+    freq = torch.exp(torch.arange(0, channels, 2, dtype=torch.float32, device=device) * (-math.log(1e4) / channels))
+    enc = torch.zeros(frames, channels, device=device)
+    enc[:, 0::2] = torch.sin(t * freq)
+    enc[:, 1::2] = torch.cos(t * freq[: channels // 2])
+    return enc
+
+
+@dataclass
+class NodeEmbedding:
+    """Node_emb = [W_emb 1_A(j), PE(t), masks] (eq. 3), kept as its three parts.
+
+    A linear map of the concatenation is the sum of linear maps of the parts,
+    and two parts depend on j or t alone: every layer's queries and keys then
+    cost a few broadcast additions instead of a matrix product over all nodes.
+    """
+
+    joint: torch.Tensor   # (J, hj) learned joint embedding
+    time: torch.Tensor    # (T, te) sinusoidal frame encoding
+    masks: torch.Tensor   # (B, T, J, 3) position / orientation / contact given
+
+    def project(self, linear: nn.Linear) -> torch.Tensor:
+        """``linear`` applied to Node_emb, (B, T, J, out)."""
+        hj, te = self.joint.shape[-1], self.time.shape[-1]
+        w = linear.weight                                             # (out, hj + te + 3)
+        joint = self.joint @ w[:, :hj].T                               # (J, out)
+        time = self.time @ w[:, hj:hj + te].T + linear.bias            # (T, out)
+        return self.masks @ w[:, -3:].T + (time[:, None] + joint)  # (B, T, J, out)
+
+    def full(self) -> torch.Tensor:
+        """The concatenated Node_emb (B, T, J, h), as eq. 3 writes it."""
+        b, t, j, _ = self.masks.shape
+        return torch.cat([self.joint.expand(b, t, j, -1), self.time[None, :, None].expand(b, t, j, -1),
+                          self.masks], dim=-1)
+
+
+class JointEncoder(nn.Module):
+    """Features and masks of each node -> Node_emb and Node_state (both h wide)."""
+
+    def __init__(self, cfg: ModelConfig, joints: int):
+        super().__init__()
+        self.cfg = cfg
+        self.joint = nn.Embedding(joints, cfg.width - cfg.time_encoding - 3)  # W_emb 1_A(j), eq. 1
+        self.state = nn.Sequential(nn.Linear(FEATURES + 3, cfg.width), nn.GELU(), nn.Linear(cfg.width, cfg.width))
+
+    def forward(self, x: torch.Tensor, known: torch.Tensor) -> tuple[NodeEmbedding, torch.Tensor]:
+        """x (B, T, J, 10) features, known (B, T, J, 3) masks -> Node_emb, Node_state (B, T, J, h)."""
+        emb = NodeEmbedding(self.joint.weight, frame_encoding(x.shape[1], self.cfg.time_encoding, x.device), known)
+        return emb, self.state(torch.cat([x, known], dim=-1))
+
+
+def _frames_apart(x: torch.Tensor, y: torch.Tensor, offset: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The frames of x (B, T, ...) that have a frame ``offset`` later in y, paired with those."""
+    t = x.shape[1]
+    return (x[:, :t - offset], y[:, offset:]) if offset > 0 else (x[:, -offset:], y[:, :t + offset])
+
+
+def _pad_frames(x: torch.Tensor, offset: int, frames: int, fill: float) -> torch.Tensor:
+    """Inverse of the slicing in _frames_apart: put x back on all ``frames``, ``fill`` elsewhere."""
+    pad = x.new_full((x.shape[0], abs(offset)) + x.shape[2:], fill)
+    return torch.cat([x, pad] if offset > 0 else [pad, x], dim=1)
+
+
+class SkeletalAttention(nn.Module):
+    """Multi-head attention over each node's skeletal and temporal neighbours (eq. 4).
+
+    Spatial neighbours are a masked J x J block per frame (one batched matrix
+    product); each temporal offset adds one score per node, computed on
+    aligned frame slices, and all of a node's scores share one softmax.
+    """
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        h = cfg.width
+        self.heads, self.radius = cfg.heads, cfg.temporal_radius
+        self.qk = nn.Linear(h, 2 * h)
+        self.value = nn.Linear(h, h)
+        self.out = nn.Linear(h, h)
+
+    def forward(self, emb: NodeEmbedding, state: torch.Tensor, spatial_bias: torch.Tensor) -> torch.Tensor:
+        """state (B, T, J, h); spatial_bias (J, J): 0 between neighbours, -inf elsewhere -> update (B, T, J, h)."""
+        b, t, j, h = state.shape
+        nh, d = self.heads, h // self.heads
+        qk = emb.project(self.qk).view(b, t, j, 2, nh, d).permute(3, 0, 1, 4, 2, 5).contiguous()  # (2, B, T, H, J, d)
+        q, k = qk[0] * d ** -0.5, qk[1]
+        v = self.value(state).view(b, t, j, nh, d).transpose(2, 3).contiguous()                  # (B, T, H, J, d)
+        scores = [q @ k.transpose(-1, -2) + spatial_bias]                                        # (B, T, H, J, J)
+        offsets = [o for o in range(-self.radius, self.radius + 1) if o != 0]
+        for o in offsets:  # the same joint o frames away; none beyond the window's ends
+            qs, ks = _frames_apart(q, k, o)
+            scores.append(_pad_frames((qs * ks).sum(-1), o, t, float("-inf"))[..., None])    # (B, T, H, J, 1)
+        attn = torch.cat(scores, dim=-1).softmax(dim=-1).to(v.dtype)                            # (B, T, H, J, J + 2r)
+        out = attn[..., :j] @ v                                                                  # (B, T, H, J, d)
+        for i, o in enumerate(offsets):
+            a, vs = _frames_apart(attn[..., j + i, None], v, o)
+            out = out + _pad_frames(a * vs, o, t, 0.0)
+        return self.out(out.transpose(2, 3).reshape(b, t, j, h))
+
+
+class SkeletalLayer(nn.Module):
+    """state' = MHA(Q = K = emb, V = state); state = FCN(state') + state (eq. 5)."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        h = cfg.width
+        self.norm = nn.LayerNorm(h)
+        self.attention = SkeletalAttention(cfg)
+        self.ffn = nn.Sequential(nn.LayerNorm(h), nn.Linear(h, cfg.ffn_mult * h), nn.GELU(),
+                                 nn.Linear(cfg.ffn_mult * h, h))
+
+    def forward(self, emb: NodeEmbedding, state: torch.Tensor, spatial_bias: torch.Tensor) -> torch.Tensor:
+        mixed = state + self.attention(emb, self.norm(state), spatial_bias)
+        return state + self.ffn(mixed)
+
+
+class JointDecoder(nn.Module):
+    """Node states -> corrections to the initial guess: position (3), 6D (6), contact logit (1)."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        h = cfg.width
+        self.net = nn.Sequential(nn.LayerNorm(h), nn.Linear(h, h), nn.GELU(), nn.Linear(h, FEATURES))
+        nn.init.zeros_(self.net[-1].weight)  # the untrained model returns the interpolated guess
+        nn.init.zeros_(self.net[-1].bias)
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        # fp32 even under bfloat16 autocast: these are centimetre-scale corrections
+        with torch.autocast(state.device.type, enabled=False):
+            return self.net(state.float())
+
+
+@dataclass
+class Inputs:
+    """What the model is given, for a batch of windows of T frames.
+
+    Attributes:
+        positions: (B, T, J, 3) global positions, read where ``masks.position`` is set.
+        rotations: (B, T, J, 4) global orientations (quaternions), read where ``masks.rotation`` is set.
+        contacts: (B, T, J) contact labels, read where ``masks.contact`` is set.
+        local_rotations: (B, T, J, 4) local rotations, read on keyframe frames.
+        root_positions: (B, T, 3) root positions, read on keyframe frames.
+        offsets: (B, J, 3) bone offsets, meters.
+        masks: which entries are given; keyframe frames are set in every mask.
+    """
+
+    positions: torch.Tensor
+    rotations: torch.Tensor
+    contacts: torch.Tensor
+    local_rotations: torch.Tensor
+    root_positions: torch.Tensor
+    offsets: torch.Tensor
+    masks: Masks
+
+
+@dataclass
+class Outputs:
+    """The model's motion for a batch (rotations as matrices).
+
+    ``positions``/``rotations`` are the decoder's global predictions (used for
+    supervision); ``local_rotations``, ``root_positions``, ``fk_positions``
+    and ``fk_rotations`` are the motion itself, through forward kinematics.
+    """
+
+    positions: torch.Tensor       # (B, T, J, 3) decoder global positions
+    rotations: torch.Tensor       # (B, T, J, 3, 3) decoder global orientations
+    contacts: torch.Tensor        # (B, T, J) in [0, 1] on feet, 0 elsewhere
+    local_rotations: torch.Tensor  # (B, T, J, 3, 3)
+    root_positions: torch.Tensor  # (B, T, 3)
+    fk_positions: torch.Tensor    # (B, T, J, 3)
+    fk_rotations: torch.Tensor    # (B, T, J, 3, 3)
+
+
+class SkelBetweener(nn.Module):
+    """The whole model on one skeleton (its hierarchy and feet)."""
+
+    def __init__(self, cfg: ModelConfig, parents: Sequence[int], feet: Sequence[int]):
+        super().__init__()
+        self.cfg = cfg
+        self.parents, self.feet = tuple(int(p) for p in parents), tuple(int(f) for f in feet)
+        bias = torch.zeros(len(self.parents), len(self.parents))
+        self.register_buffer("spatial_bias", bias.masked_fill(~spatial_neighbours(self.parents), float("-inf")),
+                             persistent=False)
+        is_foot = torch.zeros(len(self.parents), dtype=torch.bool)
+        is_foot[list(self.feet)] = True
+        self.register_buffer("is_foot", is_foot, persistent=False)
+        self.encoder = JointEncoder(cfg, len(self.parents))
+        self.layers = nn.ModuleList(SkeletalLayer(cfg) for _ in range(cfg.layers))
+        self.decoder = JointDecoder(cfg)
+
+    def forward(self, inputs: Inputs) -> Outputs:
+        m = inputs.masks
+        pos0, rot0, con0 = initial_guess(inputs.positions, inputs.rotations, inputs.contacts, m, self.feet)
+        x = features(pos0, rot0, con0)                                                # (B, T, J, 10)
+        known = torch.stack([m.position, m.rotation, m.contact], dim=-1).to(x.dtype)  # (B, T, J, 3)
+        emb, state0 = self.encoder(x, known)
+        constrained = (m.position | m.rotation)[..., None]                            # (B, T, J, 1)
+        state = state0
+        for layer in self.layers:
+            state = layer(emb, torch.where(constrained, state0, state), self.spatial_bias)
+        delta = self.decoder(state)                                                    # (B, T, J, 10)
+        positions = x[..., :3] + delta[..., :3]
+        rotations = rotation_6d_to_matrix(x[..., 3:9] + delta[..., 3:9])
+        contacts = torch.where(m.contact, inputs.contacts, torch.sigmoid(delta[..., 9]))
+        contacts = contacts * self.is_foot
+        return self._motion(positions, rotations, contacts, inputs)
+
+    def _motion(self, positions, rotations, contacts, inputs: Inputs) -> Outputs:
+        """Decoder outputs -> the motion: local rotations and root through FK, keyframes exact."""
+        key = inputs.masks.keyframes                                                   # (B, T)
+        local = global_to_local(rotations, self.parents)
+        local = torch.where(key[..., None, None, None], quaternion_to_matrix(inputs.local_rotations), local)
+        root = torch.where(key[..., None], inputs.root_positions, positions[..., 0, :])
+        fk_rot, fk_pos = forward_kinematics(local, root, inputs.offsets[:, None], self.parents)
+        return Outputs(positions, rotations, contacts, local, root, fk_pos, fk_rot)
+
+    def num_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+
+def inputs_from_windows(w, masks: Masks) -> Inputs:
+    """Training inputs from canonical windows (data.Windows): every value is the truth."""
+    return Inputs(w.positions, w.rotations, w.contacts, w.local_rotations, w.root_positions, w.offsets, masks)
+
+
+# ---- losses (section 3.5, eqs. 6-13) ---------------------------------------
+
+@dataclass
+class LossWeights:
+    position: float = 1.0        # w_pos, eq. 9 (decoder global positions)
+    rotation: float = 1.0        # w_rot, eq. 9 (local + global geodesic)
+    fk_position: float = 1.0     # beyond the paper: the same L2 on the FK positions users see
+    ik: float = 1.0              # w_IK, eq. 12
+    fk: float = 1.0              # w_FK, eq. 12
+    contact: float = 0.5         # eq. 13, contact L2
+    foot_velocity: float = 0.5   # eq. 13, contact x foot velocity
+
+
+def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    mask = mask.to(x.dtype)
+    return (x * mask).sum() / mask.sum().clamp(min=1.0)
+
+
+def losses(out: Outputs, w, masks: Masks, feet: Sequence[int], weights: LossWeights) -> dict[str, torch.Tensor]:
+    """The paper's loss terms and their weighted sum ``total`` (windows ``w`` hold the truth)."""
+    true_rot = quaternion_to_matrix(w.rotations)
+    true_local = quaternion_to_matrix(w.local_rotations)
+    pos_err = (out.positions - w.positions).norm(dim=-1)            # (B, T, J)
+    fk_err = (out.fk_positions - w.positions).norm(dim=-1)
+    rot_err = matrix_geodesic_distance(out.fk_rotations, true_rot)
+    terms = {
+        "pos": pos_err.mean(),                                       # eq. 7
+        "rot": matrix_geodesic_distance(out.local_rotations, true_local).mean() + rot_err.mean(),  # eq. 8
+        "fk_pos": fk_err.mean(),
+        "ik": _masked_mean(pos_err, masks.constrained().position),  # eq. 10
+        "fk": _masked_mean(rot_err, masks.constrained().rotation),  # eq. 11
+    }
+    feet = list(feet)
+    if feet:
+        pred_c, true_c = out.contacts[..., feet], w.contacts[..., feet]     # (B, T, F)
+        vel = (out.fk_positions[:, 1:, feet] - out.fk_positions[:, :-1, feet]).norm(dim=-1)  # (B, T-1, F)
+        terms["contact"] = (pred_c - true_c).abs().mean()                  # eq. 13, first term
+        terms["foot_vel"] = (pred_c[:, 1:] * vel).mean()                    # eq. 13, second term
+    else:
+        terms["contact"] = terms["foot_vel"] = pos_err.new_zeros(())
+    terms["total"] = (weights.position * terms["pos"] + weights.rotation * terms["rot"]
+                      + weights.fk_position * terms["fk_pos"] + weights.ik * terms["ik"] + weights.fk * terms["fk"]
+                      + weights.contact * terms["contact"] + weights.foot_velocity * terms["foot_vel"])
+    return terms

@@ -1,0 +1,342 @@
+"""Training SKEL-Betweener: ``betweener train``.
+
+One process or many (``torchrun --nproc_per_node=N``, PyTorch DDP on gloo for
+CPU or nccl for CUDA). Each step draws a batch of canonical windows (10-30
+frames) with random constraints (constraints.py), runs the model under
+bfloat16 autocast where the hardware has it, and takes an AdamW step with
+gradient clipping on a warm-up + cosine schedule. Every ``eval_every`` steps
+rank 0 measures the fixed validation windows (in-distribution protocol,
+5% constraints), writes the CSV log and the training-curve PNG, and saves
+``last.pt``; ``best.pt`` (and the ``--release`` file) when validation L2P
+improved. A checkpoint holds the model, optimizer, schedule position, RNG
+states and config, so ``--resume`` continues exactly where it stopped.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import torch
+import torch.distributed as dist
+from tqdm import tqdm
+
+from .constraints import PROTOCOLS, sample_eval_constraints, sample_training_masks
+from .data import MotionCache, WindowSampler
+from .metrics import MetricTotals
+from .model import PRESETS, LossWeights, ModelConfig, SkelBetweener, inputs_from_windows, losses
+from .rotations import quaternion_to_matrix
+from .skeleton import Skeleton
+
+CHECKPOINT_FORMAT = "betweener.checkpoint/1"
+
+
+@dataclass
+class TrainConfig:
+    """Everything a run needs; the defaults train the CPU preset on Bandai-Namco-2."""
+
+    data: str = "data/bn2"
+    out: str = "runs/cpu"
+    model: ModelConfig = field(default_factory=ModelConfig)
+    loss: LossWeights = field(default_factory=LossWeights)
+    batch_size: int = 64
+    min_frames: int = 10
+    max_frames: int = 30
+    mirror: bool = True
+    max_constraint_ratio: float = 0.1
+    lr: float = 1e-3
+    min_lr_ratio: float = 0.1
+    weight_decay: float = 0.01
+    warmup_steps: int = 500
+    steps: int = 40_000
+    grad_clip: float = 1.0
+    eval_every: int = 250
+    eval_windows: int = 512
+    bf16: bool = True
+    seed: int = 0
+    threads: int = 0  # 0: all cores (divided among local processes)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrainConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown training config fields: {', '.join(sorted(unknown))}")
+        d = dict(d)
+        if isinstance(d.get("model"), str):
+            d["model"] = PRESETS[d["model"]]
+        elif isinstance(d.get("model"), dict):
+            d["model"] = ModelConfig(**d["model"])
+        if isinstance(d.get("loss"), dict):
+            d["loss"] = LossWeights(**d["loss"])
+        return cls(**d)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def learning_rate(cfg: TrainConfig, step: int) -> float:
+    """Linear warm-up, then cosine decay to min_lr_ratio * lr at ``cfg.steps`` (and flat after)."""
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    progress = min(1.0, (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps))
+    return cfg.lr * (cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * progress)))
+
+
+# ---- checkpoints -------------------------------------------------------------
+
+def save_checkpoint(path: str | os.PathLike, model: SkelBetweener, skeleton: Skeleton, cfg: TrainConfig,
+                    optimizer=None, step: int = 0, extra: dict | None = None) -> None:
+    """Write a checkpoint atomically (temp file + rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    state = {
+        "format": CHECKPOINT_FORMAT,
+        "model": model.state_dict(),
+        "model_config": asdict(model.cfg),
+        "skeleton": skeleton.to_dict(),
+        "train_config": cfg.to_dict(),
+        "step": step,
+        **(extra or {}),
+    }
+    if optimizer is not None:
+        state["optimizer"] = optimizer.state_dict()
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save(state, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_checkpoint(path: str | os.PathLike) -> dict:
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no checkpoint at {path}")
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: not a betweener checkpoint")
+    return state
+
+
+def load_model(path: str | os.PathLike) -> tuple[SkelBetweener, Skeleton, dict]:
+    """A trained model in eval mode, its skeleton and the whole checkpoint."""
+    state = load_checkpoint(path)
+    skeleton = Skeleton.from_dict(state["skeleton"])
+    model = SkelBetweener(ModelConfig(**state["model_config"]), skeleton.parents, skeleton.feet)
+    model.load_state_dict(state["model"])
+    model.eval()
+    return model, skeleton, state
+
+
+# ---- validation --------------------------------------------------------------
+
+@dataclass
+class ValidationSet:
+    """Fixed validation batches: windows, constraint masks and the interpolation baseline."""
+
+    batches: list
+
+    @classmethod
+    def build(cls, cache: MotionCache, windows: int, min_frames: int, max_frames: int, seed: int = 1234,
+              batch: int = 64) -> "ValidationSet":
+        g = torch.Generator().manual_seed(seed)
+        sampler = WindowSampler(cache, batch_size=batch, min_frames=min_frames, max_frames=max_frames, seed=seed)
+        proto = PROTOCOLS["in-distribution"]
+        batches = []
+        for _ in range(max(1, windows // batch)):
+            w = sampler.sample()
+            masks, _, _ = sample_eval_constraints(w.positions, quaternion_to_matrix(w.rotations), proto, g)
+            batches.append((w, masks))
+        return cls(batches)
+
+    @torch.no_grad()
+    def evaluate(self, model: SkelBetweener, bf16: bool) -> dict[str, float]:
+        model.eval()
+        ours, interp = MetricTotals(), MetricTotals()
+        loss_sum = 0.0
+        for w, masks in self.batches:
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                out = model(inputs_from_windows(w, masks))
+            loss_sum += float(losses(out, w, masks, model.feet, LossWeights())["total"])
+            true_rot = quaternion_to_matrix(w.rotations)
+            ours.add(out.fk_positions, out.fk_rotations, w.positions, true_rot, masks)
+            guess = _interpolation(model, w, masks)
+            interp.add(guess[0], guess[1], w.positions, true_rot, masks)
+        model.train()
+        res = {f"val_{k}": v for k, v in ours.result().items()}
+        res.update({f"interp_{k}": v for k, v in interp.result().items()})
+        res["val_loss"] = loss_sum / len(self.batches)
+        res["val_l2p_ratio"] = res["val_l2p"] / res["interp_l2p"]
+        return res
+
+
+def _interpolation(model: SkelBetweener, w, masks):
+    """The per-joint interpolation baseline: lerp positions, slerp orientations."""
+    from .data import initial_guess
+
+    pos, rot, _ = initial_guess(w.positions, w.rotations, w.contacts, masks, model.feet)
+    return pos, quaternion_to_matrix(rot)
+
+
+# ---- the loop ----------------------------------------------------------------
+
+def _distributed() -> tuple[int, int, int]:
+    """(rank, world size, local rank), initialising the process group under torchrun."""
+    if "WORLD_SIZE" not in os.environ or int(os.environ["WORLD_SIZE"]) == 1:
+        return 0, 1, 0
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    return dist.get_rank(), dist.get_world_size(), int(os.environ.get("LOCAL_RANK", 0))
+
+
+def train(cfg: TrainConfig, resume: str | None = None, release: str | None = None,
+          max_steps: int | None = None, max_minutes: float | None = None, progress: bool = True) -> dict:
+    """Train (or continue) a model; returns the last validation figures.
+
+    ``max_steps`` / ``max_minutes`` stop this invocation early (the schedule
+    still runs to ``cfg.steps``), so long training happens in resumable pieces.
+    """
+    rank, world, local_rank = _distributed()
+    device = torch.device(f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu")
+    local_world = int(os.environ.get("LOCAL_WORLD_SIZE", world))
+    torch.set_num_threads(cfg.threads or max(1, (os.cpu_count() or 1) // local_world))
+    torch.manual_seed(cfg.seed + rank)
+    out = Path(cfg.out)
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
+
+    cache = MotionCache(cfg.data, "train")
+    sk = cache.skeleton
+    sampler = WindowSampler(cache, cfg.batch_size, cfg.min_frames, cfg.max_frames, mirror=cfg.mirror,
+                            seed=cfg.seed + 1000 * rank)
+    mask_rng = torch.Generator().manual_seed(cfg.seed + 7 + 1000 * rank)
+    model = SkelBetweener(cfg.model, sk.parents, sk.feet).to(device)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    step, best, seen, wall = 0, math.inf, 0, 0.0
+    if resume:
+        state = load_checkpoint(resume)
+        model.load_state_dict(state["model"])
+        if "optimizer" in state:
+            opt.load_state_dict(state["optimizer"])
+        step, best = state["step"], state.get("best_val_l2p", math.inf)
+        seen, wall = state.get("windows_seen", 0), state.get("train_seconds", 0.0)
+        ranks = state.get("rng", {})
+        if str(rank) in ranks:
+            sampler.load_state_dict(ranks[str(rank)]["sampler"])
+            mask_rng.set_state(ranks[str(rank)]["masks"])
+            torch.set_rng_state(ranks[str(rank)]["torch"])
+    net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+    val = ValidationSet.build(MotionCache(cfg.data, "validation"), cfg.eval_windows, cfg.min_frames,
+                              cfg.max_frames) if rank == 0 else None
+    bf16 = cfg.bf16 and device.type == "cpu" and _has_bf16()
+    end = cfg.steps if max_steps is None else min(cfg.steps, step + max_steps)
+    started = time.perf_counter()
+    bar = tqdm(total=end, initial=step, desc="train", unit="step", disable=not progress or rank != 0)
+    log_path = out / "log.csv"
+    last = {}
+    while step < end:
+        for group in opt.param_groups:
+            group["lr"] = learning_rate(cfg, step)
+        w = sampler.sample()
+        b, t, j = w.shape
+        masks = sample_training_masks(b, t, j, sk.feet, cfg.max_constraint_ratio, mask_rng)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+            outputs = net(inputs_from_windows(w, masks))
+        terms = losses(outputs, w, masks, sk.feet, cfg.loss)
+        opt.zero_grad(set_to_none=True)
+        terms["total"].backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        opt.step()
+        step += 1
+        seen += b * world
+        bar.update()
+        bar.set_postfix(loss=f"{float(terms['total']):.4f}")
+        timed_out = max_minutes is not None and time.perf_counter() - started > 60 * max_minutes
+        if rank == 0 and (step % cfg.eval_every == 0 or step == end or timed_out):
+            elapsed = wall + time.perf_counter() - started
+            last = {"step": step, "windows_seen": seen, "train_seconds": round(elapsed, 1),
+                    "lr": learning_rate(cfg, step), "loss": float(terms["total"]), "grad_norm": float(grad_norm),
+                    **{f"loss_{k}": float(v) for k, v in terms.items() if k != "total"}}
+            last.update(val.evaluate(model, bf16))
+            improved = last["val_l2p"] < best
+            best = min(best, last["val_l2p"])
+            _append_csv(log_path, last)
+            plot_training_curve(log_path, out / "training_curve.png")
+            rng = {str(rank): {"sampler": sampler.state_dict(), "masks": mask_rng.get_state(),
+                               "torch": torch.get_rng_state()}}
+            extra = {"best_val_l2p": best, "windows_seen": seen, "train_seconds": elapsed, "rng": rng,
+                     "metrics": last}
+            save_checkpoint(out / "last.pt", model, sk, cfg, opt, step, extra)
+            if improved:
+                shutil.copyfile(out / "last.pt", out / ".best.tmp")
+                os.replace(out / ".best.tmp", out / "best.pt")
+                if release:
+                    save_checkpoint(release, model, sk, cfg, opt, step, extra)
+                    base = Path(release).with_suffix("")
+                    shutil.copyfile(log_path, f"{base}.log.csv")
+                    shutil.copyfile(out / "training_curve.png", f"{base}.curve.png")
+            bar.write(f"step {step}: val L2P {last['val_l2p']:.4f} m ({last['val_l2p_ratio']:.3f} x interpolation), "
+                      f"GeoR {last['val_geor']:.4f}, constraint L2P {last['val_constraint_l2p']:.4f}"
+                      + (" *" if improved else ""))
+        if timed_out:
+            break
+    bar.close()
+    wall += time.perf_counter() - started
+    if world > 1:
+        dist.barrier()
+    return last
+
+
+def _append_csv(path: Path, row: dict) -> None:
+    new = not path.exists()
+    with open(path, "a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(row))
+        if new:
+            writer.writeheader()
+        writer.writerow(row)
+
+
+def plot_training_curve(log: Path, png: Path) -> None:
+    """Training loss and validation L2P (with the interpolation baseline) against windows seen."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with open(log) as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return
+    x = [float(r["windows_seen"]) / 1000 for r in rows]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    a.plot(x, [float(r["loss"]) for r in rows], label="train loss (batch)")
+    a.plot(x, [float(r["val_loss"]) for r in rows], label="validation loss")
+    a.set_xlabel("thousand windows seen")
+    a.set_yscale("log")
+    a.legend()
+    b.plot(x, [100 * float(r["val_l2p"]) for r in rows], label="SKEL-Betweener")
+    b.plot(x, [100 * float(r["interp_l2p"]) for r in rows], "--", label="interpolation")
+    b.set_xlabel("thousand windows seen")
+    b.set_ylabel("validation L2P (cm), 5% constraints")
+    b.legend()
+    fig.tight_layout()
+    fig.savefig(png, dpi=100)
+    plt.close(fig)
+
+
+def _has_bf16() -> bool:
+    try:
+        return torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()
+    except (AttributeError, RuntimeError):
+        return False

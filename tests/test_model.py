@@ -1,0 +1,195 @@
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from betweener.cli import main
+from betweener.constraints import keyframe_masks, sample_training_masks
+from betweener.data import MotionCache, WindowSampler, initial_guess
+from betweener.model import (LossWeights, ModelConfig, SkelBetweener, inputs_from_windows, losses,
+                             spatial_neighbours)
+from betweener.rotations import matrix_geodesic_distance, quaternion_to_matrix
+from betweener.train import TrainConfig, load_checkpoint, save_checkpoint
+
+TINY = ModelConfig(width=32, layers=2, heads=2, time_encoding=8, temporal_radius=1)
+
+
+@pytest.fixture(scope="module")
+def cache(sample_cache):
+    return MotionCache(sample_cache, "train")
+
+
+def _batch(cache, b=4, frames=12, seed=0, p=0.2):
+    w = WindowSampler(cache, b, frames, frames, seed=seed).sample()
+    masks = sample_training_masks(b, frames, 21, cache.skeleton.feet, p, torch.Generator().manual_seed(seed))
+    return w, masks
+
+
+def test_neighbour_table_on_a_tiny_skeleton():
+    #   0 - 1 - 2
+    #        \- 3
+    adj = spatial_neighbours([-1, 0, 1, 1])
+    expected = torch.tensor([[1, 1, 0, 0], [1, 1, 1, 1], [0, 1, 1, 0], [0, 1, 0, 1]], dtype=torch.bool)
+    assert torch.equal(adj, expected)
+
+
+def test_output_shapes_and_exact_keyframes(cache):
+    sk = cache.skeleton
+    model = SkelBetweener(TINY, sk.parents, sk.feet)
+    torch.nn.init.normal_(model.decoder.net[-1].weight, std=0.1)  # a model that changes things
+    w, masks = _batch(cache)
+    out = model(inputs_from_windows(w, masks))
+    b, t, j = w.shape
+    assert out.positions.shape == (b, t, j, 3) and out.fk_positions.shape == (b, t, j, 3)
+    assert out.rotations.shape == out.local_rotations.shape == (b, t, j, 3, 3)
+    assert out.root_positions.shape == (b, t, 3) and out.contacts.shape == (b, t, j)
+    # keyframes come back as given; bones keep their lengths
+    torch.testing.assert_close(out.fk_positions[:, [0, -1]], w.positions[:, [0, -1]], atol=1e-5, rtol=0)
+    bone = (out.fk_positions[..., 1:, :] - out.fk_positions[..., list(sk.parents[1:]), :]).norm(dim=-1)
+    torch.testing.assert_close(bone, w.offsets[:, None, 1:].norm(dim=-1).expand_as(bone), atol=1e-5, rtol=0)
+    feet = list(sk.feet)
+    others = [i for i in range(j) if i not in feet]
+    assert (out.contacts[..., others] == 0).all() and ((out.contacts >= 0) & (out.contacts <= 1)).all()
+
+
+def test_untrained_model_returns_the_interpolated_guess(cache):
+    sk = cache.skeleton
+    model = SkelBetweener(TINY, sk.parents, sk.feet)
+    w, masks = _batch(cache)
+    with torch.no_grad():
+        out = model(inputs_from_windows(w, masks))
+    pos, rot, con = initial_guess(w.positions, w.rotations, w.contacts, masks, sk.feet)
+    torch.testing.assert_close(out.positions, pos)
+    assert float(matrix_geodesic_distance(out.rotations.double(), quaternion_to_matrix(rot).double()).max()) < 1e-3
+
+
+def test_constrained_states_are_reinjected_at_every_layer(cache):
+    sk = cache.skeleton
+    model = SkelBetweener(TINY, sk.parents, sk.feet)
+    w, masks = _batch(cache, p=0.3)
+    seen, encoded = [], {}
+
+    def keep_state(module, args, out):
+        encoded["state"] = out[1]
+
+    def keep_layer(module, args, out):
+        seen.append((args[1], out))
+
+    model.encoder.register_forward_hook(keep_state)
+    for layer in model.layers:
+        layer.register_forward_hook(keep_layer)
+    model(inputs_from_windows(w, masks))
+    constrained = masks.position | masks.rotation
+    assert constrained.any() and (~constrained).any()
+    for layer_input, layer_output in seen:
+        torch.testing.assert_close(layer_input[constrained], encoded["state"][constrained])
+    # while the free nodes do change from layer to layer
+    assert not torch.allclose(seen[1][0][~constrained], encoded["state"][~constrained])
+
+
+def test_losses_on_hand_cases(cache):
+    sk = cache.skeleton
+    model = SkelBetweener(TINY, sk.parents, sk.feet)
+    w, masks = _batch(cache)
+    out = model(inputs_from_windows(w, masks))
+    # a perfect prediction: every term vanishes (up to the geodesic clamp), except the foot-velocity term
+    perfect = type(out)(w.positions, quaternion_to_matrix(w.rotations), w.contacts, quaternion_to_matrix(w.local_rotations),
+                        w.root_positions, w.positions, quaternion_to_matrix(w.rotations))
+    terms = losses(perfect, w, masks, sk.feet, LossWeights())
+    for name in ("pos", "fk_pos", "ik", "contact"):
+        assert float(terms[name]) < 1e-6, name
+    assert float(terms["rot"]) < 2e-3 and float(terms["fk"]) < 1e-3
+    # every position 3-4-0 cm off: L2 distance 5 cm
+    shifted = type(out)(w.positions + torch.tensor([0.03, 0.04, 0.0]), *list(vars(perfect).values())[1:])
+    terms = losses(shifted, w, masks, sk.feet, LossWeights())
+    assert float(terms["pos"]) == pytest.approx(0.05, abs=1e-6)
+    assert float(terms["ik"]) == pytest.approx(0.05, abs=1e-6)
+    # contact: predicted 1 on a foot that moves 2 cm per frame, truth 0 everywhere
+    moving = w.positions[:, :1].expand_as(w.positions).clone()  # a still pose ...
+    moving[:, :, list(sk.feet), 0] += torch.arange(w.shape[1]).view(1, -1, 1) * 0.02  # ... but the feet glide
+    c = torch.zeros_like(w.contacts)
+    c[..., list(sk.feet)] = 1.0
+    w0 = type(w)(w.local_rotations, w.root_positions, w.positions, w.rotations, torch.zeros_like(w.contacts), w.offsets)
+    hand = type(out)(w.positions, perfect.rotations, c, perfect.local_rotations, w.root_positions, moving, perfect.fk_rotations)
+    terms = losses(hand, w0, masks, sk.feet, LossWeights())
+    assert float(terms["contact"]) == pytest.approx(1.0)
+    assert float(terms["foot_vel"]) == pytest.approx(0.02, abs=1e-4)
+
+
+def test_a_few_training_steps_lower_the_loss(cache):
+    torch.manual_seed(0)
+    sk = cache.skeleton
+    model = SkelBetweener(TINY, sk.parents, sk.feet)
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    w, masks = _batch(cache, b=4, frames=12)
+    first = None
+    for _ in range(30):
+        loss = losses(model(inputs_from_windows(w, masks)), w, masks, sk.feet, LossWeights())["total"]
+        first = float(loss.detach()) if first is None else first
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert float(loss) < 0.95 * first
+
+
+def _tiny_config(tmp_path, sample_cache, **kw):
+    cfg = {"data": str(sample_cache), "out": str(tmp_path / "run"), "batch_size": 4, "steps": 6,
+           "eval_every": 3, "eval_windows": 8, "warmup_steps": 2, "threads": 1,
+           "model": {"width": 32, "layers": 2, "heads": 2, "time_encoding": 8, "temporal_radius": 1}, **kw}
+    path = tmp_path / "tiny.json"
+    path.write_text(json.dumps(cfg))
+    return path
+
+
+@pytest.fixture()
+def sample_cache_with_validation(tmp_path_factory, samples):
+    from betweener.prepare import iter_folder_bvh, prepare
+
+    out = tmp_path_factory.mktemp("cachev")
+    prepare(iter_folder_bvh(samples[0].parent), out, lambda n: "validation" if "walk_normal" in n else "train",
+            "samples", progress=False, workers=1)
+    return out
+
+
+def test_train_resume_and_release(tmp_path, sample_cache_with_validation):
+    cfg = _tiny_config(tmp_path, sample_cache_with_validation)
+    assert main(["train", "--config", str(cfg), "--max-steps", "3", "--quiet"]) == 0
+    run = tmp_path / "run"
+    state = load_checkpoint(run / "last.pt")
+    assert state["step"] == 3 and "optimizer" in state and state["windows_seen"] == 12
+    assert (run / "log.csv").exists() and (run / "training_curve.png").exists() and (run / "best.pt").exists()
+    release = tmp_path / "models" / "m.pt"
+    assert main(["train", "--resume", str(run / "last.pt"), "--release", str(release), "--quiet"]) == 0
+    state = load_checkpoint(run / "last.pt")
+    assert state["step"] == 6 and state["windows_seen"] == 24
+    assert len((run / "log.csv").read_text().splitlines()) == 3  # header + steps 3 and 6
+    if release.exists():  # written when validation improved
+        assert load_checkpoint(release)["step"] in (3, 6)
+
+
+def test_resumed_training_matches_an_uninterrupted_run(tmp_path, sample_cache_with_validation):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    a = _tiny_config(tmp_path / "a", sample_cache_with_validation)
+    b = _tiny_config(tmp_path / "b", sample_cache_with_validation)
+    assert main(["train", "--config", str(a), "--quiet"]) == 0
+    assert main(["train", "--config", str(b), "--max-steps", "3", "--quiet"]) == 0
+    assert main(["train", "--resume", str(tmp_path / "b" / "run" / "last.pt"), "--quiet"]) == 0
+    sa = load_checkpoint(tmp_path / "a" / "run" / "last.pt")["model"]
+    sb = load_checkpoint(tmp_path / "b" / "run" / "last.pt")["model"]
+    for k in sa:
+        torch.testing.assert_close(sa[k], sb[k], atol=1e-5, rtol=1e-4)
+
+
+def test_data_parallel_training_with_two_gloo_processes(tmp_path, sample_cache_with_validation):
+    cfg = _tiny_config(tmp_path, sample_cache_with_validation, steps=2, eval_every=2)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    result = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port=29531",
+                             "-m", "betweener", "train", "--config", str(cfg), "--quiet"],
+                            capture_output=True, text=True, timeout=300, env=env)
+    assert result.returncode == 0, result.stderr[-2000:]
+    state = load_checkpoint(tmp_path / "run" / "last.pt")
+    assert state["step"] == 2 and state["windows_seen"] == 2 * 4 * 2  # both processes' windows counted
