@@ -125,6 +125,26 @@ def cmd_inbetween(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_eval(args: argparse.Namespace) -> int:
+    from .data import MotionCache
+    from .evaluate import evaluate, markdown_table, write_report
+    from .inference import DEFAULT_CHECKPOINT
+    from .train import load_model
+
+    models = {}
+    for path in args.checkpoint or [str(DEFAULT_CHECKPOINT)]:
+        model, _, _ = load_model(path)
+        models[Path(path).stem] = model
+    cache = MotionCache(args.data, args.split)
+    protocols = args.protocol or ("in-distribution", "ratio-0", "ood")
+    report = evaluate(models, cache, args.windows, args.seed, protocols, progress=not args.quiet)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        write_report(report, args.out)
+    print(markdown_table(report))
+    return 0
+
+
 def cmd_info(args: argparse.Namespace) -> int:
     import json
 
@@ -228,6 +248,23 @@ request is refused with the field and the reason; nothing is written then.""")
     p.add_argument("--bvh", default=None, help="also write the motion as BVH (single request)")
     p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
     p.set_defaults(func=cmd_inbetween)
+
+    p = sub.add_parser("eval", help="measure models against interpolation on fixed windows",
+                       formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
+Run the evaluation protocols of contracts.md on fixed windows of a prepared
+split, the same windows and constraints for every method, and print a table
+laid out like the paper's Table 1 (with --out, also JSON and Markdown).
+Protocols: in-distribution (5%), ood (1%, moved), ratio-0/10/15/20.""")
+    p.add_argument("--checkpoint", action="append", help="model checkpoint (repeatable; default: bundled model)")
+    p.add_argument("--data", default="data/bn2", help="prepared cache folder")
+    p.add_argument("--split", default="test", choices=["train", "validation", "test"])
+    p.add_argument("--windows", type=int, default=1000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--protocol", action="append",
+                   help="protocol to run (repeatable; default: in-distribution, ratio-0, ood)")
+    p.add_argument("--out", default=None, help="write the report here (.json, plus .md beside it)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("info", help="the bundled model's skeleton and config")
     p.add_argument("--json", action="store_true",

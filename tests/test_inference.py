@@ -1,0 +1,101 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from betweener.cli import main
+from betweener.inference import Inbetweener, request_from_motion
+from betweener.model import ModelConfig, SkelBetweener
+from betweener.motion import Motion, load_motion
+from betweener.train import TrainConfig, save_checkpoint
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory, walk):
+    """A small model with a non-zero decoder, so the output differs from the guess."""
+    sk = load_motion(walk).skeleton
+    torch.manual_seed(0)
+    model = SkelBetweener(ModelConfig(width=32, layers=2, heads=2, time_encoding=8), sk.parents, sk.feet)
+    torch.nn.init.normal_(model.decoder.net[-1].weight, std=0.05)
+    path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
+    save_checkpoint(path, model, sk, TrainConfig())
+    return path
+
+
+@pytest.fixture(scope="module")
+def motion(walk):
+    return load_motion(walk).with_contacts()
+
+
+def test_inbetween_returns_the_requested_keyframes_exactly(tmp_path, checkpoint, motion):
+    req = request_from_motion(motion, 40, 30, positions=[(12, "Hand_L")], rotations=[(15, "Head")],
+                              contacts=[(9, "Foot_L")])
+    src, dst, bvh = tmp_path / "r.json", tmp_path / "m.json", tmp_path / "m.bvh"
+    src.write_text(json.dumps(req))
+    assert main(["inbetween", str(src), "-o", str(dst), "--bvh", str(bvh), "--checkpoint", str(checkpoint)]) == 0
+    out = json.loads(dst.read_text())
+    assert out["format"] == "betweener.motion/1" and out["joints"] == list(motion.skeleton.joints)
+    rot, root = np.asarray(out["rotations"]), np.asarray(out["root_positions"])
+    assert rot.shape == (30, 21, 4) and np.asarray(out["positions"]).shape == (30, 21, 3)
+    for f in (0, 29):
+        assert np.array_equal(rot[f], motion.local_rotations[40 + f])
+        assert np.array_equal(root[f], motion.root_positions[40 + f])
+    # positions are the FK of the result, so bone lengths are exact
+    back = Motion.from_json_dict(out, motion.skeleton)
+    np.testing.assert_allclose(back.global_transforms()[1], np.asarray(out["positions"]), atol=1e-9)
+    assert load_motion(bvh).num_frames == 30
+    # the motion lives in the request's world frame: it ends near the requested end
+    assert np.linalg.norm(np.asarray(out["positions"])[28, 0] - root[29]) < 0.2
+
+
+def test_world_frame_does_not_change_the_answer(checkpoint, motion):
+    """Turning and moving the whole request turns and moves the answer the same way."""
+    rig = Inbetweener.load(checkpoint)
+    req = request_from_motion(motion, 10, 20, positions=[(8, "Hand_R")])
+    a = np.asarray(rig(req)["positions"])
+    c, s = np.cos(0.7), np.sin(0.7)
+    turn = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    q = [np.cos(0.35), 0, np.sin(0.35), 0]
+    from betweener.rotations import quaternion_multiply
+
+    moved = json.loads(json.dumps(req))
+    for k in moved["keyframes"]:
+        k["root_position"] = (turn @ np.asarray(k["root_position"]) + [1.0, 0, -2.0]).tolist()
+        hips = torch.tensor(k["rotations"]["Hips"], dtype=torch.float64)
+        k["rotations"]["Hips"] = quaternion_multiply(torch.tensor(q, dtype=torch.float64), hips).tolist()
+    for con in moved["constraints"]:
+        con["position"] = (turn @ np.asarray(con["position"]) + [1.0, 0, -2.0]).tolist()
+    b = np.asarray(rig(moved)["positions"])
+    np.testing.assert_allclose(b, a @ turn.T + [1.0, 0, -2.0], atol=2e-4)
+
+
+def test_batch_jsonl_and_errors(tmp_path, checkpoint, motion, capsys):
+    reqs = [request_from_motion(motion, s, 12) for s in (0, 30, 60)]
+    src, dst = tmp_path / "r.jsonl", tmp_path / "m.jsonl"
+    src.write_text("\n".join(json.dumps(r) for r in reqs) + "\n")
+    assert main(["inbetween", str(src), "-o", str(dst), "--checkpoint", str(checkpoint)]) == 0
+    lines = dst.read_text().splitlines()
+    assert len(lines) == 3 and all(json.loads(ln)["format"] == "betweener.motion/1" for ln in lines)
+    bad = json.loads(json.dumps(reqs[1]))
+    bad["constraints"] = [{"frame": 3, "joint": "Tail", "position": [0, 1, 0]}]
+    src.write_text(json.dumps(reqs[0]) + "\n" + json.dumps(bad) + "\n")
+    dst.unlink()
+    assert main(["inbetween", str(src), "-o", str(dst), "--checkpoint", str(checkpoint)]) == 1
+    err = capsys.readouterr().err
+    assert "r.jsonl:2" in err and "constraints[0].joint: unknown joint 'Tail'" in err
+    assert not dst.exists()  # nothing half-written
+    exact = dict(reqs[0], options={"exact": True})
+    (tmp_path / "e.json").write_text(json.dumps(exact))
+    assert main(["inbetween", str(tmp_path / "e.json"), "-o", str(tmp_path / "e.out.json"),
+                 "--checkpoint", str(checkpoint)]) == 1
+    assert "options.exact" in capsys.readouterr().err
+
+
+def test_info_json(checkpoint, capsys):
+    assert main(["info", "--json", "--checkpoint", str(checkpoint)]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert set(info) >= {"joints", "parents", "offsets", "fps", "config"}
+    assert len(info["joints"]) == 21 and info["parents"][0] == -1 and info["fps"] == 30
+    assert np.asarray(info["offsets"]).shape == (21, 3)
+    assert info["config"]["width"] == 32
