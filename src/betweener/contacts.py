@@ -42,7 +42,7 @@ def foot_contacts(global_positions: np.ndarray, skeleton: Skeleton, fps: float,
         return np.zeros((t, 0))
     if t < 2:
         return np.ones((t, len(skeleton.feet)))
-    groups = [_subtree(skeleton, f) for f in skeleton.feet]
+    groups = [skeleton.subtree(f) for f in skeleton.feet]
     joints = sorted({j for g in groups for j in g})
     height = global_positions[:, joints, up_axis]  # (T, K)
     floor = np.percentile(height, thresholds.percentile)
@@ -53,11 +53,3 @@ def foot_contacts(global_positions: np.ndarray, skeleton: Skeleton, fps: float,
     column = {j: k for k, j in enumerate(joints)}
     return np.stack([planted[:, [column[j] for j in g]].any(axis=1) for g in groups], axis=1).astype(np.float64)
 
-
-def _subtree(skeleton: Skeleton, root: int) -> list[int]:
-    """A joint and every joint below it."""
-    out = [root]
-    for j in range(root + 1, skeleton.num_joints):
-        if skeleton.parents[j] in out:
-            out.append(j)
-    return out

@@ -226,15 +226,22 @@ def facing_joints(skeleton: Skeleton) -> tuple[int, int] | None:
     return (out[0], out[1]) if out[0] != out[1] else None
 
 
+def facing_turn(positions: torch.Tensor, root_rotation: torch.Tensor, skeleton: Skeleton) -> torch.Tensor:
+    """The yaw (...) that turns a pose to face +Z, from its joint positions (..., J, 3)
+    (facing is cross(left hip - right hip, up)) or, for a skeleton without two
+    legs, from the root's orientation (..., 4) (its z axis)."""
+    pair = facing_joints(skeleton)
+    if pair is None:
+        forward = quaternion_apply(root_rotation, torch.tensor([0.0, 0.0, 1.0]).to(positions))
+    else:
+        across = positions[..., pair[0], :] - positions[..., pair[1], :]
+        forward = torch.stack([-across[..., 2], torch.zeros_like(across[..., 0]), across[..., 0]], -1)
+    return -torch.atan2(forward[..., 0], forward[..., 2])
+
+
 def canonicalize(w: Windows, skeleton: Skeleton) -> Windows:
     """Move and turn windows so that frame 0 has the root over the origin facing +Z."""
-    pair = facing_joints(skeleton)
-    if pair is None:  # no legs to tell left from right: use the root's own z axis
-        forward = quaternion_apply(w.rotations[:, 0, 0], torch.tensor([0.0, 0.0, 1.0]).to(w.positions))
-    else:
-        across = w.positions[:, 0, pair[0]] - w.positions[:, 0, pair[1]]  # (B, 3)
-        forward = torch.stack([-across[:, 2], torch.zeros_like(across[:, 0]), across[:, 0]], -1)  # across x up
-    yaw = -torch.atan2(forward[:, 0], forward[:, 2])  # (B,) the turn that faces +Z
+    yaw = facing_turn(w.positions[:, 0], w.rotations[:, 0, 0], skeleton)  # (B,)
     b, t, j = w.shape
     # One turn per window, so both the positions and the quaternions are turned
     # by a batched matrix product: far cheaper than elementwise products here.

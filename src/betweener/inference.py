@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from .constraints import RequestArrays, RequestError, parse_request
-from .data import facing_joints, yaw_matrix, yaw_quaternion
+from .data import facing_turn, yaw_matrix
 from .kinematics import forward_kinematics
 from .model import Inputs, SkelBetweener
 from .motion import Motion
@@ -92,7 +92,7 @@ class Inbetweener:
         for k, f in enumerate(frames):
             for foot in sk.feet:
                 if not r.given_contacts[0, f, foot]:
-                    lowest = key_gpos[k, _subtree(sk, foot), 1].min()
+                    lowest = key_gpos[k, sk.subtree(foot), 1].min()
                     contacts[0, f, foot] = float(lowest < KEYFRAME_CONTACT_HEIGHT)
         inputs = Inputs(positions.float(), rotations.float(), contacts.float(), local.float(), root.float(),
                         offsets.float()[None], masks)
@@ -110,23 +110,9 @@ class Inbetweener:
 
 def _canonical_frame(gpos: torch.Tensor, grot: torch.Tensor, sk: Skeleton) -> tuple[torch.Tensor, torch.Tensor]:
     """The turn (3, 3) and origin (3,) that put a pose (J, 3) / (J, 3, 3) over the origin facing +Z."""
-    pair = facing_joints(sk)
-    if pair is None:
-        forward = grot[0, :, 2]
-    else:
-        across = gpos[pair[0]] - gpos[pair[1]]
-        forward = torch.stack([-across[2], torch.zeros_like(across[0]), across[0]])
-    yaw = -torch.atan2(forward[0], forward[2])
+    yaw = facing_turn(gpos, matrix_to_quaternion(grot[0]), sk)
     origin = gpos[0] * torch.tensor([1.0, 0.0, 1.0], dtype=gpos.dtype)
     return yaw_matrix(yaw).to(gpos.dtype), origin
-
-
-def _subtree(sk: Skeleton, root: int) -> list[int]:
-    out = [root]
-    for j in range(root + 1, sk.num_joints):
-        if sk.parents[j] in out:
-            out.append(j)
-    return out
 
 
 def run_file(rig: Inbetweener, src: str | Path, dst: str | Path, bvh: str | Path | None = None) -> int:

@@ -121,6 +121,14 @@ class Skeleton:
     def children(self, j: int) -> list[int]:
         return [i for i, p in enumerate(self.parents) if p == j]
 
+    def subtree(self, j: int) -> list[int]:
+        """Joint j and every joint below it (topological order makes one pass enough)."""
+        out = [j]
+        for i in range(j + 1, self.num_joints):
+            if self.parents[i] in out:
+                out.append(i)
+        return out
+
     def to_dict(self) -> dict:
         return {
             "joints": list(self.joints),
