@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The main job until the editor lands: the command's help, then a sample take
-# converted BVH -> NPZ -> BVH and to betweener.motion/1 JSON under demo/.
+# converted BVH -> NPZ -> BVH and to betweener.motion/1 JSON under demo/, then
+# (with the bundled model) a request built from it answered by betweener inbetween.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 sample=${SAMPLE:-../shared/data/samples/dataset-2_walk_normal_001.bvh}
@@ -14,3 +15,16 @@ mkdir -p demo
 .venv/bin/betweener convert demo/take.npz demo/take.bvh
 .venv/bin/betweener convert "$sample" demo/take.json
 echo "demo/: take.npz (arrays), take.bvh (written back), take.json (betweener.motion/1)"
+if [ -f models/skel-betweener-bn2.pt ]; then
+  # a request from the sample: frames 40 and 69 as keyframes, a hand and a foot pinned in between
+  .venv/bin/python - "$sample" demo/request.json <<'PY'
+import json, sys
+from betweener.inference import request_from_motion
+from betweener.motion import load_motion
+motion = load_motion(sys.argv[1]).with_contacts()
+request = request_from_motion(motion, 40, 30, positions=[(12, "Hand_L"), (20, "Foot_R")], rotations=[(15, "Head")])
+open(sys.argv[2], "w").write(json.dumps(request, indent=1))
+PY
+  .venv/bin/betweener inbetween demo/request.json -o demo/inbetween.json --bvh demo/inbetween.bvh
+  echo "demo/: request.json (betweener.request/1) -> inbetween.json (betweener.motion/1) and inbetween.bvh"
+fi

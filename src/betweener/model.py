@@ -65,6 +65,12 @@ class ModelConfig:
             raise ValueError("width must exceed time_encoding + 3 (the masks)")
 
 
+# The decoder's outputs are corrections in these units (m, 6D components): an
+# optimizer step moves a weight by about the learning rate, and in meters that
+# would be far coarser than the centimetres the guess is off by.
+POSITION_SCALE = 0.05
+ROTATION_SCALE = 0.1
+
 PRESETS = {
     "cpu": ModelConfig(),
     "paper": ModelConfig(width=128, layers=18, heads=8, ffn_mult=4, time_encoding=32, temporal_radius=1),
@@ -131,7 +137,9 @@ class JointEncoder(nn.Module):
     def forward(self, x: torch.Tensor, known: torch.Tensor) -> tuple[NodeEmbedding, torch.Tensor]:
         """x (B, T, J, 10) features, known (B, T, J, 3) masks -> Node_emb, Node_state (B, T, J, h)."""
         emb = NodeEmbedding(self.joint.weight, frame_encoding(x.shape[1], self.cfg.time_encoding, x.device), known)
-        return emb, self.state(torch.cat([x, known], dim=-1))
+        # fp32 even under bfloat16 autocast: 8 bits of mantissa would round a 3 m position to 1.6 cm
+        with torch.autocast(x.device.type, enabled=False):
+            return emb, self.state(torch.cat([x, known], dim=-1).float())
 
 
 def _frames_apart(x: torch.Tensor, y: torch.Tensor, offset: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -283,11 +291,12 @@ class SkelBetweener(nn.Module):
         for layer in self.layers:
             state = layer(emb, torch.where(constrained, state0, state), self.spatial_bias)
         delta = self.decoder(state)                                                    # (B, T, J, 10)
-        positions = x[..., :3] + delta[..., :3]
-        rotations = rotation_6d_to_matrix(x[..., 3:9] + delta[..., 3:9])
+        positions = x[..., :3] + POSITION_SCALE * delta[..., :3]
+        rotations = rotation_6d_to_matrix(x[..., 3:9] + ROTATION_SCALE * delta[..., 3:9])
         contacts = torch.where(m.contact, inputs.contacts, torch.sigmoid(delta[..., 9]))
         contacts = contacts * self.is_foot
-        return self._motion(positions, rotations, contacts, inputs)
+        with torch.autocast(x.device.type, enabled=False):  # kinematics in fp32: errors compound down the chain
+            return self._motion(positions, rotations, contacts, inputs)
 
     def _motion(self, positions, rotations, contacts, inputs: Inputs) -> Outputs:
         """Decoder outputs -> the motion: local rotations and root through FK, keyframes exact."""
@@ -311,10 +320,13 @@ def inputs_from_windows(w, masks: Masks) -> Inputs:
 
 @dataclass
 class LossWeights:
-    position: float = 1.0        # w_pos, eq. 9 (decoder global positions)
+    """Loss weights; positions (m) weigh 4x rotations (rad), which puts a typical
+    3 cm position error on a par with the 0.13 rad orientation error of the guess."""
+
+    position: float = 4.0        # w_pos, eq. 9 (decoder global positions)
     rotation: float = 1.0        # w_rot, eq. 9 (local + global geodesic)
-    fk_position: float = 1.0     # beyond the paper: the same L2 on the FK positions users see
-    ik: float = 1.0              # w_IK, eq. 12
+    fk_position: float = 4.0     # beyond the paper: the same L2 on the FK positions users see
+    ik: float = 4.0              # w_IK, eq. 12
     fk: float = 1.0              # w_FK, eq. 12
     contact: float = 0.5         # eq. 13, contact L2
     foot_velocity: float = 0.5   # eq. 13, contact x foot velocity
