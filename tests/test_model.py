@@ -193,3 +193,24 @@ def test_data_parallel_training_with_two_gloo_processes(tmp_path, sample_cache_w
     assert result.returncode == 0, result.stderr[-2000:]
     state = load_checkpoint(tmp_path / "run" / "last.pt")
     assert state["step"] == 2 and state["windows_seen"] == 2 * 4 * 2  # both processes' windows counted
+
+
+def test_three_part_projection_equals_the_linear_map_of_node_emb():
+    from betweener.model import JointEncoder
+
+    enc = JointEncoder(TINY, 5)
+    x, known = torch.randn(2, 7, 5, 10), (torch.rand(2, 7, 5, 3) < 0.5).float()
+    emb, _ = enc(x, known)
+    linear = torch.nn.Linear(TINY.width, 16)
+    assert emb.full().shape == (2, 7, 5, TINY.width)
+    torch.testing.assert_close(emb.project(linear), linear(emb.full()), atol=1e-5, rtol=1e-5)
+
+
+def test_short_and_long_windows(cache):
+    sk = cache.skeleton
+    model = SkelBetweener(ModelConfig(width=32, layers=2, heads=2, time_encoding=8, temporal_radius=2),
+                          sk.parents, sk.feet)
+    for frames in (2, 3, 40):
+        w = WindowSampler(cache, 2, frames, frames, seed=1).sample()
+        out = model(inputs_from_windows(w, keyframe_masks(2, frames, 21)))
+        assert out.fk_positions.shape == (2, frames, 21, 3) and torch.isfinite(out.fk_positions).all()
