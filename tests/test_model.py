@@ -132,7 +132,7 @@ def test_a_few_training_steps_lower_the_loss(cache):
         opt.zero_grad()
         loss.backward()
         opt.step()
-    assert float(loss) < 0.95 * first
+    assert float(loss.detach()) < 0.95 * first
 
 
 def _tiny_config(tmp_path, sample_cache, **kw):

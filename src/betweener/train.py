@@ -112,6 +112,7 @@ def save_checkpoint(path: str | os.PathLike, model: SkelBetweener, skeleton: Ske
     os.close(fd)
     try:
         torch.save(state, tmp)
+        os.chmod(tmp, 0o644)  # mkstemp makes it private; a checkpoint is meant to be shared
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -245,6 +246,7 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
     bar = tqdm(total=end, initial=step, desc="train", unit="step", disable=not progress or rank != 0)
     log_path = out / "log.csv"
     last = {}
+    loss_sum, loss_steps = 0.0, 0  # the mean training loss since the last validation
     while step < end:
         for group in opt.param_groups:
             group["lr"] = learning_rate(cfg, step)
@@ -260,15 +262,17 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
         opt.step()
         step += 1
         seen += b * world
+        loss_sum, loss_steps = loss_sum + float(terms["total"]), loss_steps + 1
         bar.update()
         bar.set_postfix(loss=f"{float(terms['total']):.4f}")
         timed_out = max_minutes is not None and time.perf_counter() - started > 60 * max_minutes
         if rank == 0 and (step % cfg.eval_every == 0 or step == end or timed_out):
             elapsed = wall + time.perf_counter() - started
             last = {"step": step, "windows_seen": seen, "train_seconds": round(elapsed, 1),
-                    "lr": learning_rate(cfg, step), "loss": float(terms["total"]), "grad_norm": float(grad_norm),
+                    "lr": learning_rate(cfg, step), "loss": loss_sum / loss_steps, "grad_norm": float(grad_norm),
                     **{f"loss_{k}": float(v) for k, v in terms.items() if k != "total"}}
             last.update(val.evaluate(model, bf16))
+            loss_sum, loss_steps = 0.0, 0
             improved = last["val_l2p"] < best
             best = min(best, last["val_l2p"])
             _append_csv(log_path, last)
@@ -320,7 +324,7 @@ def plot_training_curve(log: Path, png: Path) -> None:
         return
     x = [float(r["windows_seen"]) / 1000 for r in rows]
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
-    a.plot(x, [float(r["loss"]) for r in rows], label="train loss (batch)")
+    a.plot(x, [float(r["loss"]) for r in rows], label="train loss (mean since last point)")
     a.plot(x, [float(r["val_loss"]) for r in rows], label="validation loss")
     a.set_xlabel("thousand windows seen")
     a.set_yscale("log")
