@@ -262,9 +262,10 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
         opt.step()
         step += 1
         seen += b * world
-        loss_sum, loss_steps = loss_sum + float(terms["total"]), loss_steps + 1
+        loss = float(terms["total"].detach())
+        loss_sum, loss_steps = loss_sum + loss, loss_steps + 1
         bar.update()
-        bar.set_postfix(loss=f"{float(terms['total']):.4f}")
+        bar.set_postfix(loss=f"{loss:.4f}")
         timed_out = max_minutes is not None and time.perf_counter() - started > 60 * max_minutes
         if rank == 0 and (step % cfg.eval_every == 0 or step == end or timed_out):
             elapsed = wall + time.perf_counter() - started
