@@ -106,6 +106,11 @@ def test_losses_on_hand_cases(cache):
     shifted = type(out)(w.positions + torch.tensor([0.03, 0.04, 0.0]), *list(vars(perfect).values())[1:])
     terms = losses(shifted, w, masks, sk.feet, LossWeights())
     assert float(terms["pos"]) == pytest.approx(0.05, abs=1e-6)
+    assert float(terms["ik"]) < 1e-6  # the handles are measured on the motion, not the decoder's positions
+    moved = type(out)(*list(vars(perfect).values())[:5], w.positions + torch.tensor([0.03, 0.04, 0.0]),
+                      perfect.fk_rotations)
+    terms = losses(moved, w, masks, sk.feet, LossWeights())
+    assert float(terms["fk_pos"]) == pytest.approx(0.05, abs=1e-6)
     assert float(terms["ik"]) == pytest.approx(0.05, abs=1e-6)
     # contact: predicted 1 on a foot that moves 2 cm per frame, truth 0 everywhere
     moving = w.positions[:, :1].expand_as(w.positions).clone()  # a still pose ...

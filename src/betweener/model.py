@@ -326,7 +326,7 @@ class LossWeights:
     position: float = 4.0        # w_pos, eq. 9 (decoder global positions)
     rotation: float = 1.0        # w_rot, eq. 9 (local + global geodesic)
     fk_position: float = 4.0     # beyond the paper: the same L2 on the FK positions users see
-    ik: float = 4.0              # w_IK, eq. 12
+    ik: float = 10.0             # w_IK, eq. 12, on the FK positions (see losses())
     fk: float = 1.0              # w_FK, eq. 12
     contact: float = 0.5         # eq. 13, contact L2
     foot_velocity: float = 0.5   # eq. 13, contact x foot velocity
@@ -348,7 +348,10 @@ def losses(out: Outputs, w, masks: Masks, feet: Sequence[int], weights: LossWeig
         "pos": pos_err.mean(),                                       # eq. 7
         "rot": matrix_geodesic_distance(out.local_rotations, true_local).mean() + rot_err.mean(),  # eq. 8
         "fk_pos": fk_err.mean(),
-        "ik": _masked_mean(pos_err, masks.constrained().position),  # eq. 10
+        # eq. 10 on the FK positions: the decoder's own positions equal the
+        # constraints from the start (the guess holds them), so on those the
+        # term would vanish untrained and never ask the motion to reach them
+        "ik": _masked_mean(fk_err, masks.constrained().position),
         "fk": _masked_mean(rot_err, masks.constrained().rotation),  # eq. 11
     }
     feet = list(feet)
