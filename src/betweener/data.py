@@ -83,13 +83,16 @@ def _known_neighbours(mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, t
     """For a (B, T, J) mask whose first and last frames are set: the previous and
     next known frame of every entry (B, T, J) and the blend weight towards the next."""
     t = mask.shape[1]
-    frames = torch.arange(t, device=mask.device, dtype=torch.int32).view(1, t, 1)
-    known = mask.to(torch.int32)
-    # an unknown entry contributes 0, which stands for frame 0 (resp. T-1): known by contract
-    prev = (known * frames).cummax(dim=1).values
-    nxt = (t - 1) - (known * (t - 1 - frames)).flip(1).cummax(dim=1).values.flip(1)
+    frames = torch.arange(t, device=mask.device).view(1, t, 1).expand(mask.shape)  # (B, T, J)
+    known = mask.long()
+    # a table of each joint's known frames, in order, read at the rank of every
+    # entry: linear in T like a running maximum, and unlike cummax it exports to ONNX
+    rank = known.cumsum(dim=1) - 1                      # known frames up to t, minus one; >= 0 as frame 0 is known
+    table = torch.zeros_like(known).scatter_add(1, rank, frames * known)  # (B, T, J): the k-th known frame at k
+    prev = table.gather(1, rank)
+    nxt = table.gather(1, rank + 1 - known)             # an unknown entry's next known frame exists: T-1 is known
     weight = (frames - prev).to(torch.float32) / (nxt - prev).clamp(min=1).to(torch.float32)
-    return prev.long(), nxt.long(), weight
+    return prev, nxt, weight
 
 
 def interpolate_positions(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
