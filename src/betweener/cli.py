@@ -118,10 +118,34 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_inbetween(args: argparse.Namespace) -> int:
     from .inference import Inbetweener, run_file
 
-    rig = Inbetweener.load(args.checkpoint)
+    rig = Inbetweener.load(args.checkpoint, args.backend)
     n = run_file(rig, args.request, args.output, args.bvh)
     print(f"{args.request} -> {args.output}: {n} motion{'s' if n != 1 else ''}"
           + (f", {args.bvh}" if args.bvh else ""))
+    return 0
+
+
+def cmd_export_onnx(args: argparse.Namespace) -> int:
+    import torch
+
+    from .inference import DEFAULT_CHECKPOINT
+    from .runtime import (CHECK_FRAMES, TOLERANCE, OnnxBetweener, export_onnx, export_metadata, max_differences,
+                          onnx_path)
+    from .train import load_model
+
+    checkpoint = Path(args.checkpoint or DEFAULT_CHECKPOINT)
+    model, skeleton, _ = load_model(checkpoint)
+    out = Path(args.output) if args.output else onnx_path(checkpoint)
+    start = time.perf_counter()
+    export_onnx(model, out, export_metadata(checkpoint))
+    print(f"{checkpoint} -> {out} in {time.perf_counter() - start:.1f} s")
+    diff = max_differences(model, OnnxBetweener(out), offsets=torch.as_tensor(skeleton.offsets))
+    worst = max(diff["fk_positions"], diff["local_rotations"])
+    print(f"max |ONNX - torch| on random windows of {', '.join(map(str, CHECK_FRAMES))} frames: "
+          f"FK positions {diff['fk_positions']:.1e} m, local rotations {diff['local_rotations']:.1e}")
+    if worst > TOLERANCE:
+        print(f"error: the export differs from the torch model by more than {TOLERANCE:g}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -162,6 +186,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from .contacts import ContactThresholds
+    from .inference import BACKENDS, DEFAULT_BACKEND
 
     parser = argparse.ArgumentParser(prog="betweener", description=DESCRIPTION, epilog=EXAMPLES,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -247,6 +272,9 @@ request is refused with the field and the reason; nothing is written then.""")
     p.add_argument("-o", "--output", required=True, help="motion .json (or .jsonl for a batch)")
     p.add_argument("--bvh", default=None, help="also write the motion as BVH (single request)")
     p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
+    p.add_argument("--backend", choices=BACKENDS, default=DEFAULT_BACKEND,
+                   help=f"what runs the model (default {DEFAULT_BACKEND}, the fastest on a CPU; docs/model.md); "
+                        "onnx exports the checkpoint beside it on first use (see export-onnx)")
     p.set_defaults(func=cmd_inbetween)
 
     p = sub.add_parser("eval", help="measure models against interpolation on fixed windows",
@@ -265,6 +293,25 @@ Protocols: in-distribution (5%), ood (1%, moved), ratio-0/10/15/20.""")
     p.add_argument("--out", default=None, help="write the report here (.json, plus .md beside it)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("export-onnx", help="export a model to ONNX for real-time inference, and check it",
+                       formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
+Export a checkpoint's model (the whole forward pass, from the request's
+tensors to the motion through forward kinematics) as an ONNX graph with
+dynamic batch and frame axes, then run it with ONNX Runtime on random
+windows of 2 to 120 frames and print its largest difference from the torch
+model; exits 1 if FK positions or local rotations differ by more than 1e-4.
+
+By default the graph is written beside the checkpoint (models/NAME.onnx),
+where the onnx backend of 'betweener inbetween' looks for it; it is tagged
+with the checkpoint's SHA-256, so a stale graph is exported again, never run.
+
+  betweener export-onnx                                  the bundled model -> models/skel-betweener-bn2.onnx
+  betweener export-onnx --checkpoint runs/cpu/best.pt    -> runs/cpu/best.onnx
+  betweener export-onnx -o /tmp/rig.onnx                 anywhere, e.g. for another runtime""")
+    p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
+    p.add_argument("-o", "--output", default=None, help="ONNX file to write (default: beside the checkpoint)")
+    p.set_defaults(func=cmd_export_onnx)
 
     p = sub.add_parser("info", help="the bundled model's skeleton and config")
     p.add_argument("--json", action="store_true",

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import torch
@@ -23,29 +24,54 @@ import torch
 from .constraints import RequestArrays, RequestError, parse_request
 from .data import facing_turn, yaw_matrix
 from .kinematics import forward_kinematics
-from .model import Inputs, SkelBetweener
+from .model import Inputs, Outputs, SkelBetweener
 from .motion import Motion
 from .rotations import matrix_to_quaternion, quaternion_multiply, quaternion_to_matrix
 from .skeleton import Skeleton
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "models" / "skel-betweener-bn2.pt"
 KEYFRAME_CONTACT_HEIGHT = 0.1  # m; a planted Bandai-Namco toe sits about 4 cm up
+BACKENDS = ("torchscript", "onnx", "torch")
+DEFAULT_BACKEND = "torchscript"  # the fastest on a CPU that starts at once: docs/model.md, "Real-time inference"
 
 
 class Inbetweener:
-    """A loaded model answering requests on its skeleton."""
+    """A loaded model answering requests on its skeleton.
 
-    def __init__(self, model: SkelBetweener, skeleton: Skeleton, fps: float = 30.0):
+    ``forward`` runs the model (Inputs -> Outputs): the torch module itself,
+    or a graph of it (runtime.TracedBetweener, runtime.OnnxBetweener).
+    """
+
+    def __init__(self, model: SkelBetweener, skeleton: Skeleton, fps: float = 30.0,
+                 forward: Callable[[Inputs], Outputs] | None = None):
         self.model, self.skeleton, self.fps = model.eval(), skeleton, fps
+        self.forward = forward or self.model
 
     @classmethod
-    def load(cls, checkpoint: str | Path | None = None) -> "Inbetweener":
+    def load(cls, checkpoint: str | Path | None = None, backend: str = DEFAULT_BACKEND) -> "Inbetweener":
+        """The model of ``checkpoint`` (default: the bundled one) on a backend of BACKENDS.
+
+        ``torchscript`` traces the model on load (about a second); ``onnx`` runs
+        the export kept beside the checkpoint, exporting it first when it is
+        missing or was made from other weights (runtime.load_onnx); ``torch``
+        runs the module eagerly.
+        """
         from .train import load_model
 
+        if backend not in BACKENDS:
+            raise ValueError(f"unknown backend '{backend}'; choose one of {', '.join(BACKENDS)}")
         path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
         if not path.exists():
             raise FileNotFoundError(f"no model at {path}; train one with 'betweener train' or pass --checkpoint")
         model, skeleton, state = load_model(path)
+        if backend == "torchscript":
+            from .runtime import TracedBetweener
+
+            return cls(model, skeleton, forward=TracedBetweener(model))
+        if backend == "onnx":
+            from .runtime import load_onnx
+
+            return cls(model, skeleton, forward=load_onnx(path, model))
         return cls(model, skeleton)
 
     def info(self) -> dict:
@@ -96,7 +122,7 @@ class Inbetweener:
                     contacts[0, f, foot] = float(lowest < KEYFRAME_CONTACT_HEIGHT)
         inputs = Inputs(positions.float(), rotations.float(), contacts.float(), local.float(), root.float(),
                         offsets.float()[None], masks)
-        out = self.model(inputs)
+        out = self.forward(inputs)
         # back to the world frame, in float64
         inv = turn.T
         local_q = matrix_to_quaternion(out.local_rotations[0].double())                  # (T, J, 4)
