@@ -61,8 +61,9 @@ def backends(model, onnx_path: Path, threads: list[int], compile_: bool) -> dict
         basic.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_BASIC
         out["ONNX Runtime, 1 thread, basic opt."] = OnnxBetweener(onnx_path, basic)
         denormals = session_options(1)
-        denormals.log_severity_level = 3  # not the warning that the entry is overwritten
+        ort.set_default_logger_severity(3)  # not the warning that the entry is overwritten
         denormals.add_session_config_entry("session.set_denormal_as_zero", "0")
+        ort.set_default_logger_severity(2)
         out["ONNX Runtime, 1 thread, denormals"] = OnnxBetweener(onnx_path, denormals)
     if compile_:
         out[f"torch.compile, {threads[0]} thread(s)"] = Threads(torch.compile(model, dynamic=True), threads[0])

@@ -52,6 +52,12 @@ def test_export_agrees_with_torch_at_any_length_and_batch(rigs):
         assert max(diff.values()) <= runtime.TOLERANCE, diff
 
 
+def test_torchscript_agrees_with_torch_at_any_length(rigs):
+    model = rigs[0].model
+    diff = runtime.max_differences(model, runtime.TracedBetweener(model), frames=(2, 5, 61))
+    assert max(diff.values()) <= runtime.TOLERANCE, diff
+
+
 def test_onnx_backend_keeps_keyframes_exactly_and_agrees_with_torch(rigs, motion):
     req = request_from_motion(motion, 40, 30, positions=[(12, "Hand_L")], rotations=[(15, "Head")],
                               contacts=[(9, "Foot_L")])

@@ -174,7 +174,7 @@ def session_options(threads: int = 1):
 
     Denormals are flushed to zero: the attention's masked scores make
     softmax's exp underflow, and on denormals ONNX Runtime's softmax was
-    5x slower.
+    6x slower.
     """
     import onnxruntime as ort
 
