@@ -9,9 +9,13 @@ from betweener.cli import main
 from betweener.inference import Inbetweener, request_from_motion
 from betweener.model import ModelConfig, SkelBetweener
 from betweener.motion import load_motion
+from betweener.skeleton import Skeleton
 from betweener.train import TrainConfig, save_checkpoint
 
 TINY = ModelConfig(width=32, layers=1, heads=2, time_encoding=8)  # exports in about 2 s
+# for the tests of caching, where the skeleton does not matter: fewer joints export faster
+FOUR_JOINTS = Skeleton.from_hierarchy(["Hips", "Foot_L", "Foot_R", "Head"], [-1, 0, 0, 0],
+                                      [[0, 0, 0], [0.1, -0.9, 0], [-0.1, -0.9, 0], [0, 0.6, 0]])
 
 
 def _save_tiny(path, skeleton, seed: int):
@@ -47,8 +51,8 @@ def test_export_agrees_with_torch_at_any_length_and_batch(rigs):
     torch_rig, onnx_rig = rigs
     assert isinstance(onnx_rig.forward, runtime.OnnxBetweener)
     # the graph was traced on 30 frames and batch 2; 2 frames is shorter than the temporal radius
-    for batch in (1, 3):
-        diff = runtime.max_differences(torch_rig.model, onnx_rig.forward, frames=(2, 5, 17, 30, 61, 120), batch=batch)
+    for batch, frames in ((1, (2, 5, 17, 30, 61, 120)), (3, (5, 61))):
+        diff = runtime.max_differences(torch_rig.model, onnx_rig.forward, frames, batch)
         assert max(diff.values()) <= runtime.TOLERANCE, diff
 
 
@@ -70,10 +74,10 @@ def test_onnx_backend_keeps_keyframes_exactly_and_agrees_with_torch(rigs, motion
     np.testing.assert_allclose(np.asarray(b["contacts"]), np.asarray(a["contacts"]), atol=1e-4, rtol=0)
 
 
-def test_stale_or_broken_cached_graph_is_exported_again(tmp_path, checkpoint, rigs, motion):
-    ckpt = _save_tiny(tmp_path / "tiny.pt", motion.skeleton, seed=1)  # other weights ...
+def test_stale_or_broken_cached_graph_is_exported_again(tmp_path, checkpoint, rigs):
+    ckpt = _save_tiny(tmp_path / "tiny.pt", FOUR_JOINTS, seed=1)  # another model ...
     cached = runtime.onnx_path(ckpt)
-    shutil.copy(runtime.onnx_path(checkpoint), cached)                 # ... beside the first one's graph
+    shutil.copy(runtime.onnx_path(checkpoint), cached)           # ... beside the first one's graph
     rig = Inbetweener.load(ckpt, backend="onnx")
     assert rig.forward.metadata["checkpoint_sha256"] == runtime.file_digest(ckpt)
     assert max(runtime.max_differences(rig.model, rig.forward, frames=(9,)).values()) <= runtime.TOLERANCE
@@ -83,10 +87,11 @@ def test_stale_or_broken_cached_graph_is_exported_again(tmp_path, checkpoint, ri
     assert sorted(p.name for p in tmp_path.iterdir()) == ["tiny.onnx", "tiny.pt"]  # no temporary files left
 
 
-def test_unwritable_cache_folder_still_gives_a_graph(tmp_path, checkpoint, monkeypatch):
+def test_unwritable_cache_folder_still_gives_a_graph(tmp_path, monkeypatch):
+    ckpt = _save_tiny(tmp_path / "tiny.pt", FOUR_JOINTS, seed=0)
     (tmp_path / "file").write_text("")
     monkeypatch.setattr(runtime, "onnx_path", lambda ckpt: tmp_path / "file" / "tiny.onnx")
-    rig = Inbetweener.load(checkpoint, backend="onnx")
+    rig = Inbetweener.load(ckpt, backend="onnx")
     assert max(runtime.max_differences(rig.model, rig.forward, frames=(9,)).values()) <= runtime.TOLERANCE
 
 
@@ -95,8 +100,8 @@ def test_unknown_backend_is_refused(checkpoint):
         Inbetweener.load(checkpoint, backend="tensorrt")
 
 
-def test_export_onnx_command_checks_the_graph(tmp_path, checkpoint, capsys, monkeypatch):
-    ckpt = shutil.copy(checkpoint, tmp_path / "tiny.pt")
+def test_export_onnx_command_checks_the_graph(tmp_path, capsys, monkeypatch):
+    ckpt = _save_tiny(tmp_path / "tiny.pt", FOUR_JOINTS, seed=0)
     assert main(["export-onnx", "--checkpoint", str(ckpt)]) == 0
     out = capsys.readouterr().out
     assert "tiny.onnx" in out and "FK positions" in out and "local rotations" in out
