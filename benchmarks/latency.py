@@ -29,7 +29,7 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=50)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    rig = Inbetweener.load(args.checkpoint, args.backend)
+    rig = Inbetweener.load(args.checkpoint, args.backend, args.threads)
     motion = load_motion(args.sample).with_contacts()
     request = request_from_motion(motion, 0, 30, positions=[(10, "Hand_L"), (20, "Foot_R")], rotations=[(15, "Head")])
     from betweener.constraints import parse_request

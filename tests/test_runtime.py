@@ -95,6 +95,21 @@ def test_unwritable_cache_folder_still_gives_a_graph(tmp_path, monkeypatch):
     assert max(runtime.max_differences(rig.model, rig.forward, frames=(9,)).values()) <= runtime.TOLERANCE
 
 
+def test_requests_run_on_the_rigs_threads_and_leave_torchs_setting(rigs, motion):
+    rig = rigs[0]
+    seen = []
+    model = rig.forward
+    rig.forward = lambda inputs: seen.append(torch.get_num_threads()) or model(inputs)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        rig(request_from_motion(motion, 0, 12))
+        assert seen == [rig.threads] == [1] and torch.get_num_threads() == 2
+    finally:
+        rig.forward = model
+        torch.set_num_threads(before)
+
+
 def test_unknown_backend_is_refused(checkpoint):
     with pytest.raises(ValueError, match="unknown backend 'tensorrt'; choose one of torchscript, onnx, torch"):
         Inbetweener.load(checkpoint, backend="tensorrt")

@@ -118,7 +118,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_inbetween(args: argparse.Namespace) -> int:
     from .inference import Inbetweener, run_file
 
-    rig = Inbetweener.load(args.checkpoint, args.backend)
+    rig = Inbetweener.load(args.checkpoint, args.backend, args.threads)
     n = run_file(rig, args.request, args.output, args.bvh)
     print(f"{args.request} -> {args.output}: {n} motion{'s' if n != 1 else ''}"
           + (f", {args.bvh}" if args.bvh else ""))
@@ -186,7 +186,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from .contacts import ContactThresholds
-    from .inference import BACKENDS, DEFAULT_BACKEND
+    from .inference import BACKENDS, DEFAULT_BACKEND, DEFAULT_THREADS
 
     parser = argparse.ArgumentParser(prog="betweener", description=DESCRIPTION, epilog=EXAMPLES,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -275,6 +275,9 @@ request is refused with the field and the reason; nothing is written then.""")
     p.add_argument("--backend", choices=BACKENDS, default=DEFAULT_BACKEND,
                    help=f"what runs the model (default {DEFAULT_BACKEND}, the fastest on a CPU; docs/model.md); "
                         "onnx exports the checkpoint beside it on first use (see export-onnx)")
+    p.add_argument("--threads", type=int, default=DEFAULT_THREADS,
+                   help=f"intra-op threads of the model (default {DEFAULT_THREADS}; more are far slower "
+                        "while other work holds the cores)")
     p.set_defaults(func=cmd_inbetween)
 
     p = sub.add_parser("eval", help="measure models against interpolation on fixed windows",

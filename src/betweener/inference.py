@@ -27,12 +27,14 @@ from .kinematics import forward_kinematics
 from .model import Inputs, Outputs, SkelBetweener
 from .motion import Motion
 from .rotations import matrix_to_quaternion, quaternion_multiply, quaternion_to_matrix
+from .runtime import TracedBetweener, intra_op_threads, load_onnx, session_options
 from .skeleton import Skeleton
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "models" / "skel-betweener-bn2.pt"
 KEYFRAME_CONTACT_HEIGHT = 0.1  # m; a planted Bandai-Namco toe sits about 4 cm up
 BACKENDS = ("torchscript", "onnx", "torch")
 DEFAULT_BACKEND = "torchscript"  # the fastest on a CPU that starts at once: docs/model.md, "Real-time inference"
+DEFAULT_THREADS = 1  # 2 threads were 2-15x slower while training held both cores (docs/model.md)
 
 
 class Inbetweener:
@@ -40,15 +42,18 @@ class Inbetweener:
 
     ``forward`` runs the model (Inputs -> Outputs): the torch module itself,
     or a graph of it (runtime.TracedBetweener, runtime.OnnxBetweener).
+    torch runs it on ``threads`` intra-op threads (its own setting is restored
+    after each request); an ONNX Runtime session has its own, set on load.
     """
 
     def __init__(self, model: SkelBetweener, skeleton: Skeleton, fps: float = 30.0,
-                 forward: Callable[[Inputs], Outputs] | None = None):
+                 forward: Callable[[Inputs], Outputs] | None = None, threads: int = DEFAULT_THREADS):
         self.model, self.skeleton, self.fps = model.eval(), skeleton, fps
-        self.forward = forward or self.model
+        self.forward, self.threads = forward or self.model, threads
 
     @classmethod
-    def load(cls, checkpoint: str | Path | None = None, backend: str = DEFAULT_BACKEND) -> "Inbetweener":
+    def load(cls, checkpoint: str | Path | None = None, backend: str = DEFAULT_BACKEND,
+             threads: int = DEFAULT_THREADS) -> "Inbetweener":
         """The model of ``checkpoint`` (default: the bundled one) on a backend of BACKENDS.
 
         ``torchscript`` traces the model on load (about a second); ``onnx`` runs
@@ -65,14 +70,11 @@ class Inbetweener:
             raise FileNotFoundError(f"no model at {path}; train one with 'betweener train' or pass --checkpoint")
         model, skeleton, state = load_model(path)
         if backend == "torchscript":
-            from .runtime import TracedBetweener
-
-            return cls(model, skeleton, forward=TracedBetweener(model))
+            with intra_op_threads(threads):  # its warm-up runs too
+                return cls(model, skeleton, forward=TracedBetweener(model), threads=threads)
         if backend == "onnx":
-            from .runtime import load_onnx
-
-            return cls(model, skeleton, forward=load_onnx(path, model))
-        return cls(model, skeleton)
+            return cls(model, skeleton, forward=load_onnx(path, model, session_options(threads)), threads=threads)
+        return cls(model, skeleton, threads=threads)
 
     def info(self) -> dict:
         """The skeleton and config, as ``betweener info --json`` prints them."""
@@ -122,7 +124,8 @@ class Inbetweener:
                     contacts[0, f, foot] = float(lowest < KEYFRAME_CONTACT_HEIGHT)
         inputs = Inputs(positions.float(), rotations.float(), contacts.float(), local.float(), root.float(),
                         offsets.float()[None], masks)
-        out = self.forward(inputs)
+        with intra_op_threads(self.threads):
+            out = self.forward(inputs)
         # back to the world frame, in float64
         inv = turn.T
         local_q = matrix_to_quaternion(out.local_rotations[0].double())                  # (T, J, 4)

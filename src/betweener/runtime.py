@@ -96,6 +96,17 @@ def example_inputs(model: SkelBetweener, frames: int, batch: int = 1, offsets: t
 
 
 @contextmanager
+def intra_op_threads(threads: int):
+    """Run torch on ``threads`` intra-op threads inside the block, and restore its setting after."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+@contextmanager
 def _tracing():
     """The context both tracers run in: no autograd or autocast, and none of their warnings.
 
