@@ -1,0 +1,502 @@
+"""The neural motion rig: an authoring session over one shot.
+
+A shot is ``frames`` frames long. Its **keyframes** are full poses (local
+rotations and the root position); the first and the last frame always have
+one, more may be set between. Its **constraints** are sparse joint-level
+controls on any (frame, joint) that is not a keyframe: a global position, a
+global orientation or (feet only) a contact; a contact may also be put on a
+keyframe frame. Keyframes and constraints use the ``betweener.request/1``
+conventions (contracts.md): world Y up, meters, quaternions (w, x, y, z).
+
+Every change is a :class:`Command` run through the :class:`History`, so each
+can be undone and redone; consecutive changes that carry the same ``drag``
+id merge into one undo step (a whole drag is one step).
+
+:meth:`Rig.regenerate` generates the motion window by window: one window
+between each pair of consecutive keyframes. A window's result is cached
+under its request, so an edit regenerates only the windows it touches.
+The *neural motion curves* (:meth:`Rig.curve`) are the generated trajectory
+of a joint: its global positions per frame and its global orientation per
+frame, as quaternions and as continuous Euler angles for a graph editor.
+
+Projects (``betweener.project/1``) are JSON files written atomically (a
+temporary file in the same folder, then a rename), so a crash leaves the
+previous file intact.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .constraints import RequestError, parse_request
+from .inference import Inbetweener
+from .kinematics import forward_kinematics
+from .motion import Motion, _atomic_write, load_motion, save_motion
+from .rotations import matrix_to_euler, quaternion_to_matrix
+
+PROJECT_FORMAT = "betweener.project/1"
+KINDS = ("position", "rotation", "contact")
+MAX_SHOT_FRAMES = 1000
+CACHED_WINDOWS = 64  # results kept for reuse: every window of a long shot, and a few undo steps back
+
+ConstraintKey = tuple[int, str, str]  # (frame, joint, kind)
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A full pose: local rotations (J, 4) unit quaternions and the root position (3,) meters."""
+
+    rotations: tuple[tuple[float, float, float, float], ...]
+    root_position: tuple[float, float, float]
+
+
+@dataclass
+class Shot:
+    """The state being authored (the one object every command changes)."""
+
+    frames: int
+    fps: float
+    keyframes: dict[int, Pose] = field(default_factory=dict)
+    constraints: dict[ConstraintKey, Any] = field(default_factory=dict)  # position/rotation: tuple, contact: bool
+
+
+# ---- commands and history ----------------------------------------------------
+
+# A slot is one addressable piece of the shot: ("frames",), ("keyframe", frame)
+# or ("constraint", key). A command assigns new values to slots (None removes).
+_MISSING = None
+
+
+def _read(shot: Shot, slot: tuple):
+    if slot[0] == "frames":
+        return shot.frames
+    table = shot.keyframes if slot[0] == "keyframe" else shot.constraints
+    return table.get(slot[1], _MISSING)
+
+
+def _write(shot: Shot, slot: tuple, value) -> None:
+    if slot[0] == "frames":
+        shot.frames = value
+        return
+    table = shot.keyframes if slot[0] == "keyframe" else shot.constraints
+    if value is _MISSING:
+        table.pop(slot[1], None)
+    else:
+        table[slot[1]] = value
+
+
+@dataclass
+class Command:
+    """One undoable change: new values for some slots of the shot, and their old values."""
+
+    name: str
+    changes: dict
+    drag: str | None = None
+    old: dict = field(default_factory=dict)
+
+    def execute(self, shot: Shot) -> None:
+        for slot, value in self.changes.items():
+            self.old.setdefault(slot, _read(shot, slot))
+            _write(shot, slot, value)
+
+    def undo(self, shot: Shot) -> None:
+        for slot in reversed(list(self.changes)):
+            _write(shot, slot, self.old[slot])
+
+    def merge(self, newer: "Command", shot: Shot) -> None:
+        """Fold a newer command of the same drag into this one (already executed)."""
+        newer.execute(shot)
+        for slot, value in newer.changes.items():
+            self.old.setdefault(slot, newer.old[slot])
+            self.changes[slot] = value
+
+
+class History:
+    """Undo and redo stacks of executed commands."""
+
+    def __init__(self, limit: int = 1000):
+        self.undos: list[Command] = []
+        self.redos: list[Command] = []
+        self.limit = limit
+
+    def execute(self, cmd: Command, shot: Shot) -> None:
+        last = self.undos[-1] if self.undos else None
+        if cmd.drag is not None and last is not None and last.drag == cmd.drag and not self.redos:
+            last.merge(cmd, shot)
+            return
+        cmd.execute(shot)
+        self.undos.append(cmd)
+        del self.undos[:-self.limit]
+        self.redos.clear()
+
+    def undo(self, shot: Shot) -> str | None:
+        if not self.undos:
+            return None
+        cmd = self.undos.pop()
+        cmd.undo(shot)
+        cmd.drag = None  # a drag that was undone is over; redoing it must not merge into a new one
+        self.redos.append(cmd)
+        return cmd.name
+
+    def redo(self, shot: Shot) -> str | None:
+        if not self.redos:
+            return None
+        cmd = self.redos.pop()
+        cmd.old.clear()
+        cmd.execute(shot)
+        self.undos.append(cmd)
+        return cmd.name
+
+
+# ---- the rig -----------------------------------------------------------------
+
+class Rig:
+    """An authoring session over one shot, on one model (an :class:`Inbetweener`)."""
+
+    def __init__(self, model: Inbetweener, shot: Shot):
+        self.model = model
+        self.skeleton = model.skeleton
+        self.shot = shot
+        self.history = History()
+        self.takes: dict[str, Motion] = {}
+        self._windows: OrderedDict[str, Motion] = OrderedDict()
+        _check_shot(self)
+
+    @classmethod
+    def new(cls, model: Inbetweener, frames: int = 30, distance: float = 1.0) -> "Rig":
+        """A shot of ``frames`` frames from the rest pose to the rest pose ``distance`` m ahead (+Z)."""
+        _check_frames(frames)
+        sk = model.skeleton
+        identity = tuple((1.0, 0.0, 0.0, 0.0) for _ in sk.joints)
+        height = _standing_height(sk)
+        first = Pose(identity, (0.0, height, 0.0))
+        last = Pose(identity, (0.0, height, float(distance)))
+        return cls(model, Shot(frames, model.fps, {0: first, frames - 1: last}))
+
+    # ---- reading -------------------------------------------------------------
+
+    @property
+    def frames(self) -> int:
+        return self.shot.frames
+
+    def keyframe_frames(self) -> list[int]:
+        return sorted(self.shot.keyframes)
+
+    def pose(self, frame: int) -> Pose:
+        """The keyframe pose at ``frame`` (a RequestError names the keyframes when there is none)."""
+        if frame not in self.shot.keyframes:
+            raise RequestError(f"frame: {frame} is not a keyframe (keyframes: {self.keyframe_frames()})")
+        return self.shot.keyframes[frame]
+
+    def constraints(self) -> list[dict]:
+        """The constraints as ``betweener.request/1`` constraint objects, one per kind, sorted."""
+        return [{"frame": f, "joint": j, kind: _to_json(v)} for (f, j, kind), v in sorted(self.shot.constraints.items())]
+
+    # ---- editing (every method is one undoable command) ------------------------
+
+    def set_keyframe(self, frame: int, pose: Pose | dict, drag: str | None = None) -> None:
+        """Set (or replace) the keyframe at ``frame``; position and rotation constraints there are
+        removed in the same step, since a keyframe gives the whole pose. ``pose`` is a Pose or a
+        request keyframe object (``root_position``, ``rotations`` by joint name)."""
+        self._check_frame(frame)
+        pose = pose if isinstance(pose, Pose) else self._pose_from_json(pose)
+        changes = {("keyframe", frame): pose}
+        for key in self.shot.constraints:
+            if key[0] == frame and key[2] != "contact":
+                changes[("constraint", key)] = _MISSING
+        self._run("set keyframe", changes, drag)
+
+    def remove_keyframe(self, frame: int) -> None:
+        if frame in (0, self.frames - 1):
+            raise RequestError(f"frame: the first and last keyframes (0 and {self.frames - 1}) cannot be removed")
+        self.pose(frame)
+        self._run("remove keyframe", {("keyframe", frame): _MISSING})
+
+    def keyframe_from_take(self, take: str, take_frame: int, frame: int) -> None:
+        """Set the keyframe at ``frame`` to frame ``take_frame`` of an imported take."""
+        if take not in self.takes:
+            raise RequestError(f"take: unknown take '{take}' (imported: {', '.join(self.takes) or 'none'})")
+        m = self.takes[take]
+        if not 0 <= take_frame < m.num_frames:
+            raise RequestError(f"take_frame: {take_frame} is outside 0..{m.num_frames - 1}")
+        pose = Pose(tuple(map(tuple, m.local_rotations[take_frame].tolist())), tuple(m.root_positions[take_frame].tolist()))
+        self.set_keyframe(frame, pose)
+
+    def set_constraint(self, frame: int, joint: str, kind: str, value, drag: str | None = None) -> None:
+        """Set a ``kind`` constraint (position [x, y, z], rotation [w, x, y, z] global, contact bool)."""
+        key = self._check_constraint(frame, joint, kind, value)
+        value = bool(value) if kind == "contact" else tuple(float(v) for v in value)
+        self._run(f"set {kind} constraint", {("constraint", key): value}, drag)
+
+    def remove_constraint(self, frame: int, joint: str, kind: str) -> None:
+        key = (frame, joint, kind)
+        if key not in self.shot.constraints:
+            raise RequestError(f"constraint: there is no {kind} constraint on {joint} at frame {frame}")
+        self._run(f"remove {kind} constraint", {("constraint", key): _MISSING})
+
+    def set_frames(self, frames: int) -> None:
+        """Change the shot's length: the last keyframe moves to the new last frame; keyframes and
+        constraints beyond it are removed (all in one undoable step)."""
+        _check_frames(frames)
+        old_last = self.frames - 1
+        changes: dict = {("frames",): frames}
+        for f in self.shot.keyframes:
+            if f >= frames - 1 and f != old_last:
+                changes[("keyframe", f)] = _MISSING
+        if old_last != frames - 1:
+            changes[("keyframe", old_last)] = _MISSING
+            changes[("keyframe", frames - 1)] = self.shot.keyframes[old_last]
+        for key in self.shot.constraints:
+            if key[0] >= frames or (key[0] == frames - 1 and key[2] != "contact"):
+                changes[("constraint", key)] = _MISSING
+        self._run("set frames", changes)
+
+    def undo(self) -> str | None:
+        """Undo the last step; returns its name, or None when there is nothing to undo."""
+        return self.history.undo(self.shot)
+
+    def redo(self) -> str | None:
+        return self.history.redo(self.shot)
+
+    def _run(self, name: str, changes: dict, drag: str | None = None) -> None:
+        self.history.execute(Command(name, changes, drag), self.shot)
+
+    # ---- generating ------------------------------------------------------------
+
+    def windows(self) -> list[tuple[int, int]]:
+        """(first, last) frame of each window: consecutive keyframes."""
+        keys = self.keyframe_frames()
+        return list(zip(keys[:-1], keys[1:]))
+
+    def window_request(self, first: int, last: int) -> dict:
+        """The ``betweener.request/1`` of one window, frames counted from ``first``."""
+        constraints = [{"frame": f - first, "joint": j, kind: _to_json(v)}
+                       for (f, j, kind), v in sorted(self.shot.constraints.items()) if first <= f <= last]
+        return {"format": "betweener.request/1", "frames": last - first + 1,
+                "keyframes": [self._keyframe_json(first, 0), self._keyframe_json(last, last - first)],
+                "constraints": constraints}
+
+    def regenerate(self) -> Motion:
+        """The whole shot's motion; windows whose request is unchanged are reused."""
+        sk, t = self.skeleton, self.frames
+        rot = np.zeros((t, sk.num_joints, 4))
+        root = np.zeros((t, 3))
+        contacts = np.zeros((t, len(sk.feet)))
+        for first, last in self.windows():
+            m = self._window(self.window_request(first, last))
+            rot[first:last + 1], root[first:last + 1] = m.local_rotations, m.root_positions
+            if m.contacts is not None:
+                contacts[first:last + 1] = m.contacts
+        return Motion(sk, rot, root, self.shot.fps, contacts if sk.feet else None)
+
+    def _window(self, request: dict) -> Motion:
+        key = json.dumps(request, sort_keys=True)
+        if key in self._windows:
+            self._windows.move_to_end(key)
+            return self._windows[key]
+        m = self.model.run(parse_request(request, self.skeleton))
+        self._windows[key] = m
+        while len(self._windows) > CACHED_WINDOWS:
+            self._windows.popitem(last=False)
+        return m
+
+    def curve(self, joint: str, motion: Motion | None = None, order: str = "ZXY") -> dict:
+        """The neural motion curve of ``joint``: global positions (T, 3), global orientations (T, 4)
+        and the same as continuous Euler angles (T, 3) in radians, ``order`` being the axes in
+        the order they are applied (intrinsic), plus the frames where it is constrained."""
+        j = self._joint(joint)
+        motion = motion if motion is not None else self.regenerate()
+        grot, gpos = motion.global_transforms()
+        euler = continuous_euler(quaternion_to_matrix(torch.from_numpy(grot[:, j])), order)
+        given = {kind: sorted(f for (f, name, k) in self.shot.constraints if name == joint and k == kind)
+                 for kind in KINDS}
+        return {"joint": joint, "positions": gpos[:, j].tolist(), "rotations": grot[:, j].tolist(),
+                "euler": euler.tolist(), "euler_order": order, "constrained": given,
+                "keyframes": self.keyframe_frames()}
+
+    # ---- files -----------------------------------------------------------------
+
+    def import_take(self, path: str | Path, name: str | None = None, unit: str | float = "cm") -> str:
+        """Read a BVH take on this rig's skeleton; returns its name (for keyframe_from_take)."""
+        path = Path(path)
+        m = load_motion(path, unit=unit)
+        if not m.skeleton.same_topology(self.skeleton):
+            raise RequestError(f"{path.name}: its skeleton ({m.skeleton.num_joints} joints) is not the model's "
+                               f"({self.skeleton.num_joints} joints: {', '.join(self.skeleton.joints[:4])}, ...)")
+        name = name or path.stem
+        self.takes[name] = Motion(self.skeleton, m.local_rotations, m.root_positions, m.fps)
+        return name
+
+    def export_bvh(self, path: str | Path, unit: str | float = "cm") -> None:
+        save_motion(self.regenerate(), path, unit=unit)
+
+    def to_project(self) -> dict:
+        """The ``betweener.project/1`` object of this shot."""
+        return {"format": PROJECT_FORMAT, "frames": self.frames, "fps": self.shot.fps,
+                "skeleton": {"joints": list(self.skeleton.joints), "parents": list(self.skeleton.parents)},
+                "keyframes": [self._keyframe_json(f, f) for f in self.keyframe_frames()],
+                "constraints": self.constraints()}
+
+    def save(self, path: str | Path) -> None:
+        """Write the project atomically: a crash mid-write leaves the previous file as it was."""
+        text = json.dumps(self.to_project(), indent=1)
+        _atomic_write(path, lambda f: f.write(text.encode()))
+
+    @classmethod
+    def from_project(cls, model: Inbetweener, project: Any) -> "Rig":
+        """A rig from a ``betweener.project/1`` object; RequestError names what is wrong."""
+        if not isinstance(project, dict) or project.get("format") != PROJECT_FORMAT:
+            raise RequestError(f"format: expected '{PROJECT_FORMAT}'")
+        sk = model.skeleton
+        skeleton = project.get("skeleton") or {}
+        if skeleton.get("joints") != list(sk.joints) or skeleton.get("parents") != list(sk.parents):
+            raise RequestError("skeleton: the project was made on another skeleton than this model's")
+        frames, fps = project.get("frames"), project.get("fps")
+        if not isinstance(fps, (int, float)) or isinstance(fps, bool) or not 0 < fps <= 1000:
+            raise RequestError("fps: expected a number in (0, 1000]")
+        if not isinstance(frames, int) or isinstance(frames, bool):
+            raise RequestError("frames: expected an integer")
+        _check_frames(frames)
+        request = {"format": "betweener.request/1", "frames": frames,
+                   "keyframes": project.get("keyframes"), "constraints": project.get("constraints", [])}
+        try:
+            r = parse_request(request, sk)
+        except RequestError as e:
+            raise RequestError(str(e).replace("invalid request", "invalid project")) from None
+        keyframes = {f: Pose(tuple(map(tuple, r.keyframe_rotations[k].tolist())), tuple(r.keyframe_roots[k].tolist()))
+                     for k, f in enumerate(r.keyframe_frames)}
+        constraints = {}
+        for c in project.get("constraints", []):
+            for kind in KINDS:
+                if kind in c:
+                    constraints[(c["frame"], c["joint"], kind)] = c[kind] if kind == "contact" else tuple(c[kind])
+        return cls(model, Shot(frames, float(fps), keyframes, constraints))
+
+    @classmethod
+    def load(cls, model: Inbetweener, path: str | Path) -> "Rig":
+        path = Path(path)
+        try:
+            project = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise RequestError(f"{path.name}: not JSON ({e})") from None
+        return cls.from_project(model, project)
+
+    # ---- checks and conversions ---------------------------------------------------
+
+    def _joint(self, joint: str) -> int:
+        if joint not in self.skeleton.joints:
+            raise RequestError(f"joint: unknown joint '{joint}'")
+        return self.skeleton.index(joint)
+
+    def _check_frame(self, frame: int) -> None:
+        if not isinstance(frame, int) or isinstance(frame, bool) or not 0 <= frame < self.frames:
+            raise RequestError(f"frame: {frame!r} is outside 0..{self.frames - 1}")
+
+    def _check_constraint(self, frame: int, joint: str, kind: str, value) -> ConstraintKey:
+        self._check_frame(frame)
+        j = self._joint(joint)
+        if kind not in KINDS:
+            raise RequestError(f"kind: expected one of {', '.join(KINDS)}, got {kind!r}")
+        if kind == "contact":
+            if j not in self.skeleton.feet:
+                feet = ", ".join(self.skeleton.joints[f] for f in self.skeleton.feet) or "none"
+                raise RequestError(f"joint: '{joint}' is not a foot (feet: {feet})")
+            if not isinstance(value, bool):
+                raise RequestError("contact: expected true or false")
+        else:
+            if frame in self.shot.keyframes:
+                raise RequestError(f"frame: {frame} is a keyframe, whose whole pose is already given "
+                                   "(only a contact may be added there)")
+            _check_vector(kind, value, 3 if kind == "position" else 4)
+        return (frame, joint, kind)
+
+    def _pose_from_json(self, key: Any) -> Pose:
+        sk = self.skeleton
+        if not isinstance(key, dict) or set(key) - {"frame", "root_position", "rotations"}:
+            raise RequestError("pose: expected {\"root_position\": [x, y, z], \"rotations\": {joint: [w, x, y, z]}}")
+        _check_vector("root_position", key.get("root_position"), 3)
+        rotations = key.get("rotations")
+        if not isinstance(rotations, dict):
+            raise RequestError("rotations: expected an object of joint name -> [w, x, y, z]")
+        missing = [n for n in sk.joints if n not in rotations]
+        unknown = sorted(set(rotations) - set(sk.joints))
+        if missing or unknown:
+            raise RequestError("rotations: " + "; ".join(
+                ([f"missing joints {', '.join(missing)}"] if missing else [])
+                + ([f"unknown joints {', '.join(unknown)}"] if unknown else [])))
+        for n in sk.joints:
+            _check_vector(f"rotations.{n}", rotations[n], 4)
+        return Pose(tuple(_unit(rotations[n]) for n in sk.joints), tuple(float(v) for v in key["root_position"]))
+
+    def _keyframe_json(self, frame: int, as_frame: int) -> dict:
+        pose = self.shot.keyframes[frame]
+        return {"frame": as_frame, "root_position": list(pose.root_position),
+                "rotations": {n: list(q) for n, q in zip(self.skeleton.joints, pose.rotations)}}
+
+
+def _check_frames(frames: int) -> None:
+    if not isinstance(frames, int) or isinstance(frames, bool) or not 2 <= frames <= MAX_SHOT_FRAMES:
+        raise RequestError(f"frames: expected an integer in 2..{MAX_SHOT_FRAMES}, got {frames!r}")
+
+
+def _check_vector(name: str, v: Any, n: int) -> None:
+    if (not isinstance(v, (list, tuple)) or len(v) != n
+            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)):
+        raise RequestError(f"{name}: expected {n} numbers")
+    if not all(math.isfinite(x) for x in v):
+        raise RequestError(f"{name}: must be finite numbers")
+    if n == 4 and math.sqrt(sum(x * x for x in v)) < 1e-8:
+        raise RequestError(f"{name}: quaternion must not be zero")
+
+
+def _check_shot(rig: Rig) -> None:
+    shot = rig.shot
+    _check_frames(shot.frames)
+    if 0 not in shot.keyframes or shot.frames - 1 not in shot.keyframes:
+        raise RequestError("keyframes: the first and the last frame must have a keyframe")
+
+
+def _unit(q) -> tuple[float, ...]:
+    """Unit quaternions are kept bit for bit (keyframes come back exactly as sent)."""
+    n = math.sqrt(sum(float(x) ** 2 for x in q))
+    return tuple(float(x) for x in q) if abs(n - 1) < 1e-6 else tuple(float(x) / n for x in q)
+
+
+def _to_json(v):
+    return v if isinstance(v, bool) else list(v)
+
+
+def _standing_height(sk) -> float:
+    """Root height at which the rest pose's lowest joint sits where a planted toe does (4 cm up)."""
+    eye = torch.eye(3, dtype=torch.float64).expand(sk.num_joints, 3, 3)
+    _, pos = forward_kinematics(eye, torch.zeros(3, dtype=torch.float64), torch.from_numpy(sk.offsets), sk.parents)
+    return float(0.04 - pos[:, 1].min())
+
+
+def continuous_euler(R: torch.Tensor, order: str) -> np.ndarray:
+    """Rotation matrices (T, 3, 3) -> Euler angles (T, 3) radians without jumps over time.
+
+    Each rotation has two Euler triples, (a, b, c) and (a + pi, pi - b, c + pi);
+    frame by frame this picks the triple, and the multiple of 2 pi of each angle,
+    nearest to the previous frame's, so a graph editor draws continuous curves.
+    """
+    angles = matrix_to_euler(R.double(), order).numpy()
+    out = np.empty_like(angles)
+    for t, (a, b, c) in enumerate(angles):
+        options = np.array([[a, b, c], [a + math.pi, math.pi - b, c + math.pi]])
+        if t == 0:
+            out[t] = options[0]
+            continue
+        prev = out[t - 1]
+        options = options + 2 * math.pi * np.round((prev - options) / (2 * math.pi))
+        out[t] = options[np.argmin(np.abs(options - prev).sum(axis=1))]
+    return out
+

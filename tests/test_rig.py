@@ -1,0 +1,269 @@
+import json
+import math
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from betweener.constraints import RequestError
+from betweener.inference import DEFAULT_CHECKPOINT, Inbetweener
+from betweener.model import ModelConfig, SkelBetweener
+from betweener.rig import Pose, Rig, continuous_euler
+from betweener.rotations import euler_to_matrix, matrix_geodesic_distance, quaternion_to_matrix
+from betweener.skeleton import Skeleton
+from betweener.train import load_model
+
+
+@pytest.fixture(scope="module")
+def model() -> Inbetweener:
+    """A tiny model with a non-zero decoder on the bundled model's skeleton (no data needed)."""
+    _, sk, _ = load_model(DEFAULT_CHECKPOINT)
+    torch.manual_seed(0)
+    net = SkelBetweener(ModelConfig(width=32, layers=2, heads=2, time_encoding=8), sk.parents, sk.feet)
+    torch.nn.init.normal_(net.decoder.net[-1].weight, std=0.05)
+    return Inbetweener(net, sk)
+
+
+class Counting:
+    """An Inbetweener that counts the windows it runs."""
+
+    def __init__(self, inner: Inbetweener):
+        self.inner, self.skeleton, self.fps, self.calls = inner, inner.skeleton, inner.fps, 0
+
+    def run(self, r):
+        self.calls += 1
+        return self.inner.run(r)
+
+
+def _edits(rig: Rig):
+    """A sequence of edits of every kind."""
+    sk = rig.skeleton
+    foot = sk.joints[sk.feet[0]]
+    mid = rig.pose(0)
+    yield lambda: rig.set_constraint(10, sk.joints[-1], "position", [0.3, 1.1, 0.5])
+    yield lambda: rig.set_constraint(12, sk.joints[5], "rotation", [0.98, 0.0, 0.17, 0.0])
+    yield lambda: rig.set_constraint(0, foot, "contact", True)
+    yield lambda: rig.set_keyframe(15, Pose(mid.rotations, (0.0, 0.9, 0.4)))
+    yield lambda: rig.remove_constraint(12, sk.joints[5], "rotation")
+    yield lambda: rig.set_frames(40)
+    yield lambda: rig.remove_keyframe(15)
+
+
+def test_undo_and_redo_restore_every_state_exactly(model):
+    rig = Rig.new(model)
+    states = [rig.to_project()]
+    for edit in _edits(rig):
+        edit()
+        states.append(rig.to_project())
+    assert len({json.dumps(s) for s in states}) == len(states)  # every edit changed something
+    for want in reversed(states[:-1]):
+        assert rig.undo() is not None
+        assert rig.to_project() == want
+    assert rig.undo() is None
+    for want in states[1:]:
+        assert rig.redo() is not None
+        assert rig.to_project() == want
+    assert rig.redo() is None
+    # a new edit after an undo drops the redo stack
+    rig.undo()
+    rig.set_constraint(3, rig.skeleton.joints[2], "position", [0.0, 1.0, 0.0])
+    assert rig.redo() is None
+
+
+def test_a_whole_drag_is_one_undo_step(model):
+    rig = Rig.new(model)
+    joint = rig.skeleton.joints[3]
+    rig.set_constraint(5, joint, "position", [0.0, 1.0, 0.0])
+    before = rig.to_project()
+    for i in range(20):
+        rig.set_constraint(8, joint, "position", [0.01 * i, 1.0, 0.2], drag="drag-1")
+        rig.set_constraint(5, joint, "position", [0.0, 1.0, 0.01 * i], drag="drag-1")
+    assert rig.constraints()[1]["position"] == [0.19, 1.0, 0.2]
+    rig.undo()
+    assert rig.to_project() == before
+    rig.redo()
+    assert rig.constraints()[1]["position"] == [0.19, 1.0, 0.2]
+    assert rig.constraints()[0]["position"] == [0.0, 1.0, 0.19]
+    # a different drag id starts a new step
+    rig.set_constraint(8, joint, "position", [1.0, 1.0, 1.0], drag="drag-2")
+    rig.undo()
+    assert rig.constraints()[1]["position"] == [0.19, 1.0, 0.2]
+
+
+@pytest.mark.parametrize("call, field", [
+    (lambda r: r.set_constraint(3, "NoSuchJoint", "position", [0, 1, 0]), "joint"),
+    (lambda r: r.set_constraint(30, r.skeleton.joints[1], "position", [0, 1, 0]), "frame"),
+    (lambda r: r.set_constraint(-1, r.skeleton.joints[1], "position", [0, 1, 0]), "frame"),
+    (lambda r: r.set_constraint(3, r.skeleton.joints[1], "position", [0, math.nan, 0]), "finite"),
+    (lambda r: r.set_constraint(3, r.skeleton.joints[1], "rotation", [0, 0, 0, 0]), "zero"),
+    (lambda r: r.set_constraint(3, r.skeleton.joints[1], "position", [0, 1]), "3 numbers"),
+    (lambda r: r.set_constraint(3, r.skeleton.joints[0], "contact", True), "not a foot"),
+    (lambda r: r.set_constraint(0, r.skeleton.joints[1], "position", [0, 1, 0]), "keyframe"),
+    (lambda r: r.set_constraint(3, r.skeleton.joints[1], "velocity", [0, 1, 0]), "kind"),
+    (lambda r: r.remove_keyframe(0), "cannot be removed"),
+    (lambda r: r.remove_keyframe(7), "not a keyframe"),
+    (lambda r: r.set_keyframe(4, {"root_position": [0, 1, 0], "rotations": {}}), "missing joints"),
+    (lambda r: r.set_frames(1), "frames"),
+    (lambda r: r.keyframe_from_take("nope", 0, 4), "unknown take"),
+])
+def test_bad_edits_are_refused_and_change_nothing(model, call, field):
+    rig = Rig.new(model)
+    rig.set_constraint(3, rig.skeleton.joints[2], "position", [0.0, 1.0, 0.0])
+    before, steps = rig.to_project(), len(rig.history.undos)
+    with pytest.raises(RequestError, match=field):
+        call(rig)
+    assert rig.to_project() == before and len(rig.history.undos) == steps
+
+
+def test_keyframes_are_exact_and_only_touched_windows_regenerate(model):
+    counting = Counting(model)
+    rig = Rig.new(counting, frames=120, distance=4.0)
+    mid = rig.pose(0)
+    for f in (30, 60, 90):
+        rig.set_keyframe(f, Pose(mid.rotations, (0.0, 0.9, f / 30.0)))
+    m = rig.regenerate()
+    assert m.num_frames == 120 and counting.calls == 4
+    for f in (0, 30, 60, 90, 119):
+        assert np.array_equal(m.local_rotations[f], np.asarray(rig.pose(f).rotations))
+        assert np.array_equal(m.root_positions[f], np.asarray(rig.pose(f).root_position))
+    hand = rig.skeleton.joints[-1]
+    rig.set_constraint(45, hand, "position", [0.5, 1.2, 1.5], drag="d")
+    m2 = rig.regenerate()
+    assert counting.calls == 5  # only the window 30..60
+    assert np.array_equal(m2.local_rotations[:31], m.local_rotations[:31])
+    assert np.array_equal(m2.local_rotations[60:], m.local_rotations[60:])
+    assert not np.array_equal(m2.local_rotations[31:60], m.local_rotations[31:60])
+    rig.undo()
+    np.testing.assert_array_equal(rig.regenerate().local_rotations, m.local_rotations)
+    assert counting.calls == 5  # undo reuses the cached window
+
+
+def test_regenerate_agrees_with_the_stateless_request(model):
+    rig = Rig.new(model, frames=20)
+    rig.set_constraint(9, rig.skeleton.joints[-1], "position", [0.3, 1.2, 0.5])
+    rig.set_constraint(4, rig.skeleton.joints[4], "rotation", [0.9, 0.1, 0.3, 0.0])
+    request = rig.window_request(0, 19)
+    assert request["frames"] == 20 and len(request["constraints"]) == 2
+    np.testing.assert_array_equal(np.asarray(model(request)["rotations"]), rig.regenerate().local_rotations)
+
+
+def test_project_round_trip(model, tmp_path):
+    rig = Rig.new(model, frames=36)
+    for edit in _edits(rig):
+        edit()
+    path = tmp_path / "shot.json"
+    rig.save(path)
+    assert json.loads(path.read_text())["format"] == "betweener.project/1"
+    back = Rig.load(model, path)
+    assert back.to_project() == rig.to_project()
+    np.testing.assert_array_equal(back.regenerate().local_rotations, rig.regenerate().local_rotations)
+    assert back.undo() is None  # a loaded project starts a fresh history
+
+
+def test_a_crash_between_write_and_rename_leaves_the_old_project(model, tmp_path, monkeypatch):
+    rig = Rig.new(model)
+    path = tmp_path / "shot.json"
+    rig.save(path)
+    old = path.read_bytes()
+    rig.set_constraint(4, rig.skeleton.joints[3], "position", [0.0, 1.0, 0.0])
+
+    def crash(src, dst):
+        raise OSError("power cut")
+
+    monkeypatch.setattr(os, "replace", crash)
+    with pytest.raises(OSError, match="power cut"):
+        rig.save(path)
+    monkeypatch.undo()
+    assert path.read_bytes() == old
+    assert [p.name for p in tmp_path.iterdir()] == ["shot.json"]  # no temporary file left behind
+    assert Rig.load(model, path).to_project() == Rig.new(model).to_project()
+
+
+@pytest.mark.parametrize("project, field", [
+    ({"format": "betweener.project/0"}, "format"),
+    ({"frames": 30, "fps": 30, "skeleton": {"joints": ["A"], "parents": [-1]}}, "skeleton"),
+    ({"frames": 30, "fps": -1}, "fps"),
+    ({"frames": "30", "fps": 30}, "frames"),
+])
+def test_bad_projects_are_refused(model, project, field):
+    good = Rig.new(model).to_project()
+    with pytest.raises(RequestError, match=field):
+        Rig.from_project(model, {**good, **project})
+    broken = json.loads(json.dumps(good))
+    broken["constraints"] = [{"frame": 99, "joint": "Hips", "position": [0, 1, 0]}]
+    with pytest.raises(RequestError, match=r"invalid project.*constraints\[0\]\.frame"):
+        Rig.from_project(model, broken)
+
+
+def test_set_frames_moves_the_last_keyframe(model):
+    rig = Rig.new(model, frames=30)
+    last = rig.pose(29)
+    rig.set_keyframe(20, rig.pose(0))
+    rig.set_constraint(25, rig.skeleton.joints[2], "position", [0.0, 1.0, 0.0])
+    rig.set_frames(21)
+    assert rig.keyframe_frames() == [0, 20] and rig.pose(20) == last and rig.constraints() == []
+    rig.set_frames(50)
+    assert rig.keyframe_frames() == [0, 49] and rig.regenerate().num_frames == 50
+    rig.undo()
+    rig.undo()
+    assert rig.keyframe_frames() == [0, 20, 29] and len(rig.constraints()) == 1
+
+
+def test_bvh_take_frames_become_keyframes(model, tmp_path):
+    rig = Rig.new(model, frames=20)
+    rig.set_constraint(10, rig.skeleton.joints[-1], "position", [0.4, 1.3, 0.5])
+    rig.export_bvh(tmp_path / "shot.bvh")
+    made = rig.regenerate()
+    other = Rig.new(model, frames=30)
+    name = other.import_take(tmp_path / "shot.bvh")
+    assert name == "shot" and other.takes[name].num_frames == 20
+    other.keyframe_from_take("shot", 10, 15)
+    pose = other.pose(15)
+    got = quaternion_to_matrix(torch.tensor(pose.rotations, dtype=torch.float64))
+    want = quaternion_to_matrix(torch.from_numpy(made.local_rotations[10]))
+    assert float(matrix_geodesic_distance(got, want).max()) < 1e-4  # BVH keeps 6 decimals of degrees
+    np.testing.assert_allclose(pose.root_position, made.root_positions[10], atol=1e-5)
+    with pytest.raises(RequestError, match="take_frame"):
+        other.keyframe_from_take("shot", 20, 15)
+
+
+def test_a_take_on_another_skeleton_is_refused(model, tmp_path):
+    from betweener.motion import Motion, save_motion
+
+    sk = Skeleton.from_hierarchy(["Hips", "Spine"], [-1, 0], np.array([[0, 0, 0], [0, 0.1, 0]]))
+    save_motion(Motion(sk, np.tile([1.0, 0, 0, 0], (3, 2, 1)), np.zeros((3, 3)), 30.0), tmp_path / "two.bvh")
+    with pytest.raises(RequestError, match="skeleton"):
+        Rig.new(model).import_take(tmp_path / "two.bvh")
+
+
+def test_curves_are_the_generated_trajectory(model):
+    rig = Rig.new(model, frames=24)
+    hand = rig.skeleton.joints[-1]
+    rig.set_constraint(7, hand, "position", [0.3, 1.2, 0.4])
+    rig.set_constraint(9, hand, "rotation", [1.0, 0.0, 0.0, 0.0])
+    m = rig.regenerate()
+    c = rig.curve(hand, m)
+    grot, gpos = m.global_transforms()
+    j = rig.skeleton.index(hand)
+    np.testing.assert_allclose(c["positions"], gpos[:, j])
+    R = euler_to_matrix(torch.tensor(c["euler"]), c["euler_order"])
+    np.testing.assert_allclose(R.numpy(), quaternion_to_matrix(torch.from_numpy(grot[:, j])).numpy(), atol=1e-9)
+    assert c["constrained"] == {"position": [7], "rotation": [9], "contact": []}
+    assert c["keyframes"] == [0, 23]
+    with pytest.raises(RequestError, match="joint"):
+        rig.curve("Tail")
+
+
+@pytest.mark.parametrize("order", ["ZXY", "XYZ", "YZX"])
+def test_continuous_euler_has_no_jumps(order):
+    # a joint spinning twice about an oblique axis passes every wrap-around and near gimbal lock
+    t = torch.linspace(0, 4 * math.pi, 400, dtype=torch.float64)
+    axis = torch.tensor([0.3, 0.8, 0.5], dtype=torch.float64)
+    axis = axis / axis.norm()
+    from betweener.rotations import axis_angle_to_matrix
+
+    R = axis_angle_to_matrix(t[:, None] * axis)
+    e = continuous_euler(R, order)
+    torch.testing.assert_close(euler_to_matrix(torch.from_numpy(e), order), R)
+    assert np.abs(np.diff(e, axis=0)).max() < 0.2  # 0.03 rad per step: no 2 pi (or pi) jumps
