@@ -216,7 +216,7 @@ def test_bvh_take_frames_become_keyframes(model, tmp_path):
     rig.export_bvh(tmp_path / "shot.bvh")
     made = rig.regenerate()
     other = Rig.new(model, frames=30)
-    name = other.import_take(tmp_path / "shot.bvh")
+    name = other.import_take((tmp_path / "shot.bvh").read_text(), "shot")
     assert name == "shot" and other.takes[name].num_frames == 20
     other.keyframe_from_take("shot", 10, 15)
     pose = other.pose(15)
@@ -234,7 +234,9 @@ def test_a_take_on_another_skeleton_is_refused(model, tmp_path):
     sk = Skeleton.from_hierarchy(["Hips", "Spine"], [-1, 0], np.array([[0, 0, 0], [0, 0.1, 0]]))
     save_motion(Motion(sk, np.tile([1.0, 0, 0, 0], (3, 2, 1)), np.zeros((3, 3)), 30.0), tmp_path / "two.bvh")
     with pytest.raises(RequestError, match="skeleton"):
-        Rig.new(model).import_take(tmp_path / "two.bvh")
+        Rig.new(model).import_take((tmp_path / "two.bvh").read_text(), "two")
+    with pytest.raises(RequestError, match="take: broken:3"):
+        Rig.new(model).import_take("HIERARCHY\nROOT Hips\n{ OFFSET 0 x 0", "broken")
 
 
 def test_curves_are_the_generated_trajectory(model):

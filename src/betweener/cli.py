@@ -125,6 +125,17 @@ def cmd_inbetween(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_serve(args: argparse.Namespace) -> int:
+    from .inference import Inbetweener
+    from .server import serve
+
+    if args.host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"warning: serving on {args.host}: anyone who can reach this machine can use the rig", file=sys.stderr)
+    print(f"betweener: serving on http://{args.host}:{args.port} (API docs at /docs), projects in {args.projects}")
+    serve(Inbetweener.load(args.checkpoint), args.projects, args.host, args.port)
+    return 0
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     from .data import MotionCache
     from .evaluate import evaluate, markdown_table, write_report
@@ -265,6 +276,23 @@ Protocols: in-distribution (5%), ood (1%, moved), ratio-0/10/15/20.""")
     p.add_argument("--out", default=None, help="write the report here (.json, plus .md beside it)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("serve", help="run the rig's local server (REST + WebSocket)",
+                       formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
+Serve the neural motion rig on this machine: POST /api/inbetween (a
+betweener.request/1 in, a betweener.motion/1 out), authoring sessions under
+/api/sessions (keyframes, constraints, undo/redo, motion curves, BVH in and
+out), projects under /api/projects (files in --projects only), and a
+WebSocket at /api/sessions/{id}/live for live dragging. The API is listed
+at /docs and described by /openapi.json.
+
+  betweener serve                       # http://127.0.0.1:8000, projects in ./projects
+  betweener serve --port 9000 --projects ~/shots""")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--projects", default="projects", help="folder of the projects (default ./projects)")
+    p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
+    p.set_defaults(func=cmd_serve)
 
     p = sub.add_parser("info", help="the bundled model's skeleton and config")
     p.add_argument("--json", action="store_true",

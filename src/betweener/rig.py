@@ -39,7 +39,8 @@ import torch
 from .constraints import RequestError, parse_request
 from .inference import Inbetweener
 from .kinematics import forward_kinematics
-from .motion import Motion, _atomic_write, load_motion, save_motion
+from .bvh import parse_bvh
+from .motion import Motion, _atomic_write, save_motion
 from .rotations import matrix_to_euler, quaternion_to_matrix
 
 PROJECT_FORMAT = "betweener.project/1"
@@ -324,14 +325,15 @@ class Rig:
 
     # ---- files -----------------------------------------------------------------
 
-    def import_take(self, path: str | Path, name: str | None = None, unit: str | float = "cm") -> str:
-        """Read a BVH take on this rig's skeleton; returns its name (for keyframe_from_take)."""
-        path = Path(path)
-        m = load_motion(path, unit=unit)
+    def import_take(self, text: str, name: str, unit: str | float = "cm") -> str:
+        """Read a BVH take (its text) on this rig's skeleton under ``name``, for keyframe_from_take."""
+        try:
+            m = Motion.from_bvh(parse_bvh(text, source=name, unit=unit), source=name)
+        except ValueError as e:
+            raise RequestError(f"take: {e}") from None
         if not m.skeleton.same_topology(self.skeleton):
-            raise RequestError(f"{path.name}: its skeleton ({m.skeleton.num_joints} joints) is not the model's "
+            raise RequestError(f"take: the skeleton of '{name}' ({m.skeleton.num_joints} joints) is not the model's "
                                f"({self.skeleton.num_joints} joints: {', '.join(self.skeleton.joints[:4])}, ...)")
-        name = name or path.stem
         self.takes[name] = Motion(self.skeleton, m.local_rotations, m.root_positions, m.fps)
         return name
 

@@ -1,0 +1,182 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+from fastapi.testclient import TestClient
+
+from betweener.inference import DEFAULT_CHECKPOINT, Inbetweener
+from betweener.model import ModelConfig, SkelBetweener
+from betweener.rig import Rig
+from betweener.server import MAX_BODY_BYTES, create_app
+from betweener.train import load_model
+
+
+@pytest.fixture(scope="module")
+def model() -> Inbetweener:
+    _, sk, _ = load_model(DEFAULT_CHECKPOINT)
+    torch.manual_seed(0)
+    net = SkelBetweener(ModelConfig(width=32, layers=2, heads=2, time_encoding=8), sk.parents, sk.feet)
+    torch.nn.init.normal_(net.decoder.net[-1].weight, std=0.05)
+    return Inbetweener(net, sk)
+
+
+@pytest.fixture
+def client(model, tmp_path):
+    with TestClient(create_app(model, tmp_path / "projects")) as c:
+        yield c
+
+
+def _session(client, frames=30) -> tuple[str, dict]:
+    r = client.post("/api/sessions", json={"frames": frames})
+    assert r.status_code == 201, r.text
+    return r.json()["id"], r.json()
+
+
+def test_stateless_inbetween_matches_the_rig(client, model):
+    rig = Rig.new(model, frames=20)
+    rig.set_constraint(9, "Hand_L", "position", [0.3, 1.2, 0.5])
+    r = client.post("/api/inbetween", json=rig.window_request(0, 19))
+    assert r.status_code == 200, r.text
+    assert r.json()["format"] == "betweener.motion/1"
+    np.testing.assert_allclose(r.json()["rotations"], rig.regenerate().local_rotations)
+    info = client.get("/api/info").json()
+    assert info["joints"][0] == "Hips" and info["fps"] == 30
+
+
+def test_a_session_edits_undoes_and_regenerates(client):
+    sid, s = _session(client)
+    assert s["project"]["frames"] == 30 and not s["can_undo"]
+    r = client.put(f"/api/sessions/{sid}/constraints", json={"frame": 12, "joint": "Hand_L", "position": [0.3, 1.1, 0.6]})
+    assert r.status_code == 200 and r.json()["can_undo"]
+    assert r.json()["project"]["constraints"] == [{"frame": 12, "joint": "Hand_L", "position": [0.3, 1.1, 0.6]}]
+    motion = client.get(f"/api/sessions/{sid}/motion").json()
+    assert np.asarray(motion["positions"]).shape == (30, 21, 3)
+    curves = client.get(f"/api/sessions/{sid}/curves", params={"joints": "Hand_L,Foot_R"}).json()
+    assert set(curves) == {"Hand_L", "Foot_R"} and curves["Hand_L"]["constrained"]["position"] == [12]
+    key = s["project"]["keyframes"][0]
+    r = client.put(f"/api/sessions/{sid}/keyframes/15", json={"root_position": [0, 0.9, 0.5], "rotations": key["rotations"]})
+    assert [k["frame"] for k in r.json()["project"]["keyframes"]] == [0, 15, 29]
+    r = client.post(f"/api/sessions/{sid}/undo")
+    assert [k["frame"] for k in r.json()["project"]["keyframes"]] == [0, 29] and r.json()["can_redo"]
+    r = client.delete(f"/api/sessions/{sid}/constraints/position/12/Hand_L")
+    assert r.json()["project"]["constraints"] == []
+    r = client.put(f"/api/sessions/{sid}/frames", json={"frames": 45})
+    assert r.json()["project"]["frames"] == 45
+    bvh = client.get(f"/api/sessions/{sid}/export.bvh")
+    assert bvh.status_code == 200 and bvh.text.startswith("HIERARCHY") and "Frames: 45" in bvh.text
+
+
+def test_projects_save_open_and_refuse_paths(client, tmp_path):
+    sid, _ = _session(client, frames=24)
+    client.put(f"/api/sessions/{sid}/constraints", json={"frame": 5, "joint": "Head", "rotation": [1, 0, 0, 0]})
+    assert client.put("/api/projects/walk-01", json={"session": sid}).json() == {"saved": "walk-01"}
+    assert client.get("/api/projects").json() == {"projects": ["walk-01"]}
+    opened = client.post("/api/sessions", json={"project": "walk-01"}).json()
+    assert opened["project"] == client.get(f"/api/sessions/{sid}").json()["project"]
+    assert client.get("/api/projects/walk-01").json()["format"] == "betweener.project/1"
+    outside = tmp_path / "secret.json"
+    outside.write_text("{}")
+    for name in ("../secret", "..", "a/b", "%2e%2e%2fsecret", ".hidden", "x" * 65, "/etc/passwd", "name.json"):
+        for r in (client.get(f"/api/projects/{name}"), client.put(f"/api/projects/{name}", json={"session": sid}),
+                  client.post("/api/sessions", json={"project": name})):
+            assert r.status_code in (400, 404, 405), (name, r.status_code)
+    assert sorted(p.name for p in (tmp_path / "projects").iterdir()) == ["walk-01.json"]
+    assert outside.read_text() == "{}"
+    assert client.get("/api/projects/missing").status_code == 404
+
+
+@pytest.mark.parametrize("body, field", [
+    ({"frame": 3, "joint": "Tail", "position": [0, 1, 0]}, "joint"),
+    ({"frame": 99, "joint": "Head", "position": [0, 1, 0]}, "frame"),
+    ({"frame": 3, "joint": "Head", "rotation": [0, 0, 0, 0]}, "zero"),
+    ({"frame": 3, "joint": "Head", "position": [0, 1]}, "position"),
+    ({"frame": 3, "joint": "Head", "position": [0, 1, 0], "rotation": [1, 0, 0, 0]}, "exactly one"),
+    ({"frame": "3", "joint": "Head", "position": [0, 1, 0]}, "frame"),
+    ({"frame": 3, "joint": "Head", "position": [0, 1, 0], "colour": "red"}, "colour"),
+    ({"frame": 3, "joint": "Hips", "contact": True}, "not a foot"),
+])
+def test_malformed_edits_get_a_4xx_naming_the_field_and_change_nothing(client, body, field):
+    sid, before = _session(client)
+    r = client.put(f"/api/sessions/{sid}/constraints", json=body)
+    assert 400 <= r.status_code < 500 and field in r.text, r.text
+    assert client.get(f"/api/sessions/{sid}").json() == before
+
+
+def test_nan_in_a_json_body_is_refused(client):
+    sid, before = _session(client)
+    r = client.put(f"/api/sessions/{sid}/constraints", content=b'{"frame": 3, "joint": "Head", "position": [NaN, 1, 0]}',
+                   headers={"content-type": "application/json"})
+    assert 400 <= r.status_code < 500
+    assert client.get(f"/api/sessions/{sid}").json() == before
+
+
+def test_bad_requests_and_sizes(client):
+    r = client.post("/api/inbetween", json={"format": "betweener.request/1", "frames": 10, "keyframes": []})
+    assert r.status_code == 422 and "keyframes" in r.text
+    big = b'{"pad": "' + b"x" * (MAX_BODY_BYTES + 1) + b'"}'
+    r = client.post("/api/inbetween", content=big, headers={"content-type": "application/json"})
+    assert r.status_code == 413
+    assert client.get("/api/sessions/nope").status_code == 404
+    assert client.post("/api/sessions", json={"frames": 1}).status_code == 422
+    assert client.get("/openapi.json").json()["info"]["title"] == "Betweener"
+    docs = client.get("/docs").text
+    assert "/api/inbetween" in docs and "http" not in docs.replace("href=/openapi.json", "")  # no CDN assets
+
+
+def test_takes_upload_and_become_keyframes(client, model, tmp_path):
+    rig = Rig.new(model, frames=12)
+    rig.export_bvh(tmp_path / "t.bvh")
+    sid, _ = _session(client)
+    r = client.post(f"/api/sessions/{sid}/takes", params={"name": "walk"}, content=(tmp_path / "t.bvh").read_bytes())
+    assert r.status_code == 200 and r.json()["takes"] == {"walk": 12}
+    r = client.post(f"/api/sessions/{sid}/keyframes/10/from-take", json={"take": "walk", "take_frame": 6})
+    assert [k["frame"] for k in r.json()["project"]["keyframes"]] == [0, 10, 29]
+    r = client.post(f"/api/sessions/{sid}/takes", params={"name": "bad"}, content=b"HIERARCHY\nnonsense")
+    assert r.status_code == 422 and "take" in r.text
+    r = client.post(f"/api/sessions/{sid}/takes", params={"name": "../x"}, content=b"HIERARCHY")
+    assert r.status_code == 400
+
+
+def _drag(seq: int, z: float) -> str:
+    return json.dumps({"edit": {"seq": seq, "op": "set_constraint", "frame": 14, "joint": "Hand_R",
+                                "position": [0.4, 1.2, z], "drag": "d1"}, "curves": ["Hand_R"]})
+
+
+def test_a_websocket_burst_ends_with_the_latest_state(client):
+    sid, _ = _session(client)
+    with client.websocket_connect(f"/api/sessions/{sid}/live") as ws:
+        for i in range(200):
+            ws.send_text(_drag(i, 0.001 * i))
+        replies = []
+        while not replies or replies[-1].get("seq") != 199:
+            replies.append(ws.receive_json())
+    assert all("error" not in r for r in replies)
+    assert len(replies) < 200  # stale regenerations were dropped
+    seqs = [r["seq"] for r in replies]
+    assert seqs == sorted(seqs)
+    last = replies[-1]
+    assert last["curves"]["Hand_R"]["constrained"]["position"] == [14]
+    state = client.get(f"/api/sessions/{sid}").json()
+    assert state["project"]["constraints"] == [{"frame": 14, "joint": "Hand_R", "position": [0.4, 1.2, 0.199]}]
+    # the whole drag is one undo step, and the live motion is the session's motion
+    assert client.get(f"/api/sessions/{sid}/motion").json()["rotations"] == last["motion"]["rotations"]
+    assert client.post(f"/api/sessions/{sid}/undo").json()["project"]["constraints"] == []
+
+
+def test_websocket_errors_name_the_field_and_the_connection_survives(client):
+    sid, _ = _session(client)
+    with client.websocket_connect(f"/api/sessions/{sid}/live") as ws:
+        ws.send_text(json.dumps({"edit": {"seq": 1, "op": "set_constraint", "frame": 3, "joint": "Tail",
+                                          "position": [0, 1, 0]}}))
+        assert ws.receive_json() == {"seq": 1, "error": "joint: unknown joint 'Tail'"}
+        ws.send_text(json.dumps({"edit": {"seq": 2, "op": "explode"}}))
+        r = ws.receive_json()
+        assert r["seq"] == 2 and "op" in r["error"]
+        ws.send_text("not json")
+        assert ws.receive_json()["seq"] is None
+        ws.send_text(_drag(3, 0.5))
+        assert ws.receive_json()["seq"] == 3
+    with pytest.raises(Exception):
+        with client.websocket_connect("/api/sessions/nope/live") as ws:
+            ws.receive_json()
