@@ -205,10 +205,27 @@ def test_three_part_projection_equals_the_linear_map_of_node_emb():
 
     enc = JointEncoder(TINY, 5)
     x, known = torch.randn(2, 7, 5, 10), (torch.rand(2, 7, 5, 3) < 0.5).float()
-    emb, _ = enc(x, known)
+    emb, _ = enc(x, torch.randn(2, 7, 5, 3), known)
     linear = torch.nn.Linear(TINY.width, 16)
     assert emb.full().shape == (2, 7, 5, TINY.width)
     torch.testing.assert_close(emb.project(linear), linear(emb.full()), atol=1e-5, rtol=1e-5)
+
+
+def test_reach_is_the_gap_between_guessed_positions_and_orientations(cache):
+    sk = cache.skeleton
+    model = SkelBetweener(TINY, sk.parents, sk.feet)
+    w = WindowSampler(cache, 2, 12, 12, seed=3).sample()
+    masks = keyframe_masks(2, 12, 21)
+    hand = sk.index("Hand_L")
+    masks.position[:, 6, hand] = True
+    from betweener.data import initial_guess
+
+    pos0, rot0, _ = initial_guess(w.positions, w.rotations, w.contacts, masks, sk.feet)
+    reach = model._reach(pos0, rot0, w.offsets)
+    assert reach[:, [0, -1]].abs().max() < 1e-4  # keyframes: positions and orientations agree
+    assert reach[:, 6, 0].abs().max() < 1e-6  # the root is where it is
+    # the constrained hand sits at the constraint, the slerped arm does not reach it
+    assert float(reach[:, 6, hand].norm(dim=-1).min()) > 1e-3
 
 
 def test_short_and_long_windows(cache):

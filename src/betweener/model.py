@@ -132,14 +132,14 @@ class JointEncoder(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.joint = nn.Embedding(joints, cfg.width - cfg.time_encoding - 3)  # W_emb 1_A(j), eq. 1
-        self.state = nn.Sequential(nn.Linear(FEATURES + 3, cfg.width), nn.GELU(), nn.Linear(cfg.width, cfg.width))
+        self.state = nn.Sequential(nn.Linear(FEATURES + 3 + 3, cfg.width), nn.GELU(), nn.Linear(cfg.width, cfg.width))
 
-    def forward(self, x: torch.Tensor, known: torch.Tensor) -> tuple[NodeEmbedding, torch.Tensor]:
-        """x (B, T, J, 10) features, known (B, T, J, 3) masks -> Node_emb, Node_state (B, T, J, h)."""
+    def forward(self, x: torch.Tensor, reach: torch.Tensor, known: torch.Tensor) -> tuple[NodeEmbedding, torch.Tensor]:
+        """x (B, T, J, 10) features, reach (B, T, J, 3), known (B, T, J, 3) masks -> Node_emb, Node_state (B, T, J, h)."""
         emb = NodeEmbedding(self.joint.weight, frame_encoding(x.shape[1], self.cfg.time_encoding, x.device), known)
         # fp32 even under bfloat16 autocast: 8 bits of mantissa would round a 3 m position to 1.6 cm
         with torch.autocast(x.device.type, enabled=False):
-            return emb, self.state(torch.cat([x, known], dim=-1).float())
+            return emb, self.state(torch.cat([x, reach, known], dim=-1).float())
 
 
 def _frames_apart(x: torch.Tensor, y: torch.Tensor, offset: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -285,7 +285,7 @@ class SkelBetweener(nn.Module):
         pos0, rot0, con0 = initial_guess(inputs.positions, inputs.rotations, inputs.contacts, m, self.feet)
         x = features(pos0, rot0, con0)                                                # (B, T, J, 10)
         known = torch.stack([m.position, m.rotation, m.contact], dim=-1).to(x.dtype)  # (B, T, J, 3)
-        emb, state0 = self.encoder(x, known)
+        emb, state0 = self.encoder(x, self._reach(pos0, rot0, inputs.offsets), known)
         constrained = (m.position | m.rotation)[..., None]                            # (B, T, J, 1)
         state = state0
         for layer in self.layers:
@@ -297,6 +297,20 @@ class SkelBetweener(nn.Module):
         contacts = contacts * self.is_foot
         with torch.autocast(x.device.type, enabled=False):  # kinematics in fp32: errors compound down the chain
             return self._motion(positions, rotations, contacts, inputs)
+
+    def _reach(self, pos0: torch.Tensor, rot0: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
+        """(B, T, J, 3): how far each joint of the guess is from where the guessed orientations put it.
+
+        The guess interpolates positions and orientations separately, so a
+        position constraint on a hand is met by the hand's position but not by
+        the arm's orientations; this vector shows each node that gap (an IK
+        error to close), which the model would otherwise have to infer by
+        running the kinematics itself.
+        """
+        with torch.autocast(pos0.device.type, enabled=False):
+            local = global_to_local(quaternion_to_matrix(rot0.float()), self.parents)
+            _, fk = forward_kinematics(local, pos0[..., 0, :].float(), offsets[:, None].float(), self.parents)
+            return pos0.float() - fk
 
     def _motion(self, positions, rotations, contacts, inputs: Inputs) -> Outputs:
         """Decoder outputs -> the motion: local rotations and root through FK, keyframes exact."""
