@@ -136,6 +136,26 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench(args: argparse.Namespace) -> int:
+    import json
+
+    from .bench import run
+
+    res = run(args.checkpoint, args.runs, progress=lambda m: print(m, file=sys.stderr))
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    print(res["hardware"])
+    print(f"{'':>24} {'median ms':>10} {'p95 ms':>8}")
+    for name in ("regenerate", "eager"):
+        for frames, f in res[name].items():
+            label = f"{name} ({res['backend']})" if name == "regenerate" else "regenerate (eager torch)"
+            print(f"{label + ', ' + frames:>24} {f['median_ms']:>10} {f['p95_ms']:>8}")
+    f = res["websocket"]["30"]
+    print(f"{'websocket round trip, 30':>24} {f['median_ms']:>10} {f['p95_ms']:>8}")
+    return 0
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     from .data import MotionCache
     from .evaluate import evaluate, markdown_table, write_report
@@ -293,6 +313,19 @@ at /docs and described by /openapi.json.
     p.add_argument("--projects", default="projects", help="folder of the projects (default ./projects)")
     p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
     p.set_defaults(func=cmd_serve)
+
+    p = sub.add_parser("bench", help="the rig's regenerate latency and the WebSocket round trip",
+                       formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
+Time one drag step (move a position constraint, regenerate the shot) on
+shots of 30, 60 and 120 frames with a keyframe every 30 frames, for the
+fast backend and for eager torch, and the round trip of a live edit through
+the server's WebSocket on loopback. With --json it prints one object:
+  {"hardware": ..., "regenerate": {"30": {"median_ms", "p95_ms"}, "60": ..., "120": ...},
+   "eager": {...}, "websocket": {"30": {...}}}""")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--runs", type=int, default=50, help="timed steps per figure (default 50)")
+    p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
+    p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("info", help="the bundled model's skeleton and config")
     p.add_argument("--json", action="store_true",

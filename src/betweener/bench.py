@@ -1,0 +1,130 @@
+"""``betweener bench``: the rig's regenerate latency and the live WebSocket round trip.
+
+A shot of 30, 60 or 120 frames has a keyframe every 30 frames (the training
+window length); each timed step moves one position constraint in one
+window, as a drag does, and regenerates the shot: the touched window runs,
+the others are reused. Measured for the fast backend and for eager torch,
+then end to end through ``betweener serve``'s WebSocket on loopback.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import os
+import platform
+import socket
+import statistics
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import torch
+
+from .inference import DEFAULT_BACKEND, Inbetweener
+from .rig import Pose, Rig
+
+SHOTS = (30, 60, 120)
+
+
+def _figures(ms: list[float]) -> dict:
+    ms = sorted(ms)
+    return {"median_ms": round(statistics.median(ms), 2), "p95_ms": round(ms[int(0.95 * (len(ms) - 1))], 2)}
+
+
+def _shot(model: Inbetweener, frames: int) -> Rig:
+    rig = Rig.new(model, frames=frames, distance=frames / 30.0)
+    first = rig.pose(0)
+    for f in range(29, frames - 1, 30):
+        rig.set_keyframe(f, Pose(first.rotations, (0.0, first.root_position[1], f / 30.0)))
+    return rig
+
+
+def _drag_position(i: int, frame: int) -> list[float]:
+    angle = 0.2 * i
+    return [0.3 + 0.1 * math.cos(angle), 1.2, frame / 30.0 + 0.1 * math.sin(angle)]
+
+
+def regenerate_latency(model: Inbetweener, frames: int, runs: int) -> dict:
+    """Median and p95 of one drag step (move a constraint, regenerate the shot)."""
+    rig = _shot(model, frames)
+    frame = min(frames - 2, 14)  # inside the first window
+    rig.regenerate()
+    times = []
+    for i in range(runs + 3):
+        start = time.perf_counter()
+        rig.set_constraint(frame, "Hand_L", "position", _drag_position(i, frame), drag="bench")
+        rig.regenerate()
+        times.append(1000 * (time.perf_counter() - start))
+    return _figures(times[3:])  # the first steps warm the backend up
+
+
+def websocket_latency(model: Inbetweener, frames: int, runs: int) -> dict:
+    """Round trip of one live edit through the server on loopback (send, wait for its motion)."""
+    import uvicorn
+
+    from .server import MAX_WS_MESSAGE_BYTES, create_app
+
+    with tempfile.TemporaryDirectory() as projects:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        server = uvicorn.Server(uvicorn.Config(create_app(model, projects), host="127.0.0.1", port=port,
+                                               ws_max_size=MAX_WS_MESSAGE_BYTES, log_level="warning"))
+        thread = threading.Thread(target=server.run, daemon=True)
+        thread.start()
+        while not server.started:
+            time.sleep(0.02)
+        try:
+            return asyncio.run(_round_trips(port, frames, runs))
+        finally:
+            server.should_exit = True
+            thread.join(10)
+
+
+async def _round_trips(port: int, frames: int, runs: int) -> dict:
+    import httpx
+    import websockets
+
+    async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}") as http:
+        sid = (await http.post("/api/sessions", json={"frames": frames})).json()["id"]
+    times = []
+    async with websockets.connect(f"ws://127.0.0.1:{port}/api/sessions/{sid}/live", max_size=2 ** 24) as ws:
+        for i in range(runs + 3):
+            msg = {"edit": {"seq": i, "op": "set_constraint", "frame": 14, "joint": "Hand_L",
+                            "position": _drag_position(i, 14), "drag": "bench"}, "curves": ["Hand_L"]}
+            start = time.perf_counter()
+            await ws.send(json.dumps(msg))
+            reply = json.loads(await ws.recv())
+            times.append(1000 * (time.perf_counter() - start))
+            if "error" in reply:
+                raise RuntimeError(reply["error"])
+    return _figures(times[3:])
+
+
+def hardware() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{cpu}, {os.cpu_count()} cores, torch {torch.__version__} with {torch.get_num_threads()} threads"
+
+
+def run(checkpoint: str | None = None, runs: int = 50, progress=print) -> dict:
+    fast = Inbetweener.load(checkpoint, backend=DEFAULT_BACKEND)
+    eager = Inbetweener.load(checkpoint, backend="torch")
+    out = {"hardware": hardware(), "backend": DEFAULT_BACKEND, "regenerate": {}, "eager": {}}
+    for frames in SHOTS:
+        progress(f"regenerate, {frames} frames ({DEFAULT_BACKEND})")
+        out["regenerate"][str(frames)] = regenerate_latency(fast, frames, runs)
+        progress(f"regenerate, {frames} frames (eager torch)")
+        out["eager"][str(frames)] = regenerate_latency(eager, frames, runs)
+    progress("websocket round trip, 30 frames")
+    out["websocket"] = {"30": websocket_latency(fast, 30, runs)}
+    return out
