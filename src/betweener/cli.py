@@ -149,6 +149,37 @@ def cmd_export_onnx(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_serve(args: argparse.Namespace) -> int:
+    from .inference import Inbetweener
+    from .server import serve
+
+    if args.host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"warning: serving on {args.host}: anyone who can reach this machine can use the rig", file=sys.stderr)
+    print(f"betweener: serving on http://{args.host}:{args.port} (API docs at /docs), projects in {args.projects}")
+    serve(Inbetweener.load(args.checkpoint), args.projects, args.host, args.port)
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    import json
+
+    from .bench import run
+
+    res = run(args.checkpoint, args.runs, progress=lambda m: print(m, file=sys.stderr))
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    print(res["hardware"])
+    print(f"{'':>24} {'median ms':>10} {'p95 ms':>8}")
+    for name in ("regenerate", "eager"):
+        for frames, f in res[name].items():
+            label = f"{name} ({res['backend']})" if name == "regenerate" else "regenerate (eager torch)"
+            print(f"{label + ', ' + frames:>24} {f['median_ms']:>10} {f['p95_ms']:>8}")
+    f = res["websocket"]["30"]
+    print(f"{'websocket round trip, 30':>24} {f['median_ms']:>10} {f['p95_ms']:>8}")
+    return 0
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     from .data import MotionCache
     from .evaluate import evaluate, markdown_table, write_report
@@ -315,6 +346,36 @@ with the checkpoint's SHA-256, so a stale graph is exported again, never run.
     p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
     p.add_argument("-o", "--output", default=None, help="ONNX file to write (default: beside the checkpoint)")
     p.set_defaults(func=cmd_export_onnx)
+
+    p = sub.add_parser("serve", help="run the rig's local server (REST + WebSocket)",
+                       formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
+Serve the neural motion rig on this machine: POST /api/inbetween (a
+betweener.request/1 in, a betweener.motion/1 out), authoring sessions under
+/api/sessions (keyframes, constraints, undo/redo, motion curves, BVH in and
+out), projects under /api/projects (files in --projects only), and a
+WebSocket at /api/sessions/{id}/live for live dragging. The API is listed
+at /docs and described by /openapi.json.
+
+  betweener serve                       # http://127.0.0.1:8000, projects in ./projects
+  betweener serve --port 9000 --projects ~/shots""")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--projects", default="projects", help="folder of the projects (default ./projects)")
+    p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
+    p.set_defaults(func=cmd_serve)
+
+    p = sub.add_parser("bench", help="the rig's regenerate latency and the WebSocket round trip",
+                       formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
+Time one drag step (move a position constraint, regenerate the shot) on
+shots of 30, 60 and 120 frames with a keyframe every 30 frames, for the
+fast backend and for eager torch, and the round trip of a live edit through
+the server's WebSocket on loopback. With --json it prints one object:
+  {"hardware": ..., "regenerate": {"30": {"median_ms", "p95_ms"}, "60": ..., "120": ...},
+   "eager": {...}, "websocket": {"30": {...}}}""")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--runs", type=int, default=50, help="timed steps per figure (default 50)")
+    p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
+    p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("info", help="the bundled model's skeleton and config")
     p.add_argument("--json", action="store_true",
