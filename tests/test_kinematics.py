@@ -111,3 +111,15 @@ def test_fk_gradients_flow_to_rotations():
 def test_fk_rejects_wrong_shapes():
     with pytest.raises(ValueError, match="expected"):
         forward_kinematics(torch.zeros(5, 3, 3), torch.zeros(3), torch.zeros(4, 3), [-1, 0, 1, 2])
+
+
+def test_global_positions_equal_fk_positions():
+    from betweener.kinematics import global_positions
+
+    parents = [-1, 0, 1, 2, 1, 4, 0, 6]
+    g = torch.Generator().manual_seed(5)
+    local = quaternion_to_matrix(random_quaternion((4, 6, 8), generator=g, dtype=torch.float64))
+    root = torch.randn(4, 6, 3, generator=g, dtype=torch.float64)
+    offsets = torch.randn(8, 3, generator=g, dtype=torch.float64)
+    grot, gpos = forward_kinematics(local, root, offsets, parents)
+    torch.testing.assert_close(global_positions(grot, root, offsets, parents), gpos)

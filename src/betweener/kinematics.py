@@ -7,6 +7,7 @@ Rotations here are matrices (..., J, 3, 3) acting on column vectors; see
 
 from __future__ import annotations
 
+import functools
 from typing import Sequence
 
 import torch
@@ -46,6 +47,39 @@ def forward_kinematics(
             grot.append(grot[p] @ local_rotations[..., j, :, :])
             gpos.append(gpos[p] + (grot[p] @ offsets[..., j, :, None])[..., 0])
     return torch.stack(grot, dim=-3), torch.stack(gpos, dim=-2)
+
+
+def global_positions(
+    global_rotations: torch.Tensor,
+    root_positions: torch.Tensor,
+    offsets: torch.Tensor,
+    parents: Sequence[int],
+) -> torch.Tensor:
+    """Global orientations and root position -> global positions (..., J, 3).
+
+    Each joint sits at its parent plus the parent's global orientation applied
+    to its offset, so with global orientations at hand the positions are one
+    batched product per bone and one sum along each chain, not a walk down
+    the hierarchy. Equals the positions of ``forward_kinematics`` of the
+    corresponding local rotations.
+    """
+    _check(global_rotations, parents)
+    offsets = offsets.to(global_rotations)
+    index = torch.tensor([max(p, 0) for p in parents], device=global_rotations.device)
+    bones = (global_rotations.index_select(-3, index) @ offsets[..., None])[..., 0]  # (..., J, 3)
+    chain = _chains(tuple(parents)).to(global_rotations)                               # (J, J)
+    return root_positions[..., None, :] + chain @ bones
+
+
+@functools.lru_cache(maxsize=16)
+def _chains(parents: tuple[int, ...]) -> torch.Tensor:
+    """(J, J): entry (j, k) is 1 when bone k (joint k below its parent) lies on the chain from the root to j."""
+    chain = torch.zeros(len(parents), len(parents))
+    for j, p in enumerate(parents):
+        if p >= 0:
+            chain[j] = chain[p]
+            chain[j, j] = 1.0
+    return chain
 
 
 def global_to_local(global_rotations: torch.Tensor, parents: Sequence[int]) -> torch.Tensor:

@@ -38,7 +38,7 @@ from torch import nn
 
 from .constraints import Masks
 from .data import FEATURES, features, initial_guess
-from .kinematics import forward_kinematics, global_to_local
+from .kinematics import forward_kinematics, global_positions, global_to_local
 from .rotations import matrix_geodesic_distance, quaternion_to_matrix, rotation_6d_to_matrix
 
 
@@ -308,8 +308,8 @@ class SkelBetweener(nn.Module):
         running the kinematics itself.
         """
         with torch.autocast(pos0.device.type, enabled=False):
-            local = global_to_local(quaternion_to_matrix(rot0.float()), self.parents)
-            _, fk = forward_kinematics(local, pos0[..., 0, :].float(), offsets[:, None].float(), self.parents)
+            fk = global_positions(quaternion_to_matrix(rot0.float()), pos0[..., 0, :].float(),
+                                  offsets[:, None].float(), self.parents)
             return pos0.float() - fk
 
     def _motion(self, positions, rotations, contacts, inputs: Inputs) -> Outputs:

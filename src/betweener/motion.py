@@ -181,20 +181,23 @@ class Motion:
 
     # ---- betweener.motion/1 --------------------------------------------------
 
-    def to_json_dict(self) -> dict:
-        """The ``betweener.motion/1`` object (contacts detected if the motion has none)."""
+    def to_json_dict(self, lists: bool = True) -> dict:
+        """The ``betweener.motion/1`` object (contacts detected if the motion has none).
+
+        With ``lists=False`` the arrays stay numpy arrays, for a serializer that
+        writes them directly (orjson), which is several times faster.
+        """
         motion = self.with_contacts()
         _, gpos = motion.global_transforms()
         contacts = motion.contacts if motion.contacts is not None else np.zeros((self.num_frames, 0))
+        arrays = {"root_positions": self.root_positions, "rotations": self.local_rotations, "positions": gpos,
+                  "contacts": contacts}
         return {
             "format": MOTION_FORMAT,
             "fps": self.fps,
             "joints": list(self.skeleton.joints),
             "parents": list(self.skeleton.parents),
-            "root_positions": self.root_positions.tolist(),
-            "rotations": self.local_rotations.tolist(),
-            "positions": gpos.tolist(),
-            "contacts": contacts.tolist(),
+            **{k: v.tolist() if lists else v for k, v in arrays.items()},
         }
 
     @classmethod

@@ -309,13 +309,16 @@ class Rig:
             self._windows.popitem(last=False)
         return m
 
-    def curve(self, joint: str, motion: Motion | None = None, order: str = "ZXY") -> dict:
+    def curve(self, joint: str, motion: Motion | None = None, order: str = "ZXY", transforms=None) -> dict:
         """The neural motion curve of ``joint``: global positions (T, 3), global orientations (T, 4)
         and the same as continuous Euler angles (T, 3) in radians, ``order`` being the axes in
-        the order they are applied (intrinsic), plus the frames where it is constrained."""
+        the order they are applied (intrinsic), plus the frames where it is constrained.
+
+        ``transforms`` may pass the motion's ``global_transforms()`` when already computed.
+        """
         j = self._joint(joint)
         motion = motion if motion is not None else self.regenerate()
-        grot, gpos = motion.global_transforms()
+        grot, gpos = transforms if transforms is not None else motion.global_transforms()
         euler = continuous_euler(quaternion_to_matrix(torch.from_numpy(grot[:, j])), order)
         given = {kind: sorted(f for (f, name, k) in self.shot.constraints if name == joint and k == kind)
                  for kind in KINDS}

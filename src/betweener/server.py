@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Literal
 
+import orjson
 from fastapi import Body, FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, PlainTextResponse
@@ -354,7 +355,7 @@ def create_app(model: Inbetweener, projects: str | Path) -> FastAPI:
                     batch, closed = batch[:batch.index(None)], True
                 if batch:
                     for reply in await asyncio.to_thread(_apply_live, s, batch):
-                        await ws.send_json(reply)
+                        await ws.send_text(reply)
         except WebSocketDisconnect:
             pass
         finally:
@@ -367,8 +368,9 @@ def create_app(model: Inbetweener, projects: str | Path) -> FastAPI:
     return app
 
 
-def _apply_live(s: Session, batch: list[str]) -> list[dict]:
-    """Apply a batch of live edits in order; answer errors each, and the newest edit with the motion."""
+def _apply_live(s: Session, batch: list[str]) -> list[str]:
+    """Apply a batch of live edits in order; answer errors each, and the newest edit with the motion
+    (JSON text, serialized here, off the event loop, by orjson straight from the arrays)."""
     replies, last, curves = [], None, []
     with s.lock:
         rig = s.rig
@@ -402,14 +404,15 @@ def _apply_live(s: Session, batch: list[str]) -> list[dict]:
         if last is not None:
             try:
                 motion = rig.regenerate()
-                reply = {"seq": last, "motion": motion.to_json_dict(), "dropped": len(batch) - 1,
+                reply = {"seq": last, "motion": motion.to_json_dict(lists=False), "dropped": len(batch) - 1,
                          "can_undo": bool(rig.history.undos), "can_redo": bool(rig.history.redos)}
                 if curves:
-                    reply["curves"] = {j: rig.curve(j, motion) for j in curves}
+                    transforms = motion.global_transforms()
+                    reply["curves"] = {j: rig.curve(j, motion, transforms=transforms) for j in curves}
                 replies.append(reply)
             except RequestError as e:
                 replies.append({"seq": last, "error": str(e)})
-    return replies
+    return [orjson.dumps(r, option=orjson.OPT_SERIALIZE_NUMPY).decode() for r in replies]
 
 
 def _seq_of(text: str):
