@@ -104,7 +104,7 @@ async def _round_trips(port: int, frames: int, runs: int) -> dict:
     return _figures(times[3:])
 
 
-def hardware() -> str:
+def hardware(threads: int) -> str:
     cpu = platform.processor() or platform.machine()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -113,13 +113,13 @@ def hardware() -> str:
                 break
     except OSError:
         pass
-    return f"{cpu}, {os.cpu_count()} cores, torch {torch.__version__} with {torch.get_num_threads()} threads"
+    return f"{cpu}, {os.cpu_count()} cores; torch {torch.__version__}, {threads} intra-op thread(s) per request"
 
 
 def run(checkpoint: str | None = None, runs: int = 50, progress=print) -> dict:
     fast = Inbetweener.load(checkpoint, backend=DEFAULT_BACKEND)
     eager = Inbetweener.load(checkpoint, backend="torch")
-    out = {"hardware": hardware(), "backend": DEFAULT_BACKEND, "regenerate": {}, "eager": {}}
+    out = {"hardware": hardware(fast.threads), "backend": DEFAULT_BACKEND, "regenerate": {}, "eager": {}}
     for frames in SHOTS:
         progress(f"regenerate, {frames} frames ({DEFAULT_BACKEND})")
         out["regenerate"][str(frames)] = regenerate_latency(fast, frames, runs)
