@@ -28,3 +28,25 @@ PY
   .venv/bin/betweener inbetween demo/request.json -o demo/inbetween.json --bvh demo/inbetween.bvh
   echo "demo/: request.json (betweener.request/1) -> inbetween.json (betweener.motion/1) and inbetween.bvh"
 fi
+if [ -f models/skel-betweener-bn2.pt ]; then
+  # an authoring session: a 60-frame shot, three keyframes taken from the sample, a hand dragged, one undo
+  .venv/bin/python - "$sample" <<'PY'
+import sys
+from pathlib import Path
+from betweener.inference import Inbetweener
+from betweener.rig import Rig
+rig = Rig.new(Inbetweener.load(), frames=60, distance=2.0)
+rig.import_take(Path(sys.argv[1]).read_text(), "walk")
+rig.keyframe_from_take("walk", 40, 0)
+rig.keyframe_from_take("walk", 70, 30)
+rig.keyframe_from_take("walk", 99, 59)
+for i in range(5):
+    rig.set_constraint(15, "Hand_L", "position", [0.3, 1.2 + 0.02 * i, 0.5], drag="demo")
+rig.set_constraint(45, "Head", "rotation", [1.0, 0.0, 0.0, 0.0])
+rig.undo()
+rig.save("demo/project.json")
+rig.export_bvh("demo/shot.bvh")
+print("demo/: project.json (betweener.project/1) and shot.bvh, a 60-frame shot from a rig session")
+PY
+  echo "next: 'betweener serve' runs the rig's local server (docs/rig.md)"
+fi
