@@ -40,8 +40,9 @@ rig.import_take(Path(sys.argv[1]).read_text(), "walk")
 rig.keyframe_from_take("walk", 40, 0)
 rig.keyframe_from_take("walk", 70, 30)
 rig.keyframe_from_take("walk", 99, 59)
-for i in range(5):
-    rig.set_constraint(15, "Hand_L", "position", [0.3, 1.2 + 0.02 * i, 0.5], drag="demo")
+hand = rig.regenerate().global_transforms()[1][15, rig.skeleton.index("Hand_L")]
+for i in range(5):  # raise the left hand by up to 10 cm at frame 15, as a drag
+    rig.set_constraint(15, "Hand_L", "position", (hand + [0.0, 0.025 * i, 0.0]).tolist(), drag="demo")
 rig.set_constraint(45, "Head", "rotation", [1.0, 0.0, 0.0, 0.0])
 rig.undo()
 rig.save("demo/project.json")
