@@ -271,7 +271,7 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
             elapsed = wall + time.perf_counter() - started
             last = {"step": step, "windows_seen": seen, "train_seconds": round(elapsed, 1),
                     "lr": learning_rate(cfg, step), "loss": loss_sum / loss_steps, "grad_norm": float(grad_norm),
-                    **{f"loss_{k}": float(v) for k, v in terms.items() if k != "total"}}
+                    **{f"loss_{k}": float(v.detach()) for k, v in terms.items() if k != "total"}}
             last.update(val.evaluate(model, bf16))
             loss_sum, loss_steps = 0.0, 0
             improved = last["val_l2p"] < best
