@@ -160,7 +160,9 @@ def test_a_websocket_burst_ends_with_the_latest_state(client):
     state = client.get(f"/api/sessions/{sid}").json()
     assert state["project"]["constraints"] == [{"frame": 14, "joint": "Hand_R", "position": [0.4, 1.2, 0.199]}]
     # the whole drag is one undo step, and the live motion is the session's motion
-    assert client.get(f"/api/sessions/{sid}/motion").json()["rotations"] == last["motion"]["rotations"]
+    rest = client.get(f"/api/sessions/{sid}/motion").json()
+    np.testing.assert_allclose(rest["rotations"], last["motion"]["rotations"], atol=1e-6)  # float32 on the wire
+    np.testing.assert_allclose(rest["positions"], last["motion"]["positions"], atol=1e-6)
     assert client.post(f"/api/sessions/{sid}/undo").json()["project"]["constraints"] == []
 
 

@@ -181,14 +181,15 @@ class Motion:
 
     # ---- betweener.motion/1 --------------------------------------------------
 
-    def to_json_dict(self, lists: bool = True) -> dict:
+    def to_json_dict(self, lists: bool = True, transforms=None) -> dict:
         """The ``betweener.motion/1`` object (contacts detected if the motion has none).
 
         With ``lists=False`` the arrays stay numpy arrays, for a serializer that
         writes them directly (orjson), which is several times faster.
+        ``transforms`` may pass ``global_transforms()`` when already computed.
         """
         motion = self.with_contacts()
-        _, gpos = motion.global_transforms()
+        _, gpos = transforms if transforms is not None else motion.global_transforms()
         contacts = motion.contacts if motion.contacts is not None else np.zeros((self.num_frames, 0))
         arrays = {"root_positions": self.root_positions, "rotations": self.local_rotations, "positions": gpos,
                   "contacts": contacts}

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Literal
 
+import numpy as np
 import orjson
 from fastapi import Body, FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
 from fastapi.exceptions import RequestValidationError
@@ -404,10 +405,14 @@ def _apply_live(s: Session, batch: list[str]) -> list[str]:
         if last is not None:
             try:
                 motion = rig.regenerate()
-                reply = {"seq": last, "motion": motion.to_json_dict(lists=False), "dropped": len(batch) - 1,
+                transforms = motion.global_transforms()
+                # float32 on the live channel: half the text to write and to parse, and still
+                # 0.1 um on positions and 1e-7 on quaternions (the REST motion keeps float64)
+                body = {k: v.astype(np.float32) if isinstance(v, np.ndarray) else v
+                        for k, v in motion.to_json_dict(lists=False, transforms=transforms).items()}
+                reply = {"seq": last, "motion": body, "dropped": len(batch) - 1,
                          "can_undo": bool(rig.history.undos), "can_redo": bool(rig.history.redos)}
                 if curves:
-                    transforms = motion.global_transforms()
                     reply["curves"] = {j: rig.curve(j, motion, transforms=transforms) for j in curves}
                 replies.append(reply)
             except RequestError as e:
