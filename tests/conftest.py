@@ -3,6 +3,7 @@
 from pathlib import Path
 
 import pytest
+import torch
 
 SAMPLES = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "samples"
 
@@ -32,3 +33,17 @@ def sample_cache(tmp_path_factory, samples) -> Path:
     out = tmp_path_factory.mktemp("cache")
     prepare(iter_folder_bvh(SAMPLES), out, lambda name: "train", "samples", progress=False, workers=1)
     return out
+
+
+@pytest.fixture(scope="session")
+def model():
+    """A tiny Inbetweener with a non-zero decoder on the bundled model's skeleton (no data needed)."""
+    from betweener.inference import DEFAULT_CHECKPOINT, Inbetweener
+    from betweener.model import ModelConfig, SkelBetweener
+    from betweener.train import load_model
+
+    _, sk, _ = load_model(DEFAULT_CHECKPOINT)
+    torch.manual_seed(0)
+    net = SkelBetweener(ModelConfig(width=32, layers=2, heads=2, time_encoding=8), sk.parents, sk.feet)
+    torch.nn.init.normal_(net.decoder.net[-1].weight, std=0.05)
+    return Inbetweener(net, sk)

@@ -7,22 +7,10 @@ import pytest
 import torch
 
 from betweener.constraints import RequestError
-from betweener.inference import DEFAULT_CHECKPOINT, Inbetweener
-from betweener.model import ModelConfig, SkelBetweener
+from betweener.inference import Inbetweener
 from betweener.rig import Pose, Rig, continuous_euler
 from betweener.rotations import euler_to_matrix, matrix_geodesic_distance, quaternion_to_matrix
 from betweener.skeleton import Skeleton
-from betweener.train import load_model
-
-
-@pytest.fixture(scope="module")
-def model() -> Inbetweener:
-    """A tiny model with a non-zero decoder on the bundled model's skeleton (no data needed)."""
-    _, sk, _ = load_model(DEFAULT_CHECKPOINT)
-    torch.manual_seed(0)
-    net = SkelBetweener(ModelConfig(width=32, layers=2, heads=2, time_encoding=8), sk.parents, sk.feet)
-    torch.nn.init.normal_(net.decoder.net[-1].weight, std=0.05)
-    return Inbetweener(net, sk)
 
 
 class Counting:

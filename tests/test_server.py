@@ -2,23 +2,10 @@ import json
 
 import numpy as np
 import pytest
-import torch
 from fastapi.testclient import TestClient
 
-from betweener.inference import DEFAULT_CHECKPOINT, Inbetweener
-from betweener.model import ModelConfig, SkelBetweener
 from betweener.rig import Rig
 from betweener.server import MAX_BODY_BYTES, create_app
-from betweener.train import load_model
-
-
-@pytest.fixture(scope="module")
-def model() -> Inbetweener:
-    _, sk, _ = load_model(DEFAULT_CHECKPOINT)
-    torch.manual_seed(0)
-    net = SkelBetweener(ModelConfig(width=32, layers=2, heads=2, time_encoding=8), sk.parents, sk.feet)
-    torch.nn.init.normal_(net.decoder.net[-1].weight, std=0.05)
-    return Inbetweener(net, sk)
 
 
 @pytest.fixture

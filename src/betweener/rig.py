@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .constraints import RequestError, parse_request
+from .constraints import RequestError, _finite, _nonzero, parse_request
 from .inference import Inbetweener
 from .kinematics import forward_kinematics
 from .bvh import parse_bvh
@@ -456,10 +456,12 @@ def _check_vector(name: str, v: Any, n: int) -> None:
     if (not isinstance(v, (list, tuple)) or len(v) != n
             or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)):
         raise RequestError(f"{name}: expected {n} numbers")
-    if not all(math.isfinite(x) for x in v):
-        raise RequestError(f"{name}: must be finite numbers")
-    if n == 4 and math.sqrt(sum(x * x for x in v)) < 1e-8:
-        raise RequestError(f"{name}: quaternion must not be zero")
+    try:  # the request format's own checks
+        _finite(list(v))
+        if n == 4:
+            _nonzero(list(v))
+    except ValueError as e:
+        raise RequestError(f"{name}: {e}") from None
 
 
 def _check_shot(rig: Rig) -> None:
