@@ -1,21 +1,23 @@
 #!/usr/bin/env bash
 # The main job until the editor lands: the command's help, then a sample take
 # converted BVH -> NPZ -> BVH and to betweener.motion/1 JSON under demo/, then
-# (with the bundled model) a request built from it answered by betweener inbetween.
+# (with the bundled model) a request built from it answered by betweener inbetween, and a
+# rig session; without the sample take only the rig session runs, from rest poses.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 sample=${SAMPLE:-../shared/data/samples/dataset-2_walk_normal_001.bvh}
 .venv/bin/betweener --help
-if [ ! -f "$sample" ]; then
-  echo "no sample take at $sample (set SAMPLE=path/to/take.bvh)" >&2
-  exit 1
-fi
 mkdir -p demo
+if [ ! -f "$sample" ]; then
+  echo "no sample take at $sample (set SAMPLE=path/to/take.bvh): only the rig session runs, from rest poses" >&2
+fi
+if [ -f "$sample" ]; then
 .venv/bin/betweener convert "$sample" demo/take.npz
 .venv/bin/betweener convert demo/take.npz demo/take.bvh
 .venv/bin/betweener convert "$sample" demo/take.json
 echo "demo/: take.npz (arrays), take.bvh (written back), take.json (betweener.motion/1)"
-if [ -f models/skel-betweener-bn2.pt ]; then
+fi
+if [ -f "$sample" ] && [ -f models/skel-betweener-bn2.pt ]; then
   # a request from the sample: frames 40 and 69 as keyframes, a hand and a foot pinned in between
   .venv/bin/python - "$sample" demo/request.json <<'PY'
 import json, sys
@@ -36,10 +38,11 @@ from pathlib import Path
 from betweener.inference import Inbetweener
 from betweener.rig import Rig
 rig = Rig.new(Inbetweener.load(), frames=60, distance=2.0)
-rig.import_take(Path(sys.argv[1]).read_text(), "walk")
-rig.keyframe_from_take("walk", 40, 0)
-rig.keyframe_from_take("walk", 70, 30)
-rig.keyframe_from_take("walk", 99, 59)
+if Path(sys.argv[1]).is_file():
+    rig.import_take(Path(sys.argv[1]).read_text(), "walk")
+    rig.keyframe_from_take("walk", 40, 0)
+    rig.keyframe_from_take("walk", 70, 30)
+    rig.keyframe_from_take("walk", 99, 59)
 hand = rig.regenerate().global_transforms()[1][15, rig.skeleton.index("Hand_L")]
 for i in range(5):  # raise the left hand by up to 10 cm at frame 15, as a drag
     rig.set_constraint(15, "Hand_L", "position", (hand + [0.0, 0.025 * i, 0.0]).tolist(), drag="demo")
