@@ -6,9 +6,10 @@ install:
 	@scripts/install.sh
 
 run: install
-	@scripts/demo.sh
+	.venv/bin/betweener edit
 
-test: install
+test:
+	@scripts/install.sh --browser
 	.venv/bin/python -m pytest -n 2
 
 bench: install

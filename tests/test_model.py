@@ -124,6 +124,31 @@ def test_losses_on_hand_cases(cache):
     assert float(terms["foot_vel"]) == pytest.approx(0.02, abs=1e-4)
 
 
+def test_off_motion_training_constraints_move_only_sparse_entries_and_aim_the_handles(cache):
+    from betweener.train import constrained_inputs, off_motion_constraints
+
+    sk = cache.skeleton
+    w, masks = _batch(cache, b=8)
+    true_rot = quaternion_to_matrix(w.rotations)
+    pos, rot = off_motion_constraints(w, masks, 0.0, torch.Generator().manual_seed(1))
+    assert torch.equal(pos, w.positions) and torch.allclose(rot, true_rot)
+    pos, rot = off_motion_constraints(w, masks, 1.0, torch.Generator().manual_seed(1))
+    sparse = masks.constrained()
+    offset = (pos - w.positions).norm(dim=-1)                                  # (B, T, J)
+    assert float(offset[~sparse.position].max()) == 0.0                          # keyframes and the rest: the truth
+    assert 0.0 < float(offset[sparse.position].max()) <= 0.28 + 1e-6
+    assert torch.equal(rot[~sparse.rotation], true_rot[~sparse.rotation])
+    assert float(matrix_geodesic_distance(rot, true_rot)[sparse.rotation].max()) <= 0.5 + 1e-3
+    inputs = constrained_inputs(w, masks, pos, rot)
+    assert torch.equal(inputs.positions[:, [0, -1]], w.positions[:, [0, -1]])
+    assert torch.allclose(quaternion_to_matrix(inputs.rotations), rot, atol=1e-5)
+    # a motion that meets the moved constraints has no handle loss, one on the truth has
+    meets = type(SkelBetweener(TINY, sk.parents, sk.feet)(inputs))(
+        w.positions, true_rot, w.contacts, quaternion_to_matrix(w.local_rotations), w.root_positions, pos, rot)
+    assert float(losses(meets, w, masks, sk.feet, LossWeights(), (pos, rot))["ik"]) < 1e-6
+    assert float(losses(meets, w, masks, sk.feet, LossWeights())["ik"]) > 0.05
+
+
 def test_a_few_training_steps_lower_the_loss(cache):
     torch.manual_seed(0)
     sk = cache.skeleton

@@ -169,3 +169,37 @@ def test_websocket_errors_name_the_field_and_the_connection_survives(client):
     with pytest.raises(Exception):
         with client.websocket_connect("/api/sessions/nope/live") as ws:
             ws.receive_json()
+
+
+def test_the_editor_is_served_at_the_root_and_the_api_still_wins(model, tmp_path, monkeypatch):
+    from betweener import server
+
+    editor = tmp_path / "static"
+    (editor / "assets").mkdir(parents=True)
+    (editor / "index.html").write_text("<!doctype html><title>editor</title>")
+    (editor / "assets" / "app.js").write_text("console.log(1)")
+    (tmp_path / "secret.txt").write_text("not yours")
+    monkeypatch.setattr(server, "EDITOR", editor)
+    c = TestClient(create_app(model, tmp_path / "projects"))
+    assert "editor" in c.get("/").text
+    assert c.get("/assets/app.js").text == "console.log(1)"
+    assert "joints" in c.get("/api/info").json()
+    assert c.get("/assets/../../secret.txt").status_code == 404
+    assert c.get("/%2e%2e/secret.txt").status_code == 404
+
+
+def test_without_a_build_the_root_says_how_to_build_it(model, tmp_path, monkeypatch):
+    from betweener import server
+
+    monkeypatch.setattr(server, "EDITOR", tmp_path / "missing")
+    page = TestClient(create_app(model, tmp_path / "projects")).get("/")
+    assert page.status_code == 200 and "make run" in page.text
+
+
+def test_edit_refuses_to_start_without_the_editor_build(tmp_path, monkeypatch, capsys):
+    from betweener import server
+    from betweener.cli import main
+
+    monkeypatch.setattr(server, "EDITOR", tmp_path / "missing")
+    assert main(["edit", "--no-browser", "--projects", str(tmp_path / "p")]) == 1
+    assert "npm run build" in capsys.readouterr().err

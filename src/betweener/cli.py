@@ -160,6 +160,27 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_edit(args: argparse.Namespace) -> int:
+    import webbrowser
+
+    from .inference import Inbetweener
+    from .server import EDITOR, serve
+
+    if not (EDITOR / "index.html").exists():
+        print(f"error: the editor is not built ({EDITOR} is missing): run 'make run', or "
+              "'npm ci && npm run build' in web/", file=sys.stderr)
+        return 1
+    model = Inbetweener.load(args.checkpoint)
+
+    def ready(url: str) -> None:
+        print(f"betweener: the editor is at {url} (Ctrl+C stops it), projects in {args.projects}", flush=True)
+        if not args.no_browser:
+            webbrowser.open(url)
+
+    serve(model, args.projects, args.host, args.port, on_ready=ready)
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     import json
 
@@ -363,6 +384,23 @@ at /docs and described by /openapi.json.
     p.add_argument("--projects", default="projects", help="folder of the projects (default ./projects)")
     p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
     p.set_defaults(func=cmd_serve)
+
+    p = sub.add_parser("edit", help="open the editor (the server with the bundled model, in your browser)",
+                       formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
+Start the rig's server with the model and open the web editor in the
+default browser: pose the first and last frames, then drag the neural motion
+curves (a sphere per frame: cyan generated, pink constrained) and the graph
+editor's rotation curves; every drag is a constraint and the motion is
+regenerated while you drag. Projects are saved in --projects.
+
+  betweener edit                          # http://127.0.0.1:8000/
+  betweener edit --port 9000 --no-browser # print the address only""")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--projects", default="projects", help="folder of the projects (default ./projects)")
+    p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
+    p.add_argument("--no-browser", action="store_true", help="do not open a browser, print the address")
+    p.set_defaults(func=cmd_edit)
 
     p = sub.add_parser("bench", help="the rig's regenerate latency and the WebSocket round trip",
                        formatter_class=argparse.RawDescriptionHelpFormatter, description="""\

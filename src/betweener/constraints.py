@@ -119,19 +119,40 @@ def sample_eval_constraints(positions: torch.Tensor, rotations: torch.Tensor, pr
     draws[:, :, [0, -1]] = False
     draws = draws.to(positions.device)
     masks = Masks(masks.keyframes, masks.position | draws[0], masks.rotation | draws[1], masks.contact)
-    target_pos, target_rot = positions, rotations
-    if proto.position_offset > 0:
-        direction = torch.randn(b, t, j, 3, generator=generator, dtype=positions.dtype)
-        direction = direction / direction.norm(dim=-1, keepdim=True).clamp(min=1e-12)
-        length = torch.rand(b, t, j, 1, generator=generator, dtype=positions.dtype) * proto.position_offset
-        target_pos = positions + torch.where(draws[0][..., None], direction * length, torch.zeros_like(positions))
-    if proto.rotation_angle > 0:
-        axis = torch.randn(b, t, j, 3, generator=generator, dtype=rotations.dtype)
-        axis = axis / axis.norm(dim=-1, keepdim=True).clamp(min=1e-12)
-        angle = torch.rand(b, t, j, 1, generator=generator, dtype=rotations.dtype) * proto.rotation_angle
-        turned = axis_angle_to_matrix(axis * angle) @ rotations
-        target_rot = torch.where(draws[1][..., None, None], turned, rotations)
+    target_pos, target_rot = move_constraints(positions, rotations, draws[0], draws[1], proto.position_offset,
+                                              proto.rotation_angle, generator)
     return masks, target_pos, target_rot
+
+
+def move_constraints(positions: torch.Tensor, rotations: torch.Tensor, position_mask: torch.Tensor,
+                     rotation_mask: torch.Tensor, max_offset: float, max_angle: float,
+                     generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """Constraint values moved off the motion (the OOD protocol's perturbation).
+
+    Args:
+        positions: (B, T, J, 3); rotations: (B, T, J, 3, 3) global orientations.
+        position_mask, rotation_mask: (B, T, J) bool, the entries to move.
+        max_offset: each masked position moves by a length uniform in [0, max_offset] m
+            in a uniformly random direction (0: positions unchanged).
+        max_angle: each masked rotation turns by an angle uniform in [0, max_angle] rad
+            about a uniformly random global axis (0: rotations unchanged).
+
+    Returns:
+        the moved positions and rotations, equal to the inputs off the masks.
+    """
+    b, t, j = positions.shape[:3]
+    if max_offset > 0:
+        direction = torch.randn(b, t, j, 3, generator=generator, dtype=positions.dtype).to(positions.device)
+        direction = direction / direction.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+        length = torch.rand(b, t, j, 1, generator=generator, dtype=positions.dtype).to(positions.device) * max_offset
+        positions = positions + torch.where(position_mask[..., None], direction * length, torch.zeros_like(positions))
+    if max_angle > 0:
+        axis = torch.randn(b, t, j, 3, generator=generator, dtype=rotations.dtype).to(rotations.device)
+        axis = axis / axis.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+        angle = torch.rand(b, t, j, 1, generator=generator, dtype=rotations.dtype).to(rotations.device) * max_angle
+        rotations = torch.where(rotation_mask[..., None, None], axis_angle_to_matrix(axis * angle) @ rotations,
+                                rotations)
+    return positions, rotations
 
 
 # ---- betweener.request/1 -----------------------------------------------------

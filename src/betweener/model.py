@@ -351,9 +351,16 @@ def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return (x * mask).sum() / mask.sum().clamp(min=1.0)
 
 
-def losses(out: Outputs, w, masks: Masks, feet: Sequence[int], weights: LossWeights) -> dict[str, torch.Tensor]:
-    """The paper's loss terms and their weighted sum ``total`` (windows ``w`` hold the truth)."""
+def losses(out: Outputs, w, masks: Masks, feet: Sequence[int], weights: LossWeights,
+           targets: tuple[torch.Tensor, torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
+    """The paper's loss terms and their weighted sum ``total``.
+
+    Windows ``w`` hold the truth; ``targets`` (positions (B, T, J, 3), global
+    rotations (B, T, J, 3, 3)) are the constraint values the handle terms aim
+    at where they differ from the truth (default: the truth).
+    """
     true_rot = quaternion_to_matrix(w.rotations)
+    target_pos, target_rot = (w.positions, true_rot) if targets is None else targets
     true_local = quaternion_to_matrix(w.local_rotations)
     pos_err = (out.positions - w.positions).norm(dim=-1)            # (B, T, J)
     fk_err = (out.fk_positions - w.positions).norm(dim=-1)
@@ -365,8 +372,9 @@ def losses(out: Outputs, w, masks: Masks, feet: Sequence[int], weights: LossWeig
         # eq. 10 on the FK positions: the decoder's own positions equal the
         # constraints from the start (the guess holds them), so on those the
         # term would vanish untrained and never ask the motion to reach them
-        "ik": _masked_mean(fk_err, masks.constrained().position),
-        "fk": _masked_mean(rot_err, masks.constrained().rotation),  # eq. 11
+        "ik": _masked_mean((out.fk_positions - target_pos).norm(dim=-1), masks.constrained().position),
+        "fk": _masked_mean(matrix_geodesic_distance(out.fk_rotations, target_rot),
+                           masks.constrained().rotation),  # eq. 11
     }
     feet = list(feet)
     if feet:

@@ -5,6 +5,8 @@
 - ``/api/sessions``: authoring sessions (rig.py) over REST: keyframes,
   constraints, undo/redo, the motion, neural motion curves, BVH takes in,
   BVH out.
+- ``/``: the web editor, the Vite build in ``betweener/static`` (built from
+  ``web/`` by the install script; the API works without it).
 - ``/api/projects``: projects saved as ``<name>.json`` in one projects folder.
   A client names a project, never a path; names are checked and the file is
   resolved inside that folder.
@@ -36,6 +38,7 @@ import orjson
 from fastapi import Body, FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, PlainTextResponse
+from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from .bvh import format_bvh
@@ -48,6 +51,7 @@ MAX_TAKE_BYTES = 32 * 1024 * 1024       # an uploaded BVH take (a 3-minute take 
 MAX_WS_MESSAGE_BYTES = 256 * 1024
 MAX_SESSIONS = 64
 PROJECT_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
+EDITOR = Path(__file__).parent / "static"  # the web editor's build (web/, vite build)
 
 
 # ---- bodies ------------------------------------------------------------------
@@ -366,6 +370,16 @@ def create_app(model: Inbetweener, projects: str | Path) -> FastAPI:
     def docs() -> str:
         return _docs_page(app.openapi())
 
+    if (EDITOR / "index.html").exists():
+        # mounted last so that /api and /docs win; StaticFiles refuses paths outside the folder
+        app.mount("/", StaticFiles(directory=EDITOR, html=True), name="editor")
+    else:
+        @app.get("/", response_class=HTMLResponse, include_in_schema=False)
+        def no_editor() -> str:
+            return ("<!doctype html><meta charset=utf-8><title>Betweener</title><p>The editor is not built: "
+                    "run <code>make run</code> (or <code>npm ci &amp;&amp; npm run build</code> in "
+                    "<code>web/</code>). The API is at <a href=/docs>/docs</a>.")
+
     return app
 
 
@@ -451,8 +465,20 @@ def _docs_page(schema: dict) -> str:
             "\"curves\": [joints]}</code>.</p><table>" + "".join(rows) + "</table>")
 
 
-def serve(model: Inbetweener, projects: str | Path, host: str = "127.0.0.1", port: int = 8000) -> None:
+def serve(model: Inbetweener, projects: str | Path, host: str = "127.0.0.1", port: int = 8000,
+          on_ready=None) -> None:
+    """Run the server until interrupted; ``on_ready(url)`` is called once it accepts connections."""
     import uvicorn
 
-    uvicorn.run(create_app(model, projects), host=host, port=port, ws_max_size=MAX_WS_MESSAGE_BYTES,
-                log_level="warning")
+    config = uvicorn.Config(create_app(model, projects), host=host, port=port, ws_max_size=MAX_WS_MESSAGE_BYTES,
+                            log_level="warning")
+    server = uvicorn.Server(config)
+    if on_ready is not None:
+        def wait_until_started():
+            while not server.started and not server.should_exit:
+                threading.Event().wait(0.05)
+            if server.started:
+                on_ready(f"http://{'127.0.0.1' if host in ('0.0.0.0', '::') else host}:{port}/")
+
+        threading.Thread(target=wait_until_started, daemon=True).start()
+    server.run()

@@ -28,11 +28,11 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
-from .constraints import PROTOCOLS, sample_eval_constraints, sample_training_masks
+from .constraints import PROTOCOLS, Masks, move_constraints, sample_eval_constraints, sample_training_masks
 from .data import MotionCache, WindowSampler
 from .metrics import MetricTotals
-from .model import PRESETS, LossWeights, ModelConfig, SkelBetweener, inputs_from_windows, losses
-from .rotations import quaternion_to_matrix
+from .model import PRESETS, Inputs, LossWeights, ModelConfig, SkelBetweener, inputs_from_windows, losses
+from .rotations import matrix_to_quaternion, quaternion_to_matrix
 from .skeleton import Skeleton
 
 CHECKPOINT_FORMAT = "betweener.checkpoint/1"
@@ -51,6 +51,10 @@ class TrainConfig:
     max_frames: int = 30
     mirror: bool = True
     max_constraint_ratio: float = 0.1
+    # share of windows whose sparse constraints are moved off the motion as in
+    # the OOD protocol, the handle losses aimed at the moved values: windows
+    # cut from real motion never ask for a reach the motion does not make
+    ood_fraction: float = 0.25
     lr: float = 1e-3
     min_lr_ratio: float = 0.1
     weight_decay: float = 0.01
@@ -143,7 +147,7 @@ def load_model(path: str | os.PathLike) -> tuple[SkelBetweener, Skeleton, dict]:
 
 @dataclass
 class ValidationSet:
-    """Fixed validation batches: windows, constraint masks and the interpolation baseline."""
+    """Fixed validation batches: windows with in-distribution and OOD constraint sets."""
 
     batches: list
 
@@ -151,34 +155,63 @@ class ValidationSet:
     def build(cls, cache: MotionCache, windows: int, min_frames: int, max_frames: int, seed: int = 1234,
               batch: int = 64) -> "ValidationSet":
         g = torch.Generator().manual_seed(seed)
+        g_ood = torch.Generator().manual_seed(seed + 1)
         sampler = WindowSampler(cache, batch_size=batch, min_frames=min_frames, max_frames=max_frames, seed=seed)
-        proto = PROTOCOLS["in-distribution"]
         batches = []
         for _ in range(max(1, windows // batch)):
             w = sampler.sample()
-            masks, _, _ = sample_eval_constraints(w.positions, quaternion_to_matrix(w.rotations), proto, g)
-            batches.append((w, masks))
+            true_rot = quaternion_to_matrix(w.rotations)
+            masks, _, _ = sample_eval_constraints(w.positions, true_rot, PROTOCOLS["in-distribution"], g)
+            ood = sample_eval_constraints(w.positions, true_rot, PROTOCOLS["ood"], g_ood)
+            batches.append((w, masks, ood))
         return cls(batches)
 
     @torch.no_grad()
     def evaluate(self, model: SkelBetweener, bf16: bool) -> dict[str, float]:
         model.eval()
-        ours, interp = MetricTotals(), MetricTotals()
+        ours, interp, ours_ood = MetricTotals(), MetricTotals(), MetricTotals()
         loss_sum = 0.0
-        for w, masks in self.batches:
+        for w, masks, (ood_masks, ood_pos, ood_rot) in self.batches:
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
                 out = model(inputs_from_windows(w, masks))
+                out_ood = model(constrained_inputs(w, ood_masks, ood_pos, ood_rot))
             loss_sum += float(losses(out, w, masks, model.feet, LossWeights())["total"])
             true_rot = quaternion_to_matrix(w.rotations)
             ours.add(out.fk_positions, out.fk_rotations, w.positions, true_rot, masks)
+            ours_ood.add(out_ood.fk_positions, out_ood.fk_rotations, w.positions, true_rot, ood_masks,
+                         ood_pos, ood_rot)
             guess = _interpolation(model, w, masks)
             interp.add(guess[0], guess[1], w.positions, true_rot, masks)
         model.train()
         res = {f"val_{k}": v for k, v in ours.result().items()}
         res.update({f"interp_{k}": v for k, v in interp.result().items()})
+        res["val_ood_constraint_l2p"] = ours_ood.result()["constraint_l2p"]
         res["val_loss"] = loss_sum / len(self.batches)
         res["val_l2p_ratio"] = res["val_l2p"] / res["interp_l2p"]
         return res
+
+
+def constrained_inputs(w, masks: Masks, positions: torch.Tensor, rotations: torch.Tensor) -> Inputs:
+    """Inputs from windows whose sparse constraints hold ``positions`` (B, T, J, 3) and global
+    ``rotations`` (B, T, J, 3, 3) instead of the truth (keyframes keep the truth)."""
+    sparse = masks.constrained()
+    quats = torch.where(sparse.rotation[..., None], matrix_to_quaternion(rotations), w.rotations)
+    positions = torch.where(sparse.position[..., None], positions, w.positions)
+    return Inputs(positions, quats, w.contacts, w.local_rotations, w.root_positions, w.offsets, masks)
+
+
+def off_motion_constraints(w, masks: Masks, fraction: float,
+                           generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """Constraint values for training: in a random ``fraction`` of the windows the sparse
+    constraints are moved as the OOD protocol moves them, elsewhere they are the truth.
+
+    Returns: positions (B, T, J, 3) and global rotations (B, T, J, 3, 3).
+    """
+    moved = (torch.rand(w.shape[0], generator=generator) < fraction)[:, None, None]  # (B, 1, 1)
+    sparse = masks.constrained()
+    proto = PROTOCOLS["ood"]
+    return move_constraints(w.positions, quaternion_to_matrix(w.rotations), sparse.position & moved,
+                            sparse.rotation & moved, proto.position_offset, proto.rotation_angle, generator)
 
 
 def _interpolation(model: SkelBetweener, w, masks):
@@ -253,9 +286,10 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
         w = sampler.sample()
         b, t, j = w.shape
         masks = sample_training_masks(b, t, j, sk.feet, cfg.max_constraint_ratio, mask_rng)
+        targets = off_motion_constraints(w, masks, cfg.ood_fraction, mask_rng)
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
-            outputs = net(inputs_from_windows(w, masks))
-        terms = losses(outputs, w, masks, sk.feet, cfg.loss)
+            outputs = net(constrained_inputs(w, masks, *targets))
+        terms = losses(outputs, w, masks, sk.feet, cfg.loss, targets)
         opt.zero_grad(set_to_none=True)
         terms["total"].backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
@@ -292,7 +326,8 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
                     shutil.copyfile(log_path, f"{base}.log.csv")
                     shutil.copyfile(out / "training_curve.png", f"{base}.curve.png")
             bar.write(f"step {step}: val L2P {last['val_l2p']:.4f} m ({last['val_l2p_ratio']:.3f} x interpolation), "
-                      f"GeoR {last['val_geor']:.4f}, constraint L2P {last['val_constraint_l2p']:.4f}"
+                      f"GeoR {last['val_geor']:.4f}, constraint L2P {last['val_constraint_l2p']:.4f}, "
+                      f"OOD {last['val_ood_constraint_l2p']:.4f}"
                       + (" *" if improved else ""))
         if timed_out:
             break
@@ -304,16 +339,28 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
 
 
 def _append_csv(path: Path, row: dict) -> None:
-    new = not path.exists()
-    with open(path, "a", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(row))
-        if new:
-            writer.writeheader()
-        writer.writerow(row)
+    """Append a row; a row with new columns rewrites the file under the wider header."""
+    header: list[str] = []
+    if path.exists():
+        with open(path, newline="") as f:
+            header = next(csv.reader(f), [])
+    if header and set(row) <= set(header):
+        with open(path, "a", newline="") as f:
+            csv.DictWriter(f, fieldnames=header, restval="").writerow(row)
+        return
+    rows = []
+    if header:
+        with open(path, newline="") as f:
+            rows = list(csv.DictReader(f))
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(dict.fromkeys([*header, *row])), restval="")
+        writer.writeheader()
+        writer.writerows([*rows, row])
 
 
 def plot_training_curve(log: Path, png: Path) -> None:
-    """Training loss and validation L2P (with the interpolation baseline) against windows seen."""
+    """Training loss, validation L2P (with the interpolation baseline) and constraint L2P
+    against windows seen."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -324,17 +371,24 @@ def plot_training_curve(log: Path, png: Path) -> None:
     if not rows:
         return
     x = [float(r["windows_seen"]) / 1000 for r in rows]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
-    a.plot(x, [float(r["loss"]) for r in rows], label="train loss (mean since last point)")
-    a.plot(x, [float(r["val_loss"]) for r in rows], label="validation loss")
-    a.set_xlabel("thousand windows seen")
+
+    def column(name: str) -> list[float]:
+        return [float(r[name]) if r.get(name) else math.nan for r in rows]
+
+    fig, (a, b, c) = plt.subplots(1, 3, figsize=(15, 4))
+    a.plot(x, column("loss"), label="train loss (mean since last point)")
+    a.plot(x, column("val_loss"), label="validation loss")
     a.set_yscale("log")
-    a.legend()
-    b.plot(x, [100 * float(r["val_l2p"]) for r in rows], label="SKEL-Betweener")
-    b.plot(x, [100 * float(r["interp_l2p"]) for r in rows], "--", label="interpolation")
-    b.set_xlabel("thousand windows seen")
+    b.plot(x, [100 * v for v in column("val_l2p")], label="SKEL-Betweener")
+    b.plot(x, [100 * v for v in column("interp_l2p")], "--", label="interpolation")
     b.set_ylabel("validation L2P (cm), 5% constraints")
-    b.legend()
+    c.plot(x, [100 * v for v in column("val_constraint_l2p")], label="in-distribution (5%)")
+    c.plot(x, [100 * v for v in column("val_ood_constraint_l2p")], label="OOD (1%, moved up to 28 cm)")
+    c.set_ylabel("validation constraint L2P (cm)")
+    c.set_yscale("log")
+    for axis in (a, b, c):
+        axis.set_xlabel("thousand windows seen")
+        axis.legend()
     fig.tight_layout()
     fig.savefig(png, dpi=100)
     plt.close(fig)

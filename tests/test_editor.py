@@ -1,0 +1,75 @@
+"""The web editor in a real browser: web/tests/*.test.mjs (playwright-core driving
+Debian's chromium) against a real ``betweener serve`` with the bundled model.
+
+`make test` installs chromium and builds the editor first; the browser tests
+write their measured figures (drag frame rate, constraint distance) to a JSON
+report printed here, and screenshots to $BETWEENER_SCREENSHOTS when it is set
+(docs/ holds the committed ones).
+"""
+
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+WEB = ROOT / "web"
+CHROMIUM = os.environ.get("CHROMIUM", "/usr/bin/chromium")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def editor_server(tmp_path):
+    missing = [what for what, ok in [
+        ("Debian's chromium (apt-get install chromium)", Path(CHROMIUM).exists()),
+        ("node and npm", shutil.which("node") is not None),
+        ("web/node_modules (npm ci in web/)", (WEB / "node_modules").is_dir()),
+        ("the editor's build (npm run build in web/)", (ROOT / "src/betweener/static/index.html").exists()),
+    ] if not ok]
+    if missing:
+        pytest.fail("the browser tests need " + ", ".join(missing) + ": `make test` installs them")
+    port = _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "betweener", "serve", "--port", str(port),
+                             "--projects", str(tmp_path / "projects")],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            urllib.request.urlopen(url + "/api/info", timeout=2).read()
+            break
+        except OSError:
+            if proc.poll() is not None or time.monotonic() > deadline:
+                proc.kill()
+                pytest.fail("the server did not start:\n" + (proc.stdout.read() if proc.stdout else ""))
+            time.sleep(0.2)
+    yield url
+    proc.terminate()
+    proc.wait(timeout=10)
+
+
+def test_editor_in_browser(editor_server, tmp_path):
+    report = tmp_path / "report.json"
+    env = {**os.environ, "BETWEENER_URL": editor_server, "CHROMIUM": CHROMIUM, "BETWEENER_REPORT": str(report),
+           "BETWEENER_PYTHON": sys.executable,
+           "BETWEENER_SCREENSHOTS": os.environ.get("BETWEENER_SCREENSHOTS", str(tmp_path / "screenshots"))}
+    files = sorted(str(p.relative_to(WEB)) for p in (WEB / "tests").glob("*.test.mjs"))
+    assert files, "no browser tests in web/tests"
+    run = subprocess.run(["node", "--test", "--test-reporter=spec", *files], cwd=WEB, env=env,
+                         capture_output=True, text=True, timeout=600)
+    print(run.stdout[-20000:])
+    if report.exists():
+        print("browser figures:", json.dumps(json.loads(report.read_text())))
+    assert run.returncode == 0, run.stdout[-8000:] + run.stderr[-4000:]
