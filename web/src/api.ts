@@ -1,0 +1,140 @@
+import { Quaternion } from 'three';
+import type { Curve, Info, Keyframe, Motion, Project, SessionState, Vec3, WireQuat } from './state';
+
+// The one place where the server's (w, x, y, z) meets three.js's (x, y, z, w).
+export function toQuaternion(q: WireQuat, target = new Quaternion()): Quaternion {
+  return target.set(q[1], q[2], q[3], q[0]);
+}
+
+export function fromQuaternion(q: Quaternion): WireQuat {
+  return [q.w, q.x, q.y, q.z];
+}
+
+export class ApiError extends Error {}
+
+async function call<T>(method: string, path: string, body?: unknown, raw = false): Promise<T> {
+  const init: RequestInit = { method, headers: {} };
+  if (body !== undefined) {
+    init.body = raw ? (body as string) : JSON.stringify(body);
+    (init.headers as Record<string, string>)['Content-Type'] = raw ? 'text/plain' : 'application/json';
+  }
+  const response = await fetch(path, init);
+  if (!response.ok) {
+    let detail = `${response.status} ${response.statusText}`;
+    try {
+      const json = await response.json();
+      if (json && typeof json.detail === 'string') detail = json.detail;
+    } catch {
+      // not JSON: the status line says enough
+    }
+    throw new ApiError(`${method} ${path}: ${detail}`);
+  }
+  return (await response.json()) as T;
+}
+
+const session = (id: string) => `/api/sessions/${encodeURIComponent(id)}`;
+
+export const api = {
+  info: () => call<Info>('GET', '/api/info'),
+  newSession: (frames: number) => call<SessionState>('POST', '/api/sessions', { frames }),
+  openProject: (project: string) => call<SessionState>('POST', '/api/sessions', { project }),
+  getSession: (id: string) => call<SessionState>('GET', session(id)),
+  closeSession: (id: string) => call<unknown>('DELETE', session(id)),
+  motion: (id: string) => call<Motion>('GET', `${session(id)}/motion`),
+  curves: (id: string, joints: string[]) =>
+    call<Record<string, Curve>>('GET', `${session(id)}/curves?joints=${joints.map(encodeURIComponent).join(',')}`),
+  removeKeyframe: (id: string, frame: number) => call<SessionState>('DELETE', `${session(id)}/keyframes/${frame}`),
+  keyframeFromTake: (id: string, frame: number, take: string, takeFrame: number) =>
+    call<SessionState>('POST', `${session(id)}/keyframes/${frame}/from-take`, { take, take_frame: takeFrame }),
+  setFrames: (id: string, frames: number) => call<SessionState>('PUT', `${session(id)}/frames`, { frames }),
+  importTake: (id: string, name: string, bvh: string) =>
+    call<SessionState>('POST', `${session(id)}/takes?name=${encodeURIComponent(name)}`, bvh, true),
+  exportBvhUrl: (id: string) => `${session(id)}/export.bvh`,
+  projects: () => call<{ projects: string[] }>('GET', '/api/projects'),
+  saveProject: (name: string, id: string) =>
+    call<{ saved: string }>('PUT', `/api/projects/${encodeURIComponent(name)}`, { session: id }),
+  getProject: (name: string) => call<Project>('GET', `/api/projects/${encodeURIComponent(name)}`),
+};
+
+export type LiveEdit =
+  | { op: 'set_constraint'; frame: number; joint: string; position?: Vec3; rotation?: WireQuat; contact?: boolean; drag?: string }
+  | { op: 'remove_constraint'; frame: number; joint: string; kind: 'position' | 'rotation' | 'contact' }
+  | ({ op: 'set_keyframe'; drag?: string } & Keyframe)
+  | { op: 'undo' | 'redo' | 'regenerate' };
+
+export interface LiveReply {
+  seq: number | null;
+  motion?: Motion;
+  curves?: Record<string, Curve>;
+  dropped?: number;
+  can_undo?: boolean;
+  can_redo?: boolean;
+  error?: string;
+}
+
+/**
+ * The session's live channel. Edits go out the moment they happen (never waiting for a
+ * reply): the server drops the stale ones and answers the newest, so the newest reply is
+ * always the one to show.
+ */
+export class Live {
+  private socket: WebSocket | null = null;
+  private seq = 0;
+  private queue: string[] = [];
+  lastSent = 0;
+  lastAnswered = 0;
+
+  constructor(
+    private readonly sessionId: string,
+    private readonly onReply: (reply: LiveReply, final: boolean) => void,
+    private readonly onClosed: (reason: string) => void,
+  ) {
+    this.open();
+  }
+
+  private open(): void {
+    const scheme = location.protocol === 'https:' ? 'wss' : 'ws';
+    const socket = new WebSocket(`${scheme}://${location.host}${session(this.sessionId)}/live`);
+    this.socket = socket;
+    socket.onopen = () => {
+      for (const text of this.queue) socket.send(text);
+      this.queue = [];
+    };
+    socket.onmessage = (event) => {
+      const reply = JSON.parse(event.data as string) as LiveReply;
+      // an error is worth showing even when a newer motion has overtaken it
+      if (!reply.error && reply.seq !== null && reply.seq < this.lastAnswered) return;
+      if (reply.seq !== null) this.lastAnswered = Math.max(this.lastAnswered, reply.seq);
+      this.onReply(reply, reply.seq === this.lastSent);
+    };
+    socket.onclose = (event) => {
+      if (this.socket === socket) {
+        this.socket = null;
+        this.onClosed(event.reason || `live connection closed (${event.code})`);
+      }
+    };
+  }
+
+  send(edit: LiveEdit, curves: string[]): number {
+    const seq = ++this.seq;
+    this.lastSent = seq;
+    const text = JSON.stringify({ edit: { seq, ...edit }, curves });
+    if (this.socket && this.socket.readyState === WebSocket.OPEN) this.socket.send(text);
+    else {
+      this.queue.push(text);
+      if (!this.socket) this.open();
+    }
+    return seq;
+  }
+
+  /** Edits sent that no reply has covered yet. */
+  get pending(): number {
+    return this.lastSent - this.lastAnswered;
+  }
+
+  close(): void {
+    const socket = this.socket;
+    this.socket = null;
+    socket?.close();
+  }
+}

@@ -1,0 +1,104 @@
+import { edit, setFrame } from './session';
+import { signals } from './signals';
+import { state, type Constraint, type ConstraintKind } from './state';
+
+const kindOf = (c: Constraint): ConstraintKind => (c.position ? 'position' : c.rotation ? 'rotation' : 'contact');
+
+function describe(c: Constraint): string {
+  if (c.position) return c.position.map((v) => v.toFixed(3)).join(', ') + ' m';
+  if (c.rotation) return 'q ' + c.rotation.map((v) => v.toFixed(2)).join(', ');
+  return c.contact ? 'planted' : 'free';
+}
+
+/** Every constraint of the shot, with delete buttons; the feet's contacts at the current frame. */
+export function initConstraintsPanel(): void {
+  const list = document.getElementById('constraint-list')!;
+  const count = document.getElementById('constraint-count')!;
+  const contacts = document.getElementById('contacts')!;
+
+  const renderList = () => {
+    const all = [...(state.session?.project.constraints ?? [])].sort((a, b) => a.frame - b.frame || a.joint.localeCompare(b.joint));
+    count.textContent = all.length ? `(${all.length})` : '';
+    if (!all.length) {
+      const li = document.createElement('li');
+      li.className = 'empty';
+      li.textContent = 'None yet: drag a curve sphere or a graph-editor point.';
+      list.replaceChildren(li);
+      return;
+    }
+    list.replaceChildren(...all.map((c) => {
+      const kind = kindOf(c);
+      const li = document.createElement('li');
+      li.dataset.testid = 'constraint';
+      li.dataset.frame = String(c.frame);
+      li.dataset.joint = c.joint;
+      li.dataset.kind = kind;
+      li.classList.toggle('here', c.frame === state.frame);
+      li.innerHTML = `<span class="frame">${c.frame}</span><span class="kind"></span><span class="what"></span>`;
+      li.querySelector('.kind')!.textContent = kind;
+      const what = li.querySelector('.what') as HTMLElement;
+      what.textContent = `${c.joint}  ${describe(c)}`;
+      what.title = what.textContent;
+      const remove = document.createElement('button');
+      remove.textContent = '×';
+      remove.title = 'Delete this constraint';
+      remove.dataset.testid = 'constraint-delete';
+      remove.addEventListener('click', (e) => {
+        e.stopPropagation();
+        edit({ op: 'remove_constraint', frame: c.frame, joint: c.joint, kind });
+      });
+      li.append(remove);
+      li.addEventListener('click', () => setFrame(c.frame));
+      return li;
+    }));
+  };
+
+  const renderContacts = () => {
+    const feet = state.info?.feet ?? [];
+    const constraints = state.session?.project.constraints ?? [];
+    const generated = state.motion?.contacts[state.frame] ?? [];
+    contacts.replaceChildren(...feet.map((foot, i) => {
+      const given = constraints.find((c) => c.frame === state.frame && c.joint === foot && c.contact !== undefined);
+      const row = document.createElement('div');
+      row.className = 'row';
+      const label = document.createElement('label');
+      label.textContent = foot;
+      const select = document.createElement('select');
+      select.dataset.testid = `contact-${foot}`;
+      const p = generated[i];
+      select.append(
+        new Option(`auto${p === undefined ? '' : ` (${p > 0.5 ? 'planted' : 'free'})`}`, 'auto'),
+        new Option('planted', 'true'),
+        new Option('free', 'false'),
+      );
+      select.value = given ? String(given.contact) : 'auto';
+      select.addEventListener('change', () => {
+        if (select.value === 'auto') edit({ op: 'remove_constraint', frame: state.frame, joint: foot, kind: 'contact' });
+        else edit({ op: 'set_constraint', frame: state.frame, joint: foot, contact: select.value === 'true' });
+      });
+      row.append(label, select);
+      return row;
+    }));
+  };
+
+  const undo = document.querySelector('[data-testid=undo]') as HTMLButtonElement;
+  const redo = document.querySelector('[data-testid=redo]') as HTMLButtonElement;
+  const renderHistory = () => {
+    undo.disabled = !state.session?.can_undo;
+    redo.disabled = !state.session?.can_redo;
+  };
+
+  signals.projectChanged.add(() => {
+    renderList();
+    renderContacts();
+    renderHistory();
+  });
+  signals.motionChanged.add(() => {
+    renderContacts();
+    renderHistory();
+  });
+  signals.frameChanged.add(() => {
+    renderContacts();
+    for (const li of list.querySelectorAll<HTMLElement>('li[data-frame]')) li.classList.toggle('here', li.dataset.frame === String(state.frame));
+  });
+}

@@ -1,0 +1,166 @@
+import { api, ApiError, Live, type LiveEdit, type LiveReply } from './api';
+import { signals } from './signals';
+import { MAX_CURVES, frames, state, type SessionState } from './state';
+
+let live: Live | null = null;
+let clearPreviewAt = 0;
+let refreshTimer = 0;
+let dragCounter = 0;
+
+export function report(text: string, error = false): void {
+  signals.status.dispatch({ text, error });
+}
+
+export function fail(e: unknown): void {
+  report(e instanceof Error ? e.message : String(e), true);
+}
+
+export function newDragId(): string {
+  return `d${++dragCounter}-${Math.random().toString(36).slice(2, 8)}`;
+}
+
+/** Joints whose curves ride along with every live reply: the shown curves and the graph's joint. */
+function curveRequest(): string[] {
+  const joints = [...state.curveJoints];
+  if (state.selectedJoint && !joints.includes(state.selectedJoint)) joints.push(state.selectedJoint);
+  return joints;
+}
+
+function applySession(s: SessionState): void {
+  state.session = s;
+  if (state.frame > s.project.frames - 1) setFrame(s.project.frames - 1);
+  signals.projectChanged.dispatch();
+}
+
+function onReply(reply: LiveReply, final: boolean): void {
+  if (reply.error) {
+    report(reply.error, true);
+    if (final) finishPreview();
+    return;
+  }
+  if (reply.motion) {
+    state.motion = reply.motion;
+    if (reply.curves) Object.assign(state.curves, reply.curves);
+    state.stats.motionsReceived++;
+    state.stats.dropped += reply.dropped ?? 0;
+    if (state.session && reply.can_undo !== undefined) {
+      state.session.can_undo = reply.can_undo;
+      state.session.can_redo = reply.can_redo ?? false;
+    }
+    if (reply.seq !== null && reply.seq >= clearPreviewAt && clearPreviewAt > 0) finishPreview();
+    signals.motionChanged.dispatch();
+  }
+  state.stats.pending = live?.pending ?? 0;
+  // the live reply carries no project: fetch it once the channel has caught up
+  if (final) scheduleRefresh();
+}
+
+function finishPreview(): void {
+  clearPreviewAt = 0;
+  state.preview = {};
+  signals.previewChanged.dispatch();
+}
+
+function scheduleRefresh(): void {
+  window.clearTimeout(refreshTimer);
+  refreshTimer = window.setTimeout(() => {
+    const id = state.session?.id;
+    if (!id || (live && live.pending > 0)) return;
+    api.getSession(id).then((s) => {
+      if (state.session?.id === s.id && !(live && live.pending > 0)) applySession(s);
+    }, fail);
+  }, 30);
+}
+
+/** Send one live edit at once; the newest reply wins (see Live). */
+export function edit(e: LiveEdit): void {
+  if (!live) return;
+  live.send(e, curveRequest());
+  state.stats.editsSent++;
+  state.stats.pending = live.pending;
+}
+
+/** The drag is over: drop the local preview when the reply to its last edit arrives. */
+export function endPreview(): void {
+  if (live && live.pending > 0) clearPreviewAt = live.lastSent;
+  else finishPreview();
+}
+
+export function undo(): void {
+  if (state.session?.can_undo || (live && live.pending > 0)) edit({ op: 'undo' });
+}
+
+export function redo(): void {
+  if (state.session?.can_redo || (live && live.pending > 0)) edit({ op: 'redo' });
+}
+
+export function regenerate(): void {
+  edit({ op: 'regenerate' });
+}
+
+export function setFrame(frame: number): void {
+  const last = Math.max(0, frames() - 1);
+  const f = Math.min(last, Math.max(0, Math.round(frame)));
+  if (f === state.frame) return;
+  state.frame = f;
+  signals.frameChanged.dispatch(f);
+}
+
+export function setCurveJoints(joints: string[]): void {
+  state.curveJoints = joints.slice(0, MAX_CURVES);
+  signals.curveJointsChanged.dispatch();
+  regenerate();
+}
+
+export function select(joint: string | null): void {
+  if (state.selectedJoint === joint) return;
+  state.selectedJoint = joint;
+  signals.selectionChanged.dispatch();
+  if (joint && !state.curves[joint]) regenerate();
+}
+
+/** Everything from REST: after edits that have no live op (keyframe removal, takes, length). */
+export async function refreshAll(s?: SessionState): Promise<void> {
+  const id = s?.id ?? state.session?.id;
+  if (!id) return;
+  const [session, motion, curves] = await Promise.all([
+    s ? Promise.resolve(s) : api.getSession(id),
+    api.motion(id),
+    api.curves(id, curveRequest()),
+  ]);
+  state.motion = motion;
+  state.curves = curves;
+  applySession(session);
+  signals.motionChanged.dispatch();
+}
+
+export async function openSession(s: SessionState): Promise<void> {
+  const previous = state.session?.id;
+  live?.close();
+  state.session = s;
+  state.curves = {};
+  state.preview = {};
+  state.frame = 0;
+  live = new Live(s.id, onReply, (reason) => {
+    if (state.session?.id === s.id) {
+      report(`live channel: ${reason}`, true);
+      live = null;
+    }
+  });
+  await refreshAll(s);
+  signals.sessionOpened.dispatch();
+  signals.frameChanged.dispatch(0);
+  if (previous && previous !== s.id) api.closeSession(previous).catch(() => undefined);
+}
+
+/** A REST edit whose answer is the new session state; the motion follows from REST too. */
+export async function restEdit(run: (id: string) => Promise<SessionState>, done?: string): Promise<void> {
+  const id = state.session?.id;
+  if (!id) return;
+  try {
+    await refreshAll(await run(id));
+    if (done) report(done);
+  } catch (e) {
+    fail(e instanceof ApiError ? e : new Error(String(e)));
+  }
+}

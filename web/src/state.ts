@@ -1,0 +1,124 @@
+export type Vec3 = [number, number, number];
+/** A quaternion as the server writes it: (w, x, y, z). */
+export type WireQuat = [number, number, number, number];
+
+export interface Info {
+  joints: string[];
+  parents: number[];
+  offsets: Vec3[];
+  fps: number;
+  feet: string[];
+}
+
+export interface Keyframe {
+  frame: number;
+  root_position: Vec3;
+  rotations: Record<string, WireQuat>;
+}
+
+export interface Constraint {
+  frame: number;
+  joint: string;
+  position?: Vec3;
+  rotation?: WireQuat;
+  contact?: boolean;
+}
+
+export type ConstraintKind = 'position' | 'rotation' | 'contact';
+
+export interface Project {
+  format: string;
+  frames: number;
+  fps: number;
+  skeleton: { joints: string[]; parents: number[] };
+  keyframes: Keyframe[];
+  constraints: Constraint[];
+}
+
+export interface SessionState {
+  id: string;
+  project: Project;
+  can_undo: boolean;
+  can_redo: boolean;
+  takes: Record<string, number>;
+}
+
+export interface Motion {
+  fps: number;
+  joints: string[];
+  parents: number[];
+  root_positions: Vec3[];
+  /** Local rotations [T][J]. */
+  rotations: WireQuat[][];
+  /** Global positions [T][J]. */
+  positions: Vec3[][];
+  /** [T][feet], a probability of contact per foot. */
+  contacts: number[][];
+}
+
+export interface Curve {
+  joint: string;
+  positions: Vec3[];
+  rotations: WireQuat[];
+  euler: Vec3[];
+  euler_order: string;
+  constrained: Record<ConstraintKind, number[]>;
+  keyframes: number[];
+}
+
+/** What the user is dragging before the server has answered it, shown at once. */
+export interface Preview {
+  /** A curve sphere held at a position. */
+  sphere?: { joint: string; frame: number; position: Vec3 };
+  /** A keyframe pose being edited (gizmo or IK). */
+  pose?: Keyframe;
+  /** A graph-editor point held at an Euler triple. */
+  euler?: { joint: string; frame: number; euler: Vec3 };
+}
+
+export interface DragStats {
+  kind: string;
+  durationMs: number;
+  framesDrawn: number;
+  motionsReceived: number;
+  editsSent: number;
+}
+
+export const MAX_CURVES = 4;
+
+export const state = {
+  info: null as Info | null,
+  session: null as SessionState | null,
+  motion: null as Motion | null,
+  curves: {} as Record<string, Curve>,
+  curveJoints: [] as string[],
+  selectedJoint: null as string | null,
+  frame: 0,
+  playing: false,
+  loop: true,
+  gizmoMode: 'rotate' as 'rotate' | 'translate',
+  preview: {} as Preview,
+  stats: {
+    framesDrawn: 0,
+    motionsReceived: 0,
+    editsSent: 0,
+    dropped: 0,
+    /** Edits sent and not yet covered by a reply. */
+    pending: 0,
+    lastDrag: null as DragStats | null,
+  },
+};
+
+export type State = typeof state;
+
+export function frames(): number {
+  return state.session?.project.frames ?? 0;
+}
+
+export function keyframeAt(frame: number): Keyframe | undefined {
+  return state.session?.project.keyframes.find((k) => k.frame === frame);
+}
+
+export function jointIndex(name: string): number {
+  return state.info ? state.info.joints.indexOf(name) : -1;
+}
