@@ -122,3 +122,18 @@ def test_initial_guess_keeps_known_values(cache):
     k = t // 2
     expect = w.positions[:, 0] + (w.positions[:, -1] - w.positions[:, 0]) * (k / (t - 1))
     torch.testing.assert_close(pos[:, k], expect, atol=1e-5, rtol=0)
+
+
+def test_neutral_pose_is_an_upright_pose_over_the_origin(cache):
+    from betweener.data import neutral_pose
+
+    rotations, root = neutral_pose(cache, windows=512)
+    sk = cache.skeleton
+    assert rotations.shape == (sk.num_joints, 4) and root.shape == (3,)
+    assert torch.allclose(rotations.norm(dim=-1), torch.ones(sk.num_joints, dtype=torch.float64))
+    assert root[0] == 0 and root[2] == 0 and root[1] > 0.5
+    _, pos = forward_kinematics(quaternion_to_matrix(rotations), root, torch.from_numpy(sk.offsets).double(),
+                                sk.parents)
+    head, feet = pos[sk.index("Head"), 1], pos[list(sk.feet), 1]
+    assert float(head) > float(root[1]) > float(feet.max())  # standing, not the BVH rest pose
+    assert float(feet.min()) > -0.05

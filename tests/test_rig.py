@@ -257,3 +257,12 @@ def test_continuous_euler_has_no_jumps(order):
     e = continuous_euler(R, order)
     torch.testing.assert_close(euler_to_matrix(torch.from_numpy(e), order), R)
     assert np.abs(np.diff(e, axis=0)).max() < 0.2  # 0.03 rad per step: no 2 pi (or pi) jumps
+
+
+def test_a_new_shot_starts_from_the_models_neutral_pose(model):
+    pose = {"rotations": [[0.0, 1.0, 0.0, 0.0]] + [[1.0, 0.0, 0.0, 0.0]] * (model.skeleton.num_joints - 1),
+            "root_position": [0.0, 0.9, 0.0]}
+    rig = Rig.new(Inbetweener(model.model, model.skeleton, neutral_pose=pose), frames=20, distance=2.0)
+    first, last = rig.pose(0), rig.pose(19)
+    assert first.rotations[0] == (0.0, 1.0, 0.0, 0.0) and first.root_position == (0.0, 0.9, 0.0)
+    assert last.rotations == first.rotations and last.root_position == (0.0, 0.9, 2.0)

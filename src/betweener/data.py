@@ -26,7 +26,7 @@ import torch
 from .constraints import Masks
 from .kinematics import forward_kinematics
 from .rotations import (matrix_to_quaternion, quaternion_apply, quaternion_invert, quaternion_multiply,
-                        quaternion_slerp, quaternion_to_matrix, quaternion_to_rotation_6d)
+                        quaternion_normalize, quaternion_slerp, quaternion_to_matrix, quaternion_to_rotation_6d)
 from .skeleton import Skeleton
 
 FEATURES = 10  # position 3 + 6D orientation 6 + contact 1
@@ -376,3 +376,23 @@ class WindowSampler:
 
     def load_state_dict(self, state: dict) -> None:
         self.generator.set_state(state["generator"])
+
+
+@torch.no_grad()
+def neutral_pose(cache: MotionCache, windows: int = 4096, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """The data's average pose, facing +Z over the origin: a natural start for a new shot.
+
+    The first frames of ``windows`` canonical windows (mirrored at random, so
+    the pose is symmetric) are averaged joint by joint: quaternions on one
+    hemisphere, summed and normalised (the chordal mean, fine for poses this
+    close together), and the root height.
+
+    Returns:
+        local rotations (J, 4) and the root position (3,), float64.
+    """
+    sampler = WindowSampler(cache, batch_size=256, min_frames=2, max_frames=2, mirror=True, seed=seed)
+    batches = [sampler.sample() for _ in range(max(1, windows // 256))]
+    q = torch.cat([w.local_rotations[:, 0] for w in batches]).double()                 # (N, J, 4)
+    q = torch.where((q * q[:1]).sum(-1, keepdim=True) < 0, -q, q)
+    root = torch.cat([w.root_positions[:, 0] for w in batches]).double().mean(0)       # (3,)
+    return quaternion_normalize(q.mean(0)), root * torch.tensor([0.0, 1.0, 0.0], dtype=root.dtype)

@@ -47,9 +47,12 @@ class Inbetweener:
     """
 
     def __init__(self, model: SkelBetweener, skeleton: Skeleton, fps: float = 30.0,
-                 forward: Callable[[Inputs], Outputs] | None = None, threads: int = DEFAULT_THREADS):
+                 forward: Callable[[Inputs], Outputs] | None = None, threads: int = DEFAULT_THREADS,
+                 neutral_pose: dict | None = None):
         self.model, self.skeleton, self.fps = model.eval(), skeleton, fps
         self.forward, self.threads = forward or self.model, threads
+        # {"rotations": (J, 4) local, "root_position": (3,)}: the training data's average pose
+        self.neutral_pose = neutral_pose
 
     @classmethod
     def load(cls, checkpoint: str | Path | None = None, backend: str = DEFAULT_BACKEND,
@@ -69,12 +72,14 @@ class Inbetweener:
         if not path.exists():
             raise FileNotFoundError(f"no model at {path}; train one with 'betweener train' or pass --checkpoint")
         model, skeleton, state = load_model(path)
+        pose = state.get("neutral_pose")
         if backend == "torchscript":
             with intra_op_threads(threads):  # its warm-up runs too
-                return cls(model, skeleton, forward=TracedBetweener(model), threads=threads)
+                return cls(model, skeleton, forward=TracedBetweener(model), threads=threads, neutral_pose=pose)
         if backend == "onnx":
-            return cls(model, skeleton, forward=load_onnx(path, model, session_options(threads)), threads=threads)
-        return cls(model, skeleton, threads=threads)
+            return cls(model, skeleton, forward=load_onnx(path, model, session_options(threads)), threads=threads,
+                       neutral_pose=pose)
+        return cls(model, skeleton, threads=threads, neutral_pose=pose)
 
     def info(self) -> dict:
         """The skeleton and config, as ``betweener info --json`` prints them."""

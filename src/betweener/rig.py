@@ -173,13 +173,19 @@ class Rig:
 
     @classmethod
     def new(cls, model: Inbetweener, frames: int = 30, distance: float = 1.0) -> "Rig":
-        """A shot of ``frames`` frames from the rest pose to the rest pose ``distance`` m ahead (+Z)."""
+        """A shot of ``frames`` frames from the model's neutral pose (the training data's
+        average, facing +Z) to the same pose ``distance`` m ahead; a model without one
+        (an untrained test model) uses the skeleton's rest pose with its toes on the ground."""
         _check_frames(frames)
         sk = model.skeleton
-        identity = tuple((1.0, 0.0, 0.0, 0.0) for _ in sk.joints)
-        height = _standing_height(sk)
-        first = Pose(identity, (0.0, height, 0.0))
-        last = Pose(identity, (0.0, height, float(distance)))
+        if model.neutral_pose is not None:
+            rotations = tuple(tuple(map(float, q)) for q in model.neutral_pose["rotations"])
+            _, height, _ = map(float, model.neutral_pose["root_position"])
+        else:
+            rotations = tuple((1.0, 0.0, 0.0, 0.0) for _ in sk.joints)
+            height = _standing_height(sk)
+        first = Pose(rotations, (0.0, height, 0.0))
+        last = Pose(rotations, (0.0, height, float(distance)))
         return cls(model, Shot(frames, model.fps, {0: first, frames - 1: last}))
 
     # ---- reading -------------------------------------------------------------

@@ -9,7 +9,8 @@ rank 0 measures the fixed validation windows (in-distribution protocol,
 5% constraints), writes the CSV log and the training-curve PNG, and saves
 ``last.pt``; ``best.pt`` (and the ``--release`` file) when validation L2P
 improved. A checkpoint holds the model, optimizer, schedule position, RNG
-states and config, so ``--resume`` continues exactly where it stopped.
+states and config, so ``--resume`` continues exactly where it stopped, and
+the training data's neutral pose (data.neutral_pose), where new shots start.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ import torch.distributed as dist
 from tqdm import tqdm
 
 from .constraints import PROTOCOLS, Masks, move_constraints, sample_eval_constraints, sample_training_masks
-from .data import MotionCache, WindowSampler
+from .data import MotionCache, WindowSampler, neutral_pose
 from .metrics import MetricTotals
 from .model import PRESETS, Inputs, LossWeights, ModelConfig, SkelBetweener, inputs_from_windows, losses
 from .rotations import matrix_to_quaternion, quaternion_to_matrix
@@ -273,6 +274,10 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
     net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
     val = ValidationSet.build(MotionCache(cfg.data, "validation"), cfg.eval_windows, cfg.min_frames,
                               cfg.max_frames) if rank == 0 else None
+    pose = None
+    if rank == 0:  # shipped in every checkpoint: the rig starts a new shot from it
+        rotations, root = neutral_pose(cache)
+        pose = {"rotations": rotations.tolist(), "root_position": root.tolist()}
     bf16 = cfg.bf16 and device.type == "cpu" and _has_bf16()
     end = cfg.steps if max_steps is None else min(cfg.steps, step + max_steps)
     started = time.perf_counter()
@@ -315,7 +320,7 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
             rng = {str(rank): {"sampler": sampler.state_dict(), "masks": mask_rng.get_state(),
                                "torch": torch.get_rng_state()}}
             extra = {"best_val_l2p": best, "windows_seen": seen, "train_seconds": elapsed, "rng": rng,
-                     "metrics": last}
+                     "metrics": last, "neutral_pose": pose}
             save_checkpoint(out / "last.pt", model, sk, cfg, opt, step, extra)
             if improved:
                 shutil.copyfile(out / "last.pt", out / ".best.tmp")
