@@ -18,6 +18,7 @@ class Counting:
 
     def __init__(self, inner: Inbetweener):
         self.inner, self.skeleton, self.fps, self.calls = inner, inner.skeleton, inner.fps, 0
+        self.neutral_pose = inner.neutral_pose
 
     def run(self, r):
         self.calls += 1
