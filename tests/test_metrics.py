@@ -51,3 +51,36 @@ def test_totals_pool_entries_across_batches():
         totals.add(pred, true_rot, true_pos, true_rot, keyframe_masks(1, t, 1))
     # 2 unknown entries at error 1 and 5 at error 4: pooled, not averaged per batch
     assert math.isclose(totals.result()["l2p"], (2 * 1 + 5 * 4) / 7)
+
+
+def test_foot_skating_counts_horizontal_speed_while_planted():
+    from betweener.metrics import foot_skating
+
+    pos = torch.zeros(1, 4, 3, 3, dtype=torch.float64)
+    pos[0, :, 1, 0] = torch.tensor([0.0, 0.01, 0.03, 0.06])   # foot 1 slides 1, 2, 3 cm per frame ...
+    pos[0, :, 1, 1] = torch.tensor([0.0, 0.5, 0.0, 0.5])      # ... and bobs up and down (not skating)
+    pos[0, :, 2, 2] = 1.0                                     # foot 2 stays put
+    contacts = torch.zeros(1, 4, 3)
+    contacts[0, :3, 1] = 1.0                                  # planted on frames 0-2: steps 0-1 and 1-2
+    contacts[0, :, 2] = 1.0
+    total, count = foot_skating(pos, contacts, feet=(1, 2))
+    assert count == 2 + 3 and math.isclose(total, 1.0 + 2.0, rel_tol=1e-6)
+
+
+def test_npss_is_zero_for_equal_spectra_and_grows_with_jitter():
+    from betweener.metrics import continuous_quaternions, npss
+
+    t = torch.linspace(0, 1, 32, dtype=torch.float64)
+    smooth = torch.stack([torch.sin(2 * math.pi * t), torch.cos(2 * math.pi * t)], dim=-1)[None]  # (1, T, 2)
+    s, w = npss(smooth, smooth)
+    assert s / w < 1e-12
+    jitter = smooth + 0.05 * torch.tensor([1.0, -1.0], dtype=torch.float64).repeat(16)[None, :, None]
+    more = smooth + 0.2 * torch.tensor([1.0, -1.0], dtype=torch.float64).repeat(16)[None, :, None]
+    a, wa = npss(jitter, smooth)
+    b, wb = npss(more, smooth)
+    assert 0 < a / wa < b / wb
+    # a quaternion sign flip is no jump after continuous_quaternions
+    q = torch.zeros(1, 3, 1, 4, dtype=torch.float64)
+    q[..., 0] = 1.0
+    q[0, 1] = -q[0, 1]
+    assert torch.equal(continuous_quaternions(q), torch.abs(q))

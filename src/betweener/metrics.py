@@ -9,6 +9,15 @@
 - Constraint L2P / GeoR: the same distances on the constrained entries
   alone (keyframes excluded), against the constraint's (possibly moved) value.
 
+- Foot skating: mean horizontal speed (cm/frame) of a foot joint over the
+  frame steps where its ground-truth contact is on at both ends.
+- NPSS (normalised power spectrum similarity, Gopalakrishnan et al. 2019,
+  as in the LAFAN1 benchmark code): per feature (each global quaternion
+  component of each joint), the earth mover's distance between the
+  normalised power spectra over time of prediction and truth, averaged
+  with the truth's total power as weights. Lower is better; 0 for equal
+  spectra.
+
 Every mean is pooled: each evaluated (window, frame, joint) entry counts
 once, so a batch or a whole test set is averaged the same way. Use
 :class:`MetricTotals` to pool over many batches.
@@ -22,9 +31,9 @@ from dataclasses import dataclass, field
 import torch
 
 from .constraints import Masks
-from .rotations import matrix_geodesic_distance
+from .rotations import matrix_geodesic_distance, matrix_to_quaternion
 
-NAMES = ("l2p", "geor", "constraint_l2p", "constraint_geor")
+NAMES = ("l2p", "geor", "constraint_l2p", "constraint_geor", "foot_skating", "npss")
 
 
 def position_errors(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -55,7 +64,8 @@ class MetricTotals:
 
     def add(self, pred_positions: torch.Tensor, pred_rotations: torch.Tensor,
             true_positions: torch.Tensor, true_rotations: torch.Tensor, masks: Masks,
-            target_positions: torch.Tensor | None = None, target_rotations: torch.Tensor | None = None) -> None:
+            target_positions: torch.Tensor | None = None, target_rotations: torch.Tensor | None = None,
+            true_contacts: torch.Tensor | None = None, feet=()) -> None:
         """Add one batch.
 
         Args:
@@ -63,6 +73,8 @@ class MetricTotals:
             masks: the constraint set the prediction was given.
             target_positions, target_rotations: constraint values where they differ
                 from the truth (the OOD protocol); default: the truth.
+            true_contacts: (B, T, J) ground-truth contacts of the ``feet``; with them the
+                batch also counts foot skating and NPSS (left NaN otherwise).
         """
         target_positions = true_positions if target_positions is None else target_positions
         target_rotations = true_rotations if target_rotations is None else target_rotations
@@ -75,9 +87,15 @@ class MetricTotals:
             "constraint_l2p": masked_sum(position_errors(pred_positions, target_positions), sparse.position),
             "constraint_geor": masked_sum(rotation_errors(pred_rotations, target_rotations), sparse.rotation),
         }
-        for name, (s, c) in parts.items():
-            self.sums[name] += s
-            self.counts[name] += c
+        if true_contacts is not None:
+            parts["foot_skating"] = foot_skating(pred_positions, true_contacts, feet)
+            b, t = pred_rotations.shape[:2]
+            quats = [continuous_quaternions(matrix_to_quaternion(r.double())).reshape(b, t, -1)
+                     for r in (pred_rotations, true_rotations)]
+            parts["npss"] = npss(*quats)
+        for name, (total, count) in parts.items():
+            self.sums[name] += total
+            self.counts[name] += count
 
     def result(self) -> dict[str, float]:
         """Each metric's pooled mean (NaN where no entry was evaluated)."""
@@ -91,3 +109,46 @@ def evaluate(pred_positions, pred_rotations, true_positions, true_rotations, mas
     totals.add(pred_positions, pred_rotations, true_positions, true_rotations, masks,
                target_positions, target_rotations)
     return totals.result()
+
+
+def foot_skating(positions: torch.Tensor, contacts: torch.Tensor, feet) -> tuple[float, int]:
+    """Summed horizontal foot speed (cm/frame) over the frame steps in true contact, and their count.
+
+    Args:
+        positions: (B, T, J, 3) predicted global positions, meters (Y up).
+        contacts: (B, T, J) ground-truth contact labels (only ``feet`` are read).
+        feet: foot joint indices.
+    """
+    feet = list(feet)
+    step = positions[:, 1:, feet] - positions[:, :-1, feet]                   # (B, T-1, F, 3)
+    speed = 100.0 * step[..., [0, 2]].double().norm(dim=-1)                   # (B, T-1, F), cm/frame
+    planted = (contacts[:, 1:, feet] > 0.5) & (contacts[:, :-1, feet] > 0.5)
+    return masked_sum(speed, planted)
+
+
+def npss(predicted: torch.Tensor, target: torch.Tensor) -> tuple[float, float]:
+    """Power-weighted sum of the spectra's EMD, and the sum of the weights (pool, then divide).
+
+    Args:
+        predicted, target: (B, T, F) features over time (for the metric: the
+            global quaternions, (B, T, J, 4) flattened to F = 4 J, on one hemisphere
+            over time so that q and -q do not read as a jump).
+    """
+    def spectra(x):
+        power = torch.fft.fft(x.double(), dim=1).abs() ** 2                    # (B, T, F)
+        total = power.sum(dim=1)                                               # (B, F)
+        return power / total.clamp(min=1e-12)[:, None], total
+
+    p_pred, _ = spectra(predicted)
+    p_true, weight = spectra(target)
+    emd = (p_pred.cumsum(dim=1) - p_true.cumsum(dim=1)).abs().sum(dim=1)      # (B, F)
+    return float((emd * weight).sum()), float(weight.sum())
+
+
+def continuous_quaternions(q: torch.Tensor) -> torch.Tensor:
+    """(B, T, J, 4) -> the same rotations with each quaternion on the previous frame's hemisphere."""
+    q = q.clone()
+    for t in range(1, q.shape[1]):
+        flip = (q[:, t] * q[:, t - 1]).sum(-1, keepdim=True) < 0
+        q[:, t] = torch.where(flip, -q[:, t], q[:, t])
+    return q

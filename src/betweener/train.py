@@ -178,11 +178,12 @@ class ValidationSet:
                 out_ood = model(constrained_inputs(w, ood_masks, ood_pos, ood_rot))
             loss_sum += float(losses(out, w, masks, model.feet, LossWeights())["total"])
             true_rot = quaternion_to_matrix(w.rotations)
-            ours.add(out.fk_positions, out.fk_rotations, w.positions, true_rot, masks)
+            ours.add(out.fk_positions, out.fk_rotations, w.positions, true_rot, masks,
+                     true_contacts=w.contacts, feet=model.feet)
             ours_ood.add(out_ood.fk_positions, out_ood.fk_rotations, w.positions, true_rot, ood_masks,
                          ood_pos, ood_rot)
             guess = _interpolation(model, w, masks)
-            interp.add(guess[0], guess[1], w.positions, true_rot, masks)
+            interp.add(guess[0], guess[1], w.positions, true_rot, masks, true_contacts=w.contacts, feet=model.feet)
         model.train()
         res = {f"val_{k}": v for k, v in ours.result().items()}
         res.update({f"interp_{k}": v for k, v in interp.result().items()})
