@@ -203,7 +203,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     from .data import MotionCache
-    from .evaluate import evaluate, markdown_table, write_report
+    from .evaluate import DEFAULT_PROTOCOLS, evaluate, markdown_table, write_report
     from .inference import DEFAULT_CHECKPOINT
     from .train import load_model
 
@@ -212,7 +212,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         model, _, _ = load_model(path)
         models[Path(path).stem] = model
     cache = MotionCache(args.data, args.split)
-    protocols = args.protocol or ("in-distribution", "ratio-0", "ood")
+    protocols = args.protocol or DEFAULT_PROTOCOLS
     report = evaluate(models, cache, args.windows, args.seed, protocols, progress=not args.quiet)
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -335,16 +335,23 @@ request is refused with the field and the reason; nothing is written then.""")
     p = sub.add_parser("eval", help="measure models against interpolation on fixed windows",
                        formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
 Run the evaluation protocols of contracts.md on fixed windows of a prepared
-split, the same windows and constraints for every method, and print a table
-laid out like the paper's Table 1 (with --out, also JSON and Markdown).
-Protocols: in-distribution (5%), ood (1%, moved), ratio-0/10/15/20.""")
+split, the same windows and constraints for every method, and print the
+tables: Table 1 as in the paper (motion, constraint and OOD-constraint
+L2P/GeoR, plus foot skating and NPSS), Table 2 (motion error at 0, 10, 15
+and 20% constraints), and motion L2P per window length and per joint.
+Methods: per-joint interpolation, slerp of the keyframes' local rotations
+through FK, and each --checkpoint. With --out, also JSON and Markdown.
+Protocols: in-distribution (5%), ood (1%, moved), ratio-0/10/15/20.
+
+  betweener eval --split test --windows 1000 --seed 0 --out reports/eval-test.json
+  betweener eval --checkpoint a.pt --checkpoint b.pt --protocol ood""")
     p.add_argument("--checkpoint", action="append", help="model checkpoint (repeatable; default: bundled model)")
     p.add_argument("--data", default="data/bn2", help="prepared cache folder")
     p.add_argument("--split", default="test", choices=["train", "validation", "test"])
     p.add_argument("--windows", type=int, default=1000)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--protocol", action="append",
-                   help="protocol to run (repeatable; default: in-distribution, ratio-0, ood)")
+                   help="protocol to run (repeatable; default: all of them, Tables 1 and 2)")
     p.add_argument("--out", default=None, help="write the report here (.json, plus .md beside it)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_eval)

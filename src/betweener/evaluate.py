@@ -3,9 +3,18 @@
 Every method sees the same windows and the same constraints per protocol:
 windows drawn with a fixed seed from a split (lengths uniform in 10-30, one
 length per batch), constraints from constraints.PROTOCOLS with a fixed seed
-per protocol. Methods: the model(s) and per-joint interpolation of the known
-values (lerp positions, slerp orientations). Metrics are pooled over all
-evaluated entries (metrics.py).
+per protocol (the protocol's place in ``PROTOCOL_SEEDS``, so a protocol
+draws the same constraints whichever others run beside it). Methods:
+
+- ``interpolation``: per-joint interpolation of the known values (lerp
+  positions, slerp orientations), the paper's initial guess;
+- ``slerp-fk``: the keyframes' local rotations slerped and the root lerped,
+  through forward kinematics (a valid skeleton; constraints ignored);
+- the model(s).
+
+Metrics are pooled over all evaluated entries (metrics.py). The report also
+holds, for the in-distribution protocol, motion L2P per joint and per
+window length.
 """
 
 from __future__ import annotations
@@ -17,13 +26,16 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from .constraints import protocol, sample_eval_constraints
-from .data import MotionCache, WindowSampler, initial_guess
-from .metrics import MetricTotals
+from .constraints import Masks, protocol, sample_eval_constraints
+from .data import MotionCache, WindowSampler, initial_guess, interpolate_positions, interpolate_rotations
+from .kinematics import forward_kinematics
+from .metrics import MetricTotals, position_errors
 from .model import Inputs, SkelBetweener
 from .rotations import matrix_to_quaternion, quaternion_to_matrix
 
-DEFAULT_PROTOCOLS = ("in-distribution", "ratio-0", "ood")
+PROTOCOL_SEEDS = ("in-distribution", "ratio-0", "ood", "ratio-10", "ratio-15", "ratio-20")
+DEFAULT_PROTOCOLS = PROTOCOL_SEEDS
+BASELINES = ("interpolation", "slerp-fk")
 
 
 def fixed_windows(cache: MotionCache, windows: int, seed: int, batch: int = 50) -> list:
@@ -32,49 +44,101 @@ def fixed_windows(cache: MotionCache, windows: int, seed: int, batch: int = 50) 
     return [sampler.sample() for _ in range(math.ceil(windows / batch))]
 
 
+def slerp_fk(w, masks: Masks, parents) -> tuple[torch.Tensor, torch.Tensor]:
+    """The keyframes' local rotations slerped and root positions lerped, through FK:
+    global positions (B, T, J, 3) and orientations (B, T, J, 3, 3)."""
+    key = masks.keyframes[..., None].expand(w.local_rotations.shape[:3])               # (B, T, J)
+    local = quaternion_to_matrix(interpolate_rotations(w.local_rotations, key))
+    root = interpolate_positions(w.root_positions[:, :, None], key[..., :1])[:, :, 0]  # (B, T, 3)
+    rot, pos = forward_kinematics(local, root, w.offsets[:, None], parents)
+    return pos, rot
+
+
 @torch.no_grad()
 def evaluate(models: dict[str, SkelBetweener], cache: MotionCache, windows: int = 1000, seed: int = 0,
              protocols=DEFAULT_PROTOCOLS, progress: bool = True) -> dict:
-    """{protocol: {method: {metric: value}}} on fixed windows of ``cache``."""
+    """{"results": {protocol: {method: {metric: value}}}, "per_joint", "by_length", ...} on fixed windows."""
     batches = fixed_windows(cache, windows, seed)
-    feet = cache.skeleton.feet
-    results = {}
-    for p_i, name in enumerate(protocols):
+    sk = cache.skeleton
+    methods = [*BASELINES, *models]
+    results, per_joint, by_length = {}, {}, {}
+    for name in protocols:
         proto = protocol(name)
-        g = torch.Generator().manual_seed(seed * 100 + p_i)
-        totals = {m: MetricTotals() for m in ["interpolation", *models]}
+        g = torch.Generator().manual_seed(seed * 100 + PROTOCOL_SEEDS.index(name))
+        totals = {m: MetricTotals() for m in methods}
+        joint_sums = {m: torch.zeros(sk.num_joints, dtype=torch.float64) for m in methods}
+        joint_counts = torch.zeros(sk.num_joints, dtype=torch.float64)
+        lengths: dict[int, dict[str, list[float]]] = {}
         for w in tqdm(batches, desc=f"eval {name}", disable=not progress):
             true_rot = quaternion_to_matrix(w.rotations)
             masks, target_pos, target_rot = sample_eval_constraints(w.positions, true_rot, proto, g)
             target_q = torch.where(masks.rotation[..., None], matrix_to_quaternion(target_rot), w.rotations)
-            pos0, rot0, _ = initial_guess(target_pos, target_q, w.contacts, masks, feet)
-            totals["interpolation"].add(pos0, quaternion_to_matrix(rot0), w.positions, true_rot, masks,
-                                        target_pos, target_rot)
+            pos0, rot0, _ = initial_guess(target_pos, target_q, w.contacts, masks, sk.feet)
+            predictions = {"interpolation": (pos0, quaternion_to_matrix(rot0)), "slerp-fk": slerp_fk(w, masks, sk.parents)}
             inputs = Inputs(target_pos, target_q, w.contacts, w.local_rotations, w.root_positions, w.offsets, masks)
             for m_name, model in models.items():
                 out = model(inputs)
-                totals[m_name].add(out.fk_positions, out.fk_rotations, w.positions, true_rot, masks,
-                                   target_pos, target_rot)
+                predictions[m_name] = (out.fk_positions, out.fk_rotations)
+            unknown = (~masks.position).double()                                        # (B, T, J)
+            joint_counts += unknown.sum(dim=(0, 1))
+            frames = w.shape[1]
+            for m_name, (pos, rot) in predictions.items():
+                totals[m_name].add(pos, rot, w.positions, true_rot, masks, target_pos, target_rot,
+                                   true_contacts=w.contacts, feet=sk.feet)
+                err = position_errors(pos.double(), w.positions.double()) * unknown
+                joint_sums[m_name] += err.sum(dim=(0, 1))
+                s, c = lengths.setdefault(frames, {}).setdefault(m_name, [0.0, 0.0])
+                lengths[frames][m_name] = [s + float(err.sum()), c + float(unknown.sum())]
         results[name] = {m: t.result() for m, t in totals.items()}
-    return {"windows": len(batches) * batches[0].shape[0], "seed": seed, "split": cache.split, "results": results}
+        if name == "in-distribution":
+            per_joint = {m: dict(zip(sk.joints, (joint_sums[m] / joint_counts.clamp(min=1)).tolist())) for m in methods}
+            by_length = {m: {str(f): lengths[f][m][0] / max(1.0, lengths[f][m][1]) for f in sorted(lengths)}
+                         for m in methods}
+    return {"windows": len(batches) * batches[0].shape[0], "seed": seed, "split": cache.split,
+            "results": results, "per_joint": per_joint, "by_length": by_length}
+
+
+ROWS = {"l2p": "Motion L2P", "geor": "Motion GeoR", "constraint_l2p": "Constraint L2P",
+        "constraint_geor": "Constraint GeoR", "foot_skating": "Foot skating (cm/frame)", "npss": "NPSS"}
 
 
 def markdown_table(report: dict) -> str:
-    """Rows: protocol x metric; columns: methods (the layout of the paper's Table 1)."""
-    first = next(iter(report["results"].values()))
-    methods = list(first)
+    """Table 1 (protocol x metric rows, method columns), Table 2 (the model over constraint
+    ratios), then motion L2P per window length and per joint."""
+    res = report["results"]
+    methods = list(next(iter(res.values())))
+    models = [m for m in methods if m not in BASELINES]
     lines = [f"Split `{report['split']}`, {report['windows']} windows, seed {report['seed']}; "
-             "L2P in meters, GeoR in radians.", "",
+             "L2P in meters, GeoR in radians, foot skating in cm/frame.", "",
+             "**Table 1.** In-distribution: 5% constraints; OOD: 1%, moved (contracts.md).", "",
              "| protocol | metric | " + " | ".join(methods) + " |",
              "| --- | --- | " + " | ".join("---" for _ in methods) + " |"]
-    names = {"l2p": "Motion L2P", "geor": "Motion GeoR", "constraint_l2p": "Constraint L2P",
-             "constraint_geor": "Constraint GeoR"}
-    for proto, by_method in report["results"].items():
-        for key, label in names.items():
-            vals = [by_method[m][key] for m in methods]
+    for proto in [p for p in ("in-distribution", "ood", "ratio-0") if p in res]:
+        for key, label in ROWS.items():
+            vals = [res[proto][m][key] for m in methods]
             if all(math.isnan(v) for v in vals):
                 continue
             lines.append(f"| {proto} | {label} | " + " | ".join(f"{v:.4f}" for v in vals) + " |")
+    sweep = [p for p in ("ratio-0", "ratio-10", "ratio-15", "ratio-20") if p in res]
+    if sweep and models:
+        lines += ["", "**Table 2.** Motion L2P / GeoR against the constraint ratio.", "",
+                  "| method | " + " | ".join(p.replace("ratio-", "") + "%" for p in sweep) + " |",
+                  "| --- | " + " | ".join("---" for _ in sweep) + " |"]
+        for m in methods:
+            lines.append(f"| {m} | " + " | ".join(f"{res[p][m]['l2p']:.4f} / {res[p][m]['geor']:.4f}"
+                                                  for p in sweep) + " |")
+    if report.get("by_length"):
+        lengths = list(next(iter(report["by_length"].values())))
+        lines += ["", "**Motion L2P by window length** (in-distribution).", "",
+                  "| frames | " + " | ".join(methods) + " |", "| --- | " + " | ".join("---" for _ in methods) + " |"]
+        for f in lengths:
+            lines.append(f"| {f} | " + " | ".join(f"{report['by_length'][m][f]:.4f}" for m in methods) + " |")
+    if report.get("per_joint"):
+        joints = list(next(iter(report["per_joint"].values())))
+        lines += ["", "**Motion L2P per joint** (in-distribution).", "",
+                  "| joint | " + " | ".join(methods) + " |", "| --- | " + " | ".join("---" for _ in methods) + " |"]
+        for j in joints:
+            lines.append(f"| {j} | " + " | ".join(f"{report['per_joint'][m][j]:.4f}" for m in methods) + " |")
     return "\n".join(lines) + "\n"
 
 

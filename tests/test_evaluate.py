@@ -1,0 +1,45 @@
+import math
+
+import torch
+
+from betweener.constraints import keyframe_masks
+from betweener.data import MotionCache
+from betweener.evaluate import BASELINES, evaluate, markdown_table, slerp_fk
+from betweener.model import ModelConfig, SkelBetweener
+
+
+def test_slerp_fk_keeps_the_keyframes_and_bone_lengths(sample_cache):
+    cache = MotionCache(sample_cache, "train")
+    from betweener.data import WindowSampler
+
+    w = WindowSampler(cache, 3, 12, 12, seed=0).sample()
+    pos, rot = slerp_fk(w, keyframe_masks(3, 12, cache.skeleton.num_joints), cache.skeleton.parents)
+    assert torch.allclose(pos[:, [0, -1]], w.positions[:, [0, -1]], atol=1e-4)
+    bones = [(j, p) for j, p in enumerate(cache.skeleton.parents) if p >= 0]
+    lengths = torch.stack([(pos[..., j, :] - pos[..., p, :]).norm(dim=-1) for j, p in bones], -1)
+    assert torch.allclose(lengths, lengths[:, :1].expand_as(lengths), atol=1e-5)
+
+
+def test_evaluate_reports_tables_per_joint_and_per_length(sample_cache):
+    cache = MotionCache(sample_cache, "train")
+    sk = cache.skeleton
+    torch.manual_seed(0)
+    model = SkelBetweener(ModelConfig(width=16, layers=1, heads=2, time_encoding=8), sk.parents, sk.feet).eval()
+    report = evaluate({"tiny": model}, cache, windows=40, seed=3, progress=False)
+    res = report["results"]
+    assert set(res) == {"in-distribution", "ratio-0", "ood", "ratio-10", "ratio-15", "ratio-20"}
+    assert list(res["ood"]) == [*BASELINES, "tiny"]
+    # interpolation passes through every constraint; the untrained model returns the guess
+    assert res["in-distribution"]["interpolation"]["constraint_l2p"] < 1e-6
+    assert math.isclose(res["ratio-0"]["tiny"]["l2p"], res["ratio-0"]["interpolation"]["l2p"], rel_tol=0.05)
+    assert math.isnan(res["ratio-0"]["tiny"]["constraint_l2p"])
+    assert res["ood"]["interpolation"]["foot_skating"] >= 0 and res["ood"]["tiny"]["npss"] >= 0
+    # more constraints, less motion error
+    assert res["ratio-20"]["interpolation"]["l2p"] < res["ratio-0"]["interpolation"]["l2p"]
+    assert set(report["per_joint"]["tiny"]) == set(sk.joints)
+    assert all(10 <= int(f) <= 30 for f in report["by_length"]["tiny"])
+    # the same seed draws the same windows and constraints whichever protocols run
+    alone = evaluate({"tiny": model}, cache, windows=40, seed=3, protocols=("ood",), progress=False)
+    assert alone["results"]["ood"] == res["ood"]
+    table = markdown_table(report)
+    assert "**Table 2.**" in table and "| ood | Constraint L2P |" in table and "per joint" in table
