@@ -23,6 +23,7 @@ import torch
 
 from .constraints import RequestArrays, RequestError, parse_request
 from .data import facing_turn, yaw_matrix
+from .exact import meet_constraints
 from .kinematics import forward_kinematics
 from .model import Inputs, Outputs, SkelBetweener
 from .motion import Motion
@@ -92,8 +93,6 @@ class Inbetweener:
     def __call__(self, request: dict) -> dict:
         """One request object -> one ``betweener.motion/1`` object (RequestError if it is invalid)."""
         r = parse_request(request, self.skeleton)
-        if r.exact:
-            raise RequestError("options.exact: this model has no exact post-pass yet; send \"exact\": false")
         if r.base_motion is not None:
             raise RequestError("base_motion: motion editing (SKEL-Betweener*) is not available in this model")
         return self.run(r).to_json_dict()
@@ -138,6 +137,10 @@ class Inbetweener:
         root_w = out.root_positions[0].double() @ turn + origin
         local_q[frames] = r.keyframe_rotations
         root_w[frames] = r.keyframe_roots
+        if r.exact:  # options.exact: meet every constraint exactly by the post-pass of exact.py
+            c = r.masks.constrained()
+            local_q, root_w = meet_constraints(local_q, root_w, offsets, sk.parents, r.positions[0], c.position[0],
+                                               r.rotations[0], c.rotation[0], keyframes=frames)
         contacts_out = out.contacts[0, :, list(sk.feet)].double().numpy() if sk.feet else None
         return Motion(sk, local_q.numpy(), root_w.numpy(), self.fps, contacts_out)
 

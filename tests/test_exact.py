@@ -1,0 +1,282 @@
+"""The exact-constraint post-pass (exact.py) and options.exact of the request path."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from betweener import exact
+from betweener.constraints import parse_request
+from betweener.inference import request_from_motion
+from betweener.kinematics import forward_kinematics
+from betweener.motion import Motion, load_motion
+from betweener.rotations import (
+    axis_angle_to_matrix,
+    matrix_geodesic_distance,
+    matrix_to_quaternion,
+    quaternion_to_matrix,
+    random_quaternion,
+)
+
+D = torch.float64
+
+
+def _rand(n, *shape, gen):
+    return torch.randn(n, *shape, generator=gen, dtype=D)
+
+
+def _apply_two_bone(a, b, c, t):
+    rot_a, rot_b = exact.two_bone_ik(a, b, c, t)
+    b2 = a + (rot_a @ (b - a)[..., None])[..., 0]
+    c2 = b2 + (rot_a @ rot_b @ (c - b)[..., None])[..., 0]
+    return b2, c2
+
+
+def _chains(n, gen):
+    a = _rand(n, 3, gen=gen)
+    b = a + _rand(n, 3, gen=gen) * 0.2
+    c = b + _rand(n, 3, gen=gen) * 0.2
+    return a, b, c
+
+
+def _normal(a, b, c):
+    n = torch.cross(a - b, c - b, dim=-1)
+    return n / n.norm(dim=-1, keepdim=True)
+
+
+def test_two_bone_reaches_reachable_targets_keeping_bone_lengths_and_the_pole_plane():
+    gen = torch.Generator().manual_seed(0)
+    a, b, c = _chains(500, gen)
+    l1, l2 = (b - a).norm(dim=-1), (c - b).norm(dim=-1)
+    # targets at a reachable distance, in random directions
+    lo, hi = (l1 - l2).abs(), l1 + l2
+    dist = lo + (hi - lo) * (0.05 + 0.9 * torch.rand(500, generator=gen, dtype=D))
+    direction = _rand(500, 3, gen=gen)
+    t = a + direction / direction.norm(dim=-1, keepdim=True) * dist[:, None]
+    b2, c2 = _apply_two_bone(a, b, c, t)
+    assert (c2 - t).norm(dim=-1).max() < 1e-6
+    torch.testing.assert_close((b2 - a).norm(dim=-1), l1, atol=1e-12, rtol=0)
+    torch.testing.assert_close((c2 - b2).norm(dim=-1), l2, atol=1e-12, rtol=0)
+    # the new plane contains the target axis and its normal is the old one's nearest such normal
+    m = _normal(a, b, c)
+    u = (t - a) / (t - a).norm(dim=-1, keepdim=True)
+    want = m - (m * u).sum(-1, keepdim=True) * u
+    want = want / want.norm(dim=-1, keepdim=True)
+    assert ((_normal(a, b2, c2) * want).sum(-1) > 1 - 1e-9).all()   # same plane and the same bending side
+    # a target moved inside the chain's own plane leaves the plane as it was
+    inside = a + 0.7 * (c - a) + 0.2 * (b - a)
+    d = (inside - a).norm(dim=-1)
+    ok = (d > lo + 1e-3) & (d < hi - 1e-3)
+    assert ok.sum() > 100
+    b3, c3 = _apply_two_bone(a[ok], b[ok], c[ok], inside[ok])
+    assert (c3 - inside[ok]).norm(dim=-1).max() < 1e-9
+    assert ((_normal(a[ok], b3, c3) * m[ok]).sum(-1) > 1 - 1e-9).all()
+
+
+def test_two_bone_meets_an_unreachable_target_fully_extended_toward_it():
+    gen = torch.Generator().manual_seed(1)
+    a, b, c = _chains(200, gen)
+    l1, l2 = (b - a).norm(dim=-1), (c - b).norm(dim=-1)
+    direction = _rand(200, 3, gen=gen)
+    u = direction / direction.norm(dim=-1, keepdim=True)
+    far = a + u * (l1 + l2)[:, None] * 1.5
+    b2, c2 = _apply_two_bone(a, b, c, far)
+    torch.testing.assert_close(c2, a + u * (l1 + l2)[:, None], atol=1e-6, rtol=0)   # as close as it gets
+    torch.testing.assert_close(b2, a + u * l1[:, None], atol=2e-4, rtol=0)           # straight
+
+
+def test_two_bone_on_a_three_bone_skeleton_through_solve_poses():
+    """Root -> hip -> knee -> foot: the foot reaches, the knee plane is the network's, the foot keeps its orientation."""
+    parents = (-1, 0, 1, 2)
+    offsets = torch.tensor([[0, 0, 0], [0.1, -0.05, 0], [0, -0.4, 0], [0, -0.42, 0]], dtype=D)
+    gen = torch.Generator().manual_seed(2)
+    local = quaternion_to_matrix(random_quaternion((16, 4), generator=gen, dtype=D))
+    local[:, 2] = axis_angle_to_matrix(torch.tensor([1.2, 0.0, 0.0], dtype=D))   # a bent knee
+    root = _rand(16, 3, gen=gen)
+    grot, gpos = forward_kinematics(local, root, offsets, parents)
+    target = gpos.clone()
+    target[:, 3] += _rand(16, 3, gen=gen) * 0.1
+    pm = torch.zeros(16, 4, dtype=torch.bool)
+    pm[:, 3] = True
+    eye = torch.eye(3, dtype=D).expand(16, 4, 3, 3)
+    new, new_root = exact.solve_poses(local, root, offsets, parents, target, pm, eye, torch.zeros_like(pm))
+    grot2, gpos2 = forward_kinematics(new, new_root, offsets, parents)
+    assert (gpos2[:, 3] - target[:, 3]).norm(dim=-1).max() < 1e-6
+    reach = (target[:, 3] - gpos[:, 1]).norm(dim=-1) < 0.4 + 0.42 - 1e-3
+    assert 8 < reach.sum() < 16
+    # the two bones did it where they reach; else the root turned and moved too
+    assert torch.equal(new[reach, 0], local[reach, 0]) and torch.equal(new_root[reach], root[reach])
+    assert not torch.equal(new_root[~reach], root[~reach])
+    torch.testing.assert_close(grot2[reach, 3], grot[reach, 3], atol=1e-9, rtol=0)  # the foot is carried
+
+
+# ---- a real motion -----------------------------------------------------------
+
+T = 40
+POSITIONS = [(8, "Hand_L"), (10, "Foot_R"), (12, "Head"), (14, "Hips"), (16, "Hand_R"), (20, "Foot_L"),
+             (20, "Hand_L")]
+ROTATIONS = [(12, "Head"), (16, "Hand_R"), (10, "Foot_R")]
+RADIUS = 6
+
+
+@pytest.fixture(scope="module")
+def walk_motion(walk):
+    return load_motion(walk).with_contacts()
+
+
+@pytest.fixture(scope="module")
+def generated(model, walk_motion):
+    """The tiny model's answer to a 40-frame request: (local quats (T, J, 4), root (T, 3))."""
+    r = parse_request(request_from_motion(walk_motion, 30, T, positions=POSITIONS), model.skeleton)
+    m = model.run(r)
+    return torch.tensor(m.local_rotations), torch.tensor(m.root_positions)
+
+
+def _moved_targets(sk, q, root, seed=0, positions=POSITIONS, rotations=ROTATIONS):
+    """Position targets moved 5-25 cm off the motion, rotation targets turned by up to 0.5 rad."""
+    gen = torch.Generator().manual_seed(seed)
+    offsets = torch.tensor(sk.offsets)
+    grot, gpos = forward_kinematics(quaternion_to_matrix(q), root, offsets, sk.parents)
+    j = sk.num_joints
+    pt, pm = gpos.clone(), torch.zeros(T, j, dtype=torch.bool)
+    rt, rm = grot.clone(), torch.zeros(T, j, dtype=torch.bool)
+    for f, name in positions:
+        d = _rand(1, 3, gen=gen)[0]
+        length = 0.05 + 0.2 * torch.rand(1, generator=gen, dtype=D)
+        pt[f, sk.index(name)] += d / d.norm() * length
+        pm[f, sk.index(name)] = True
+    for f, name in rotations:
+        axis = _rand(1, 3, gen=gen)[0]
+        angle = 0.5 * torch.rand(1, generator=gen, dtype=D)
+        rt[f, sk.index(name)] = axis_angle_to_matrix(axis / axis.norm() * angle) @ rt[f, sk.index(name)]
+        rm[f, sk.index(name)] = True
+    return offsets, gpos, pt, pm, rt, rm
+
+
+def test_moved_constraints_are_met_exactly_and_nothing_else_moves(model, generated):
+    sk = model.skeleton
+    q, root = generated
+    offsets, before, pt, pm, rt, rm = _moved_targets(sk, q, root)
+    pos_err, rot_err = exact.constraint_errors(q, root, offsets, sk.parents, pt, pm, rt, rm)
+    assert pos_err.min() > 0.04 and rot_err.max() > 0.05                  # the motion misses them to begin with
+    q2, root2 = exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, rt, rm, keyframes=[0, T - 1],
+                                       radius=RADIUS)
+    pos_err, rot_err = exact.constraint_errors(q2, root2, offsets, sk.parents, pt, pm, rt, rm)
+    assert pos_err.max() < 1e-3 and rot_err.max() < 0.01
+    assert pos_err.max() < 1e-6 and rot_err.max() < 1e-6                   # in fact to rounding
+    # keyframes, and every frame at least RADIUS from every constrained frame, are bit for bit the input
+    frames = sorted({f for f, _ in POSITIONS + ROTATIONS})
+    far = [t for t in range(T) if all(abs(t - f) >= RADIUS for f in frames)]
+    assert 0 in far and T - 1 in far and len(far) > 10
+    assert torch.equal(q2[far], q[far]) and torch.equal(root2[far], root[far])
+    near = [t for t in range(T) if t not in far]
+    assert not torch.equal(q2[near], q[near])
+    # unit quaternions on the input's side of the sphere
+    torch.testing.assert_close(q2.norm(dim=-1), torch.ones(T, sk.num_joints, dtype=D), atol=1e-12, rtol=0)
+    assert ((q2 * q).sum(-1) > 0).all()
+
+
+def test_rotation_constraint_alone_turns_only_the_joint_itself(model, generated):
+    sk = model.skeleton
+    q, root = generated
+    offsets, _, pt, _, rt, rm = _moved_targets(sk, q, root)
+    only = torch.zeros_like(rm)
+    head = sk.index("Head")
+    only[12, head] = True
+    q2, root2 = exact.meet_constraints(q, root, offsets, sk.parents, rotation_targets=rt, rotation_mask=only,
+                                       keyframes=[0, T - 1], radius=RADIUS)
+    _, rot_err = exact.constraint_errors(q2, root2, offsets, sk.parents, rotation_targets=rt, rotation_mask=only)
+    assert rot_err.max() < 1e-9
+    others = [j for j in range(sk.num_joints) if j != head]
+    assert torch.equal(q2[:, others], q[:, others]) and torch.equal(root2, root)
+
+
+def _speeds(sk, q, root):
+    _, gpos = forward_kinematics(quaternion_to_matrix(q), root, torch.tensor(sk.offsets), sk.parents)
+    return gpos, (gpos[1:] - gpos[:-1]).norm(dim=-1)          # (T, J, 3), (T - 1, J) m per frame
+
+
+@pytest.mark.parametrize("radius, smooth", [(8, True), (1, False)])
+def test_corrections_fade_in_and_out_without_a_pop(model, generated, radius, smooth):
+    """Per-frame joint speeds grow by no more than the correction spread over the radius.
+
+    A raised cosine over r frames moves a joint by at most c * pi / (2 r) per
+    frame for a correction of size c; with radius 1 (no falloff to speak of)
+    the same bound fails, which shows it can.
+    """
+    sk = model.skeleton
+    q, root = generated
+    # a hand moved at two nearby frames (the two corrections combine), a foot and the head farther on
+    spread_out = [(8, "Hand_L"), (11, "Hand_L"), (18, "Foot_R"), (26, "Head")]
+    offsets, before, pt, pm, rt, rm = _moved_targets(sk, q, root, seed=3, positions=spread_out)
+    hand = sk.index("Hand_L")
+    pt[11, hand] = before[11, hand] + (pt[8, hand] - before[8, hand])     # dragged the same way at both
+    q2, root2 = exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, keyframes=[0, T - 1], radius=radius)
+    gpos0, v0 = _speeds(sk, q, root)
+    gpos1, v1 = _speeds(sk, q2, root2)
+    correction = (gpos1 - gpos0).norm(dim=-1).max()                         # the largest joint displacement
+    assert correction > 0.1
+    bound = v0.max() + 2.0 * correction * np.pi / (2 * 8)
+    accel0 = (gpos0[2:] - 2 * gpos0[1:-1] + gpos0[:-2]).norm(dim=-1).max()
+    accel1 = (gpos1[2:] - 2 * gpos1[1:-1] + gpos1[:-2]).norm(dim=-1).max()
+    accel_bound = accel0 + 2.0 * correction * np.pi ** 2 / (2 * 8 ** 2)
+    assert (bool(v1.max() <= bound) and bool(accel1 <= accel_bound)) == smooth
+
+
+# ---- the request path --------------------------------------------------------
+
+def _moved_request(motion, sk):
+    req = request_from_motion(motion, 30, 30, positions=[(8, "Hand_L"), (14, "Foot_R"), (20, "Head")],
+                              rotations=[(14, "Foot_R"), (11, "Hand_R")])
+    gen = torch.Generator().manual_seed(5)
+    for con in req["constraints"]:
+        if "position" in con:
+            d = _rand(1, 3, gen=gen)[0]
+            con["position"] = (torch.tensor(con["position"], dtype=D) + d / d.norm() * 0.15).tolist()
+        else:
+            turn = axis_angle_to_matrix(torch.tensor([0.0, 0.4, 0.2], dtype=D))
+            rot = turn @ quaternion_to_matrix(torch.tensor(con["rotation"], dtype=D))
+            con["rotation"] = matrix_to_quaternion(rot).tolist()
+    return req
+
+
+def _request_errors(out, req, sk):
+    pos, rot = np.asarray(out["positions"]), np.asarray(out["rotations"])
+    grot, _ = forward_kinematics(quaternion_to_matrix(torch.tensor(rot)), torch.tensor(out["root_positions"]),
+                                 torch.tensor(sk.offsets), sk.parents)
+    pe = [np.linalg.norm(pos[c["frame"], sk.index(c["joint"])] - c["position"])
+          for c in req["constraints"] if "position" in c]
+    re = [float(matrix_geodesic_distance(grot[c["frame"], sk.index(c["joint"])],
+                                         quaternion_to_matrix(torch.tensor(c["rotation"], dtype=D))))
+          for c in req["constraints"] if "rotation" in c]
+    return max(pe), max(re)
+
+
+def test_exact_option_through_the_request_path(model, walk_motion):
+    sk = model.skeleton
+    req = _moved_request(walk_motion, sk)
+    plain = model(req)
+    assert model(dict(req, options={"exact": False})) == plain               # the default is unchanged
+    assert min(_request_errors(plain, req, sk)) > 1e-3                        # the network alone misses
+    out = model(dict(req, options={"exact": True}))
+    pos_err, rot_err = _request_errors(out, req, sk)
+    assert pos_err < 1e-3 and rot_err < 0.01
+    rot, plain_rot = np.asarray(out["rotations"]), np.asarray(plain["rotations"])
+    for f in (0, 29):   # keyframes exactly as sent
+        key = req["keyframes"][0 if f == 0 else 1]
+        assert np.array_equal(rot[f], [key["rotations"][n] for n in sk.joints])
+        assert np.array_equal(np.asarray(out["root_positions"])[f], key["root_position"])
+    assert np.array_equal(rot[28], plain_rot[28]) and not np.array_equal(rot[27], plain_rot[27])   # radius 8
+    back = Motion.from_json_dict(json.loads(json.dumps(out)), sk)            # a valid betweener.motion/1
+    np.testing.assert_allclose(back.global_transforms()[1], np.asarray(out["positions"]), atol=1e-9)
+
+
+def test_meet_constraints_refuses_a_constraint_on_a_keyframe(model, generated):
+    sk = model.skeleton
+    q, root = generated
+    pm = torch.zeros(T, sk.num_joints, dtype=torch.bool)
+    pm[0, 8] = True
+    with pytest.raises(ValueError, match="keyframe"):
+        exact.meet_constraints(q, root, torch.tensor(sk.offsets), sk.parents, torch.zeros(T, sk.num_joints, 3), pm,
+                               keyframes=[0, T - 1])
