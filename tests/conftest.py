@@ -36,6 +36,17 @@ def sample_cache(tmp_path_factory, samples) -> Path:
 
 
 @pytest.fixture(scope="session")
+def sample_cache_with_validation(tmp_path_factory, samples) -> Path:
+    """A cache of the sample takes with the normal walk as the validation split."""
+    from betweener.prepare import iter_folder_bvh, prepare
+
+    out = tmp_path_factory.mktemp("cachev")
+    prepare(iter_folder_bvh(SAMPLES), out, lambda n: "validation" if "walk_normal" in n else "train",
+            "samples", progress=False, workers=1)
+    return out
+
+
+@pytest.fixture(scope="session")
 def model():
     """A tiny Inbetweener with a non-zero decoder on the bundled model's skeleton (no data needed)."""
     from betweener.inference import DEFAULT_CHECKPOINT, Inbetweener

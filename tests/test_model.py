@@ -174,16 +174,6 @@ def _tiny_config(tmp_path, sample_cache, **kw):
     return path
 
 
-@pytest.fixture()
-def sample_cache_with_validation(tmp_path_factory, samples):
-    from betweener.prepare import iter_folder_bvh, prepare
-
-    out = tmp_path_factory.mktemp("cachev")
-    prepare(iter_folder_bvh(samples[0].parent), out, lambda n: "validation" if "walk_normal" in n else "train",
-            "samples", progress=False, workers=1)
-    return out
-
-
 def test_train_resume_and_release(tmp_path, sample_cache_with_validation):
     cfg = _tiny_config(tmp_path, sample_cache_with_validation)
     assert main(["train", "--config", str(cfg), "--max-steps", "3", "--quiet"]) == 0

@@ -99,6 +99,10 @@ def cmd_train(args: argparse.Namespace) -> int:
         cfg = TrainConfig()
     elif args.config == "paper":
         cfg = TrainConfig(model=PRESETS["paper"], out="runs/paper")
+    elif args.config == "twostage":
+        # its own losses ask for the truth everywhere, so constraints moved off the motion would
+        # only teach it to ignore them: it trains on constraints from the motion, as in the paper
+        cfg = TrainConfig.from_dict({"arch": "twostage", "out": "runs/twostage", "ood_fraction": 0.0})
     else:
         cfg = TrainConfig.from_dict(json.loads(Path(args.config).read_text()))
     for name in ("data", "out", "steps", "batch_size", "eval_every"):
@@ -291,7 +295,8 @@ cache folder: index.json plus train.npz, validation.npz and test.npz.
 
     p = sub.add_parser("train", help="train SKEL-Betweener on a prepared cache (resumable)",
                        formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
-Train SKEL-Betweener. --config is a preset (cpu, paper) or a JSON file of
+Train SKEL-Betweener. --config is a preset (cpu, paper, or twostage: the
+adapted TwoStage baseline of the evaluation, twostage.py) or a JSON file of
 TrainConfig fields (src/betweener/train.py); --resume continues a checkpoint
 exactly (model, optimizer, schedule, RNG, data position) with its own config.
 Every --eval-every steps the fixed validation windows are measured and
@@ -301,7 +306,7 @@ under models/ releases improvements back into it.
 
 Runs data-parallel with PyTorch's own launcher:
   torchrun --nproc_per_node=2 -m betweener train --config cpu""")
-    p.add_argument("--config", default=None, help="cpu (default), paper, or a JSON file")
+    p.add_argument("--config", default=None, help="cpu (default), paper, twostage, or a JSON file")
     p.add_argument("--resume", default=None, help="checkpoint to continue")
     p.add_argument("--release", default=None, help="write the best checkpoint here as it improves")
     p.add_argument("--data", default=None, help="prepared cache folder (default data/bn2)")

@@ -33,10 +33,12 @@ from .constraints import PROTOCOLS, Masks, move_constraints, sample_eval_constra
 from .data import MotionCache, WindowSampler, neutral_pose
 from .metrics import MetricTotals
 from .model import PRESETS, Inputs, LossWeights, ModelConfig, SkelBetweener, inputs_from_windows, losses
+from .twostage import TwoStage, TwoStageConfig, TwoStageLossWeights, twostage_losses
 from .rotations import matrix_to_quaternion, quaternion_to_matrix
 from .skeleton import Skeleton
 
 CHECKPOINT_FORMAT = "betweener.checkpoint/1"
+ARCHS = {"skel-betweener": (ModelConfig, LossWeights), "twostage": (TwoStageConfig, TwoStageLossWeights)}
 
 
 @dataclass
@@ -45,8 +47,9 @@ class TrainConfig:
 
     data: str = "data/bn2"
     out: str = "runs/cpu"
-    model: ModelConfig = field(default_factory=ModelConfig)
-    loss: LossWeights = field(default_factory=LossWeights)
+    arch: str = "skel-betweener"   # or "twostage", the adapted baseline (twostage.py)
+    model: ModelConfig | TwoStageConfig = field(default_factory=ModelConfig)
+    loss: LossWeights | TwoStageLossWeights = field(default_factory=LossWeights)
     batch_size: int = 64
     min_frames: int = 10
     max_frames: int = 30
@@ -75,12 +78,18 @@ class TrainConfig:
         if unknown:
             raise ValueError(f"unknown training config fields: {', '.join(sorted(unknown))}")
         d = dict(d)
+        arch = d.setdefault("arch", "skel-betweener")
+        if arch not in ARCHS:
+            raise ValueError(f"unknown arch '{arch}'; choose one of {', '.join(ARCHS)}")
+        model_cls, loss_cls = ARCHS[arch]
         if isinstance(d.get("model"), str):
             d["model"] = PRESETS[d["model"]]
         elif isinstance(d.get("model"), dict):
-            d["model"] = ModelConfig(**d["model"])
+            d["model"] = model_cls(**d["model"])
+        d.setdefault("model", model_cls())
         if isinstance(d.get("loss"), dict):
-            d["loss"] = LossWeights(**d["loss"])
+            d["loss"] = loss_cls(**d["loss"])
+        d.setdefault("loss", loss_cls())
         return cls(**d)
 
     def to_dict(self) -> dict:
@@ -105,6 +114,7 @@ def save_checkpoint(path: str | os.PathLike, model: SkelBetweener, skeleton: Ske
     state = {
         "format": CHECKPOINT_FORMAT,
         "model": model.state_dict(),
+        "arch": cfg.arch,
         "model_config": asdict(model.cfg),
         "skeleton": skeleton.to_dict(),
         "train_config": cfg.to_dict(),
@@ -134,11 +144,30 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
     return state
 
 
+def build_model(arch: str, config: ModelConfig | TwoStageConfig | dict, skeleton: Skeleton):
+    """A fresh model of an architecture of ARCHS on a skeleton."""
+    model_cls, _ = ARCHS[arch]
+    cfg = model_cls(**config) if isinstance(config, dict) else config
+    return (SkelBetweener if arch == "skel-betweener" else TwoStage)(cfg, skeleton.parents, skeleton.feet)
+
+
+def model_outputs(model, inputs: Inputs, arch: str):
+    """What the architecture's losses take: Outputs, or for TwoStage (context motion, Outputs)."""
+    return model(inputs, with_context=True) if arch == "twostage" else model(inputs)
+
+
+def training_losses(outputs, w, masks, feet, arch: str, weights, targets=None) -> dict:
+    """The architecture's own losses (model_outputs) on one batch; outside autocast, in fp32."""
+    if arch == "twostage":
+        return twostage_losses(outputs, w, feet, weights)
+    return losses(outputs, w, masks, feet, weights, targets)
+
+
 def load_model(path: str | os.PathLike) -> tuple[SkelBetweener, Skeleton, dict]:
     """A trained model in eval mode, its skeleton and the whole checkpoint."""
     state = load_checkpoint(path)
     skeleton = Skeleton.from_dict(state["skeleton"])
-    model = SkelBetweener(ModelConfig(**state["model_config"]), skeleton.parents, skeleton.feet)
+    model = build_model(state.get("arch", "skel-betweener"), state["model_config"], skeleton)
     model.load_state_dict(state["model"])
     model.eval()
     return model, skeleton, state
@@ -173,10 +202,13 @@ class ValidationSet:
         ours, interp, ours_ood = MetricTotals(), MetricTotals(), MetricTotals()
         loss_sum = 0.0
         for w, masks, (ood_masks, ood_pos, ood_rot) in self.batches:
+            arch = "twostage" if isinstance(model, TwoStage) else "skel-betweener"
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-                out = model(inputs_from_windows(w, masks))
+                outputs = model_outputs(model, inputs_from_windows(w, masks), arch)
                 out_ood = model(constrained_inputs(w, ood_masks, ood_pos, ood_rot))
-            loss_sum += float(losses(out, w, masks, model.feet, LossWeights())["total"])
+            weights = TwoStageLossWeights() if arch == "twostage" else LossWeights()
+            loss_sum += float(training_losses(outputs, w, masks, model.feet, arch, weights)["total"])
+            out = outputs[1] if arch == "twostage" else outputs
             true_rot = quaternion_to_matrix(w.rotations)
             ours.add(out.fk_positions, out.fk_rotations, w.positions, true_rot, masks,
                      true_contacts=w.contacts, feet=model.feet)
@@ -257,7 +289,7 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
     sampler = WindowSampler(cache, cfg.batch_size, cfg.min_frames, cfg.max_frames, mirror=cfg.mirror,
                             seed=cfg.seed + 1000 * rank)
     mask_rng = torch.Generator().manual_seed(cfg.seed + 7 + 1000 * rank)
-    model = SkelBetweener(cfg.model, sk.parents, sk.feet).to(device)
+    model = build_model(cfg.arch, cfg.model, sk).to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     step, best, seen, wall = 0, math.inf, 0, 0.0
     if resume:
@@ -294,8 +326,8 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
         masks = sample_training_masks(b, t, j, sk.feet, cfg.max_constraint_ratio, mask_rng)
         targets = off_motion_constraints(w, masks, cfg.ood_fraction, mask_rng)
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
-            outputs = net(constrained_inputs(w, masks, *targets))
-        terms = losses(outputs, w, masks, sk.feet, cfg.loss, targets)
+            outputs = model_outputs(net, constrained_inputs(w, masks, *targets), cfg.arch)
+        terms = training_losses(outputs, w, masks, sk.feet, cfg.arch, cfg.loss, targets)
         opt.zero_grad(set_to_none=True)
         terms["total"].backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
