@@ -155,7 +155,18 @@ def _quat(R: np.ndarray) -> np.ndarray:
 
 
 def _log(R: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) -> axis-angle (..., 3), angle in [0, pi]."""
+    """Rotation matrices (..., 3, 3) -> axis-angle (..., 3), angle in [0, pi].
+
+    From the skew part and the trace (cheap, exact near 0); through the
+    quaternion when some angle is near pi.
+    """
+    v = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
+    s2 = _norm(v)                                   # 2 sin(angle)
+    c2 = R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1   # 2 cos(angle)
+    if (c2 > -1.9).all():                           # every angle below ~2.69 rad
+        angle = np.arctan2(s2, c2)
+        scale = np.where(s2 < 1e-12, 0.5, angle / np.maximum(s2, 1e-300))
+        return v * scale[..., None]
     q = _quat(R)
     s = _norm(q[..., 1:])
     angle = 2 * np.arctan2(s, q[..., 0])
@@ -308,8 +319,8 @@ def _solve(L, x, offsets, parents, pt, pm, rt, rm, iterations=12):
     """solve_poses on float64 arrays; L (F, J, 3, 3) and x (F, 3) are changed in place and returned."""
     nj = len(parents)
     anc = _ancestry(parents)
-    pos_joints = [j for j in range(nj) if pm[:, j].any()]
-    rot_joints = [j for j in range(nj) if rm[:, j].any()]
+    pos_joints = np.nonzero(pm.any(0))[0].tolist()
+    rot_joints = np.nonzero(rm.any(0))[0].tolist()
     if not pos_joints and not rot_joints:
         return L, x
     f = L.shape[0]
@@ -337,8 +348,10 @@ def _solve(L, x, offsets, parents, pt, pm, rt, rm, iterations=12):
     # 2. weighted damped least squares over the ancestors' rotations and the root translation
     # a rotation row depends on the joint's own rotation only here: ancestors that turn it are put
     # right by the next step, and a rotation constraint alone leaves the ancestors as they are
-    dofs = np.array(sorted({a for j in pos_joints for a in range(nj) if anc[j, a] and a != j} | set(rot_joints)))
     pj, rj = np.array(pos_joints, dtype=int), np.array(rot_joints, dtype=int)
+    wanted = (anc[pj] & ~np.eye(nj, dtype=bool)[pj]).any(0)
+    wanted[rj] = True
+    dofs = np.nonzero(wanted)[0]
     cp, cr, nd = len(pj), len(rj), len(dofs)
     a_pos = anc[pj][:, dofs] & (pj[:, None] != dofs[None, :])                # (cp, nd)
     a_rot = (rj[:, None] == dofs[None, :]).astype(np.float64)                 # (cr, nd)
