@@ -88,8 +88,7 @@ def test_batch_jsonl_and_errors(tmp_path, checkpoint, motion, capsys):
     exact = dict(reqs[0], options={"exact": True})
     (tmp_path / "e.json").write_text(json.dumps(exact))
     assert main(["inbetween", str(tmp_path / "e.json"), "-o", str(tmp_path / "e.out.json"),
-                 "--checkpoint", str(checkpoint)]) == 1
-    assert "options.exact" in capsys.readouterr().err
+                 "--checkpoint", str(checkpoint)]) == 0
 
 
 def test_info_json(checkpoint, capsys):

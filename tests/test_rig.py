@@ -267,3 +267,14 @@ def test_a_new_shot_starts_from_the_models_neutral_pose(model):
     first, last = rig.pose(0), rig.pose(19)
     assert first.rotations[0] == (0.0, 1.0, 0.0, 0.0) and first.root_position == (0.0, 0.9, 0.0)
     assert last.rotations == first.rotations and last.root_position == (0.0, 0.9, 2.0)
+
+
+def test_the_rig_meets_a_dragged_constraint_exactly_by_default(model):
+    rig = Rig.new(model, frames=30)
+    before = np.array(rig.curve("Hand_L")["positions"])
+    target = (before[12] + [0.0, 0.15, 0.1]).tolist()
+    rig.set_constraint(12, "Hand_L", "position", target)
+    after = np.array(rig.curve("Hand_L")["positions"])
+    assert np.linalg.norm(after[12] - target) < 1e-3
+    rig.exact = False  # the network alone (a tiny untrained one here) stays far from it
+    assert np.linalg.norm(np.array(rig.curve("Hand_L")["positions"])[12] - target) > 0.01

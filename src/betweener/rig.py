@@ -164,6 +164,9 @@ class Rig:
 
     def __init__(self, model: Inbetweener, shot: Shot):
         self.model = model
+        # meet every constraint exactly (the post-pass of exact.py): what an animator who drags
+        # a hand onto a point expects; False shows the network's own answer
+        self.exact = True
         self.skeleton = model.skeleton
         self.shot = shot
         self.history = History()
@@ -289,7 +292,7 @@ class Rig:
                        for (f, j, kind), v in sorted(self.shot.constraints.items()) if first <= f <= last]
         return {"format": "betweener.request/1", "frames": last - first + 1,
                 "keyframes": [self._keyframe_json(first, 0), self._keyframe_json(last, last - first)],
-                "constraints": constraints}
+                "constraints": constraints, "options": {"exact": self.exact}}
 
     def regenerate(self) -> Motion:
         """The whole shot's motion; windows whose request is unchanged are reused."""

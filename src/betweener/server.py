@@ -63,6 +63,7 @@ class _Strict(BaseModel):
 class NewSession(_Strict):
     frames: int = Field(30, ge=2, le=MAX_SHOT_FRAMES)
     project: str | None = None  # open a saved project instead of a new shot
+    exact: bool = True          # meet constraints exactly (the post-pass), or show the network's own answer
 
 
 class KeyframeBody(_Strict):
@@ -191,7 +192,8 @@ def create_app(model: Inbetweener, projects: str | Path) -> FastAPI:
     def state(s: Session, sid: str) -> dict:
         rig = s.rig
         return {"id": sid, "project": rig.to_project(), "can_undo": bool(rig.history.undos),
-                "can_redo": bool(rig.history.redos), "takes": {n: m.num_frames for n, m in rig.takes.items()}}
+                "can_redo": bool(rig.history.redos), "takes": {n: m.num_frames for n, m in rig.takes.items()},
+                "exact": rig.exact}
 
     def edit(sid: str, change) -> dict:
         s = session(sid)
@@ -218,6 +220,7 @@ def create_app(model: Inbetweener, projects: str | Path) -> FastAPI:
         if len(sessions) >= MAX_SESSIONS:
             raise HTTPException(status_code=429, detail=f"sessions: at most {MAX_SESSIONS} open; close one first")
         rig = Rig.load(model, _existing(project_path(body.project))) if body.project else Rig.new(model, body.frames)
+        rig.exact = body.exact
         sid = secrets.token_urlsafe(9)
         sessions[sid] = Session(rig)
         return state(sessions[sid], sid)
