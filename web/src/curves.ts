@@ -1,6 +1,5 @@
 import {
-  BackSide, BufferAttribute, BufferGeometry, Color, DynamicDrawUsage, Group, InstancedMesh, Line, LineBasicMaterial,
-  Matrix4, Mesh, MeshBasicMaterial, MeshStandardMaterial, PerspectiveCamera, SphereGeometry, Vector3,
+  BufferAttribute, BufferGeometry, Color, Group, Line, LineBasicMaterial, PerspectiveCamera, Points, ShaderMaterial, Vector3,
 } from 'three';
 import { frames, state, type Vec3 } from './state';
 
@@ -19,54 +18,85 @@ export interface SphereHit {
   pixels: number;
 }
 
+const SPHERE_VERTEX = /* glsl */ `
+  attribute float radius;
+  attribute float ring;
+  attribute vec3 tint;
+  uniform float pixelsPerUnit;
+  varying vec3 vTint;
+  varying float vRing;
+  void main() {
+    vec4 view = modelViewMatrix * vec4(position, 1.0);
+    gl_Position = projectionMatrix * view;
+    gl_PointSize = 2.0 * radius * pixelsPerUnit / -view.z;
+    vTint = tint;
+    vRing = ring;
+  }
+`;
+
+const SPHERE_FRAGMENT = /* glsl */ `
+  varying vec3 vTint;
+  varying float vRing;
+  void main() {
+    vec2 p = gl_PointCoord * 2.0 - 1.0;
+    float r2 = dot(p, p);
+    if (r2 > 1.0) discard;
+    if (vRing > 0.5 && r2 > 0.62) { gl_FragColor = vec4(1.0); return; }
+    vec3 n = vec3(p.x, -p.y, sqrt(1.0 - r2));
+    float light = max(dot(n, normalize(vec3(0.35, 0.6, 0.75))), 0.0);
+    float shine = pow(max(dot(n, normalize(vec3(0.2, 0.35, 1.0))), 0.0), 24.0);
+    gl_FragColor = vec4(vTint * (0.35 + 0.75 * light) + 0.3 * shine, 1.0);
+  }
+`;
+
+/**
+ * One curve: a line through the frames and a sphere per frame. The spheres are point sprites
+ * shaded as spheres (one vertex each instead of hundreds of triangles: software WebGL, with no
+ * GPU, pays per vertex).
+ */
 class CurveView {
   readonly line: Line;
-  spheres: InstancedMesh;
-  readonly outline: Mesh;
-  constructor(readonly group: Group, private readonly geometry: SphereGeometry, private readonly material: MeshStandardMaterial) {
+  readonly spheres: Points;
+  constructor(readonly group: Group, material: ShaderMaterial) {
     this.line = new Line(new BufferGeometry(), new LineBasicMaterial({ color: 0x5fb7c9, transparent: true, opacity: 0.7 }));
-    this.spheres = this.makeSpheres(1);
-    this.outline = new Mesh(geometry, new MeshBasicMaterial({ color: 0xffffff, side: BackSide }));
-    this.outline.scale.setScalar(CURRENT_SCALE * 1.35);
-    group.add(this.line, this.outline);
-  }
-
-  private makeSpheres(count: number): InstancedMesh {
-    const mesh = new InstancedMesh(this.geometry, this.material, count);
-    mesh.instanceMatrix.setUsage(DynamicDrawUsage);
-    mesh.frustumCulled = false;
-    this.group.add(mesh);
-    return mesh;
+    this.spheres = new Points(new BufferGeometry(), material);
+    this.spheres.frustumCulled = false;
+    this.line.frustumCulled = false;
+    group.add(this.line, this.spheres);
   }
 
   update(positions: Vector3[], colours: Color[], current: number): void {
     const n = positions.length;
-    if (this.spheres.count !== n) {
-      this.group.remove(this.spheres);
-      this.spheres.dispose();
-      this.spheres = this.makeSpheres(Math.max(1, n));
-      this.spheres.count = n;
+    let spheres = this.spheres.geometry;
+    // the buffers are rewritten in place; only a new shot length makes new ones
+    if (spheres.getAttribute('position')?.count !== n) {
+      spheres.dispose();
+      this.line.geometry.dispose();
+      spheres = this.spheres.geometry = new BufferGeometry();
+      const flat = new BufferAttribute(new Float32Array(n * 3), 3);
+      spheres.setAttribute('position', flat);
+      spheres.setAttribute('tint', new BufferAttribute(new Float32Array(n * 3), 3));
+      spheres.setAttribute('radius', new BufferAttribute(new Float32Array(n), 1));
+      spheres.setAttribute('ring', new BufferAttribute(new Float32Array(n), 1));
+      this.line.geometry = new BufferGeometry();
+      this.line.geometry.setAttribute('position', flat);
     }
-    const m = new Matrix4();
-    const flat = new Float32Array(n * 3);
+    const flat = spheres.getAttribute('position') as BufferAttribute;
+    const tint = spheres.getAttribute('tint') as BufferAttribute;
+    const radius = spheres.getAttribute('radius') as BufferAttribute;
+    const ring = spheres.getAttribute('ring') as BufferAttribute;
     for (let f = 0; f < n; f++) {
-      const s = f === current ? CURRENT_SCALE : 1;
-      m.makeScale(s, s, s).setPosition(positions[f]);
-      this.spheres.setMatrixAt(f, m);
-      this.spheres.setColorAt(f, colours[f]);
-      positions[f].toArray(flat, f * 3);
+      flat.setXYZ(f, positions[f].x, positions[f].y, positions[f].z);
+      tint.setXYZ(f, colours[f].r, colours[f].g, colours[f].b);
+      radius.setX(f, SPHERE_RADIUS * (f === current ? CURRENT_SCALE : 1));
+      ring.setX(f, f === current ? 1 : 0);
     }
-    this.spheres.instanceMatrix.needsUpdate = true;
-    if (this.spheres.instanceColor) this.spheres.instanceColor.needsUpdate = true;
-    this.line.geometry.setAttribute('position', new BufferAttribute(flat, 3));
-    this.line.geometry.computeBoundingSphere();
-    this.outline.visible = current >= 0 && current < n;
-    if (this.outline.visible) this.outline.position.copy(positions[current]);
+    for (const attribute of [flat, tint, radius, ring]) attribute.needsUpdate = true;
   }
 
   dispose(): void {
     this.group.removeFromParent();
-    this.spheres.dispose();
+    this.spheres.geometry.dispose();
     this.line.geometry.dispose();
   }
 }
@@ -75,10 +105,18 @@ class CurveView {
 export class CurvesView {
   readonly group = new Group();
   private readonly views = new Map<string, CurveView>();
-  private readonly geometry = new SphereGeometry(SPHERE_RADIUS, 16, 12);
-  private readonly material = new MeshStandardMaterial({ roughness: 0.4, metalness: 0.0 });
+  private readonly material = new ShaderMaterial({
+    vertexShader: SPHERE_VERTEX,
+    fragmentShader: SPHERE_FRAGMENT,
+    uniforms: { pixelsPerUnit: { value: 500 } },
+  });
   /** The sphere centres as last drawn, per joint, for picking and the test hook. */
   private readonly drawn = new Map<string, Vector3[]>();
+
+  /** Sprite sizes follow the drawing buffer: its height in pixels over the view's height at unit distance. */
+  setViewport(bufferHeight: number, camera: PerspectiveCamera): void {
+    this.material.uniforms.pixelsPerUnit.value = bufferHeight / 2 / Math.tan((camera.fov * Math.PI) / 360);
+  }
 
   update(): void {
     for (const [joint, view] of this.views) {
@@ -96,7 +134,7 @@ export class CurvesView {
       if (!view) {
         const group = new Group();
         this.group.add(group);
-        view = new CurveView(group, this.geometry, this.material);
+        view = new CurveView(group, this.material);
         this.views.set(joint, view);
       }
       const count = Math.min(n, curve.positions.length);
@@ -116,7 +154,7 @@ export class CurvesView {
     }
   }
 
-  /** Every sphere within a few pixels of (x, y) (canvas pixels), nearest the current frame first. */
+  /** Every sphere within a few pixels of (x, y) (canvas pixels). */
   pick(x: number, y: number, camera: PerspectiveCamera, width: number, height: number): SphereHit[] {
     const hits: SphereHit[] = [];
     const v = new Vector3();
@@ -133,7 +171,10 @@ export class CurvesView {
         if (pixels <= Math.max(radius, 5) + 2) hits.push({ joint, frame, position: p.clone(), depth, pixels });
       });
     }
-    return hits.sort((a, b) => Math.abs(a.frame - state.frame) - Math.abs(b.frame - state.frame) || a.pixels - b.pixels);
+    // the current frame's sphere first, then the one nearest the pointer; overlapping spheres
+    // (a planted foot) are then in frame order for cycling
+    return hits.sort((a, b) => Number(b.frame === state.frame) - Number(a.frame === state.frame)
+      || Math.round(a.pixels / 3) - Math.round(b.pixels / 3) || a.frame - b.frame);
   }
 
   /** Where a sphere is drawn, in canvas pixels (null when not shown or behind the camera). */

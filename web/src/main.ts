@@ -94,6 +94,11 @@ async function main(): Promise<void> {
       get idle() {
         return state.stats.pending === 0;
       },
+      /** The last frame's draw calls and triangles, and the shader programs and geometries alive. */
+      get renderInfo() {
+        const { render, memory, programs } = viewport.renderer.info;
+        return { calls: render.calls, triangles: render.triangles, programs: programs?.length ?? 0, geometries: memory.geometries };
+      },
       sphereScreen: (joint: string, frame: number) => viewport.spherePage(joint, frame),
       worldToScreen: (p: Vec3) => viewport.worldToPage(p),
       graphPointScreen: (channel: number, frame: number) => graph.pointPage(channel, frame),

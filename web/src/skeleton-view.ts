@@ -1,5 +1,5 @@
 import {
-  Color, CylinderGeometry, Group, Mesh, MeshStandardMaterial, Quaternion, SphereGeometry, Vector3,
+  Color, CylinderGeometry, DynamicDrawUsage, Group, InstancedMesh, Matrix4, MeshStandardMaterial, Quaternion, SphereGeometry, Vector3,
 } from 'three';
 import type { Info } from './state';
 
@@ -7,59 +7,56 @@ const UP = new Vector3(0, 1, 0);
 const BONE_RADIUS = 0.016;
 const JOINT_RADIUS = 0.026;
 
-/** A shaded skeleton: a sphere per joint and a cylinder per bone (capsules, together). */
+/**
+ * A shaded skeleton: a sphere per joint and a cylinder per bone (capsules, together), as two
+ * instanced meshes, since software WebGL pays per draw call.
+ */
 export class SkeletonView {
   readonly group = new Group();
-  private readonly joints: Mesh[] = [];
-  private readonly bones: (Mesh | null)[] = [];
-  private readonly jointMaterials: MeshStandardMaterial[];
+  private readonly joints: InstancedMesh;
+  private readonly bones: InstancedMesh;
+  private readonly base: Color;
 
   constructor(private readonly info: Info, colour: number, opacity = 1) {
     const transparent = opacity < 1;
-    const boneMaterial = new MeshStandardMaterial({ color: colour, roughness: 0.55, metalness: 0.05, transparent, opacity, depthWrite: !transparent });
-    const sphere = new SphereGeometry(JOINT_RADIUS, 16, 12);
+    this.base = new Color(colour);
+    const material = new MeshStandardMaterial({ roughness: 0.55, metalness: 0.05, transparent, opacity, depthWrite: !transparent });
     // unit height, base at the origin: a bone is placed at its parent and scaled to its length
-    const cylinder = new CylinderGeometry(BONE_RADIUS, BONE_RADIUS, 1, 12).translate(0, 0.5, 0);
-    this.jointMaterials = info.joints.map(() => boneMaterial.clone());
-    info.joints.forEach((name, j) => {
-      const joint = new Mesh(sphere, this.jointMaterials[j]);
-      joint.name = name;
-      this.joints.push(joint);
-      this.group.add(joint);
-      if (info.parents[j] >= 0) {
-        const bone = new Mesh(cylinder, boneMaterial);
-        this.bones.push(bone);
-        this.group.add(bone);
-      } else this.bones.push(null);
-    });
+    const cylinder = new CylinderGeometry(BONE_RADIUS, BONE_RADIUS, 1, 8, 1, true).translate(0, 0.5, 0);
+    const J = info.joints.length;
+    this.joints = new InstancedMesh(new SphereGeometry(JOINT_RADIUS, 12, 8), material, J);
+    this.bones = new InstancedMesh(cylinder, material, Math.max(1, info.parents.filter((p) => p >= 0).length));
+    for (const mesh of [this.joints, this.bones]) {
+      mesh.instanceMatrix.setUsage(DynamicDrawUsage);
+      mesh.frustumCulled = false;
+      for (let i = 0; i < mesh.count; i++) mesh.setColorAt(i, this.base);
+      this.group.add(mesh);
+    }
     if (transparent) this.group.renderOrder = 1;
   }
 
   setPose(positions: Vector3[]): void {
     const direction = new Vector3();
     const q = new Quaternion();
+    const m = new Matrix4();
+    const scale = new Vector3();
+    let b = 0;
     positions.forEach((p, j) => {
-      this.joints[j].position.copy(p);
-      const bone = this.bones[j];
-      if (!bone) return;
-      const parent = positions[this.info.parents[j]];
-      direction.subVectors(p, parent);
+      this.joints.setMatrixAt(j, m.makeTranslation(p.x, p.y, p.z));
+      const parent = this.info.parents[j];
+      if (parent < 0) return;
+      direction.subVectors(p, positions[parent]);
       const length = direction.length();
-      bone.visible = length > 1e-6;
-      if (!bone.visible) return;
-      bone.position.copy(parent);
-      bone.quaternion.copy(q.setFromUnitVectors(UP, direction.divideScalar(length)));
-      bone.scale.set(1, length, 1);
+      q.setFromUnitVectors(UP, length > 1e-9 ? direction.divideScalar(length) : UP);
+      this.bones.setMatrixAt(b++, m.compose(positions[parent], q, scale.set(1, Math.max(length, 1e-6), 1)));
     });
+    this.joints.instanceMatrix.needsUpdate = true;
+    this.bones.instanceMatrix.needsUpdate = true;
   }
 
-  /** Colour joints (selection, contacts): null gives a joint its own colour back. */
-  setJointColour(j: number, colour: Color | null, base: Color): void {
-    this.jointMaterials[j].color.copy(colour ?? base);
-    this.jointMaterials[j].emissive.copy(colour ?? new Color(0)).multiplyScalar(colour ? 0.25 : 0);
-  }
-
-  jointPosition(j: number): Vector3 {
-    return this.joints[j].position;
+  /** Colour a joint (selection, contact); null gives it the skeleton's colour back. */
+  setJointColour(j: number, colour: Color | null): void {
+    this.joints.setColorAt(j, colour ?? this.base);
+    this.joints.instanceColor!.needsUpdate = true;
   }
 }

@@ -105,6 +105,8 @@ export const state = {
     dropped: 0,
     /** Edits sent and not yet covered by a reply. */
     pending: 0,
+    /** The viewport's current resolution scale (below 1 while software rendering lags). */
+    resolutionScale: 1,
     lastDrag: null as DragStats | null,
   },
 };

@@ -13,7 +13,6 @@ import { signals } from './signals';
 import { SkeletonView } from './skeleton-view';
 import { frames, jointIndex, keyframeAt, state, type Keyframe, type Vec3 } from './state';
 
-const BODY = new Color(0xc9ced6);
 const SELECTED = new Color(0xff9f1c);
 const CONTACT = new Color(0x3ddc84);
 
@@ -57,11 +56,17 @@ export class Viewport {
   private pointer: { x: number; y: number } | null = null;
   private gizmoDrag: { id: string; base: Keyframe } | null = null;
   private playStart = 0;
+  /** Resolution scale while frames follow each other (a drag, playback): adapted to the frame time. */
+  private interactiveScale = 1;
+  private scale = 1;
+  private lastDraw = 0;
+  private frameTime = 16;
+  private refineTimer = 0;
   private playFrom = 0;
   private framed = false;
 
   constructor(private readonly container: HTMLElement, private readonly tooltip: HTMLElement) {
-    this.renderer = new WebGLRenderer({ antialias: true, powerPreference: 'high-performance' });
+    this.renderer = new WebGLRenderer({ antialias: false, powerPreference: 'high-performance' });
     this.renderer.setPixelRatio(Math.min(window.devicePixelRatio, 2));
     container.prepend(this.renderer.domElement);
     this.scene.background = new Color(0x2a2d33);
@@ -160,9 +165,11 @@ export class Viewport {
   private resize(): void {
     const { clientWidth: w, clientHeight: h } = this.container;
     if (!w || !h) return;
+    this.renderer.setPixelRatio(Math.min(window.devicePixelRatio, 2) * this.scale);
     this.renderer.setSize(w, h, false);
     this.camera.aspect = w / h;
     this.camera.updateProjectionMatrix();
+    this.curves.setViewport(this.renderer.domElement.height, this.camera);
     this.invalidate();
   }
 
@@ -184,11 +191,39 @@ export class Viewport {
       }
       setFrame(f);
     }
-    if (!this.dirty) return;
+    // while the pointer holds a sphere, a point or the gizmo, every frame is drawn: replies and
+    // pointer moves arrive unsynchronised and each should show at the next frame
+    if (!this.dirty && !this.drag?.moved && !this.gizmoDrag) return;
     this.dirty = false;
+    this.adaptResolution(time);
     this.draw();
     this.renderer.render(this.scene, this.camera);
     state.stats.framesDrawn++;
+  }
+
+  /**
+   * Software WebGL (no GPU) can take longer than a frame at full size: while frames follow each
+   * other the canvas is drawn at a resolution that keeps them near 30 Hz, and once the view is
+   * still it is drawn once more at full resolution.
+   */
+  private adaptResolution(time: number): void {
+    const interval = time - this.lastDraw;
+    this.lastDraw = time;
+    window.clearTimeout(this.refineTimer);
+    this.refineTimer = window.setTimeout(() => this.setScale(1), 250);
+    if (interval > 250) return;
+    this.frameTime = this.frameTime * 0.7 + interval * 0.3;
+    if (this.frameTime > 40 && this.interactiveScale > 0.3) this.interactiveScale = Math.max(0.3, this.interactiveScale * 0.8);
+    else if (this.frameTime < 24 && this.interactiveScale < 1) this.interactiveScale = Math.min(1, this.interactiveScale * 1.1);
+    this.setScale(this.interactiveScale, false);
+  }
+
+  private setScale(scale: number, redraw = true): void {
+    if (Math.abs(scale - this.scale) < 0.02) return;
+    this.scale = scale;
+    state.stats.resolutionScale = scale;
+    this.resize();
+    if (!redraw) this.dirty = false;
   }
 
   /** The pose shown at the current frame: the pose being edited, or the generated one. */
@@ -213,7 +248,7 @@ export class Viewport {
     info.joints.forEach((name, j) => {
       const foot = info.feet.indexOf(name);
       const colour = name === state.selectedJoint ? SELECTED : foot >= 0 && (contacts[foot] ?? 0) > 0.5 ? CONTACT : null;
-      this.body!.setJointColour(j, colour, BODY);
+      this.body!.setJointColour(j, colour);
     });
     const keys = (state.session?.project.keyframes ?? []).map((k) => k.frame);
     const before = Math.max(-1, ...keys.filter((f) => f < state.frame));

@@ -1,0 +1,241 @@
+// The editor in a real browser against a real server (BETWEENER_URL, bundled model):
+// every interaction is real mouse and keyboard input; results are read back over REST.
+import { after, before, test } from 'node:test';
+import assert from 'node:assert/strict';
+import { execFileSync } from 'node:child_process';
+import { mkdirSync, mkdtempSync, readFileSync, writeFileSync } from 'node:fs';
+import { tmpdir } from 'node:os';
+import { join } from 'node:path';
+import { chromium } from 'playwright-core';
+
+const URL = (process.env.BETWEENER_URL ?? 'http://127.0.0.1:8765').replace(/\/$/, '');
+const CHROMIUM = process.env.CHROMIUM ?? '/usr/bin/chromium';
+const PYTHON = process.env.BETWEENER_PYTHON ?? 'python3';
+const SHOTS = process.env.BETWEENER_SCREENSHOTS;
+const REPORT = process.env.BETWEENER_REPORT;
+const HAND = 'Hand_L';
+
+const figures = {};
+const errors = [];
+const work = mkdtempSync(join(tmpdir(), 'betweener-editor-'));
+let browser;
+let page;
+
+async function rest(path, init) {
+  const response = await fetch(URL + path, init);
+  assert.ok(response.ok, `${path}: ${response.status} ${await response.clone().text()}`);
+  return response.json();
+}
+
+const sessionId = () => page.evaluate(() => window.__betweener.sessionId);
+const session = async () => rest(`/api/sessions/${await sessionId()}`);
+const jointIndex = (motion, name) => motion.joints.indexOf(name);
+const distance = (a, b) => Math.hypot(a[0] - b[0], a[1] - b[1], a[2] - b[2]);
+
+/** Until every edit the page sent is answered (and the page has fetched the new project). */
+async function settle() {
+  await page.waitForFunction(() => window.__betweener.idle, null, { timeout: 30_000 });
+  await page.waitForTimeout(250);
+}
+
+/** A real drag: press at `from`, move in `steps` moves over `ms`, release at `to`. */
+async function drag(from, to, steps, ms, path = (t) => ({ x: from.x + (to.x - from.x) * t, y: from.y + (to.y - from.y) * t })) {
+  await page.mouse.move(from.x, from.y);
+  await page.mouse.down();
+  const start = Date.now();
+  for (let i = 1; i <= steps; i++) {
+    const p = path(i / steps);
+    await page.mouse.move(p.x, p.y);
+    const wait = start + (ms * i) / steps - Date.now();
+    if (wait > 0) await page.waitForTimeout(wait);
+  }
+  await page.mouse.up();
+}
+
+/** Drag a curve sphere of `joint` at `frame` to a world offset; returns the world points. */
+async function dragSphere(joint, frame, offset, steps = 15, ms = 600) {
+  const motion = await page.evaluate(() => window.__betweener.motion);
+  const start = motion.positions[frame][jointIndex(motion, joint)];
+  const from = await page.evaluate(([j, f]) => window.__betweener.sphereScreen(j, f), [joint, frame]);
+  assert.ok(from, `sphere ${joint}@${frame} is drawn`);
+  const goal = start.map((v, i) => v + offset[i]);
+  const to = await page.evaluate((p) => window.__betweener.worldToScreen(p), goal);
+  await drag(from, to, steps, ms);
+  await settle();
+  return { start, goal };
+}
+
+function findConstraint(project, frame, joint, kind) {
+  return project.constraints.find((c) => c.frame === frame && c.joint === joint && c[kind] !== undefined);
+}
+
+before(async () => {
+  browser = await chromium.launch({
+    executablePath: CHROMIUM,
+    headless: true,
+    args: ['--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run', '--disable-background-networking',
+      '--disable-component-update', '--disable-sync', '--use-angle=swiftshader', '--enable-unsafe-swiftshader'],
+  });
+  const context = await browser.newContext({ viewport: { width: 1400, height: 860 }, acceptDownloads: true });
+  page = await context.newPage();
+  page.on('console', (m) => {
+    if (m.type() === 'error') errors.push(`console: ${m.text()}`);
+  });
+  page.on('pageerror', (e) => errors.push(`pageerror: ${e.message}`));
+  await page.goto(URL + '/');
+  await page.waitForFunction(() => document.body.dataset.ready === 'true' && window.__betweener?.motion, null, { timeout: 60_000 });
+  if (SHOTS) mkdirSync(SHOTS, { recursive: true });
+});
+
+after(async () => {
+  await browser?.close();
+  if (REPORT) writeFileSync(REPORT, JSON.stringify(figures, null, 2));
+});
+
+test('the editor loads without console errors', async () => {
+  const s = await session();
+  assert.equal(s.project.frames, 30);
+  assert.equal(await page.locator('[data-testid=fps]').textContent(), '30 fps');
+  assert.ok((await page.locator('[data-testid=curve-joints] label.on').count()) >= 1);
+  assert.deepEqual(errors, []);
+});
+
+test('dragging a hand curve sphere makes a position constraint the motion meets', async () => {
+  const frame = 12;
+  const { start } = await dragSphere(HAND, frame, [0.0, 0.1, 0.06]);
+  const s = await session();
+  const c = findConstraint(s.project, frame, HAND, 'position');
+  assert.ok(c, `a position constraint at ${HAND}@${frame}: ${JSON.stringify(s.project.constraints)}`);
+  const moved = distance(c.position, start);
+  assert.ok(moved > 0.06 && moved < 0.25, `the sphere moved a moderate distance (${moved.toFixed(3)} m)`);
+  const motion = await rest(`/api/sessions/${s.id}/motion`);
+  const reached = distance(motion.positions[frame][jointIndex(motion, HAND)], c.position);
+  figures.constraint_distance_m = reached;
+  figures.constraint_moved_m = moved;
+  assert.ok(reached < 0.03, `the regenerated hand ends ${(reached * 100).toFixed(1)} cm from the constraint`);
+  const shown = await page.evaluate(([j, f]) => window.__betweener.motion.positions[f][window.__betweener.motion.joints.indexOf(j)], [HAND, frame]);
+  assert.ok(distance(shown, motion.positions[frame][jointIndex(motion, HAND)]) < 1e-3, 'the page shows the final motion');
+  if (SHOTS) await page.screenshot({ path: join(SHOTS, 'editor.png') });
+});
+
+test('Ctrl+Z undoes the whole drag', async () => {
+  await page.keyboard.press('Control+z');
+  await settle();
+  const s = await session();
+  assert.equal(findConstraint(s.project, 12, HAND, 'position'), undefined, JSON.stringify(s.project.constraints));
+  assert.equal(s.project.constraints.length, 0);
+  await page.keyboard.press('Control+Shift+z');
+  await settle();
+  assert.ok(findConstraint((await session()).project, 12, HAND, 'position'), 'redo brings it back');
+});
+
+test('a vertical drag in the graph editor makes a rotation constraint (server Euler convention)', async () => {
+  const frame = 18;
+  const from = await page.evaluate((f) => window.__betweener.graphPointScreen(0, f), frame);
+  assert.ok(from, 'the graph editor plots the joint');
+  await drag(from, { x: from.x, y: from.y - 35 }, 12, 500);
+  await settle();
+  const s = await session();
+  const c = findConstraint(s.project, frame, HAND, 'rotation');
+  assert.ok(c, `a rotation constraint at ${HAND}@${frame}: ${JSON.stringify(s.project.constraints)}`);
+  const drop = await page.evaluate(() => window.__betweener.graphLastDrop);
+  assert.equal(drop.frame, frame);
+  // the page's Euler -> quaternion agrees with the server's (rotations.euler_to_quaternion)
+  const check = execFileSync(PYTHON, ['-c', `
+import json, sys, torch
+from betweener.rotations import euler_to_quaternion, quaternion_to_euler
+d = json.loads(sys.argv[1])
+q = euler_to_quaternion(torch.tensor(d['euler'], dtype=torch.float64), d['order'])
+c = torch.tensor(d['constraint'], dtype=torch.float64)
+print(json.dumps({'dot': abs(float((q * c).sum()))}))
+`, JSON.stringify({ euler: drop.euler, order: drop.order, constraint: c.rotation })], { encoding: 'utf8' });
+  const { dot } = JSON.parse(check);
+  assert.ok(dot > 0.99999, `the constraint is the dropped Euler triple in the server's convention (|q.q'| = ${dot})`);
+  const curves = await rest(`/api/sessions/${s.id}/curves?joints=${HAND}`);
+  const got = curves[HAND].euler[frame];
+  const error = Math.max(...got.map((v, i) => Math.abs(v - drop.euler[i])));
+  figures.graph_euler_error_rad = error;
+  assert.ok(error < 0.5, `the regenerated Euler values at the frame are near the dropped ones (${error.toFixed(3)} rad)`);
+  if (SHOTS) await page.locator('#graph').screenshot({ path: join(SHOTS, 'graph-editor.png') });
+});
+
+test('save project, then open it in a new session: keyframes and constraints round-trip', async () => {
+  const before = (await session()).project;
+  assert.ok(before.constraints.length >= 2);
+  await page.fill('[data-testid=project-name]', 'browser-test');
+  await page.click('[data-testid=save-project]');
+  await page.waitForFunction(() => [...document.querySelectorAll('[data-testid=project-list] option')].some((o) => o.value === 'browser-test'));
+  const old = await sessionId();
+  await page.selectOption('[data-testid=project-list]', 'browser-test');
+  await page.click('[data-testid=load-project]');
+  await page.waitForFunction((id) => window.__betweener.sessionId !== id && window.__betweener.idle, old);
+  const after = (await session()).project;
+  assert.equal(after.frames, before.frames);
+  assert.deepEqual(after.keyframes, before.keyframes);
+  assert.deepEqual(after.constraints, before.constraints);
+});
+
+test('export BVH downloads a file the project reads back', async () => {
+  const [download] = await Promise.all([page.waitForEvent('download'), page.click('[data-testid=export-bvh]')]);
+  const file = join(work, 'shot.bvh');
+  await download.saveAs(file);
+  const out = execFileSync(PYTHON, ['-c', 'import sys; from betweener.bvh import read_bvh; b = read_bvh(sys.argv[1]); print(b.num_frames, b.num_joints)', file], { encoding: 'utf8' });
+  const [framesRead] = out.trim().split(' ').map(Number);
+  assert.equal(framesRead, (await session()).project.frames);
+});
+
+test('export GLB downloads a valid glTF 2.0 binary with an animation', async () => {
+  const [download] = await Promise.all([page.waitForEvent('download'), page.click('[data-testid=export-glb]')]);
+  const file = join(work, 'shot.glb');
+  await download.saveAs(file);
+  const glb = readFileSync(file);
+  assert.equal(glb.toString('ascii', 0, 4), 'glTF');
+  assert.equal(glb.readUInt32LE(4), 2);
+  assert.equal(glb.readUInt32LE(8), glb.length);
+  const jsonLength = glb.readUInt32LE(12);
+  assert.equal(glb.readUInt32LE(16), 0x4e4f534a);
+  const gltf = JSON.parse(glb.toString('utf8', 20, 20 + jsonLength));
+  assert.equal(gltf.asset.version, '2.0');
+  assert.ok(gltf.animations?.length >= 1, 'an animation');
+  const channels = gltf.animations[0].channels;
+  assert.ok(channels.some((c) => c.target.path === 'rotation') && channels.some((c) => c.target.path === 'translation'));
+  const frames = (await session()).project.frames;
+  const sampler = gltf.animations[0].samplers[channels[0].sampler];
+  assert.equal(gltf.accessors[sampler.input].count, frames);
+});
+
+test('the view updates at 20 Hz or more during a several-second drag', async () => {
+  const frame = 8;
+  const motion = await page.evaluate(() => window.__betweener.motion);
+  const start = motion.positions[frame][jointIndex(motion, 'Hand_R')];
+  const from = await page.evaluate((f) => window.__betweener.sphereScreen('Hand_R', f), frame);
+  const ring = [];
+  for (let k = 0; k < 8; k++) {
+    const a = (k / 8) * Math.PI * 2;
+    ring.push(await page.evaluate((p) => window.__betweener.worldToScreen(p), [start[0], start[1] + 0.1 * Math.sin(a), start[2] + 0.1 * (1 - Math.cos(a))]));
+  }
+  const along = (t) => {
+    const u = t * ring.length;
+    const i = Math.floor(u) % ring.length;
+    const j = (i + 1) % ring.length;
+    const f = u - Math.floor(u);
+    return { x: ring[i].x + (ring[j].x - ring[i].x) * f, y: ring[i].y + (ring[j].y - ring[i].y) * f };
+  };
+  await drag(from, ring[0], 90, 3000, along);
+  await settle();
+  const stats = await page.evaluate(() => window.__betweener.stats.lastDrag);
+  assert.equal(stats.kind, 'curve');
+  const seconds = stats.durationMs / 1000;
+  figures.drag_seconds = seconds;
+  figures.drag_fps = stats.framesDrawn / seconds;
+  figures.motions_per_s = stats.motionsReceived / seconds;
+  figures.edits_per_s = stats.editsSent / seconds;
+  assert.ok(seconds > 2, `a several-second drag (${seconds.toFixed(1)} s)`);
+  assert.ok(figures.drag_fps >= 20, `frames drawn per second during the drag: ${figures.drag_fps.toFixed(1)}`);
+  assert.ok(stats.motionsReceived >= 3, `regenerated motions arrived during the drag (${stats.motionsReceived})`);
+  assert.ok(findConstraint((await session()).project, frame, 'Hand_R', 'position'));
+});
+
+test('no console errors over the whole session', () => {
+  assert.deepEqual(errors, []);
+});
