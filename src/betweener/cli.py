@@ -221,6 +221,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         write_report(report, args.out)
+    if args.figures:
+        from .figures import write_figures
+
+        for path in write_figures(report, models, cache, args.figures, args.seed):
+            print(f"wrote {path}")
     print(markdown_table(report))
     return 0
 
@@ -358,6 +363,9 @@ Protocols: in-distribution (5%), ood (1%, moved), ratio-0/10/15/20.
     p.add_argument("--protocol", action="append",
                    help="protocol to run (repeatable; default: all of them, Tables 1 and 2)")
     p.add_argument("--out", default=None, help="write the report here (.json, plus .md beside it)")
+    p.add_argument("--figures", default=None, metavar="DIR",
+                   help="also write the figures (constraint L2P vs ratio, L2P vs window length, "
+                        "joint trajectories) as PNG into DIR")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_eval)
 
