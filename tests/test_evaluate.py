@@ -20,7 +20,7 @@ def test_slerp_fk_keeps_the_keyframes_and_bone_lengths(sample_cache):
     assert torch.allclose(lengths, lengths[:, :1].expand_as(lengths), atol=1e-5)
 
 
-def test_evaluate_reports_tables_per_joint_and_per_length(sample_cache):
+def test_evaluate_reports_tables_per_joint_and_per_length_and_figures(sample_cache, tmp_path):
     cache = MotionCache(sample_cache, "train")
     sk = cache.skeleton
     torch.manual_seed(0)
@@ -43,3 +43,8 @@ def test_evaluate_reports_tables_per_joint_and_per_length(sample_cache):
     assert alone["results"]["ood"] == res["ood"]
     table = markdown_table(report)
     assert "**Table 2.**" in table and "| ood | Constraint L2P |" in table and "per joint" in table
+    from betweener.figures import write_figures
+
+    paths = write_figures(report, {"tiny": model}, cache, tmp_path / "figures")
+    assert [p.name for p in paths] == ["constraint_ratio.png", "window_length.png", "trajectories.png"]
+    assert all(p.read_bytes()[:4] == b"\x89PNG" and p.stat().st_size > 10_000 for p in paths)
