@@ -48,3 +48,16 @@ def test_evaluate_reports_tables_per_joint_and_per_length_and_figures(sample_cac
     paths = write_figures(report, {"tiny": model}, cache, tmp_path / "figures")
     assert [p.name for p in paths] == ["constraint_ratio.png", "window_length.png", "trajectories.png"]
     assert all(p.read_bytes()[:4] == b"\x89PNG" and p.stat().st_size > 10_000 for p in paths)
+
+
+def test_exact_rows_meet_the_constraints_on_the_same_windows(sample_cache):
+    cache = MotionCache(sample_cache, "train")
+    sk = cache.skeleton
+    torch.manual_seed(0)
+    model = SkelBetweener(ModelConfig(width=16, layers=1, heads=2, time_encoding=8), sk.parents, sk.feet).eval()
+    report = evaluate({"tiny": model}, cache, windows=20, seed=3, protocols=("in-distribution",), progress=False,
+                      exact=True)
+    res = report["results"]["in-distribution"]
+    assert list(res) == [*BASELINES, "tiny", "tiny + exact"]
+    assert res["tiny"]["constraint_l2p"] > 0.01 > res["tiny + exact"]["constraint_l2p"]
+    assert res["tiny + exact"]["constraint_geor"] < 0.01

@@ -217,7 +217,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         models[Path(path).stem] = model
     cache = MotionCache(args.data, args.split)
     protocols = args.protocol or DEFAULT_PROTOCOLS
-    report = evaluate(models, cache, args.windows, args.seed, protocols, progress=not args.quiet)
+    report = evaluate(models, cache, args.windows, args.seed, protocols, progress=not args.quiet,
+                      exact=args.exact)
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         write_report(report, args.out)
@@ -363,6 +364,8 @@ Protocols: in-distribution (5%), ood (1%, moved), ratio-0/10/15/20.
     p.add_argument("--protocol", action="append",
                    help="protocol to run (repeatable; default: all of them, Tables 1 and 2)")
     p.add_argument("--out", default=None, help="write the report here (.json, plus .md beside it)")
+    p.add_argument("--exact", action="store_true",
+                   help="also report each model after the exact post-pass (options.exact), as '<name> + exact'")
     p.add_argument("--figures", default=None, metavar="DIR",
                    help="also write the figures (constraint L2P vs ratio, L2P vs window length, "
                         "joint trajectories) as PNG into DIR")

@@ -10,7 +10,7 @@ draws the same constraints whichever others run beside it). Methods:
   positions, slerp orientations), the paper's initial guess;
 - ``slerp-fk``: the keyframes' local rotations slerped and the root lerped,
   through forward kinematics (a valid skeleton; constraints ignored);
-- the model(s).
+- the model(s), and with ``exact`` each model after the exact post-pass.
 
 Metrics are pooled over all evaluated entries (metrics.py). The report also
 holds, for the in-distribution protocol, motion L2P per joint and per
@@ -28,6 +28,7 @@ from tqdm import tqdm
 
 from .constraints import Masks, protocol, sample_eval_constraints
 from .data import MotionCache, WindowSampler, initial_guess, interpolate_positions, interpolate_rotations
+from .exact import meet_constraints
 from .kinematics import forward_kinematics
 from .metrics import MetricTotals, position_errors
 from .model import Inputs, SkelBetweener
@@ -44,6 +45,26 @@ def fixed_windows(cache: MotionCache, windows: int, seed: int, batch: int = 50) 
     return [sampler.sample() for _ in range(math.ceil(windows / batch))]
 
 
+def with_exact_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor, w, masks: Masks,
+                           target_pos: torch.Tensor, target_rot: torch.Tensor,
+                           parents) -> tuple[torch.Tensor, torch.Tensor]:
+    """A model's motion (local (B, T, J, 3, 3), root (B, T, 3)) after the exact post-pass,
+    window by window: global positions (B, T, J, 3) and orientations (B, T, J, 3, 3)."""
+    sparse = masks.constrained()
+    local_q = matrix_to_quaternion(local_rotations.double())
+    rots, roots = [], []
+    for b in range(local_q.shape[0]):
+        keys = masks.keyframes[b].nonzero()[:, 0].tolist()
+        q, r = meet_constraints(local_q[b], root_positions[b].double(), w.offsets[b].double(), parents,
+                                target_pos[b].double(), sparse.position[b], target_rot[b].double(),
+                                sparse.rotation[b], keyframes=keys)
+        rots.append(q)
+        roots.append(r)
+    rot, pos = forward_kinematics(quaternion_to_matrix(torch.stack(rots)), torch.stack(roots),
+                                  w.offsets[:, None].double(), parents)
+    return pos, rot
+
+
 def slerp_fk(w, masks: Masks, parents) -> tuple[torch.Tensor, torch.Tensor]:
     """The keyframes' local rotations slerped and root positions lerped, through FK:
     global positions (B, T, J, 3) and orientations (B, T, J, 3, 3)."""
@@ -56,11 +77,15 @@ def slerp_fk(w, masks: Masks, parents) -> tuple[torch.Tensor, torch.Tensor]:
 
 @torch.no_grad()
 def evaluate(models: dict[str, SkelBetweener], cache: MotionCache, windows: int = 1000, seed: int = 0,
-             protocols=DEFAULT_PROTOCOLS, progress: bool = True) -> dict:
-    """{"results": {protocol: {method: {metric: value}}}, "per_joint", "by_length", ...} on fixed windows."""
+             protocols=DEFAULT_PROTOCOLS, progress: bool = True, exact: bool = False) -> dict:
+    """{"results": {protocol: {method: {metric: value}}}, "per_joint", "by_length", ...} on fixed windows.
+
+    With ``exact``, each model also has a row "<model> + exact": its motion after
+    the exact post-pass (exact.py), on the same windows.
+    """
     batches = fixed_windows(cache, windows, seed)
     sk = cache.skeleton
-    methods = [*BASELINES, *models]
+    methods = [*BASELINES, *[n for m in models for n in ([m, f"{m} + exact"] if exact else [m])]]
     results, per_joint, by_length = {}, {}, {}
     for name in protocols:
         proto = protocol(name)
@@ -79,6 +104,9 @@ def evaluate(models: dict[str, SkelBetweener], cache: MotionCache, windows: int 
             for m_name, model in models.items():
                 out = model(inputs)
                 predictions[m_name] = (out.fk_positions, out.fk_rotations)
+                if exact:
+                    predictions[f"{m_name} + exact"] = with_exact_constraints(
+                        out.local_rotations, out.root_positions, w, masks, target_pos, target_rot, sk.parents)
             unknown = (~masks.position).double()                                        # (B, T, J)
             joint_counts += unknown.sum(dim=(0, 1))
             frames = w.shape[1]
@@ -107,7 +135,6 @@ def markdown_table(report: dict) -> str:
     ratios), then motion L2P per window length and per joint."""
     res = report["results"]
     methods = list(next(iter(res.values())))
-    models = [m for m in methods if m not in BASELINES]
     lines = [f"Split `{report['split']}`, {report['windows']} windows, seed {report['seed']}; "
              "L2P in meters, GeoR in radians, foot skating in cm/frame.", "",
              "**Table 1.** In-distribution: 5% constraints; OOD: 1%, moved (contracts.md).", "",
@@ -120,7 +147,7 @@ def markdown_table(report: dict) -> str:
                 continue
             lines.append(f"| {proto} | {label} | " + " | ".join(f"{v:.4f}" for v in vals) + " |")
     sweep = [p for p in ("ratio-0", "ratio-10", "ratio-15", "ratio-20") if p in res]
-    if sweep and models:
+    if sweep:
         lines += ["", "**Table 2.** Motion L2P / GeoR against the constraint ratio.", "",
                   "| method | " + " | ".join(p.replace("ratio-", "") + "%" for p in sweep) + " |",
                   "| --- | " + " | ".join("---" for _ in sweep) + " |"]
