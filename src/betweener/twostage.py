@@ -48,7 +48,10 @@ KEYFRAME, CONSTRAINED, FREE = 0, 1, 2  # a frame's kind, for the keyframe embedd
 
 @dataclass
 class TwoStageConfig:
-    """Both stages' size; the defaults are sized to train as fast as SKEL-Betweener's CPU preset."""
+    """Both stages' size. The defaults (2.6 M parameters, against 0.28 M for SKEL-Betweener's
+    CPU preset) train about 4x more windows per second than that preset on this CPU: one
+    token per frame makes its attention cheap, so an equal wall-clock budget gives it more
+    steps, not fewer."""
 
     width: int = 192           # d_model
     layers: int = 4            # per stage
