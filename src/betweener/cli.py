@@ -206,6 +206,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
+    if args.protocol and "lafan1" in args.protocol:  # the standard LAFAN1 benchmark: lafan1.py
+        from .lafan1 import run_cli
+
+        return run_cli(args)
     from .data import MotionCache
     from .evaluate import DEFAULT_PROTOCOLS, evaluate, markdown_table, write_report
     from .inference import DEFAULT_CHECKPOINT
@@ -354,15 +358,27 @@ Methods: per-joint interpolation, slerp of the keyframes' local rotations
 through FK, and each --checkpoint. With --out, also JSON and Markdown.
 Protocols: in-distribution (5%), ood (1%, moved), ratio-0/10/15/20.
 
+--protocol lafan1 (alone) runs instead the standard LAFAN1 transition
+benchmark of Harvey et al. 2020 and the Ubisoft La Forge code: subject5
+windows of 65 frames every 40, 10 context frames, transitions of 5, 15,
+30 and 45 frames; L2Q, L2P z-scored with subjects 1-4 statistics, and
+NPSS; zero-velocity and interpolation baselines plus each --checkpoint
+(no default model; --split, --windows, --seed, --figures are not used).
+Published LAFAN1 figures (RMI, TwoStage, ...) are comparable only
+through this mode: their L2P is unitless, not meters. LAFAN1 is not
+bundled: run 'betweener prepare lafan1 --source DIR --out data/lafan1'.
+
   betweener eval --split test --windows 1000 --seed 0 --out reports/eval-test.json
-  betweener eval --checkpoint a.pt --checkpoint b.pt --protocol ood""")
+  betweener eval --checkpoint a.pt --checkpoint b.pt --protocol ood
+  betweener eval --protocol lafan1 --data data/lafan1 --checkpoint lafan1.pt --out reports/lafan1.json""")
     p.add_argument("--checkpoint", action="append", help="model checkpoint (repeatable; default: bundled model)")
     p.add_argument("--data", default="data/bn2", help="prepared cache folder")
     p.add_argument("--split", default="test", choices=["train", "validation", "test"])
     p.add_argument("--windows", type=int, default=1000)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--protocol", action="append",
-                   help="protocol to run (repeatable; default: all of them, Tables 1 and 2)")
+                   help="protocol to run (repeatable; default: all of them, Tables 1 and 2), "
+                        "or lafan1 alone: the standard LAFAN1 benchmark")
     p.add_argument("--out", default=None, help="write the report here (.json, plus .md beside it)")
     p.add_argument("--exact", action="store_true",
                    help="also report each model after the exact post-pass (options.exact), as '<name> + exact'")
