@@ -53,10 +53,16 @@ export function initConstraintsPanel(): void {
     }));
   };
 
+  let contactsShown = '';
   const renderContacts = () => {
     const feet = state.info?.feet ?? [];
     const constraints = state.session?.project.constraints ?? [];
     const generated = state.motion?.contacts[state.frame] ?? [];
+    // replies stream in during a drag: rebuild the controls only when what they say changes
+    const shown = JSON.stringify([state.frame, generated.map((p) => p > 0.5),
+      constraints.filter((c) => c.frame === state.frame && c.contact !== undefined)]);
+    if (shown === contactsShown) return;
+    contactsShown = shown;
     contacts.replaceChildren(...feet.map((foot, i) => {
       const given = constraints.find((c) => c.frame === state.frame && c.joint === foot && c.contact !== undefined);
       const row = document.createElement('div');

@@ -128,7 +128,8 @@ export class GraphEditor {
     this.fitRange();
     const g = this.geometry();
     const order = curve.euler_order.toUpperCase();
-    this.legend.innerHTML = [...order].map((a) => `<span style="color:${AXIS_COLOURS[a]}">${a}</span>`).join('') + `<span class="hint">${order} (deg)</span>`;
+    const legend = [...order].map((a) => `<span style="color:${AXIS_COLOURS[a]}">${a}</span>`).join('') + `<span class="hint">${order} (deg)</span>`;
+    if (this.legend.innerHTML !== legend) this.legend.innerHTML = legend;
 
     ctx.font = '10px system-ui, sans-serif';
     ctx.lineWidth = 1;

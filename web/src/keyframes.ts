@@ -51,9 +51,10 @@ export function initKeyframes(): void {
     takeFrame.max = length ? String(length - 1) : '0';
     fromTake.disabled = !takes.value;
     const joint = state.selectedJoint;
-    info.textContent = key
+    const text = key
       ? `Frame ${f} is a keyframe: ${joint ? `rotate ${joint} with the gizmo, ` : 'click a joint to rotate it, '}drag a hand or foot (IK), or Move root.`
       : `Frame ${f} is generated: drag curve spheres or graph points to constrain it${joint ? ` (selected: ${joint})` : ''}.`;
+    if (info.textContent !== text) info.textContent = text;
   };
   for (const s of [signals.frameChanged, signals.projectChanged, signals.selectionChanged, signals.motionChanged]) s.add(update);
 }

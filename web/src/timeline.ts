@@ -3,6 +3,10 @@ import { api } from './api';
 import { signals } from './signals';
 import { frames, state } from './state';
 
+function setText(element: HTMLElement, text: string): void {
+  if (element.textContent !== text) element.textContent = text;
+}
+
 function $(id: string): HTMLElement {
   return document.getElementById(id)!;
 }
@@ -83,10 +87,10 @@ export function initTimeline(): void {
 
   const update = () => {
     const n = frames();
-    counter.textContent = `${state.frame} / ${Math.max(0, n - 1)}`;
-    fps.textContent = state.info ? `${state.info.fps} fps` : '';
-    if (document.activeElement !== length) length.value = String(n);
-    play.textContent = state.playing ? '❚❚' : '▶';
+    setText(counter, `${state.frame} / ${Math.max(0, n - 1)}`);
+    setText(fps, state.info ? `${state.info.fps} fps` : '');
+    if (document.activeElement !== length && length.value !== String(n)) length.value = String(n);
+    setText(play, state.playing ? '❚❚' : '▶');
     play.classList.toggle('active', state.playing);
     draw();
   };

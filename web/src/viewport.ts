@@ -427,11 +427,14 @@ export class Viewport {
   }
 
   private onPointerDown(e: PointerEvent): void {
-    if (e.button !== 0 || this.gizmo.dragging || (this.gizmo.object && this.gizmo.axis)) return;
+    if (e.button !== 0 || this.gizmo.dragging) return;
     const { x, y } = this.canvasPoint(e);
     this.updateHover(x, y);
     let hit = this.grabbed(this.hover.hits);
     let onJoint = false;
+    // a curve sphere is a small, precise target: it wins over the gizmo's large rings
+    if (hit) e.stopImmediatePropagation();
+    else if (this.gizmo.object && this.gizmo.axis) return;
     if (!hit) {
       // a skeleton joint: select it; a hand or foot on a keyframe can be dragged by IK
       const j = this.pickJoint(x, y);

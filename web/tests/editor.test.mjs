@@ -22,7 +22,15 @@ let browser;
 let page;
 
 async function rest(path, init) {
-  const response = await fetch(URL + path, init);
+  let response;
+  for (let attempt = 0; !response; attempt++) {
+    try {
+      response = await fetch(URL + path, init);
+    } catch (e) {
+      // a kept-alive connection the server closed while idle: a GET may simply go again
+      if (attempt > 0 || (init?.method ?? 'GET') !== 'GET') throw new Error(`${path}: ${e.cause?.message ?? e.message}`);
+    }
+  }
   assert.ok(response.ok, `${path}: ${response.status} ${await response.clone().text()}`);
   return response.json();
 }
