@@ -295,6 +295,24 @@ def test_cli_writes_the_table(lafan1, tmp_path, capsys):
     assert markdown_table(report) == table
 
 
+def test_cli_runs_checkpoints(lafan1, tmp_path, capsys):
+    from betweener.train import TrainConfig, build_model, save_checkpoint
+    from betweener.twostage import TwoStageConfig
+
+    sk = MotionCache(lafan1, "test").skeleton
+    torch.manual_seed(0)
+    paths = []
+    for arch, cfg in (("skel-betweener", ModelConfig(width=32, layers=1, heads=2, time_encoding=8)),
+                      ("twostage", TwoStageConfig(width=32, layers=1, heads=2))):
+        paths.append(tmp_path / f"{arch}.pt")
+        save_checkpoint(paths[-1], build_model(arch, cfg, sk), sk, TrainConfig(arch=arch))
+    args = ["eval", "--protocol", "lafan1", "--data", str(lafan1), "--quiet"]
+    assert main(args + [a for p in paths for a in ("--checkpoint", str(p))]) == 0
+    rows = [ln.split(" | ")[0] for ln in capsys.readouterr().out.splitlines() if ln.startswith("| ")]
+    assert rows[2:] == ["| zero-velocity", "| interpolation", "| skel-betweener", "| twostage"]
+    assert main(args + ["--protocol", "ood"]) == 2
+
+
 def test_cli_refuses_a_cache_that_is_not_lafan1(tmp_path, capsys):
     src = tmp_path / "takes"
     src.mkdir()

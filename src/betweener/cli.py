@@ -363,7 +363,7 @@ benchmark of Harvey et al. 2020 and the Ubisoft La Forge code: subject5
 windows of 65 frames every 40, 10 context frames, transitions of 5, 15,
 30 and 45 frames; L2Q, L2P z-scored with subjects 1-4 statistics, and
 NPSS; zero-velocity and interpolation baselines plus each --checkpoint
-(no default model; --split, --windows, --seed, --figures are not used).
+(no default model; --split, --windows, --seed, --exact, --figures unused).
 Published LAFAN1 figures (RMI, TwoStage, ...) are comparable only
 through this mode: their L2P is unitless, not meters. LAFAN1 is not
 bundled: run 'betweener prepare lafan1 --source DIR --out data/lafan1'.

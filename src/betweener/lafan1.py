@@ -411,6 +411,7 @@ def run_cli(args) -> int:
             return 2
         models[Path(path).stem] = model
     stats = train_stats(stat_caches)
+    del stat_caches  # subjects 1-4 are needed for the statistics only
     report = benchmark(models, test, stats, progress=not args.quiet)
     if args.out:
         write_report(report, args.out)
