@@ -9,14 +9,16 @@ any checkpoint, on a cache made by ``betweener prepare lafan1``. LAFAN1 is
 not bundled: get it from Ubisoft La Forge, then run
 ``betweener prepare lafan1 --source DIR --out data/lafan1``.
 
-**Published LAFAN1 figures are comparable only through this mode.** Their
-L2P is a z-scored, unitless number (see below), not meters, and their L2Q is
-a chordal quaternion distance, not an angle: the ``L2P`` / ``GeoR`` of the
-project's own protocol (``betweener eval`` without ``--protocol lafan1``,
-contracts.md, and the paper's Table 1, e.g. TwoStage 0.055 on Lafan1) are
-other metrics on other windows and do not compare with the L2Q / L2P / NPSS
-columns of Harvey et al.'s table or of TwoStage's (whose L2P figures, such
-as the 30-frame one, are in these z-scored units).
+**Published LAFAN1 figures are comparable only through this mode.** The
+L2Q / L2P / NPSS tables of Harvey et al. and of the work that reports on
+their benchmark (e.g. TwoStage, Qin et al. 2022, whose L2P at 30 frames is
+such a figure) use these windows and these definitions: their L2P is a
+z-scored, unitless number, not meters, and L2Q a chordal quaternion
+distance, not an angle. The L2P / GeoR of the project's own protocol
+(``betweener eval`` without ``--protocol lafan1``, contracts.md) and of the
+SKEL-Betweener paper's Table 1 (e.g. its Lafan1 TwoStage L2P 0.055) are
+meters and radians on 10-30 frame windows with sparse constraints: other
+metrics on other windows.
 
 Definitions followed (facts of the reference code; this is our own code):
 
