@@ -167,6 +167,45 @@ print(json.dumps({'dot': abs(float((q * c).sum()))}))
   if (SHOTS) await page.locator('#graph').screenshot({ path: join(SHOTS, 'graph-editor.png') });
 });
 
+test('on a keyframe, dragging the hand poses the arm by IK in one undo step', async () => {
+  await page.keyboard.press('Home');
+  const before = (await session()).project.keyframes.find((k) => k.frame === 0);
+  const { start, goal } = await dragSphere(HAND, 0, [0.0, 0.08, 0.05], 10, 400);
+  const s = await session();
+  const key = s.project.keyframes.find((k) => k.frame === 0);
+  assert.notDeepEqual(key.rotations.LowerArm_L, before.rotations.LowerArm_L, 'the elbow turned');
+  assert.deepEqual(key.rotations.Head, before.rotations.Head, 'joints off the chain are kept');
+  assert.deepEqual(key.root_position, before.root_position);
+  const motion = await rest(`/api/sessions/${s.id}/motion`);
+  const hand = motion.positions[0][jointIndex(motion, HAND)];
+  const moved = distance(hand, start);
+  figures.ik_moved_m = moved;
+  assert.ok(moved > 0.04, `the hand followed the drag (${moved.toFixed(3)} m of ${distance(goal, start).toFixed(3)})`);
+  await page.keyboard.press('Control+z');
+  await settle();
+  assert.deepEqual((await session()).project.keyframes.find((k) => k.frame === 0), before, 'one undo restores the keyframe');
+});
+
+test('a keyframe from an imported BVH take', async () => {
+  const sample = process.env.BETWEENER_SAMPLE_BVH ?? '/work/shared/data/samples/dataset-2_walk_normal_001.bvh';
+  await page.setInputFiles('[data-testid=import-bvh]', sample);
+  await page.waitForFunction(() => document.querySelector('[data-testid=take-list]').value !== '');
+  const track = await page.locator('[data-testid=timeline-track]').boundingBox();
+  const frames = (await session()).project.frames;
+  const frame = 15;
+  await page.mouse.click(track.x + 10 + (frame / (frames - 1)) * (track.width - 20), track.y + track.height / 2);
+  assert.equal(await page.evaluate(() => window.__betweener.state.frame), frame);
+  await page.fill('[data-testid=take-frame]', '40');
+  await page.click('[data-testid=key-from-take]');
+  await page.waitForFunction((f) => window.__betweener.state.session.project.keyframes.some((k) => k.frame === f), frame);
+  const s = await session();
+  assert.ok(Object.keys(s.takes).length === 1);
+  assert.ok(s.project.keyframes.some((k) => k.frame === frame), 'a keyframe at the current frame');
+  assert.equal(await page.locator('[data-testid=key-remove]').isEnabled(), true);
+  await page.click('[data-testid=key-remove]');
+  await page.waitForFunction((f) => !window.__betweener.state.session.project.keyframes.some((k) => k.frame === f), frame);
+});
+
 test('save project, then open it in a new session: keyframes and constraints round-trip', async () => {
   const before = (await session()).project;
   assert.ok(before.constraints.length >= 2);
