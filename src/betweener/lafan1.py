@@ -58,10 +58,9 @@ Definitions followed (facts of the reference code; this is our own code):
   flattened to (windows, n, J*4): for each (window, feature) the power
   spectra ``Re(FFT)^2`` over time of truth and prediction, normalised to sum
   1, their earth mover's distance (L1 norm of the difference of cumulative
-  sums), averaged with the truth's total power as weights. The reference
-  squares the *real part* of the Fourier coefficients, whereas
-  ``metrics.npss`` (the project's protocol) squares their modulus; this
-  module follows the reference (``npss_real``), pooled the same way.
+  sums), averaged with the truth's total power as weights (``metrics.npss``,
+  which squares the *real part* of the Fourier coefficients as the
+  reference does).
 - Baselines: zero-velocity, the last context frame (its root position and
   local rotations) held over the transition; interpolation, the root
   position lerped and every local rotation (root included) slerped along
@@ -99,7 +98,7 @@ from tqdm import tqdm
 from .constraints import keyframe_masks
 from .data import MotionCache, facing_turn, yaw_matrix
 from .kinematics import forward_kinematics
-from .metrics import continuous_quaternions
+from .metrics import continuous_quaternions, npss
 from .model import Inputs, Outputs
 from .rotations import matrix_to_quaternion, quaternion_apply, quaternion_normalize, quaternion_to_matrix
 
@@ -194,24 +193,6 @@ def train_stats(caches: Sequence[MotionCache], chunk: int = 512) -> Stats:
 
 # ---- metrics -------------------------------------------------------------------
 
-def npss_real(predicted: torch.Tensor, target: torch.Tensor) -> tuple[float, float]:
-    """The reference ``fast_npss``, pooled: power-weighted sum of EMDs and sum of weights.
-
-    Args:
-        predicted, target: (B, T, F) features over time. Power is the square of
-            the real part of the FFT over time, as the reference computes it.
-    """
-    def spectra(x):
-        power = torch.fft.fft(x.double(), dim=1).real ** 2                     # (B, T, F)
-        total = power.sum(dim=1)                                               # (B, F)
-        return power / total.clamp(min=1e-300)[:, None], total
-
-    p_pred, _ = spectra(predicted)
-    p_true, weight = spectra(target)
-    emd = (p_pred.cumsum(dim=1) - p_true.cumsum(dim=1)).abs().sum(dim=1)      # (B, F)
-    return float((emd * weight).sum()), float(weight.sum())
-
-
 @dataclass
 class _Totals:
     sums: dict = field(default_factory=lambda: dict.fromkeys(METRICS, 0.0))
@@ -229,7 +210,7 @@ def _add(totals: _Totals, pos, quat, true_pos, true_quat, std) -> None:
     totals.sums["l2q"] += float((quat - true_quat).reshape(b, n, -1).norm(dim=-1).sum())
     totals.counts["l2p"] += b * n
     totals.counts["l2q"] += b * n
-    s, w = npss_real(quat.reshape(b, n, -1), true_quat.reshape(b, n, -1))
+    s, w = npss(quat.reshape(b, n, -1), true_quat.reshape(b, n, -1))
     totals.sums["npss"] += s
     totals.counts["npss"] += w
 

@@ -12,9 +12,10 @@
 - Foot skating: mean horizontal speed (cm/frame) of a foot joint over the
   frame steps where its ground-truth contact is on at both ends.
 - NPSS (normalised power spectrum similarity, Gopalakrishnan et al. 2019,
-  as in the LAFAN1 benchmark code): per feature (each global quaternion
-  component of each joint), the earth mover's distance between the
-  normalised power spectra over time of prediction and truth, averaged
+  as the LAFAN1 benchmark code computes it, power = Re(FFT)^2): per feature
+  (each global quaternion component of each joint), the earth mover's
+  distance between the normalised power spectra over time of prediction
+  and truth, averaged
   with the truth's total power as weights. Lower is better; 0 for equal
   spectra.
 
@@ -135,9 +136,10 @@ def npss(predicted: torch.Tensor, target: torch.Tensor) -> tuple[float, float]:
             over time so that q and -q do not read as a jump).
     """
     def spectra(x):
-        power = torch.fft.fft(x.double(), dim=1).abs() ** 2                    # (B, T, F)
+        # the square of the FFT's real part, as the reference code computes the power
+        power = torch.fft.fft(x.double(), dim=1).real ** 2                     # (B, T, F)
         total = power.sum(dim=1)                                               # (B, F)
-        return power / total.clamp(min=1e-12)[:, None], total
+        return power / total.clamp(min=1e-300)[:, None], total
 
     p_pred, _ = spectra(predicted)
     p_true, weight = spectra(target)
