@@ -137,8 +137,43 @@ test('Ctrl+Z undoes the whole drag', async () => {
   assert.ok(findConstraint((await session()).project, 12, HAND, 'position'), 'redo brings it back');
 });
 
+test('hovering a sphere names its frame; overlapping spheres (a planted foot) cycle with Tab and clicks', async () => {
+  // spheres that overlap on screen: a foot that stays put for some frames
+  const frames = (await session()).project.frames;
+  let spot = null;
+  for (const foot of ['Foot_L', 'Foot_R', 'Hand_L', 'Hand_R']) {
+    const at = [];
+    for (let f = 0; f < frames; f++) at.push(await page.evaluate(([j, g]) => window.__betweener.sphereScreen(j, g), [foot, f]));
+    for (let f = 1; f < frames - 1 && !spot; f++) {
+      if (at.some((p, g) => g !== f && Math.hypot(p.x - at[f].x, p.y - at[f].y) < 2.5)) spot = { foot, frame: f };
+    }
+    if (spot) break;
+  }
+  assert.ok(spot, 'overlapping spheres somewhere in the shot');
+  const constraints = (await session()).project.constraints.length;
+  const at = await page.evaluate(({ foot, frame }) => window.__betweener.sphereScreen(foot, frame), spot);
+  await page.mouse.move(at.x + 40, at.y + 40);
+  await page.mouse.move(at.x, at.y);
+  const tooltip = page.locator('[data-testid=sphere-tooltip]');
+  await tooltip.waitFor({ state: 'visible' });
+  const listed = await tooltip.locator('.frames span').count();
+  assert.ok(listed >= 2, `the tooltip lists the overlapping spheres (${listed})`);
+  const shown = Number(await tooltip.locator('[data-testid=tooltip-frame]').textContent());
+  await page.mouse.click(at.x, at.y);
+  assert.equal(await page.evaluate(() => window.__betweener.state.frame), shown, 'a click makes the named sphere current');
+  await page.keyboard.press('Tab');
+  const next = await page.evaluate(() => window.__betweener.state.frame);
+  assert.notEqual(next, shown, 'Tab moves to another overlapping sphere');
+  assert.equal(Number(await tooltip.locator('[data-testid=tooltip-frame]').textContent()), next, 'and the tooltip follows');
+  await page.mouse.click(at.x, at.y);
+  assert.notEqual(await page.evaluate(() => window.__betweener.state.frame), next, 'clicking again cycles on');
+  await settle();
+  assert.equal((await session()).project.constraints.length, constraints, 'clicks alone constrain nothing');
+});
+
 test('a vertical drag in the graph editor makes a rotation constraint (server Euler convention)', async () => {
   const frame = 18;
+  await page.selectOption('[data-testid=graph-joint]', HAND);
   const from = await page.evaluate((f) => window.__betweener.graphPointScreen(0, f), frame);
   assert.ok(from, 'the graph editor plots the joint');
   await drag(from, { x: from.x, y: from.y - 35 }, 12, 500);
