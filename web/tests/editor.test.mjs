@@ -46,6 +46,9 @@ async function settle() {
   await page.waitForTimeout(250);
 }
 
+/** Until the viewport is back at full resolution (it draws smaller while frames follow each other). */
+const sharp = () => page.waitForFunction(() => window.__betweener.stats.resolutionScale === 1);
+
 /** A real drag: press at `from`, move in `steps` moves over `ms`, release at `to`. */
 async function drag(from, to, steps, ms, path = (t) => ({ x: from.x + (to.x - from.x) * t, y: from.y + (to.y - from.y) * t })) {
   await page.mouse.move(from.x, from.y);
@@ -123,7 +126,10 @@ test('dragging a hand curve sphere makes a position constraint the motion meets'
   assert.ok(reached < 0.03, `the regenerated hand ends ${(reached * 100).toFixed(1)} cm from the constraint`);
   const shown = await page.evaluate(([j, f]) => window.__betweener.motion.positions[f][window.__betweener.motion.joints.indexOf(j)], [HAND, frame]);
   assert.ok(distance(shown, motion.positions[frame][jointIndex(motion, HAND)]) < 1e-3, 'the page shows the final motion');
-  if (SHOTS) await page.screenshot({ path: join(SHOTS, 'editor.png') });
+  if (SHOTS) {
+    await sharp();
+    await page.screenshot({ path: join(SHOTS, 'editor.png') });
+  }
 });
 
 test('Ctrl+Z undoes the whole drag', async () => {
@@ -199,7 +205,10 @@ print(json.dumps({'dot': abs(float((q * c).sum()))}))
   const error = Math.max(...got.map((v, i) => Math.abs(v - drop.euler[i])));
   figures.graph_euler_error_rad = error;
   assert.ok(error < 0.5, `the regenerated Euler values at the frame are near the dropped ones (${error.toFixed(3)} rad)`);
-  if (SHOTS) await page.locator('#graph').screenshot({ path: join(SHOTS, 'graph-editor.png') });
+  if (SHOTS) {
+    await sharp();
+    await page.locator('#graph').screenshot({ path: join(SHOTS, 'graph-editor.png') });
+  }
 });
 
 test('on a keyframe, dragging the hand poses the arm by IK in one undo step', async () => {
@@ -316,6 +325,26 @@ test('the view updates at 20 Hz or more during a several-second drag', async () 
   assert.ok(figures.drag_fps >= 20, `frames drawn per second during the drag: ${figures.drag_fps.toFixed(1)}`);
   assert.ok(stats.motionsReceived >= 3, `regenerated motions arrived during the drag (${stats.motionsReceived})`);
   assert.ok(findConstraint((await session()).project, frame, 'Hand_R', 'position'));
+});
+
+test('timeline: play, loop, scrub and shot length', async () => {
+  await page.keyboard.press('Home');
+  await page.click('[data-testid=play]');
+  await page.waitForFunction(() => window.__betweener.state.frame >= 3, null, { timeout: 10_000 });
+  await page.click('[data-testid=play]');
+  const paused = await page.evaluate(() => window.__betweener.state.frame);
+  await page.waitForTimeout(300);
+  assert.equal(await page.evaluate(() => window.__betweener.state.frame), paused, 'pause stops the playhead');
+  assert.match(await page.locator('[data-testid=frame-counter]').textContent(), new RegExp(`^${paused} / 29$`));
+  const track = await page.locator('[data-testid=timeline-track]').boundingBox();
+  await drag({ x: track.x + 12, y: track.y + 15 }, { x: track.x + track.width - 10, y: track.y + 15 }, 8, 300);
+  assert.equal(await page.evaluate(() => window.__betweener.state.frame), 29, 'scrubbed to the end');
+  await page.fill('[data-testid=frames]', '45');
+  await page.press('[data-testid=frames]', 'Enter');
+  await page.waitForFunction(() => window.__betweener.state.session.project.frames === 45 && window.__betweener.motion.positions.length === 45);
+  const s = await session();
+  assert.equal(s.project.frames, 45);
+  assert.ok(s.project.keyframes.some((k) => k.frame === 44), 'the last frame holds a keyframe');
 });
 
 test('no console errors over the whole session', () => {
