@@ -61,6 +61,7 @@ class CurveView {
     this.line = new Line(new BufferGeometry(), new LineBasicMaterial({ color: 0x5fb7c9, transparent: true, opacity: 0.7 }));
     this.spheres = new Points(new BufferGeometry(), material);
     this.spheres.frustumCulled = false;
+    this.spheres.renderOrder = 2;
     this.line.frustumCulled = false;
     group.add(this.line, this.spheres);
   }
@@ -109,6 +110,8 @@ export class CurvesView {
     vertexShader: SPHERE_VERTEX,
     fragmentShader: SPHERE_FRAGMENT,
     uniforms: { pixelsPerUnit: { value: 500 } },
+    // handles stay visible (and, as picking ignores depth, grabbable) through the body
+    depthTest: false,
   });
   /** The sphere centres as last drawn, per joint, for picking and the test hook. */
   private readonly drawn = new Map<string, Vector3[]>();

@@ -157,7 +157,7 @@ export class Viewport {
     const centre = min.clone().add(max).multiplyScalar(0.5);
     const size = Math.max(max.clone().sub(min).length(), 1);
     this.controls.target.copy(centre);
-    this.camera.position.copy(centre).add(new Vector3(0.75, 0.45, 0.9).normalize().multiplyScalar(size * 1.6));
+    this.camera.position.copy(centre).add(new Vector3(0.75, 0.45, 0.9).normalize().multiplyScalar(size * 1.35));
     this.controls.update();
     this.framed = true;
   }
