@@ -18,7 +18,8 @@ function defaultCurveJoints(joints: string[]): string[] {
 }
 
 function isTyping(target: EventTarget | null): boolean {
-  return target instanceof HTMLInputElement || target instanceof HTMLSelectElement || target instanceof HTMLTextAreaElement;
+  return (target instanceof HTMLInputElement && target.type !== 'checkbox') || target instanceof HTMLSelectElement
+    || target instanceof HTMLTextAreaElement;
 }
 
 async function main(): Promise<void> {
@@ -47,6 +48,13 @@ async function main(): Promise<void> {
   };
   modeButtons.forEach((b) => b.addEventListener('click', () => setMode(b.dataset.mode as 'rotate' | 'translate')));
 
+  // shortcuts go to the editor, not to the last button or list used (Space would press it again)
+  document.addEventListener('change', (e) => {
+    if (e.target instanceof HTMLSelectElement) e.target.blur();
+  });
+  document.addEventListener('click', (e) => {
+    if (e.target instanceof Element) e.target.closest('button')?.blur();
+  });
   window.addEventListener('keydown', (e) => {
     const ctrl = e.ctrlKey || e.metaKey;
     const key = e.key.toLowerCase();

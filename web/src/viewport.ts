@@ -430,11 +430,14 @@ export class Viewport {
     if (e.button !== 0 || this.gizmo.dragging) return;
     const { x, y } = this.canvasPoint(e);
     this.updateHover(x, y);
+    // the gizmo's handles win, but not the free-rotation ball that fills the rotate gizmo's
+    // middle: curve spheres there stay grabbable
+    const axis = this.gizmo.object ? this.gizmo.axis : null;
+    if (axis && !(state.gizmoMode === 'rotate' && axis === 'XYZE')) return;
     let hit = this.grabbed(this.hover.hits);
     let onJoint = false;
-    // a curve sphere is a small, precise target: it wins over the gizmo's large rings
     if (hit) e.stopImmediatePropagation();
-    else if (this.gizmo.object && this.gizmo.axis) return;
+    else if (axis) return;
     if (!hit) {
       // a skeleton joint: select it; a hand or foot on a keyframe can be dragged by IK
       const j = this.pickJoint(x, y);

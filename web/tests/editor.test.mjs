@@ -113,6 +113,8 @@ test('the editor loads without console errors', async () => {
 
 test('dragging a hand curve sphere makes a position constraint the motion meets', async () => {
   const frame = 12;
+  // off the keyframe, so no gizmo is up: only the curves are in the way
+  await page.keyboard.press('ArrowRight');
   const { start } = await dragSphere(HAND, frame, [0.0, 0.1, 0.06]);
   const s = await session();
   const c = findConstraint(s.project, frame, HAND, 'position');
@@ -228,6 +230,41 @@ test('on a keyframe, dragging the hand poses the arm by IK in one undo step', as
   await page.keyboard.press('Control+z');
   await settle();
   assert.deepEqual((await session()).project.keyframes.find((k) => k.frame === 0), before, 'one undo restores the keyframe');
+});
+
+test('on a keyframe, Move root (W) drags the root with the gizmo', async () => {
+  await page.keyboard.press('Home');
+  await page.keyboard.press('w');
+  await sharp();
+  const before = (await session()).project.keyframes.find((k) => k.frame === 0);
+  const root = await page.evaluate((p) => window.__betweener.worldToScreen(p), before.root_position);
+  await page.mouse.move(root.x + 30, root.y + 30);
+  await drag(root, { x: root.x + 40, y: root.y }, 8, 300);
+  await settle();
+  const after = (await session()).project.keyframes.find((k) => k.frame === 0);
+  const moved = distance(after.root_position, before.root_position);
+  assert.ok(moved > 0.02, `the root moved (${moved.toFixed(3)} m)`);
+  assert.deepEqual(after.rotations, before.rotations);
+  await page.keyboard.press('Control+z');
+  await settle();
+  assert.deepEqual((await session()).project.keyframes.find((k) => k.frame === 0), before);
+  await page.keyboard.press('e');
+});
+
+test('contact toggles and the delete buttons of the constraint list', async () => {
+  await page.keyboard.press('Home');
+  for (let i = 0; i < 5; i++) await page.keyboard.press('ArrowRight');
+  const count = (await session()).project.constraints.length;
+  await page.selectOption('[data-testid=contact-Foot_L]', 'true');
+  await settle();
+  const c = findConstraint((await session()).project, 5, 'Foot_L', 'contact');
+  assert.ok(c && c.contact === true, 'a contact constraint on the left foot');
+  const row = page.locator('[data-testid=constraint][data-frame="5"][data-joint=Foot_L][data-kind=contact]');
+  await row.waitFor();
+  await row.locator('[data-testid=constraint-delete]').click();
+  await settle();
+  assert.equal(findConstraint((await session()).project, 5, 'Foot_L', 'contact'), undefined);
+  assert.equal((await session()).project.constraints.length, count);
 });
 
 test('a keyframe from an imported BVH take', async () => {
