@@ -1,5 +1,5 @@
 import { Quaternion } from 'three';
-import type { Curve, Info, Keyframe, Motion, Project, SessionState, Vec3, WireQuat } from './state';
+import type { Curve, Info, Keyframe, Motion, SessionState, Vec3, WireQuat } from './state';
 
 // The one place where the server's (w, x, y, z) meets three.js's (x, y, z, w).
 export function toQuaternion(q: WireQuat, target = new Quaternion()): Quaternion {
@@ -53,7 +53,6 @@ export const api = {
   projects: () => call<{ projects: string[] }>('GET', '/api/projects'),
   saveProject: (name: string, id: string) =>
     call<{ saved: string }>('PUT', `/api/projects/${encodeURIComponent(name)}`, { session: id }),
-  getProject: (name: string) => call<Project>('GET', `/api/projects/${encodeURIComponent(name)}`),
 };
 
 export type LiveEdit =
@@ -110,6 +109,8 @@ export class Live {
     socket.onclose = (event) => {
       if (this.socket === socket) {
         this.socket = null;
+        // nothing sent so far will be answered; the next edit opens a new connection
+        this.lastAnswered = this.lastSent;
         this.onClosed(event.reason || `live connection closed (${event.code})`);
       }
     };

@@ -13,8 +13,6 @@ export interface SphereHit {
   joint: string;
   frame: number;
   position: Vector3;
-  /** Distance from the camera, for the drag plane. */
-  depth: number;
   pixels: number;
 }
 
@@ -171,7 +169,7 @@ export class CurvesView {
         const sy = ((1 - v.y) / 2) * height;
         const radius = (SPHERE_RADIUS * (frame === state.frame ? CURRENT_SCALE : 1) * focal) / depth;
         const pixels = Math.hypot(sx - x, sy - y);
-        if (pixels <= Math.max(radius, 5) + 2) hits.push({ joint, frame, position: p.clone(), depth, pixels });
+        if (pixels <= Math.max(radius, 5) + 2) hits.push({ joint, frame, position: p.clone(), pixels });
       });
     }
     // the current frame's sphere first, then the one nearest the pointer; overlapping spheres

@@ -1,4 +1,4 @@
-import { api, ApiError, Live, type LiveEdit, type LiveReply } from './api';
+import { api, Live, type LiveEdit, type LiveReply } from './api';
 import { signals } from './signals';
 import { MAX_CURVES, frames, state, type SessionState } from './state';
 
@@ -142,10 +142,7 @@ export async function openSession(s: SessionState): Promise<void> {
   state.preview = {};
   state.frame = 0;
   live = new Live(s.id, onReply, (reason) => {
-    if (state.session?.id === s.id) {
-      report(`live channel: ${reason}`, true);
-      live = null;
-    }
+    if (state.session?.id === s.id) report(`live channel: ${reason}`, true);
   });
   await refreshAll(s);
   signals.sessionOpened.dispatch();
@@ -161,6 +158,6 @@ export async function restEdit(run: (id: string) => Promise<SessionState>, done?
     await refreshAll(await run(id));
     if (done) report(done);
   } catch (e) {
-    fail(e instanceof ApiError ? e : new Error(String(e)));
+    fail(e);
   }
 }

@@ -111,8 +111,6 @@ export const state = {
   },
 };
 
-export type State = typeof state;
-
 export function frames(): number {
   return state.session?.project.frames ?? 0;
 }

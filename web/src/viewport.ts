@@ -17,7 +17,6 @@ const SELECTED = new Color(0xff9f1c);
 const CONTACT = new Color(0x3ddc84);
 
 interface SphereDrag {
-  kind: 'sphere';
   hit: SphereHit;
   plane: Plane;
   offset: Vector3;
@@ -39,6 +38,16 @@ interface DragCounters {
   editsSent: number;
 }
 
+/** Whether WebGL runs on the CPU (SwiftShader, llvmpipe): multisampling there costs more than it gives. */
+function softwareWebGl(): boolean {
+  const gl = document.createElement('canvas').getContext('webgl2');
+  if (!gl) return true;
+  const info = gl.getExtension('WEBGL_debug_renderer_info');
+  const renderer = String(gl.getParameter(info ? info.UNMASKED_RENDERER_WEBGL : gl.RENDERER));
+  gl.getExtension('WEBGL_lose_context')?.loseContext();
+  return /swiftshader|llvmpipe|software/i.test(renderer);
+}
+
 export class Viewport {
   readonly renderer: WebGLRenderer;
   readonly camera = new PerspectiveCamera(40, 1, 0.02, 200);
@@ -46,7 +55,7 @@ export class Viewport {
   private readonly controls: OrbitControls;
   private readonly gizmo: TransformControls;
   private readonly proxy = new Object3D();
-  readonly curves = new CurvesView();
+  private readonly curves = new CurvesView();
   private body: SkeletonView | null = null;
   private ghosts: [SkeletonView, SkeletonView] | null = null;
   private dirty = true;
@@ -66,7 +75,7 @@ export class Viewport {
   private framed = false;
 
   constructor(private readonly container: HTMLElement, private readonly tooltip: HTMLElement) {
-    this.renderer = new WebGLRenderer({ antialias: false, powerPreference: 'high-performance' });
+    this.renderer = new WebGLRenderer({ antialias: !softwareWebGl(), powerPreference: 'high-performance' });
     this.renderer.setPixelRatio(Math.min(window.devicePixelRatio, 2));
     container.prepend(this.renderer.domElement);
     this.scene.background = new Color(0x2a2d33);
@@ -443,7 +452,7 @@ export class Viewport {
       const j = this.pickJoint(x, y);
       if (j < 0) return;
       select(state.info!.joints[j]);
-      hit = { joint: state.info!.joints[j], frame: state.frame, position: this.currentPositions()![j].clone(), depth: 0, pixels: 0 };
+      hit = { joint: state.info!.joints[j], frame: state.frame, position: this.currentPositions()![j].clone(), pixels: 0 };
       onJoint = true;
       if (!keyframeAt(state.frame)) {
         this.controls.enabled = false;
@@ -455,7 +464,7 @@ export class Viewport {
     const at = this.rayPoint(x, y, plane) ?? hit.position.clone();
     const key = keyframeAt(hit.frame);
     this.drag = {
-      kind: 'sphere', hit, plane, offset: hit.position.clone().sub(at), keyframe: key ? cloneKeyframe(key) : null,
+      hit, plane, offset: hit.position.clone().sub(at), keyframe: key ? cloneKeyframe(key) : null,
       startFrame: state.frame, onJoint, id: newDragId(), moved: false, x, y,
     };
     this.controls.enabled = false;

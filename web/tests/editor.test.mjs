@@ -7,6 +7,7 @@ import { mkdirSync, mkdtempSync, readFileSync, writeFileSync } from 'node:fs';
 import { tmpdir } from 'node:os';
 import { join } from 'node:path';
 import { chromium } from 'playwright-core';
+import validator from 'gltf-validator';
 
 const URL = (process.env.BETWEENER_URL ?? 'http://127.0.0.1:8765').replace(/\/$/, '');
 const CHROMIUM = process.env.CHROMIUM ?? '/usr/bin/chromium';
@@ -330,6 +331,10 @@ test('export GLB downloads a valid glTF 2.0 binary with an animation', async () 
   const frames = (await session()).project.frames;
   const sampler = gltf.animations[0].samplers[channels[0].sampler];
   assert.equal(gltf.accessors[sampler.input].count, frames);
+  // and the Khronos validator finds no errors in it
+  const report = await validator.validateBytes(new Uint8Array(glb));
+  figures.glb_validator = { errors: report.issues.numErrors, warnings: report.issues.numWarnings };
+  assert.equal(report.issues.numErrors, 0, JSON.stringify(report.issues.messages.slice(0, 5)));
 });
 
 test('the view updates at 20 Hz or more during a several-second drag', async () => {
