@@ -150,13 +150,22 @@ test('hovering a sphere names its frame; overlapping spheres (a planted foot) cy
   // spheres that overlap on screen: a foot that stays put for some frames
   const frames = (await session()).project.frames;
   let spot = null;
-  for (const foot of ['Foot_L', 'Foot_R', 'Hand_L', 'Hand_R']) {
-    const at = [];
-    for (let f = 0; f < frames; f++) at.push(await page.evaluate(([j, g]) => window.__betweener.sphereScreen(j, g), [foot, f]));
-    for (let f = 1; f < frames - 1 && !spot; f++) {
-      if (at.some((p, g) => g !== f && Math.hypot(p.x - at[f].x, p.y - at[f].y) < 2.5)) spot = { foot, frame: f };
+  const viewport = await page.locator('[data-testid=viewport]').boundingBox();
+  for (let zoom = 0; zoom < 4 && !spot; zoom++) {
+    if (zoom) {
+      // none yet: zoom out (the mouse wheel) until some spheres share pixels
+      await page.mouse.move(viewport.x + viewport.width / 2, viewport.y + viewport.height / 2);
+      await page.mouse.wheel(0, 400);
+      await page.waitForTimeout(300);
     }
-    if (spot) break;
+    for (const foot of ['Foot_L', 'Foot_R', 'Hand_L', 'Hand_R']) {
+      const at = [];
+      for (let f = 0; f < frames; f++) at.push(await page.evaluate(([j, g]) => window.__betweener.sphereScreen(j, g), [foot, f]));
+      for (let f = 1; f < frames - 1 && !spot; f++) {
+        if (at.some((p, g) => g !== f && Math.hypot(p.x - at[f].x, p.y - at[f].y) < 2.5)) spot = { foot, frame: f };
+      }
+      if (spot) break;
+    }
   }
   assert.ok(spot, 'overlapping spheres somewhere in the shot');
   const constraints = (await session()).project.constraints.length;
