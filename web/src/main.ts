@@ -107,6 +107,9 @@ async function main(): Promise<void> {
         const { render, memory, programs } = viewport.renderer.info;
         return { calls: render.calls, triangles: render.triangles, programs: programs?.length ?? 0, geometries: memory.geometries };
       },
+      get gizmo() {
+        return viewport.gizmoState();
+      },
       sphereScreen: (joint: string, frame: number) => viewport.spherePage(joint, frame),
       worldToScreen: (p: Vec3) => viewport.worldToPage(p),
       graphPointScreen: (channel: number, frame: number) => graph.pointPage(channel, frame),

@@ -547,6 +547,12 @@ export class Viewport {
     this.counters = null;
   }
 
+  /** The gizmo's hovered handle and the global orientation it holds (null when not shown). */
+  gizmoState(): { axis: string | null; mode: string; quaternion: [number, number, number, number] } | null {
+    if (!this.gizmo.object) return null;
+    return { axis: this.gizmo.axis, mode: state.gizmoMode, quaternion: fromQuaternion(this.proxy.quaternion) };
+  }
+
   /** Page coordinates (CSS pixels) of a world point. */
   worldToPage(p: Vec3): { x: number; y: number } {
     const r = this.renderer.domElement.getBoundingClientRect();

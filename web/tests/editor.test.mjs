@@ -242,6 +242,41 @@ test('on a keyframe, dragging the hand poses the arm by IK in one undo step', as
   assert.deepEqual((await session()).project.keyframes.find((k) => k.frame === 0), before, 'one undo restores the keyframe');
 });
 
+test('on a keyframe, a joint turned with the rotate gizmo keeps the orientation shown, in one undo step', async () => {
+  await page.keyboard.press('Home');
+  const joint = 'LowerArm_R';
+  const motion = await page.evaluate(() => window.__betweener.motion);
+  const at = await page.evaluate((p) => window.__betweener.worldToScreen(p), motion.positions[0][jointIndex(motion, joint)]);
+  await page.mouse.click(at.x, at.y);
+  assert.equal(await page.evaluate(() => window.__betweener.state.selectedJoint), joint);
+  await sharp();
+  // find a ring of the gizmo: walk outwards until the gizmo says a ring is under the pointer
+  let ring = null;
+  for (let r = 20; r < 160 && !ring; r += 4) {
+    for (let k = 0; k < 16 && !ring; k++) {
+      const p = { x: at.x + r * Math.cos((k / 16) * 2 * Math.PI), y: at.y + r * Math.sin((k / 16) * 2 * Math.PI) };
+      await page.mouse.move(p.x, p.y);
+      const g = await page.evaluate(() => window.__betweener.gizmo);
+      if (g && ['X', 'Y', 'Z', 'E'].includes(g.axis)) ring = p;
+    }
+  }
+  assert.ok(ring, 'a ring of the rotate gizmo');
+  const before = (await session()).project.keyframes.find((k) => k.frame === 0);
+  await drag(ring, { x: ring.x + 35, y: ring.y + 25 }, 10, 400);
+  await settle();
+  const after = (await session()).project.keyframes.find((k) => k.frame === 0);
+  assert.notDeepEqual(after.rotations[joint], before.rotations[joint], 'the joint turned');
+  for (const name of Object.keys(before.rotations)) if (name !== joint) assert.deepEqual(after.rotations[name], before.rotations[name], name);
+  // the keyframe's local rotation gives back, by the server's FK, the global orientation the gizmo holds
+  const held = (await page.evaluate(() => window.__betweener.gizmo)).quaternion;
+  const global = (await rest(`/api/sessions/${await sessionId()}/curves?joints=${joint}`))[joint].rotations[0];
+  const dot = Math.abs(held.reduce((sum, v, i) => sum + v * global[i], 0));
+  assert.ok(dot > 0.9999, `server orientation = gizmo orientation (|q.q'| = ${dot})`);
+  await page.keyboard.press('Control+z');
+  await settle();
+  assert.deepEqual((await session()).project.keyframes.find((k) => k.frame === 0), before, 'one undo restores it');
+});
+
 test('on a keyframe, Move root (W) drags the root with the gizmo', async () => {
   await page.keyboard.press('Home');
   await page.keyboard.press('w');
