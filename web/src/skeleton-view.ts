@@ -24,7 +24,7 @@ export class SkeletonView {
     // unit height, base at the origin: a bone is placed at its parent and scaled to its length
     const cylinder = new CylinderGeometry(BONE_RADIUS, BONE_RADIUS, 1, 8, 1, true).translate(0, 0.5, 0);
     const J = info.joints.length;
-    this.joints = new InstancedMesh(new SphereGeometry(JOINT_RADIUS, 12, 8), material, J);
+    this.joints = new InstancedMesh(new SphereGeometry(JOINT_RADIUS, transparent ? 8 : 12, transparent ? 5 : 8), material, J);
     this.bones = new InstancedMesh(cylinder, material, Math.max(1, info.parents.filter((p) => p >= 0).length));
     for (const mesh of [this.joints, this.bones]) {
       mesh.instanceMatrix.setUsage(DynamicDrawUsage);
