@@ -10,7 +10,7 @@ export function fromQuaternion(q: Quaternion): WireQuat {
   return [q.w, q.x, q.y, q.z];
 }
 
-export class ApiError extends Error {}
+class ApiError extends Error {}
 
 async function call<T>(method: string, path: string, body?: unknown, raw = false): Promise<T> {
   const init: RequestInit = { method, headers: {} };

@@ -3,7 +3,7 @@ import {
 } from 'three';
 import { frames, state, type Vec3 } from './state';
 
-export const SPHERE_RADIUS = 0.018;
+const SPHERE_RADIUS = 0.018;
 const CURRENT_SCALE = 1.8;
 const GENERATED = new Color(0x22d3ee);
 const CONSTRAINED = new Color(0xf472b6);
