@@ -79,7 +79,9 @@ export class GraphEditor {
     return this.curve()?.euler[frame];
   }
 
+  /** Frame and value to canvas pixels and back, for what the curves are now (drawn or not yet). */
   private geometry() {
+    this.fitRange();
     const w = this.canvas.clientWidth;
     const h = this.canvas.clientHeight;
     const n = Math.max(2, frames());
@@ -125,7 +127,6 @@ export class GraphEditor {
       this.legend.textContent = '';
       return;
     }
-    this.fitRange();
     const g = this.geometry();
     const order = curve.euler_order.toUpperCase();
     const legend = [...order].map((a) => `<span style="color:${AXIS_COLOURS[a]}">${a}</span>`).join('') + `<span class="hint">${order} (deg)</span>`;
