@@ -45,6 +45,8 @@ const distance = (a, b) => Math.hypot(a[0] - b[0], a[1] - b[1], a[2] - b[2]);
 async function settle() {
   await page.waitForFunction(() => window.__betweener.idle, null, { timeout: 30_000 });
   await page.waitForTimeout(250);
+  // and drawn: sphere positions for the next press are the ones on screen
+  await page.evaluate(() => new Promise((done) => requestAnimationFrame(() => requestAnimationFrame(done))));
 }
 
 /** Until the viewport is back at full resolution (it draws smaller while frames follow each other). */
