@@ -3,7 +3,7 @@
 import { after, before, test } from 'node:test';
 import assert from 'node:assert/strict';
 import { execFileSync } from 'node:child_process';
-import { mkdirSync, mkdtempSync, readFileSync, writeFileSync } from 'node:fs';
+import { existsSync, mkdirSync, mkdtempSync, readFileSync, writeFileSync } from 'node:fs';
 import { tmpdir } from 'node:os';
 import { join } from 'node:path';
 import { chromium } from 'playwright-core';
@@ -315,7 +315,14 @@ test('contact toggles and the delete buttons of the constraint list', async () =
 });
 
 test('a keyframe from an imported BVH take', async () => {
-  const sample = process.env.BETWEENER_SAMPLE_BVH ?? '/work/shared/data/samples/dataset-2_walk_normal_001.bvh';
+  let sample = process.env.BETWEENER_SAMPLE_BVH ?? join(import.meta.dirname, '../../../shared/data/samples/dataset-2_walk_normal_001.bvh');
+  if (!existsSync(sample)) {
+    // no motion data on this machine: a take the server itself writes is a real BVH on the skeleton
+    const response = await fetch(`${URL}/api/sessions/${await sessionId()}/export.bvh`);
+    assert.ok(response.ok);
+    sample = join(work, 'take.bvh');
+    writeFileSync(sample, await response.text());
+  }
   await page.setInputFiles('[data-testid=import-bvh]', sample);
   await page.waitForFunction(() => document.querySelector('[data-testid=take-list]').value !== '');
   const track = await page.locator('[data-testid=timeline-track]').boundingBox();
@@ -323,7 +330,7 @@ test('a keyframe from an imported BVH take', async () => {
   const frame = 15;
   await page.mouse.click(track.x + 10 + (frame / (frames - 1)) * (track.width - 20), track.y + track.height / 2);
   assert.equal(await page.evaluate(() => window.__betweener.state.frame), frame);
-  await page.fill('[data-testid=take-frame]', '40');
+  await page.fill('[data-testid=take-frame]', '20');
   await page.click('[data-testid=key-from-take]');
   await page.waitForFunction((f) => window.__betweener.state.session.project.keyframes.some((k) => k.frame === f), frame);
   const s = await session();
