@@ -73,3 +73,17 @@ def test_editor_in_browser(editor_server, tmp_path):
     if report.exists():
         print("browser figures:", json.dumps(json.loads(report.read_text())))
     assert run.returncode == 0, run.stdout[-8000:] + run.stderr[-4000:]
+
+
+def test_edit_serves_the_editor_and_prints_its_address(tmp_path):
+    port = _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "betweener", "edit", "--no-browser", "--port", str(port),
+                             "--projects", str(tmp_path / "projects")], stdout=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()  # printed once the server accepts connections
+        assert f"http://127.0.0.1:{port}/" in line
+        page = urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10).read().decode()
+        assert "<title>Betweener" in page and "/assets/" in page
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -178,7 +179,9 @@ def cmd_edit(args: argparse.Namespace) -> int:
 
     def ready(url: str) -> None:
         print(f"betweener: the editor is at {url} (Ctrl+C stops it), projects in {args.projects}", flush=True)
-        if not args.no_browser:
+        # without a display, webbrowser would start a text browser in this terminal
+        graphical = sys.platform in ("darwin", "win32") or os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+        if not args.no_browser and graphical:
             webbrowser.open(url)
 
     serve(model, args.projects, args.host, args.port, on_ready=ready)
