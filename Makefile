@@ -1,6 +1,6 @@
 # make run   - install and run the main job
 # make test  - install and run every test
-.PHONY: install run test bench
+.PHONY: install run test bench results
 
 install:
 	@scripts/install.sh
@@ -14,3 +14,10 @@ test:
 
 bench: install
 	.venv/bin/python benchmarks/sampler.py --cache data/bn2
+
+# docs/results.md's tables, reports/eval-test.json and docs/figures/: every method on the same 1000 test windows
+results: install
+	.venv/bin/betweener eval --data data/bn2 --split test --windows 1000 --seed 0 --exact \
+	  --checkpoint models/skel-betweener-bn2.pt \
+	  $$([ -f models/twostage-bn2.pt ] && echo --checkpoint models/twostage-bn2.pt) \
+	  --out reports/eval-test.json --figures docs/figures --results docs/results.md

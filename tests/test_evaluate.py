@@ -61,3 +61,19 @@ def test_exact_rows_meet_the_constraints_on_the_same_windows(sample_cache):
     assert list(res) == [*BASELINES, "tiny", "tiny + exact"]
     assert res["tiny"]["constraint_l2p"] > 0.01 > res["tiny + exact"]["constraint_l2p"]
     assert res["tiny + exact"]["constraint_geor"] < 0.01
+
+
+def test_splice_tables_replaces_only_the_marked_part(tmp_path):
+    from betweener.evaluate import TABLES_BEGIN, TABLES_END, splice_tables
+
+    report = {"split": "test", "windows": 2, "seed": 0, "per_joint": {}, "by_length": {},
+              "results": {"in-distribution": {"interpolation": {"l2p": 0.5, "geor": 0.25, "constraint_l2p": 0.0,
+                                                                "constraint_geor": 0.0, "foot_skating": 1.0,
+                                                                "npss": 0.1}}}}
+    doc = tmp_path / "results.md"
+    doc.write_text(f"# Results\nwords before\n{TABLES_BEGIN}\nold table\n{TABLES_END}\nwords after\n")
+    splice_tables(report, doc)
+    splice_tables(report, doc)  # idempotent
+    text = doc.read_text()
+    assert text.startswith("# Results\nwords before\n") and text.endswith("words after\n")
+    assert "old table" not in text and text.count("| in-distribution | Motion L2P | 0.5000 |") == 1

@@ -229,6 +229,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         write_report(report, args.out)
+    if args.results:
+        from .evaluate import splice_tables
+
+        splice_tables(report, args.results)
+        print(f"updated the tables of {args.results}")
     if args.figures:
         from .figures import write_figures
 
@@ -385,6 +390,9 @@ bundled: run 'betweener prepare lafan1 --source DIR --out data/lafan1'.
     p.add_argument("--out", default=None, help="write the report here (.json, plus .md beside it)")
     p.add_argument("--exact", action="store_true",
                    help="also report each model after the exact post-pass (options.exact), as '<name> + exact'")
+    p.add_argument("--results", default=None, metavar="FILE.md",
+                   help="also put the tables into this Markdown file, between its "
+                        "'<!-- eval tables: begin -->' and '<!-- eval tables: end -->' lines (docs/results.md)")
     p.add_argument("--figures", default=None, metavar="DIR",
                    help="also write the figures (constraint L2P vs ratio, L2P vs window length, "
                         "joint trajectories) as PNG into DIR")

@@ -173,3 +173,18 @@ def write_report(report: dict, out: str | Path) -> None:
     out = Path(out)
     out.write_text(json.dumps(report, indent=1))
     out.with_suffix(".md").write_text(markdown_table(report))
+
+
+TABLES_BEGIN, TABLES_END = "<!-- eval tables: begin -->", "<!-- eval tables: end -->"
+
+
+def splice_tables(report: dict, document: str | Path) -> None:
+    """Put the report's tables into a Markdown document between the TABLES_BEGIN and
+    TABLES_END marker lines (docs/results.md), keeping the rest of it as written."""
+    document = Path(document)
+    text = document.read_text()
+    if TABLES_BEGIN not in text or TABLES_END not in text:
+        raise ValueError(f"{document}: needs the lines {TABLES_BEGIN} and {TABLES_END} around the tables")
+    head, rest = text.split(TABLES_BEGIN, 1)
+    _, tail = rest.split(TABLES_END, 1)
+    document.write_text(f"{head}{TABLES_BEGIN}\n{markdown_table(report)}{TABLES_END}{tail}")
