@@ -61,6 +61,27 @@ def test_exact_rows_meet_the_constraints_on_the_same_windows(sample_cache):
     assert list(res) == [*BASELINES, "tiny", "tiny + exact"]
     assert res["tiny"]["constraint_l2p"] > 0.01 > res["tiny + exact"]["constraint_l2p"]
     assert res["tiny + exact"]["constraint_geor"] < 0.01
+    assert set(report["stability"]) == {"tiny", "tiny + exact"}
+    assert all(v >= 0 for v in report["stability"].values())
+
+
+def test_stability_error_is_zero_for_a_model_that_ignores_constraints_only(sample_cache):
+    from betweener.evaluate import fixed_windows, stability_errors
+
+    cache = MotionCache(sample_cache, "train")
+    sk = cache.skeleton
+    torch.manual_seed(0)
+    model = SkelBetweener(ModelConfig(width=16, layers=1, heads=2, time_encoding=8), sk.parents, sk.feet).eval()
+    batches = fixed_windows(cache, 10, seed=1, batch=5)
+    torch.nn.init.normal_(model.decoder.net[-1].weight, std=0.05)
+    assert stability_errors({"random": model}, batches, sk, seed=1)["random"] > 0  # a network moves
+    # a constant model: positions that never depend on the constraints
+    class Still(torch.nn.Module):
+        def forward(self, inputs):
+            out = model(inputs)
+            out.fk_positions = inputs.root_positions[:, :1, None].expand_as(out.fk_positions).clone()
+            return out
+    assert stability_errors({"still": Still()}, batches, sk, seed=1)["still"] == 0.0
 
 
 def test_splice_tables_replaces_only_the_marked_part(tmp_path):

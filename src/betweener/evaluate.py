@@ -122,8 +122,55 @@ def evaluate(models: dict[str, SkelBetweener], cache: MotionCache, windows: int 
             per_joint = {m: dict(zip(sk.joints, (joint_sums[m] / joint_counts.clamp(min=1)).tolist())) for m in methods}
             by_length = {m: {str(f): lengths[f][m][0] / max(1.0, lengths[f][m][1]) for f in sorted(lengths)}
                          for m in methods}
-    return {"windows": len(batches) * batches[0].shape[0], "seed": seed, "split": cache.split,
-            "results": results, "per_joint": per_joint, "by_length": by_length}
+    report = {"windows": len(batches) * batches[0].shape[0], "seed": seed, "split": cache.split,
+              "results": results, "per_joint": per_joint, "by_length": by_length}
+    if models:
+        report["stability"] = stability_errors(models, batches, sk, seed, exact)
+    return report
+
+
+@torch.no_grad()
+def stability_errors(models: dict, batches: list, sk, seed: int, exact: bool = False) -> dict[str, float]:
+    """The *stability error* (m) of each model: the mean displacement of every joint over the
+    whole window when one position constraint is added where the model already puts that joint.
+
+    Windows carry the in-distribution protocol's constraints; each gets one more, on a random
+    interior (frame, joint) without a position constraint. An ideal rig moves nothing (0 m).
+    """
+    g = torch.Generator().manual_seed(seed * 100 + 50)
+    sums = {n: 0.0 for m in models for n in ([m, f"{m} + exact"] if exact else [m])}
+    count = 0
+    for w in batches:
+        b, t, j = w.shape
+        true_rot = quaternion_to_matrix(w.rotations)
+        masks, target_pos, target_rot = sample_eval_constraints(w.positions, true_rot, protocol("in-distribution"), g)
+        target_q = torch.where(masks.rotation[..., None], matrix_to_quaternion(target_rot), w.rotations)
+        free = ~masks.position
+        free[:, [0, -1]] = False
+        pick = torch.multinomial(free.view(b, t * j).double(), 1, generator=g)[:, 0]    # (B,) a free entry each
+        frame, joint = pick // j, pick % j
+        rows = torch.arange(b)
+        added = masks.position.clone()
+        added[rows, frame, joint] = True
+        masks2 = Masks(masks.keyframes, added, masks.rotation, masks.contact)
+        for m_name, model in models.items():
+            inputs = Inputs(target_pos, target_q, w.contacts, w.local_rotations, w.root_positions, w.offsets, masks)
+            out = model(inputs)
+            runs = [(m_name, out.fk_positions, lambda o, mk, tp: o.fk_positions)]
+            if exact:
+                first = with_exact_constraints(out.local_rotations, out.root_positions, w, masks, target_pos,
+                                               target_rot, sk.parents)[0]
+                runs.append((f"{m_name} + exact", first, lambda o, mk, tp: with_exact_constraints(
+                    o.local_rotations, o.root_positions, w, mk, tp, target_rot, sk.parents)[0]))
+            for name, before, final in runs:
+                pos2 = target_pos.clone()
+                pos2[rows, frame, joint] = before[rows, frame, joint].to(pos2.dtype)   # where it already is
+                out2 = model(Inputs(pos2, target_q, w.contacts, w.local_rotations, w.root_positions, w.offsets,
+                                    masks2))
+                moved = (final(out2, masks2, pos2).double() - before.double()).norm(dim=-1)   # (B, T, J)
+                sums[name] += float(moved.mean(dim=(1, 2)).sum())
+        count += b
+    return {n: v / count for n, v in sums.items()}
 
 
 ROWS = {"l2p": "Motion L2P", "geor": "Motion GeoR", "constraint_l2p": "Constraint L2P",
@@ -154,6 +201,11 @@ def markdown_table(report: dict) -> str:
         for m in methods:
             lines.append(f"| {m} | " + " | ".join(f"{res[p][m]['l2p']:.4f} / {res[p][m]['geor']:.4f}"
                                                   for p in sweep) + " |")
+    if report.get("stability"):
+        lines += ["", "**Stability error**: mean joint displacement over the window when one position "
+                  "constraint is added where the joint already is (m; 0 is ideal).", "",
+                  "| method | stability error |", "| --- | --- |"]
+        lines += [f"| {m} | {v:.4f} |" for m, v in report["stability"].items()]
     if report.get("by_length"):
         lengths = list(next(iter(report["by_length"].values())))
         lines += ["", "**Motion L2P by window length** (in-distribution).", "",
