@@ -112,6 +112,12 @@ def test_losses_on_hand_cases(cache):
     terms = losses(moved, w, masks, sk.feet, LossWeights())
     assert float(terms["fk_pos"]) == pytest.approx(0.05, abs=1e-6)
     assert float(terms["ik"]) == pytest.approx(0.05, abs=1e-6)
+    assert float(terms["smooth"]) < 1e-6  # a constant offset does not accelerate
+    # every joint jitters by +-1 cm along x from frame to frame: accelerations of 4 cm inside
+    sign = (-1.0) ** torch.arange(w.shape[1]).view(1, -1, 1, 1)
+    jitter = type(out)(*list(vars(perfect).values())[:5], w.positions + 0.01 * sign * torch.tensor([1.0, 0, 0]),
+                       perfect.fk_rotations)
+    assert float(losses(jitter, w, masks, sk.feet, LossWeights())["smooth"]) == pytest.approx(0.04, rel=1e-4)
     # contact: predicted 1 on a foot that moves 2 cm per frame, truth 0 everywhere
     moving = w.positions[:, :1].expand_as(w.positions).clone()  # a still pose ...
     moving[:, :, list(sk.feet), 0] += torch.arange(w.shape[1]).view(1, -1, 1) * 0.02  # ... but the feet glide

@@ -344,6 +344,14 @@ class LossWeights:
     fk: float = 1.0              # w_FK, eq. 12
     contact: float = 0.5         # eq. 13, contact L2
     foot_velocity: float = 0.5   # eq. 13, contact x foot velocity
+    # beyond the paper: the FK positions' accelerations against the truth's; without it the
+    # motion's mean acceleration was 2.5x the truth's at step 5,500 (jitter users see at once)
+    smoothness: float = 4.0
+
+
+def _acceleration(positions: torch.Tensor) -> torch.Tensor:
+    """(B, T, J, 3) -> (B, T-2, J, 3) second differences over frames."""
+    return positions[:, 2:] - 2 * positions[:, 1:-1] + positions[:, :-2]
 
 
 def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -384,7 +392,9 @@ def losses(out: Outputs, w, masks: Masks, feet: Sequence[int], weights: LossWeig
         terms["foot_vel"] = (pred_c[:, 1:] * vel).mean()                    # eq. 13, second term
     else:
         terms["contact"] = terms["foot_vel"] = pos_err.new_zeros(())
+    terms["smooth"] = (_acceleration(out.fk_positions) - _acceleration(w.positions)).norm(dim=-1).mean()
     terms["total"] = (weights.position * terms["pos"] + weights.rotation * terms["rot"]
                       + weights.fk_position * terms["fk_pos"] + weights.ik * terms["ik"] + weights.fk * terms["fk"]
-                      + weights.contact * terms["contact"] + weights.foot_velocity * terms["foot_vel"])
+                      + weights.contact * terms["contact"] + weights.foot_velocity * terms["foot_vel"]
+                      + weights.smoothness * terms["smooth"])
     return terms
