@@ -84,3 +84,15 @@ def test_npss_is_zero_for_equal_spectra_and_grows_with_jitter():
     q[..., 0] = 1.0
     q[0, 1] = -q[0, 1]
     assert torch.equal(continuous_quaternions(q), torch.abs(q))
+
+
+def test_mean_jerk_by_hand():
+    from betweener.metrics import mean_jerk
+
+    pos = torch.zeros(1, 5, 1, 3, dtype=torch.float64)
+    pos[0, :, 0, 0] = torch.tensor([0.0, 0.0, 0.0, 0.01, 0.0], dtype=torch.float64)  # a 1 cm blip at frame 3
+    total, count = mean_jerk(pos)
+    # third differences: frames 0-3: 0.01 - 0 = 1 cm; frames 1-4: 0 - 3 * 0.01 = -3 cm
+    assert count == 2 and math.isclose(total, 1.0 + 3.0, rel_tol=1e-9)
+    ramp = torch.arange(6, dtype=torch.float64).view(1, 6, 1, 1).expand(1, 6, 1, 3) ** 2  # constant acceleration
+    assert mean_jerk(ramp)[0] == 0.0

@@ -30,7 +30,7 @@ from .constraints import Masks, protocol, sample_eval_constraints
 from .data import MotionCache, WindowSampler, initial_guess, interpolate_positions, interpolate_rotations
 from .exact import meet_constraints
 from .kinematics import forward_kinematics
-from .metrics import MetricTotals, position_errors
+from .metrics import MetricTotals, foot_skating, mean_jerk, position_errors
 from .model import Inputs, SkelBetweener
 from .rotations import matrix_to_quaternion, quaternion_to_matrix
 
@@ -87,6 +87,11 @@ def evaluate(models: dict[str, SkelBetweener], cache: MotionCache, windows: int 
     sk = cache.skeleton
     methods = [*BASELINES, *[n for m in models for n in ([m, f"{m} + exact"] if exact else [m])]]
     results, per_joint, by_length = {}, {}, {}
+    truth = {"foot_skating": [0.0, 0], "jerk": [0.0, 0]}  # the references for those two metrics
+    for w in batches:
+        for key, (total, count) in (("foot_skating", foot_skating(w.positions, w.contacts, sk.feet)),
+                                    ("jerk", mean_jerk(w.positions))):
+            truth[key] = [truth[key][0] + total, truth[key][1] + count]
     for name in protocols:
         proto = protocol(name)
         g = torch.Generator().manual_seed(seed * 100 + PROTOCOL_SEEDS.index(name))
@@ -123,7 +128,8 @@ def evaluate(models: dict[str, SkelBetweener], cache: MotionCache, windows: int 
             by_length = {m: {str(f): lengths[f][m][0] / max(1.0, lengths[f][m][1]) for f in sorted(lengths)}
                          for m in methods}
     report = {"windows": len(batches) * batches[0].shape[0], "seed": seed, "split": cache.split,
-              "results": results, "per_joint": per_joint, "by_length": by_length}
+              "results": results, "per_joint": per_joint, "by_length": by_length,
+              "truth": {k: total / max(1, count) for k, (total, count) in truth.items()}}
     if models:
         report["stability"] = stability_errors(models, batches, sk, seed, exact)
     return report
@@ -174,7 +180,8 @@ def stability_errors(models: dict, batches: list, sk, seed: int, exact: bool = F
 
 
 ROWS = {"l2p": "Motion L2P", "geor": "Motion GeoR", "constraint_l2p": "Constraint L2P",
-        "constraint_geor": "Constraint GeoR", "foot_skating": "Foot skating (cm/frame)", "npss": "NPSS"}
+        "constraint_geor": "Constraint GeoR", "foot_skating": "Foot skating (cm/frame)", "npss": "NPSS",
+        "jerk": "Mean jerk (cm/frame^3)"}
 
 
 def markdown_table(report: dict) -> str:
@@ -189,10 +196,13 @@ def markdown_table(report: dict) -> str:
              "| --- | --- | " + " | ".join("---" for _ in methods) + " |"]
     for proto in [p for p in ("in-distribution", "ood", "ratio-0") if p in res]:
         for key, label in ROWS.items():
-            vals = [res[proto][m][key] for m in methods]
+            vals = [res[proto][m].get(key, math.nan) for m in methods]
             if all(math.isnan(v) for v in vals):
                 continue
             lines.append(f"| {proto} | {label} | " + " | ".join(f"{v:.4f}" for v in vals) + " |")
+    if report.get("truth"):
+        lines += ["", f"The test motion itself: foot skating {report['truth']['foot_skating']:.4f} cm/frame, "
+                  f"mean jerk {report['truth']['jerk']:.4f} cm/frame^3 (the references for those rows)."]
     sweep = [p for p in ("ratio-0", "ratio-10", "ratio-15", "ratio-20") if p in res]
     if sweep:
         lines += ["", "**Table 2.** Motion L2P / GeoR against the constraint ratio.", "",

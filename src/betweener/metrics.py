@@ -11,6 +11,9 @@
 
 - Foot skating: mean horizontal speed (cm/frame) of a foot joint over the
   frame steps where its ground-truth contact is on at both ends.
+- Jerk: mean norm (cm/frame^3) of the third differences over frames of the
+  predicted global positions, every joint; the truth's is the reference
+  (jitter shows here first).
 - NPSS (normalised power spectrum similarity, Gopalakrishnan et al. 2019,
   as the LAFAN1 benchmark code computes it, power = Re(FFT)^2): per feature
   (each global quaternion component of each joint), the earth mover's
@@ -34,7 +37,7 @@ import torch
 from .constraints import Masks
 from .rotations import matrix_geodesic_distance, matrix_to_quaternion
 
-NAMES = ("l2p", "geor", "constraint_l2p", "constraint_geor", "foot_skating", "npss")
+NAMES = ("l2p", "geor", "constraint_l2p", "constraint_geor", "foot_skating", "npss", "jerk")
 
 
 def position_errors(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -94,6 +97,7 @@ class MetricTotals:
             quats = [continuous_quaternions(matrix_to_quaternion(r.double())).reshape(b, t, -1)
                      for r in (pred_rotations, true_rotations)]
             parts["npss"] = npss(*quats)
+            parts["jerk"] = mean_jerk(pred_positions)
         for name, (total, count) in parts.items():
             self.sums[name] += total
             self.counts[name] += count
@@ -125,6 +129,13 @@ def foot_skating(positions: torch.Tensor, contacts: torch.Tensor, feet) -> tuple
     speed = 100.0 * step[..., [0, 2]].double().norm(dim=-1)                   # (B, T-1, F), cm/frame
     planted = (contacts[:, 1:, feet] > 0.5) & (contacts[:, :-1, feet] > 0.5)
     return masked_sum(speed, planted)
+
+
+def mean_jerk(positions: torch.Tensor) -> tuple[float, int]:
+    """Summed norm (cm/frame^3) of the third differences of positions (B, T, J, 3) over frames, and the count."""
+    p = positions.double()
+    jerk = 100.0 * (p[:, 3:] - 3 * p[:, 2:-1] + 3 * p[:, 1:-2] - p[:, :-3]).norm(dim=-1)     # (B, T-3, J)
+    return float(jerk.sum()), jerk.numel()
 
 
 def npss(predicted: torch.Tensor, target: torch.Tensor) -> tuple[float, float]:
