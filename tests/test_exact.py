@@ -280,3 +280,26 @@ def test_meet_constraints_refuses_a_constraint_on_a_keyframe(model, generated):
     with pytest.raises(ValueError, match="keyframe"):
         exact.meet_constraints(q, root, torch.tensor(sk.offsets), sk.parents, torch.zeros(T, sk.num_joints, 3), pm,
                                keyframes=[0, T - 1])
+
+
+def test_planted_feet_stay_where_they_were_while_the_rest_is_corrected(model, generated):
+    sk = model.skeleton
+    q, root = generated
+    # the hips and a hand are moved (the hips carry both legs along), the left foot is planted throughout
+    offsets, before, pt, pm, rt, rm = _moved_targets(sk, q, root, positions=[(14, "Hips"), (16, "Hand_R")],
+                                                     rotations=[])
+    planted = torch.zeros(T, sk.num_joints, dtype=torch.bool)
+    foot = sk.index("Foot_L")
+    planted[:, foot] = True
+    free_q, free_root = exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, rt, rm, keyframes=[0, T - 1],
+                                               radius=RADIUS)
+    q2, root2 = exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, rt, rm, keyframes=[0, T - 1],
+                                       radius=RADIUS, planted=planted)
+    grot0, _ = forward_kinematics(quaternion_to_matrix(q), root, offsets, sk.parents)
+    _, slid = forward_kinematics(quaternion_to_matrix(free_q), free_root, offsets, sk.parents)
+    grot2, kept = forward_kinematics(quaternion_to_matrix(q2), root2, offsets, sk.parents)
+    assert float((slid[:, foot] - before[:, foot]).norm(dim=-1).max()) > 0.02      # without: the foot moves
+    assert float((kept[:, foot] - before[:, foot]).norm(dim=-1).max()) < 1e-6      # with: it stays put ...
+    torch.testing.assert_close(grot2[:, foot], grot0[:, foot], atol=1e-9, rtol=0)  # ... and keeps its turn
+    pos_err, _ = exact.constraint_errors(q2, root2, offsets, sk.parents, pt, pm, rt, rm)
+    assert pos_err.max() < 1e-6                                                    # the constraints still hold

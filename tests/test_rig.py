@@ -238,7 +238,7 @@ def test_curves_are_the_generated_trajectory(model):
     grot, gpos = m.global_transforms()
     j = rig.skeleton.index(hand)
     np.testing.assert_allclose(c["positions"], gpos[:, j])
-    R = euler_to_matrix(torch.tensor(c["euler"]), c["euler_order"])
+    R = euler_to_matrix(torch.tensor(c["euler"], dtype=torch.float64), c["euler_order"])
     np.testing.assert_allclose(R.numpy(), quaternion_to_matrix(torch.from_numpy(grot[:, j])).numpy(), atol=1e-9)
     assert c["constrained"] == {"position": [7], "rotation": [9], "contact": []}
     assert c["keyframes"] == [0, 23]

@@ -45,11 +45,12 @@ def fixed_windows(cache: MotionCache, windows: int, seed: int, batch: int = 50) 
     return [sampler.sample() for _ in range(math.ceil(windows / batch))]
 
 
-def with_exact_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor, w, masks: Masks,
-                           target_pos: torch.Tensor, target_rot: torch.Tensor,
+def with_exact_constraints(out, w, masks: Masks, target_pos: torch.Tensor, target_rot: torch.Tensor,
                            parents) -> tuple[torch.Tensor, torch.Tensor]:
-    """A model's motion (local (B, T, J, 3, 3), root (B, T, 3)) after the exact post-pass,
-    window by window: global positions (B, T, J, 3) and orientations (B, T, J, 3, 3)."""
+    """A model's Outputs after the exact post-pass (feet planted where the model says they are,
+    as the rig does), window by window: global positions (B, T, J, 3) and orientations (B, T, J, 3, 3)."""
+    local_rotations, root_positions = out.local_rotations, out.root_positions
+    planted = torch.where(masks.contact, w.contacts > 0.5, out.contacts > 0.5)
     sparse = masks.constrained()
     local_q = matrix_to_quaternion(local_rotations.double())
     rots, roots = [], []
@@ -57,7 +58,7 @@ def with_exact_constraints(local_rotations: torch.Tensor, root_positions: torch.
         keys = masks.keyframes[b].nonzero()[:, 0].tolist()
         q, r = meet_constraints(local_q[b], root_positions[b].double(), w.offsets[b].double(), parents,
                                 target_pos[b].double(), sparse.position[b], target_rot[b].double(),
-                                sparse.rotation[b], keyframes=keys)
+                                sparse.rotation[b], keyframes=keys, planted=planted[b])
         rots.append(q)
         roots.append(r)
     rot, pos = forward_kinematics(quaternion_to_matrix(torch.stack(rots)), torch.stack(roots),
@@ -111,7 +112,7 @@ def evaluate(models: dict[str, SkelBetweener], cache: MotionCache, windows: int 
                 predictions[m_name] = (out.fk_positions, out.fk_rotations)
                 if exact:
                     predictions[f"{m_name} + exact"] = with_exact_constraints(
-                        out.local_rotations, out.root_positions, w, masks, target_pos, target_rot, sk.parents)
+                        out, w, masks, target_pos, target_rot, sk.parents)
             unknown = (~masks.position).double()                                        # (B, T, J)
             joint_counts += unknown.sum(dim=(0, 1))
             frames = w.shape[1]
@@ -164,10 +165,9 @@ def stability_errors(models: dict, batches: list, sk, seed: int, exact: bool = F
             out = model(inputs)
             runs = [(m_name, out.fk_positions, lambda o, mk, tp: o.fk_positions)]
             if exact:
-                first = with_exact_constraints(out.local_rotations, out.root_positions, w, masks, target_pos,
-                                               target_rot, sk.parents)[0]
+                first = with_exact_constraints(out, w, masks, target_pos, target_rot, sk.parents)[0]
                 runs.append((f"{m_name} + exact", first, lambda o, mk, tp: with_exact_constraints(
-                    o.local_rotations, o.root_positions, w, mk, tp, target_rot, sk.parents)[0]))
+                    o, w, mk, tp, target_rot, sk.parents)[0]))
             for name, before, final in runs:
                 pos2 = target_pos.clone()
                 pos2[rows, frame, joint] = before[rows, frame, joint].to(pos2.dtype)   # where it already is

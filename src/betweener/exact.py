@@ -478,7 +478,8 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
                      parents: Sequence[int], position_targets: torch.Tensor | None = None,
                      position_mask: torch.Tensor | None = None, rotation_targets: torch.Tensor | None = None,
                      rotation_mask: torch.Tensor | None = None, keyframes: Sequence[int] = (),
-                     radius: float = 8.0, passes: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+                     radius: float = 8.0, passes: int = 1,
+                     planted: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """A motion changed so that it meets every position and rotation constraint exactly.
 
     Args:
@@ -495,6 +496,11 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
             returned unchanged, bit for bit.
         passes: blended passes (solve at the constrained frames, spread the
             corrections) before the final exact pass.
+        planted: (T, J) bool, limb ends (feet) in contact: wherever the
+            correction reached them they are put back where the input had
+            them, with the input's global orientation, by two-bone IK on their
+            limb, so a drag elsewhere does not make a planted foot slide.
+            Skipped on frames where the limb itself carries a constraint.
 
     Returns:
         local rotations (T, J, 4) and root positions (T, 3), new tensors of
@@ -554,6 +560,9 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
     fl = frames.tolist()
     correct(np.concatenate([_falloff([f], t, radius, stops + [h for h in fl if h != f]) for f in fl]), exact=True)
 
+    if planted is not None:
+        _replant(L, x, L0, _np(root_positions), off, parents, _np(planted).astype(bool) & touched[:, None],
+                 pm | rm)
     idx = np.nonzero(touched)[0]
     q = q_in.copy()
     new_q = _quat(L[idx])
@@ -563,6 +572,29 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
     x_out = _np(root_positions).copy()
     x_out[idx] = x[idx]
     return _tensor(q, local_rotations), _tensor(x_out, root_positions)
+
+
+def _replant(L, x, L0, x0, offsets, parents, planted, constrained) -> None:
+    """Put planted limb ends (T, J) back where the motion L0, x0 had them; L changed in place."""
+    chains = limb_chains(parents)
+    below = _ancestry(parents)                     # (J, J): [k, j] true when j is k or an ancestor of k
+    for end in np.nonzero(planted.any(0))[0]:
+        if end not in chains:
+            continue
+        hip, knee = chains[end]
+        limb = below[:, hip]                       # the hip and everything under it
+        frames = np.nonzero(planted[:, end] & ~(constrained & limb[None]).any(1))[0]
+        if len(frames) == 0:
+            continue
+        G, P = _fk(L[frames], x[frames], offsets, parents)
+        G0, P0 = _fk(L0[frames], x0[frames], offsets, parents)
+        rot_a, rot_b = _two_bone(P[:, hip], P[:, knee], P[:, end], P0[:, end])
+        parent_g = G[:, parents[hip]] if parents[hip] >= 0 else np.broadcast_to(_EYE, rot_a.shape)
+        hip_g = rot_a @ G[:, hip]
+        knee_g = rot_a @ rot_b @ G[:, knee]
+        L[frames, hip] = _T(parent_g) @ hip_g
+        L[frames, knee] = _T(G[:, hip]) @ rot_b @ G[:, knee]
+        L[frames, end] = _T(knee_g) @ G0[:, end]
 
 
 def constraint_errors(local_rotations: torch.Tensor, root_positions: torch.Tensor, offsets: torch.Tensor,

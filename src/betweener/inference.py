@@ -139,8 +139,9 @@ class Inbetweener:
         root_w[frames] = r.keyframe_roots
         if r.exact:  # options.exact: meet every constraint exactly by the post-pass of exact.py
             c = r.masks.constrained()
+            planted = torch.where(r.given_contacts[0], r.contacts[0] > 0.5, out.contacts[0].double() > 0.5)
             local_q, root_w = meet_constraints(local_q, root_w, offsets, sk.parents, r.positions[0], c.position[0],
-                                               r.rotations[0], c.rotation[0], keyframes=frames)
+                                               r.rotations[0], c.rotation[0], keyframes=frames, planted=planted)
         contacts_out = out.contacts[0, :, list(sk.feet)].double().numpy() if sk.feet else None
         return Motion(sk, local_q.numpy(), root_w.numpy(), self.fps, contacts_out)
 
