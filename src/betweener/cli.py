@@ -106,7 +106,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         cfg = TrainConfig.from_dict({"arch": "twostage", "out": "runs/twostage", "ood_fraction": 0.0})
     else:
         cfg = TrainConfig.from_dict(json.loads(Path(args.config).read_text()))
-    for name in ("data", "out", "steps", "batch_size", "eval_every"):
+    for name in ("data", "out", "steps", "batch_size", "eval_every", "threads"):
         if getattr(args, name) is not None:
             setattr(cfg, name, getattr(args, name))
     release = args.release
@@ -332,6 +332,9 @@ Runs data-parallel with PyTorch's own launcher:
     p.add_argument("--steps", type=int, default=None, help="length of the schedule, in steps")
     p.add_argument("--batch-size", type=int, default=None)
     p.add_argument("--eval-every", type=int, default=None)
+    p.add_argument("--threads", type=int, default=None,
+                   help="intra-op threads (default: all cores; 1 when another job shares them: "
+                        "threads that wait on each other for a busy core slow a step several times)")
     p.add_argument("--max-steps", type=int, default=None, help="stop this run after so many steps")
     p.add_argument("--max-minutes", type=float, default=None, help="stop this run after so many minutes")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
