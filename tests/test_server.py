@@ -203,3 +203,19 @@ def test_edit_refuses_to_start_without_the_editor_build(tmp_path, monkeypatch, c
     monkeypatch.setattr(server, "EDITOR", tmp_path / "missing")
     assert main(["edit", "--no-browser", "--projects", str(tmp_path / "p")]) == 1
     assert "npm run build" in capsys.readouterr().err
+
+
+def test_at_the_session_limit_the_longest_unused_unconnected_session_makes_room(model, tmp_path, monkeypatch):
+    from betweener import server
+
+    monkeypatch.setattr(server, "MAX_SESSIONS", 3)
+    c = TestClient(create_app(model, tmp_path / "projects"))
+    a, b, d = (c.post("/api/sessions", json={"frames": 10}).json()["id"] for _ in range(3))
+    c.get(f"/api/sessions/{a}")                              # a is used again: b is now the oldest
+    with c.websocket_connect(f"/api/sessions/{b}/live"):     # ... but an editor is connected to b
+        e = c.post("/api/sessions", json={"frames": 10}).json()["id"]
+        assert c.get(f"/api/sessions/{d}").status_code == 404   # so d, unused and unconnected, went
+        assert c.get(f"/api/sessions/{b}").status_code == 200
+        with c.websocket_connect(f"/api/sessions/{a}/live"), c.websocket_connect(f"/api/sessions/{e}/live"):
+            full = c.post("/api/sessions", json={"frames": 10})
+            assert full.status_code == 429 and "at most 3" in full.json()["detail"]

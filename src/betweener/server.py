@@ -29,6 +29,7 @@ import json
 import re
 import secrets
 import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Literal
@@ -138,6 +139,8 @@ class LiveMessage(BaseModel):
 class Session:
     rig: Rig
     lock: threading.Lock = field(default_factory=threading.Lock)  # one rig, touched by one thread at a time
+    used: float = field(default_factory=time.monotonic)          # last request, for evicting abandoned ones
+    connections: int = 0                                          # open live WebSockets (an open editor)
 
 
 def _error(e: Exception) -> HTTPException:
@@ -178,7 +181,18 @@ def create_app(model: Inbetweener, projects: str | Path) -> FastAPI:
     def session(sid: str) -> Session:
         if sid not in sessions:
             raise HTTPException(status_code=404, detail=f"session: no session '{sid}'")
+        sessions[sid].used = time.monotonic()
         return sessions[sid]
+
+    def make_room() -> None:
+        """At the limit, close the longest-unused session that no editor is connected to (a page
+        reloaded or closed leaves its session behind); refuse when every one is live."""
+        if len(sessions) < MAX_SESSIONS:
+            return
+        idle = [sid for sid, s in sessions.items() if s.connections == 0]
+        if not idle:
+            raise HTTPException(status_code=429, detail=f"sessions: at most {MAX_SESSIONS} open; close one first")
+        del sessions[min(idle, key=lambda sid: sessions[sid].used)]
 
     def project_path(name: str) -> Path:
         if not PROJECT_NAME.fullmatch(name):
@@ -217,8 +231,7 @@ def create_app(model: Inbetweener, projects: str | Path) -> FastAPI:
 
     @app.post("/api/sessions", status_code=201)
     def new_session(body: NewSession) -> dict:
-        if len(sessions) >= MAX_SESSIONS:
-            raise HTTPException(status_code=429, detail=f"sessions: at most {MAX_SESSIONS} open; close one first")
+        make_room()
         rig = Rig.load(model, _existing(project_path(body.project))) if body.project else Rig.new(model, body.frames)
         rig.exact = body.exact
         sid = secrets.token_urlsafe(9)
@@ -343,6 +356,7 @@ def create_app(model: Inbetweener, projects: str | Path) -> FastAPI:
             await ws.close(code=4404, reason=f"no session '{sid}'")
             return
         s = sessions[sid]
+        s.connections += 1
         inbox: asyncio.Queue = asyncio.Queue()
 
         async def receive():
@@ -368,6 +382,8 @@ def create_app(model: Inbetweener, projects: str | Path) -> FastAPI:
             pass
         finally:
             reader.cancel()
+            s.connections -= 1
+            s.used = time.monotonic()
 
     @app.get("/docs", response_class=HTMLResponse, include_in_schema=False)
     def docs() -> str:

@@ -4,7 +4,7 @@ import { initCurveJoints } from './curve-joints';
 import { GraphEditor } from './graph';
 import { initKeyframes } from './keyframes';
 import { initMenubar } from './menubar';
-import { fail, openSession, redo, setFrame, undo } from './session';
+import { SESSION_KEY, fail, openSession, redo, setFrame, undo } from './session';
 import { signals } from './signals';
 import { state, type Vec3 } from './state';
 import { initTimeline, togglePlay } from './timeline';
@@ -82,8 +82,11 @@ async function main(): Promise<void> {
     else if (key === 'w') setMode('translate');
   });
 
+  // a reload reopens this tab's session (sessionStorage is per tab), so unsaved work survives it
   const project = new URLSearchParams(location.search).get('project');
-  await openSession(project ? await api.openProject(project) : await api.newSession(30));
+  const kept = project ? null : sessionStorage.getItem(SESSION_KEY);
+  const resumed = kept ? await api.getSession(kept).catch(() => null) : null;
+  await openSession(resumed ?? (project ? await api.openProject(project) : await api.newSession(30)));
 
   // read-only views for browser tests; nothing here changes the editor
   Object.defineProperty(window, '__betweener', {

@@ -134,8 +134,12 @@ export async function refreshAll(s?: SessionState): Promise<void> {
   signals.motionChanged.dispatch();
 }
 
+/** Where a tab keeps its session id across reloads. */
+export const SESSION_KEY = 'betweener.session';
+
 export async function openSession(s: SessionState): Promise<void> {
   const previous = state.session?.id;
+  sessionStorage.setItem(SESSION_KEY, s.id);
   live?.close();
   state.session = s;
   state.curves = {};

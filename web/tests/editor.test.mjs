@@ -442,6 +442,16 @@ test('timeline: play, loop, scrub and shot length', async () => {
   assert.ok(s.project.keyframes.some((k) => k.frame === 44), 'the last frame holds a keyframe');
 });
 
+test('a reload reopens the same session, its work intact', async () => {
+  const id = await sessionId();
+  const before = (await session()).project;
+  await page.reload();
+  await page.waitForFunction((sid) => window.__betweener?.sessionId === sid && window.__betweener.idle, id);
+  const after = (await session()).project;
+  assert.deepEqual(after.constraints, before.constraints);
+  assert.deepEqual(after.keyframes, before.keyframes);
+});
+
 test('no console errors over the whole session', () => {
   assert.deepEqual(errors, []);
 });
