@@ -98,3 +98,36 @@ def test_info_json(checkpoint, capsys):
     assert len(info["joints"]) == 21 and info["parents"][0] == -1 and info["fps"] == 30
     assert np.asarray(info["offsets"]).shape == (21, 3)
     assert info["config"]["width"] == 32
+
+
+@pytest.mark.parametrize("exact", [False, True])
+def test_area_of_influence_leaves_farther_frames_alone(checkpoint, motion, exact):
+    """A constraint with radius r changes no frame farther than r from its own (<= 1 mm), while
+    the same constraint without a radius changes the whole window; one elsewhere still acts."""
+    rig = Inbetweener.load(checkpoint)
+    base = request_from_motion(motion, 20, 30, positions=[(22, "Hand_R")])
+    base["options"] = {"exact": exact}
+    before = np.asarray(rig(base)["positions"])
+    pushed = json.loads(json.dumps(base))
+    target = np.asarray(before[12, motion.skeleton.index("Hand_L")]) + [0.15, 0.1, 0.0]
+    pushed["constraints"].append({"frame": 12, "joint": "Hand_L", "position": target.tolist(), "radius": 4})
+    after = np.asarray(rig(pushed)["positions"])
+    moved = np.linalg.norm(after - before, axis=-1).max(-1)                    # (T,) per frame, m
+    far = np.abs(np.arange(30) - 12) > 4
+    assert moved[far].max() <= 1e-3
+    assert moved[~far].max() > 0                                               # it acted where it is
+    if exact:
+        assert np.linalg.norm(after[12, motion.skeleton.index("Hand_L")] - target) < 1e-6
+    del pushed["constraints"][-1]["radius"]
+    everywhere = np.linalg.norm(np.asarray(rig(pushed)["positions"]) - before, axis=-1).max(-1)
+    assert everywhere[far].max() > max(moved[far].max(), 1e-9)               # without a radius it reaches farther
+
+
+def test_radius_is_validated(checkpoint, motion):
+    from betweener.constraints import RequestError
+
+    rig = Inbetweener.load(checkpoint)
+    req = request_from_motion(motion, 20, 12)
+    req["constraints"] = [{"frame": 5, "joint": "Hand_L", "position": [0, 1, 0], "radius": -1}]
+    with pytest.raises(RequestError, match="radius"):
+        rig(req)

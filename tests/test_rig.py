@@ -31,6 +31,7 @@ def _edits(rig: Rig):
     foot = sk.joints[sk.feet[0]]
     mid = rig.pose(0)
     yield lambda: rig.set_constraint(10, sk.joints[-1], "position", [0.3, 1.1, 0.5])
+    yield lambda: rig.set_radius(10, sk.joints[-1], "position", 3)
     yield lambda: rig.set_constraint(12, sk.joints[5], "rotation", [0.98, 0.0, 0.17, 0.0])
     yield lambda: rig.set_constraint(0, foot, "contact", True)
     yield lambda: rig.set_keyframe(15, Pose(mid.rotations, (0.0, 0.9, 0.4)))
@@ -278,3 +279,29 @@ def test_the_rig_meets_a_dragged_constraint_exactly_by_default(model):
     assert np.linalg.norm(after[12] - target) < 1e-3
     rig.exact = False  # the network alone (a tiny untrained one here) stays far from it
     assert np.linalg.norm(np.array(rig.curve("Hand_L")["positions"])[12] - target) > 0.01
+
+
+def test_an_area_of_influence_is_kept_by_drags_and_dropped_with_its_constraint(model):
+    rig = Rig.new(model, frames=30)
+    before = np.array(rig.regenerate().global_transforms()[1])
+    target = (before[12, rig.skeleton.index("Hand_L")] + [0.0, 0.15, 0.1]).tolist()
+    rig.set_constraint(12, "Hand_L", "position", target)
+    rig.set_radius(12, "Hand_L", "position", 3)
+    rig.set_constraint(12, "Hand_L", "position", [target[0], target[1] + 0.01, target[2]], drag="d")
+    assert rig.constraints() == [{"frame": 12, "joint": "Hand_L", "position": [target[0], target[1] + 0.01, target[2]],
+                                  "radius": 3}]
+    after = np.array(rig.regenerate().global_transforms()[1])
+    moved = np.linalg.norm(after - before, axis=-1).max(-1)                    # (T,)
+    far = np.abs(np.arange(30) - 12) > 3
+    assert moved[far].max() <= 1e-3 and moved[12] > 0.05
+    rig.remove_constraint(12, "Hand_L", "position")
+    assert rig.shot.radii == {}
+    rig.undo()
+    assert rig.constraints()[0]["radius"] == 3
+    for bad in (-1, 1.5, True, "3"):
+        with pytest.raises(RequestError, match="radius"):
+            rig.set_radius(12, "Hand_L", "position", bad)
+    with pytest.raises(RequestError, match="no position constraint"):
+        rig.set_radius(13, "Hand_L", "position", 2)
+    rig.set_radius(12, "Hand_L", "position", None)
+    assert "radius" not in rig.constraints()[0]

@@ -46,6 +46,12 @@ def test_a_session_edits_undoes_and_regenerates(client):
     assert [k["frame"] for k in r.json()["project"]["keyframes"]] == [0, 15, 29]
     r = client.post(f"/api/sessions/{sid}/undo")
     assert [k["frame"] for k in r.json()["project"]["keyframes"]] == [0, 29] and r.json()["can_redo"]
+    r = client.put(f"/api/sessions/{sid}/constraints/position/12/Hand_L/radius", json={"radius": 4})
+    assert r.json()["project"]["constraints"][0]["radius"] == 4
+    for bad in ({"radius": -1}, {"radius": 2.5}, {}):
+        assert client.put(f"/api/sessions/{sid}/constraints/position/12/Hand_L/radius", json=bad).status_code == 422
+    r = client.put(f"/api/sessions/{sid}/constraints/position/11/Hand_L/radius", json={"radius": 4})
+    assert r.status_code == 422 and "no position constraint" in r.json()["detail"]
     r = client.delete(f"/api/sessions/{sid}/constraints/position/12/Hand_L")
     assert r.json()["project"]["constraints"] == []
     r = client.put(f"/api/sessions/{sid}/frames", json={"frames": 45})
@@ -166,6 +172,10 @@ def test_websocket_errors_name_the_field_and_the_connection_survives(client):
         assert ws.receive_json()["seq"] is None
         ws.send_text(_drag(3, 0.5))
         assert ws.receive_json()["seq"] == 3
+        ws.send_text(json.dumps({"edit": {"seq": 4, "op": "set_radius", "frame": 14, "joint": "Hand_R",
+                                          "kind": "position", "radius": 2}}))
+        assert "motion" in ws.receive_json()
+        assert client.get(f"/api/sessions/{sid}").json()["project"]["constraints"][0]["radius"] == 2
     with pytest.raises(Exception):
         with client.websocket_connect("/api/sessions/nope/live") as ws:
             ws.receive_json()

@@ -194,6 +194,8 @@ class Constraint(_Strict):
     position: Vec3 | None = None
     rotation: Quat | None = None
     contact: bool | None = None
+    # area of influence: frames farther than this from ``frame`` are not changed by this constraint
+    radius: int | None = Field(None, ge=0, le=MAX_REQUEST_FRAMES)
 
 
 class Options(_Strict):
@@ -230,6 +232,8 @@ class RequestArrays:
         rotations: (1, T, J, 3, 3) global orientation constraint values (identity elsewhere).
         contacts: (1, T, J) contact constraint values (0 elsewhere).
         given_contacts: (1, T, J) bool, the contacts the request gave (keyframes have none of their own).
+        radius: (1, T, J, 3) float, the area of influence (frames) of each position, rotation and
+            contact entry, in that order on the last axis; inf where the entry has none (or is not given).
         exact: options.exact.
         base_motion: the raw base motion object, or None.
     """
@@ -243,8 +247,15 @@ class RequestArrays:
     rotations: torch.Tensor
     contacts: torch.Tensor
     given_contacts: torch.Tensor
+    radius: torch.Tensor
     exact: bool
     base_motion: dict | None
+
+    def without_limited(self) -> Masks:
+        """The masks without the entries that have an area of influence."""
+        free = ~torch.isfinite(self.radius)                                    # (1, T, J, 3)
+        m = self.masks
+        return Masks(m.keyframes, m.position & free[..., 0], m.rotation & free[..., 1], m.contact & free[..., 2])
 
 
 def _loc(loc: tuple) -> str:
@@ -326,20 +337,25 @@ def parse_request(data: Any, skeleton: Skeleton) -> RequestArrays:
     rotations = torch.eye(3, dtype=torch.float64).expand(1, t, j, 3, 3).clone()
     contacts = torch.zeros(1, t, j, dtype=torch.float64)
     given_contacts = torch.zeros(1, t, j, dtype=torch.bool)
+    radius = torch.full((1, t, j, 3), math.inf, dtype=torch.float64)
     for con in req.constraints:
         ji = skeleton.index(con.joint)
+        limit = math.inf if con.radius is None else float(con.radius)
         if con.position is not None:
             masks.position[0, con.frame, ji] = True
             positions[0, con.frame, ji] = torch.tensor(con.position, dtype=torch.float64)
+            radius[0, con.frame, ji, 0] = limit
         if con.rotation is not None:
             masks.rotation[0, con.frame, ji] = True
             q = quaternion_normalize(torch.tensor(con.rotation, dtype=torch.float64))
             rotations[0, con.frame, ji] = quaternion_to_matrix(q)
+            radius[0, con.frame, ji, 1] = limit
         if con.contact is not None:
             masks.contact[0, con.frame, ji] = given_contacts[0, con.frame, ji] = True
             contacts[0, con.frame, ji] = float(con.contact)
+            radius[0, con.frame, ji, 2] = limit
     # unit quaternions are kept bit for bit, so that keyframes come back exactly as sent
     norm = key_rot.norm(dim=-1, keepdim=True)
     key_rot = torch.where((norm - 1).abs() < 1e-6, key_rot, key_rot / norm)
     return RequestArrays(t, frames_k, key_rot, key_root, masks, positions, rotations,
-                         contacts, given_contacts, req.options.exact, req.base_motion)
+                         contacts, given_contacts, radius, req.options.exact, req.base_motion)

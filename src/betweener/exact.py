@@ -434,11 +434,11 @@ def solve_poses(local_rotations: torch.Tensor, root_positions: torch.Tensor, off
 
 # ---- temporal falloff --------------------------------------------------------
 
-def _falloff(frames: Sequence[int], length: int, radius: float, stops: Sequence[int] = ()) -> np.ndarray:
+def _falloff(frames: Sequence[int], length: int, radius, stops: Sequence[int] = ()) -> np.ndarray:
     frames = np.asarray(frames, dtype=np.float64)
     stops = np.asarray(sorted(stops), dtype=np.float64)
     d = np.arange(length, dtype=np.float64)[None, :] - frames[:, None]         # (F, T)
-    left = np.full(len(frames), float(radius))
+    left = np.broadcast_to(np.asarray(radius, dtype=np.float64), frames.shape).copy()
     right = left.copy()
     if len(stops):
         gap = frames[:, None] - stops[None, :]                                 # > 0: stop on the left
@@ -448,8 +448,9 @@ def _falloff(frames: Sequence[int], length: int, radius: float, stops: Sequence[
     return np.where(np.abs(d) < r, 0.5 * (1 + np.cos(math.pi * d / np.maximum(r, 1e-300))), 0.0)
 
 
-def falloff(frames: Sequence[int], length: int, radius: float, stops: Sequence[int] = ()) -> torch.Tensor:
+def falloff(frames: Sequence[int], length: int, radius, stops: Sequence[int] = ()) -> torch.Tensor:
     """Raised-cosine weights (F, T), float64, spreading a correction at each of ``frames`` over its neighbours.
+    ``radius`` is one number or one per frame (F,).
 
     The weight of frame t for a correction at frame f is
     ``0.5 * (1 + cos(pi * (t - f) / r))`` for ``|t - f| < r`` and 0 beyond,
@@ -478,8 +479,8 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
                      parents: Sequence[int], position_targets: torch.Tensor | None = None,
                      position_mask: torch.Tensor | None = None, rotation_targets: torch.Tensor | None = None,
                      rotation_mask: torch.Tensor | None = None, keyframes: Sequence[int] = (),
-                     radius: float = 8.0, passes: int = 1,
-                     planted: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                     radius: float = 8.0, passes: int = 1, planted: torch.Tensor | None = None,
+                     limits: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """A motion changed so that it meets every position and rotation constraint exactly.
 
     Args:
@@ -501,6 +502,8 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
             them, with the input's global orientation, by two-bone IK on their
             limb, so a drag elsewhere does not make a planted foot slide.
             Skipped on frames where the limb itself carries a constraint.
+        limits: (T,) areas of influence, frames (inf: none): a correction at a
+            frame f changes no frame farther than limits[f] from f.
 
     Returns:
         local rotations (T, J, 4) and root positions (T, 3), new tensors of
@@ -555,10 +558,13 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
         touched[reach] = True
 
     stops = keys
+    # the falloff is 0 from r frames away, so a limit of n frames is a radius of n + 1
+    spans = np.full(len(frames), float(radius)) if limits is None else np.minimum(radius, _np(limits)[frames] + 1)
     for _ in range(max(passes, 0)):
-        correct(_falloff(frames, t, radius, stops), exact=False)
+        correct(_falloff(frames, t, spans, stops), exact=False)
     fl = frames.tolist()
-    correct(np.concatenate([_falloff([f], t, radius, stops + [h for h in fl if h != f]) for f in fl]), exact=True)
+    correct(np.concatenate([_falloff([f], t, r, stops + [h for h in fl if h != f]) for f, r in zip(fl, spans)]),
+            exact=True)
 
     if planted is not None:
         _replant(L, x, L0, _np(root_positions), off, parents, _np(planted).astype(bool) & touched[:, None],

@@ -21,13 +21,13 @@ from typing import Callable
 import numpy as np
 import torch
 
-from .constraints import RequestArrays, RequestError, parse_request
+from .constraints import Masks, RequestArrays, RequestError, parse_request
 from .data import facing_turn, yaw_matrix
-from .exact import meet_constraints
+from .exact import falloff, meet_constraints
 from .kinematics import forward_kinematics
 from .model import Inputs, Outputs, SkelBetweener
 from .motion import Motion
-from .rotations import matrix_to_quaternion, quaternion_multiply, quaternion_to_matrix
+from .rotations import matrix_to_quaternion, quaternion_multiply, quaternion_slerp, quaternion_to_matrix
 from .runtime import TracedBetweener, intra_op_threads, load_onnx, session_options
 from .skeleton import Skeleton
 
@@ -99,6 +99,39 @@ class Inbetweener:
 
     @torch.no_grad()
     def run(self, r: RequestArrays) -> Motion:
+        """The motion of a validated request.
+
+        Constraints with an area of influence (a ``radius``) act through a blend:
+        the motion without them, and the motion with everything, mixed by a
+        raised cosine that is 1 at each such constraint's frame and 0 from
+        ``radius + 1`` frames away, so farther frames keep the motion they had
+        without it (the network itself sees the whole window and would change
+        them all). The exact post-pass keeps the same limits.
+        """
+        sk = self.skeleton
+        local_q, root, contacts = self._generate(r, r.masks)
+        limited = torch.isfinite(r.radius[0]) & _entries(r.masks)                   # (T, J, 3)
+        if limited.any():
+            base_q, base_root, base_contacts = self._generate(r, r.without_limited())
+            frames, _, _ = torch.nonzero(limited, as_tuple=True)
+            w = falloff(frames.tolist(), r.frames, r.radius[0][limited] + 1).amax(0)  # (T,)
+            local_q = torch.where(w[:, None, None] > 0, quaternion_slerp(base_q, local_q, w[:, None, None]), base_q)
+            root = torch.lerp(base_root, root, w[:, None])
+            contacts = torch.lerp(base_contacts, contacts, w[:, None])
+        if r.exact:  # options.exact: meet every constraint exactly by the post-pass of exact.py
+            c = r.masks.constrained()
+            planted = torch.where(r.given_contacts[0], r.contacts[0] > 0.5, contacts > 0.5)
+            # a frame's corrections stay within the smallest area of influence of its entries
+            limits = r.radius[0, :, :, :2].where(limited[..., :2], torch.inf).amin((1, 2))  # (T,)
+            local_q, root = meet_constraints(local_q, root, torch.as_tensor(sk.offsets, dtype=torch.float64),
+                                             sk.parents, r.positions[0], c.position[0], r.rotations[0], c.rotation[0],
+                                             keyframes=r.keyframe_frames, planted=planted, limits=limits)
+        contacts_out = contacts[:, list(sk.feet)].numpy() if sk.feet else None
+        return Motion(sk, local_q.numpy(), root.numpy(), self.fps, contacts_out)
+
+    def _generate(self, r: RequestArrays, masks: Masks) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The network's motion for a request under ``masks``, in the world frame, float64:
+        local rotations (T, J, 4), root positions (T, 3), contacts (T, J); keyframes exact."""
         sk, t = self.skeleton, r.frames
         offsets = torch.as_tensor(sk.offsets, dtype=torch.float64)
         key_rot_m = quaternion_to_matrix(r.keyframe_rotations)                          # (K, J, 3, 3)
@@ -120,7 +153,7 @@ class Inbetweener:
         local[0, frames, 0] = quaternion_multiply(turn_q, r.keyframe_rotations[:, 0])
         root = torch.zeros(1, t, 3, dtype=torch.float64)
         root[0, frames] = to_canon(r.keyframe_roots)
-        contacts, masks = r.contacts.clone(), r.masks
+        contacts = r.contacts.clone()
         for k, f in enumerate(frames):
             for foot in sk.feet:
                 if not r.given_contacts[0, f, foot]:
@@ -137,13 +170,12 @@ class Inbetweener:
         root_w = out.root_positions[0].double() @ turn + origin
         local_q[frames] = r.keyframe_rotations
         root_w[frames] = r.keyframe_roots
-        if r.exact:  # options.exact: meet every constraint exactly by the post-pass of exact.py
-            c = r.masks.constrained()
-            planted = torch.where(r.given_contacts[0], r.contacts[0] > 0.5, out.contacts[0].double() > 0.5)
-            local_q, root_w = meet_constraints(local_q, root_w, offsets, sk.parents, r.positions[0], c.position[0],
-                                               r.rotations[0], c.rotation[0], keyframes=frames, planted=planted)
-        contacts_out = out.contacts[0, :, list(sk.feet)].double().numpy() if sk.feet else None
-        return Motion(sk, local_q.numpy(), root_w.numpy(), self.fps, contacts_out)
+        return local_q, root_w, out.contacts[0].double()
+
+
+def _entries(masks: Masks) -> torch.Tensor:
+    """The given entries (T, J, 3) of batch-1 masks: position, rotation, contact."""
+    return torch.stack([masks.position[0], masks.rotation[0], masks.contact[0]], -1)
 
 
 def _canonical_frame(gpos: torch.Tensor, grot: torch.Tensor, sk: Skeleton) -> tuple[torch.Tensor, torch.Tensor]:

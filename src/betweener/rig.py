@@ -67,27 +67,31 @@ class Shot:
     fps: float
     keyframes: dict[int, Pose] = field(default_factory=dict)
     constraints: dict[ConstraintKey, Any] = field(default_factory=dict)  # position/rotation: tuple, contact: bool
+    radii: dict[ConstraintKey, int] = field(default_factory=dict)        # areas of influence, frames
 
 
 # ---- commands and history ----------------------------------------------------
 
-# A slot is one addressable piece of the shot: ("frames",), ("keyframe", frame)
-# or ("constraint", key). A command assigns new values to slots (None removes).
+# A slot is one addressable piece of the shot: ("frames",), ("keyframe", frame),
+# ("constraint", key) or ("radius", key). A command assigns new values to slots (None removes).
 _MISSING = None
+
+
+def _table(shot: Shot, slot: tuple) -> dict:
+    return {"keyframe": shot.keyframes, "constraint": shot.constraints, "radius": shot.radii}[slot[0]]
 
 
 def _read(shot: Shot, slot: tuple):
     if slot[0] == "frames":
         return shot.frames
-    table = shot.keyframes if slot[0] == "keyframe" else shot.constraints
-    return table.get(slot[1], _MISSING)
+    return _table(shot, slot).get(slot[1], _MISSING)
 
 
 def _write(shot: Shot, slot: tuple, value) -> None:
     if slot[0] == "frames":
         shot.frames = value
         return
-    table = shot.keyframes if slot[0] == "keyframe" else shot.constraints
+    table = _table(shot, slot)
     if value is _MISSING:
         table.pop(slot[1], None)
     else:
@@ -207,8 +211,9 @@ class Rig:
         return self.shot.keyframes[frame]
 
     def constraints(self) -> list[dict]:
-        """The constraints as ``betweener.request/1`` constraint objects, one per kind, sorted."""
-        return [{"frame": f, "joint": j, kind: _to_json(v)} for (f, j, kind), v in sorted(self.shot.constraints.items())]
+        """The constraints as ``betweener.request/1`` constraint objects, one per kind, sorted
+        (with ``radius`` where the constraint has an area of influence)."""
+        return [self._constraint_json(key, key[0]) for key in sorted(self.shot.constraints)]
 
     # ---- editing (every method is one undoable command) ------------------------
 
@@ -221,7 +226,7 @@ class Rig:
         changes = {("keyframe", frame): pose}
         for key in self.shot.constraints:
             if key[0] == frame and key[2] != "contact":
-                changes[("constraint", key)] = _MISSING
+                changes.update(self._dropping(key))
         self._run("set keyframe", changes, drag)
 
     def remove_keyframe(self, frame: int) -> None:
@@ -241,16 +246,24 @@ class Rig:
         self.set_keyframe(frame, pose)
 
     def set_constraint(self, frame: int, joint: str, kind: str, value, drag: str | None = None) -> None:
-        """Set a ``kind`` constraint (position [x, y, z], rotation [w, x, y, z] global, contact bool)."""
+        """Set a ``kind`` constraint (position [x, y, z], rotation [w, x, y, z] global, contact bool);
+        one that is already there keeps its area of influence."""
         key = self._check_constraint(frame, joint, kind, value)
         value = bool(value) if kind == "contact" else tuple(float(v) for v in value)
         self._run(f"set {kind} constraint", {("constraint", key): value}, drag)
 
+    def set_radius(self, frame: int, joint: str, kind: str, radius: int | None) -> None:
+        """Give a constraint an area of influence: frames farther than ``radius`` from ``frame`` keep
+        the motion they would have without it; None lets it act on the whole window again."""
+        key = self._existing(frame, joint, kind)
+        if radius is not None and (not isinstance(radius, int) or isinstance(radius, bool)
+                                   or not 0 <= radius <= MAX_SHOT_FRAMES):
+            raise RequestError(f"radius: expected a whole number of frames in 0..{MAX_SHOT_FRAMES} or null, got {radius!r}")
+        self._run("set area of influence", {("radius", key): radius})
+
     def remove_constraint(self, frame: int, joint: str, kind: str) -> None:
-        key = (frame, joint, kind)
-        if key not in self.shot.constraints:
-            raise RequestError(f"constraint: there is no {kind} constraint on {joint} at frame {frame}")
-        self._run(f"remove {kind} constraint", {("constraint", key): _MISSING})
+        key = self._existing(frame, joint, kind)
+        self._run(f"remove {kind} constraint", self._dropping(key))
 
     def set_frames(self, frames: int) -> None:
         """Change the shot's length: the last keyframe moves to the new last frame; keyframes and
@@ -266,7 +279,7 @@ class Rig:
             changes[("keyframe", frames - 1)] = self.shot.keyframes[old_last]
         for key in self.shot.constraints:
             if key[0] >= frames or (key[0] == frames - 1 and key[2] != "contact"):
-                changes[("constraint", key)] = _MISSING
+                changes.update(self._dropping(key))
         self._run("set frames", changes)
 
     def undo(self) -> str | None:
@@ -288,8 +301,8 @@ class Rig:
 
     def window_request(self, first: int, last: int) -> dict:
         """The ``betweener.request/1`` of one window, frames counted from ``first``."""
-        constraints = [{"frame": f - first, "joint": j, kind: _to_json(v)}
-                       for (f, j, kind), v in sorted(self.shot.constraints.items()) if first <= f <= last]
+        constraints = [self._constraint_json(key, key[0] - first)
+                       for key in sorted(self.shot.constraints) if first <= key[0] <= last]
         return {"format": "betweener.request/1", "frames": last - first + 1,
                 "keyframes": [self._keyframe_json(first, 0), self._keyframe_json(last, last - first)],
                 "constraints": constraints, "options": {"exact": self.exact}}
@@ -387,12 +400,14 @@ class Rig:
             raise RequestError(str(e).replace("invalid request", "invalid project")) from None
         keyframes = {f: Pose(tuple(map(tuple, r.keyframe_rotations[k].tolist())), tuple(r.keyframe_roots[k].tolist()))
                      for k, f in enumerate(r.keyframe_frames)}
-        constraints = {}
+        constraints, radii = {}, {}
         for c in project.get("constraints", []):
             for kind in KINDS:
                 if kind in c:
                     constraints[(c["frame"], c["joint"], kind)] = c[kind] if kind == "contact" else tuple(c[kind])
-        return cls(model, Shot(frames, float(fps), keyframes, constraints))
+                    if c.get("radius") is not None:
+                        radii[(c["frame"], c["joint"], kind)] = c["radius"]
+        return cls(model, Shot(frames, float(fps), keyframes, constraints, radii))
 
     @classmethod
     def load(cls, model: Inbetweener, path: str | Path) -> "Rig":
@@ -413,6 +428,23 @@ class Rig:
     def _check_frame(self, frame: int) -> None:
         if not isinstance(frame, int) or isinstance(frame, bool) or not 0 <= frame < self.frames:
             raise RequestError(f"frame: {frame!r} is outside 0..{self.frames - 1}")
+
+    def _existing(self, frame: int, joint: str, kind: str) -> ConstraintKey:
+        key = (frame, joint, kind)
+        if key not in self.shot.constraints:
+            raise RequestError(f"constraint: there is no {kind} constraint on {joint} at frame {frame}")
+        return key
+
+    def _dropping(self, key: ConstraintKey) -> dict:
+        """The changes that remove a constraint and its area of influence."""
+        return {("constraint", key): _MISSING, ("radius", key): _MISSING}
+
+    def _constraint_json(self, key: ConstraintKey, as_frame: int) -> dict:
+        frame, joint, kind = key
+        c = {"frame": as_frame, "joint": joint, kind: _to_json(self.shot.constraints[key])}
+        if key in self.shot.radii:
+            c["radius"] = self.shot.radii[key]
+        return c
 
     def _check_constraint(self, frame: int, joint: str, kind: str, value) -> ConstraintKey:
         self._check_frame(frame)

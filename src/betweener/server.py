@@ -90,6 +90,12 @@ class ConstraintBody(_Strict):
         return given[0]
 
 
+class RadiusBody(_Strict):
+    """An area of influence in frames, or null for none."""
+
+    radius: int | None = Field(ge=0, le=MAX_SHOT_FRAMES)
+
+
 class FramesBody(_Strict):
     frames: int = Field(ge=2, le=MAX_SHOT_FRAMES)
 
@@ -117,6 +123,14 @@ class RemoveConstraintOp(_Strict):
     kind: Literal["position", "rotation", "contact"]
 
 
+class SetRadiusOp(RadiusBody):
+    seq: int
+    op: Literal["set_radius"]
+    frame: int
+    joint: str = Field(max_length=64)
+    kind: Literal["position", "rotation", "contact"]
+
+
 class SetKeyframeOp(KeyframeBody):
     seq: int
     op: Literal["set_keyframe"]
@@ -129,7 +143,8 @@ class PlainOp(_Strict):
 
 
 class LiveMessage(BaseModel):
-    edit: Annotated[SetConstraintOp | RemoveConstraintOp | SetKeyframeOp | PlainOp, Field(discriminator="op")]
+    edit: Annotated[SetConstraintOp | RemoveConstraintOp | SetRadiusOp | SetKeyframeOp | PlainOp,
+                    Field(discriminator="op")]
     curves: list[str] = Field(default_factory=list, max_length=8)  # joints whose curves to send back
 
 
@@ -271,6 +286,11 @@ def create_app(model: Inbetweener, projects: str | Path) -> FastAPI:
     @app.delete("/api/sessions/{sid}/constraints/{kind}/{frame}/{joint}")
     def remove_constraint(sid: str, kind: Literal["position", "rotation", "contact"], frame: int, joint: str) -> dict:
         return edit(sid, lambda rig: rig.remove_constraint(frame, joint, kind))
+
+    @app.put("/api/sessions/{sid}/constraints/{kind}/{frame}/{joint}/radius")
+    def set_radius(sid: str, kind: Literal["position", "rotation", "contact"], frame: int, joint: str,
+                   body: RadiusBody) -> dict:
+        return edit(sid, lambda rig: rig.set_radius(frame, joint, kind, body.radius))
 
     @app.put("/api/sessions/{sid}/frames")
     def set_frames(sid: str, body: FramesBody) -> dict:
@@ -424,6 +444,8 @@ def _apply_live(s: Session, batch: list[str]) -> list[str]:
                     rig.set_constraint(op.frame, op.joint, kind, value, drag=op.drag)
                 elif op.op == "remove_constraint":
                     rig.remove_constraint(op.frame, op.joint, op.kind)
+                elif op.op == "set_radius":
+                    rig.set_radius(op.frame, op.joint, op.kind, op.radius)
                 elif op.op == "set_keyframe":
                     rig.set_keyframe(op.frame, {"root_position": op.root_position, "rotations": op.rotations},
                                      drag=op.drag)
