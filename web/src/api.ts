@@ -58,6 +58,7 @@ export const api = {
 export type LiveEdit =
   | { op: 'set_constraint'; frame: number; joint: string; position?: Vec3; rotation?: WireQuat; contact?: boolean; drag?: string }
   | { op: 'remove_constraint'; frame: number; joint: string; kind: 'position' | 'rotation' | 'contact' }
+  | { op: 'set_radius'; frame: number; joint: string; kind: 'position' | 'rotation' | 'contact'; radius: number | null }
   | ({ op: 'set_keyframe'; drag?: string } & Keyframe)
   | { op: 'undo' | 'redo' | 'regenerate' };
 

@@ -10,7 +10,31 @@ function describe(c: Constraint): string {
   return c.contact ? 'planted' : 'free';
 }
 
-/** Every constraint of the shot, with delete buttons; the feet's contacts at the current frame. */
+/** The constraint's area of influence in frames; empty: it acts on the whole window. */
+function radiusInput(c: Constraint, kind: ConstraintKind): HTMLInputElement {
+  const input = document.createElement('input');
+  input.type = 'number';
+  input.min = '0';
+  input.step = '1';
+  input.placeholder = 'all';
+  input.className = 'radius';
+  input.dataset.testid = 'constraint-radius';
+  input.title = 'Area of influence: frames farther than this from the constraint keep the motion they have without it (empty: the whole window)';
+  input.value = c.radius === undefined ? '' : String(c.radius);
+  input.addEventListener('click', (e) => e.stopPropagation());
+  input.addEventListener('change', () => {
+    const text = input.value.trim();
+    const radius = text === '' ? null : Number(text);
+    if (radius !== null && !(Number.isInteger(radius) && radius >= 0)) {
+      input.value = c.radius === undefined ? '' : String(c.radius);
+      return;
+    }
+    edit({ op: 'set_radius', frame: c.frame, joint: c.joint, kind, radius });
+  });
+  return input;
+}
+
+/** Every constraint of the shot, with its area of influence and a delete button; the feet's contacts at the current frame. */
 export function initConstraintsPanel(): void {
   const list = document.getElementById('constraint-list')!;
   const count = document.getElementById('constraint-count')!;
@@ -39,6 +63,7 @@ export function initConstraintsPanel(): void {
       const what = li.querySelector('.what') as HTMLElement;
       what.textContent = `${c.joint}  ${describe(c)}`;
       what.title = what.textContent;
+      li.append(radiusInput(c, kind));
       const remove = document.createElement('button');
       remove.textContent = '×';
       remove.title = 'Delete this constraint';

@@ -22,6 +22,8 @@ export interface Constraint {
   position?: Vec3;
   rotation?: WireQuat;
   contact?: boolean;
+  /** Area of influence: frames farther than this keep the motion they have without the constraint. */
+  radius?: number;
 }
 
 export type ConstraintKind = 'position' | 'rotation' | 'contact';

@@ -314,6 +314,27 @@ test('contact toggles and the delete buttons of the constraint list', async () =
   assert.equal((await session()).project.constraints.length, count);
 });
 
+test('an area of influence typed into the constraint list', async () => {
+  await page.keyboard.press('Home');
+  for (let i = 0; i < 7; i++) await page.keyboard.press('ArrowRight');
+  await page.selectOption('[data-testid=contact-Foot_R]', 'false');
+  await settle();
+  const row = page.locator('[data-testid=constraint][data-frame="7"][data-joint=Foot_R][data-kind=contact]');
+  await row.waitFor();
+  await row.locator('[data-testid=constraint-radius]').fill('3');
+  await row.locator('[data-testid=constraint-radius]').press('Enter');
+  await settle();
+  assert.equal(findConstraint((await session()).project, 7, 'Foot_R', 'contact').radius, 3);
+  const input = page.locator('[data-testid=constraint][data-frame="7"][data-joint=Foot_R] [data-testid=constraint-radius]');
+  assert.equal(await input.inputValue(), '3', 'the list shows the radius the server holds');
+  await input.fill('');
+  await input.press('Enter');
+  await settle();
+  assert.equal(findConstraint((await session()).project, 7, 'Foot_R', 'contact').radius, undefined);
+  await page.locator('[data-testid=constraint][data-frame="7"][data-joint=Foot_R] [data-testid=constraint-delete]').click();
+  await settle();
+});
+
 test('a keyframe from an imported BVH take', async () => {
   let sample = process.env.BETWEENER_SAMPLE_BVH ?? join(import.meta.dirname, '../../../shared/data/samples/dataset-2_walk_normal_001.bvh');
   if (!existsSync(sample)) {
