@@ -45,7 +45,7 @@ def test_evaluate_reports_tables_per_joint_and_per_length_and_figures(sample_cac
     assert "**Table 2.**" in table and "| ood | Constraint L2P |" in table and "per joint" in table
     from betweener.figures import write_figures
 
-    paths = write_figures(report, {"tiny": model}, cache, tmp_path / "figures")
+    paths = write_figures(report, {"tiny": model}, cache, tmp_path / "figures", exact=True)
     assert [p.name for p in paths] == ["constraint_ratio.png", "window_length.png", "trajectories.png"]
     assert all(p.read_bytes()[:4] == b"\x89PNG" and p.stat().st_size > 10_000 for p in paths)
 

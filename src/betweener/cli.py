@@ -237,7 +237,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if args.figures:
         from .figures import write_figures
 
-        for path in write_figures(report, models, cache, args.figures, args.seed):
+        for path in write_figures(report, models, cache, args.figures, args.seed, exact=args.exact):
             print(f"wrote {path}")
     print(markdown_table(report))
     return 0

@@ -5,7 +5,8 @@
 - ``window_length.png``: motion L2P against the window length;
 - ``trajectories.png``: the paper's Fig. 4 idea: one joint's path over a
   window, seen from above and as height over time, for the truth, each
-  method and the constraint points, on in-distribution and OOD windows.
+  method and the constraint points, on in-distribution and OOD windows
+  (with the eval's ``--exact``, each model also after the exact post-pass).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import torch
 
 from .constraints import Masks, protocol, sample_eval_constraints
 from .data import MotionCache, WindowSampler, initial_guess
-from .evaluate import slerp_fk
+from .evaluate import slerp_fk, with_exact_constraints
 from .model import Inputs
 from .rotations import matrix_to_quaternion, quaternion_to_matrix
 
@@ -66,7 +67,7 @@ def plot_window_length(report: dict, png: str | Path) -> None:
 
 
 def plot_trajectories(models: dict, cache: MotionCache, png: str | Path, joint: str = "Hand_L",
-                      per_protocol: int = 2, seed: int = 0) -> None:
+                      per_protocol: int = 2, seed: int = 0, exact: bool = False) -> None:
     """One joint's path over a few 30-frame windows: from above (x, z) and its height over time.
 
     Each window gets its protocol's constraints, plus position constraints on
@@ -102,7 +103,11 @@ def plot_trajectories(models: dict, cache: MotionCache, png: str | Path, joint: 
         inputs = Inputs(target_pos, target_q, w.contacts, w.local_rotations, w.root_positions, w.offsets, masks)
         with torch.no_grad():
             for m_name, model in models.items():
-                paths[m_name] = model(inputs).fk_positions
+                out = model(inputs)
+                paths[m_name] = out.fk_positions
+                if exact:
+                    paths[f"{m_name} + exact"] = with_exact_constraints(out, w, masks, target_pos, target_rot,
+                                                                        sk.parents)[0]
         for k in range(per_protocol):
             top, side = axes[0, p_i * per_protocol + k], axes[1, p_i * per_protocol + k]
             t = range(frames)
@@ -129,12 +134,13 @@ def plot_trajectories(models: dict, cache: MotionCache, png: str | Path, joint: 
     plt.close(fig)
 
 
-def write_figures(report: dict, models: dict, cache: MotionCache, folder: str | Path, seed: int = 0) -> list[Path]:
+def write_figures(report: dict, models: dict, cache: MotionCache, folder: str | Path, seed: int = 0,
+                  exact: bool = False) -> list[Path]:
     """All three figures into ``folder``; returns their paths."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     paths = [folder / "constraint_ratio.png", folder / "window_length.png", folder / "trajectories.png"]
     plot_constraint_ratio(report, paths[0])
     plot_window_length(report, paths[1])
-    plot_trajectories(models, cache, paths[2], seed=seed)
+    plot_trajectories(models, cache, paths[2], seed=seed, exact=exact)
     return paths
