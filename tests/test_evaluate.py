@@ -98,3 +98,20 @@ def test_splice_tables_replaces_only_the_marked_part(tmp_path):
     text = doc.read_text()
     assert text.startswith("# Results\nwords before\n") and text.endswith("words after\n")
     assert "old table" not in text and text.count("| in-distribution | Motion L2P | 0.5000 |") == 1
+
+
+def test_every_method_sees_the_same_windows_and_constraints(sample_cache):
+    """A second copy of a model scores exactly as the first, and the baselines score the same
+    whichever models run beside them: windows and constraints do not depend on the methods."""
+    cache = MotionCache(sample_cache, "train")
+    sk = cache.skeleton
+    torch.manual_seed(0)
+    model = SkelBetweener(ModelConfig(width=16, layers=1, heads=2, time_encoding=8), sk.parents, sk.feet).eval()
+    torch.nn.init.normal_(model.decoder.net[-1].weight, std=0.05)
+    kwargs = dict(windows=20, seed=5, protocols=("in-distribution", "ood"), progress=False)
+    alone = evaluate({}, cache, **kwargs)["results"]
+    both = evaluate({"a": model, "b": model}, cache, **kwargs)["results"]
+    for name in kwargs["protocols"]:
+        assert both[name]["a"] == both[name]["b"]
+        for baseline in BASELINES:
+            assert both[name][baseline] == alone[name][baseline]
