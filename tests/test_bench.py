@@ -15,7 +15,8 @@ def test_bench_json_has_every_figure(tmp_path, capsys):
     save_checkpoint(path, net, sk, TrainConfig())
     assert main(["bench", "--json", "--runs", "3", "--checkpoint", str(path)]) == 0
     res = json.loads(capsys.readouterr().out)
-    assert set(res) >= {"hardware", "regenerate", "eager", "websocket"}
+    assert set(res) >= {"hardware", "regenerate", "eager", "websocket", "exact_post_pass"}
+    assert res["exact_post_pass"]["30"]["without_ms"] > 0
     for name in ("regenerate", "eager"):
         assert set(res[name]) == {"30", "60", "120"}
     for fig in [*res["regenerate"].values(), *res["eager"].values(), res["websocket"]["30"]]:

@@ -47,9 +47,11 @@ def _drag_position(i: int, frame: int) -> list[float]:
     return [0.3 + 0.1 * math.cos(angle), 1.2, frame / 30.0 + 0.1 * math.sin(angle)]
 
 
-def regenerate_latency(model: Inbetweener, frames: int, runs: int) -> dict:
-    """Median and p95 of one drag step (move a constraint, regenerate the shot)."""
+def regenerate_latency(model: Inbetweener, frames: int, runs: int, exact: bool = True) -> dict:
+    """Median and p95 of one drag step (move a constraint, regenerate the shot), with the rig's
+    exact post-pass (its default) or without it."""
     rig = _shot(model, frames)
+    rig.exact = exact
     frame = min(frames - 2, 14)  # inside the first window
     rig.regenerate()
     times = []
@@ -125,6 +127,10 @@ def run(checkpoint: str | None = None, runs: int = 50, progress=print) -> dict:
         out["regenerate"][str(frames)] = regenerate_latency(fast, frames, runs)
         progress(f"regenerate, {frames} frames (eager torch)")
         out["eager"][str(frames)] = regenerate_latency(eager, frames, runs)
+    progress("regenerate, 30 frames, without the exact post-pass")
+    without = regenerate_latency(fast, 30, runs, exact=False)
+    out["exact_post_pass"] = {"30": {"without_ms": without["median_ms"], "added_ms": round(
+        out["regenerate"]["30"]["median_ms"] - without["median_ms"], 2)}}
     progress("websocket round trip, 30 frames")
     out["websocket"] = {"30": websocket_latency(fast, 30, runs)}
     return out
