@@ -55,8 +55,10 @@ def test_exact_rows_meet_the_constraints_on_the_same_windows(sample_cache):
     sk = cache.skeleton
     torch.manual_seed(0)
     model = SkelBetweener(ModelConfig(width=16, layers=1, heads=2, time_encoding=8), sk.parents, sk.feet).eval()
-    report = evaluate({"tiny": model}, cache, windows=20, seed=3, protocols=("in-distribution",), progress=False,
-                      exact=True)
+    report = evaluate({"tiny": model}, cache, windows=20, seed=3, protocols=("in-distribution", "ratio-10"),
+                      progress=False, exact=True)
+    assert list(report["results"]["ratio-10"]) == [*BASELINES, "tiny"]  # the sweep has no exact rows
+    assert "| tiny + exact |" not in markdown_table(report).split("**Table 2.**")[1].split("**Stability")[0]
     res = report["results"]["in-distribution"]
     assert list(res) == [*BASELINES, "tiny", "tiny + exact"]
     assert res["tiny"]["constraint_l2p"] > 0.01 > res["tiny + exact"]["constraint_l2p"]

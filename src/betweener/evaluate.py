@@ -10,7 +10,10 @@ draws the same constraints whichever others run beside it). Methods:
   positions, slerp orientations), the paper's initial guess;
 - ``slerp-fk``: the keyframes' local rotations slerped and the root lerped,
   through forward kinematics (a valid skeleton; constraints ignored);
-- the model(s), and with ``exact`` each model after the exact post-pass.
+- the model(s), and with ``exact`` each model after the exact post-pass, on
+  the protocols of Table 1 (``EXACT_PROTOCOLS``) and in the stability error:
+  the post-pass runs window by window in numpy, and on the denser sweeps of
+  Table 2 it would take most of an evaluation's time.
 
 Metrics are pooled over all evaluated entries (metrics.py). The report also
 holds, for the in-distribution protocol, motion L2P per joint and per
@@ -36,6 +39,7 @@ from .rotations import matrix_to_quaternion, quaternion_to_matrix
 
 PROTOCOL_SEEDS = ("in-distribution", "ratio-0", "ood", "ratio-10", "ratio-15", "ratio-20")
 DEFAULT_PROTOCOLS = PROTOCOL_SEEDS
+EXACT_PROTOCOLS = ("in-distribution", "ood")
 BASELINES = ("interpolation", "slerp-fk")
 
 
@@ -81,12 +85,11 @@ def evaluate(models: dict[str, SkelBetweener], cache: MotionCache, windows: int 
              protocols=DEFAULT_PROTOCOLS, progress: bool = True, exact: bool = False) -> dict:
     """{"results": {protocol: {method: {metric: value}}}, "per_joint", "by_length", ...} on fixed windows.
 
-    With ``exact``, each model also has a row "<model> + exact": its motion after
-    the exact post-pass (exact.py), on the same windows.
+    With ``exact``, each model also has a row "<model> + exact" on EXACT_PROTOCOLS: its
+    motion after the exact post-pass (exact.py), on the same windows.
     """
     batches = fixed_windows(cache, windows, seed)
     sk = cache.skeleton
-    methods = [*BASELINES, *[n for m in models for n in ([m, f"{m} + exact"] if exact else [m])]]
     results, per_joint, by_length = {}, {}, {}
     truth = {"foot_skating": [0.0, 0], "jerk": [0.0, 0]}  # the references for those two metrics
     for w in batches:
@@ -95,6 +98,8 @@ def evaluate(models: dict[str, SkelBetweener], cache: MotionCache, windows: int 
             truth[key] = [truth[key][0] + total, truth[key][1] + count]
     for name in protocols:
         proto = protocol(name)
+        with_exact = exact and name in EXACT_PROTOCOLS
+        methods = [*BASELINES, *[n for m in models for n in ([m, f"{m} + exact"] if with_exact else [m])]]
         g = torch.Generator().manual_seed(seed * 100 + PROTOCOL_SEEDS.index(name))
         totals = {m: MetricTotals() for m in methods}
         joint_sums = {m: torch.zeros(sk.num_joints, dtype=torch.float64) for m in methods}
@@ -110,7 +115,7 @@ def evaluate(models: dict[str, SkelBetweener], cache: MotionCache, windows: int 
             for m_name, model in models.items():
                 out = model(inputs)
                 predictions[m_name] = (out.fk_positions, out.fk_rotations)
-                if exact:
+                if with_exact:
                     predictions[f"{m_name} + exact"] = with_exact_constraints(
                         out, w, masks, target_pos, target_rot, sk.parents)
             unknown = (~masks.position).double()                                        # (B, T, J)
@@ -188,7 +193,7 @@ def markdown_table(report: dict) -> str:
     """Table 1 (protocol x metric rows, method columns), Table 2 (the model over constraint
     ratios), then motion L2P per window length and per joint."""
     res = report["results"]
-    methods = list(next(iter(res.values())))
+    methods = list(dict.fromkeys(m for by_method in res.values() for m in by_method))  # "+ exact" on some only
     lines = [f"Split `{report['split']}`, {report['windows']} windows, seed {report['seed']}; "
              "L2P in meters, GeoR in radians, foot skating in cm/frame.", "",
              "**Table 1.** In-distribution: 5% constraints; OOD: 1%, moved (contracts.md).", "",
@@ -196,10 +201,11 @@ def markdown_table(report: dict) -> str:
              "| --- | --- | " + " | ".join("---" for _ in methods) + " |"]
     for proto in [p for p in ("in-distribution", "ood", "ratio-0") if p in res]:
         for key, label in ROWS.items():
-            vals = [res[proto][m].get(key, math.nan) for m in methods]
+            vals = [res[proto].get(m, {}).get(key, math.nan) for m in methods]
             if all(math.isnan(v) for v in vals):
                 continue
-            lines.append(f"| {proto} | {label} | " + " | ".join(f"{v:.4f}" for v in vals) + " |")
+            lines.append(f"| {proto} | {label} | " + " | ".join("" if math.isnan(v) else f"{v:.4f}" for v in vals)
+                         + " |")
     if report.get("truth"):
         lines += ["", f"The test motion itself: foot skating {report['truth']['foot_skating']:.4f} cm/frame, "
                   f"mean jerk {report['truth']['jerk']:.4f} cm/frame^3 (the references for those rows)."]
@@ -208,7 +214,7 @@ def markdown_table(report: dict) -> str:
         lines += ["", "**Table 2.** Motion L2P / GeoR against the constraint ratio.", "",
                   "| method | " + " | ".join(p.replace("ratio-", "") + "%" for p in sweep) + " |",
                   "| --- | " + " | ".join("---" for _ in sweep) + " |"]
-        for m in methods:
+        for m in [m for m in methods if all(m in res[p] for p in sweep)]:
             lines.append(f"| {m} | " + " | ".join(f"{res[p][m]['l2p']:.4f} / {res[p][m]['geor']:.4f}"
                                                   for p in sweep) + " |")
     if report.get("stability"):

@@ -40,7 +40,8 @@ def plot_constraint_ratio(report: dict, png: str | Path) -> None:
     ratios = [(p, r) for p, r in RATIOS if p in res]
     fig, ax = plt.subplots(figsize=(5.5, 4))
     for method in next(iter(res.values())):
-        ax.plot([r for _, r in ratios], [100 * res[p][method]["constraint_l2p"] for p, _ in ratios], "o-",
+        shown = [(p, r) for p, r in ratios if method in res[p]]  # "+ exact" rows exist on Table 1's protocols only
+        ax.plot([r for _, r in shown], [100 * res[p][method]["constraint_l2p"] for p, _ in shown], "o-",
                 label=method)
     ax.set_xlabel("constrained entries (%)")
     ax.set_ylabel("constraint L2P (cm)")
