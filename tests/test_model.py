@@ -1,3 +1,4 @@
+import shutil
 import json
 import os
 import subprocess
@@ -194,6 +195,15 @@ def test_train_resume_and_release(tmp_path, sample_cache_with_validation):
     assert len((run / "log.csv").read_text().splitlines()) == 3  # header + steps 3 and 6
     if release.exists():  # written when validation improved
         assert load_checkpoint(release)["step"] in (3, 6)
+    # the released file resumed into a fresh run folder keeps its whole history in the log
+    release.parent.mkdir(exist_ok=True)
+    shutil.copyfile(run / "last.pt", release)
+    shutil.copyfile(run / "log.csv", release.with_suffix(".log.csv"))
+    assert main(["train", "--resume", str(release), "--out", str(tmp_path / "fresh"), "--steps", "9", "--quiet"]) == 0
+    steps = [line.split(",")[0] for line in (tmp_path / "fresh" / "log.csv").read_text().splitlines()[1:]]
+    assert steps == ["3", "6", "9"]
+    if load_checkpoint(release)["step"] == 9:  # released again: its log is the whole one
+        assert len(release.with_suffix(".log.csv").read_text().splitlines()) == 4
 
 
 def test_resumed_training_matches_an_uninterrupted_run(tmp_path, sample_cache_with_validation):

@@ -316,6 +316,8 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
     started = time.perf_counter()
     bar = tqdm(total=end, initial=step, desc="train", unit="step", disable=not progress or rank != 0)
     log_path = out / "log.csv"
+    if resume and rank == 0:
+        _continue_log(log_path, Path(resume), step)
     last = {}
     loss_sum, loss_steps = 0.0, 0  # the mean training loss since the last validation
     while step < end:
@@ -374,6 +376,25 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
     if world > 1:
         dist.barrier()
     return last
+
+
+def _continue_log(log_path: Path, resume: Path, step: int) -> None:
+    """Start a fresh run folder's log with the history of the resumed checkpoint (the log beside a
+    released file, or its own run's), so that a release never replaces a long log by a short one."""
+    if log_path.exists():
+        return
+    for source in (resume.with_suffix(".log.csv"), resume.parent / "log.csv"):
+        if source.exists() and source.resolve() != log_path.resolve():
+            with open(source, newline="") as f:
+                reader = csv.DictReader(f)
+                rows = [r for r in reader if r.get("step") and int(float(r["step"])) <= step]
+                header = reader.fieldnames or []
+            log_path.parent.mkdir(parents=True, exist_ok=True)
+            with open(log_path, "w", newline="") as f:
+                writer = csv.DictWriter(f, fieldnames=header, restval="")
+                writer.writeheader()
+                writer.writerows(rows)
+            return
 
 
 def _append_csv(path: Path, row: dict) -> None:
