@@ -441,18 +441,29 @@ def solve_poses(local_rotations: torch.Tensor, root_positions: torch.Tensor, off
 
 # ---- temporal falloff --------------------------------------------------------
 
+def _gaps(frames: np.ndarray, stops: np.ndarray, lock: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Distances (F, K) from each of ``frames`` (F,) to the nearest of ``stops`` (S,) before it and
+    after it, inf where there is none; with ``lock`` (S, K) stop s counts for column k only where
+    lock[s, k] (K = 1 without)."""
+    gap = (frames[:, None] - stops[None, :])[..., None]                        # (F, S, 1): > 0, the stop is before
+    on = (np.ones((len(stops), 1), bool) if lock is None else lock)[None]      # (1, S, K)
+    before = np.where((gap > 0) & on, gap, np.inf).min(1, initial=np.inf)
+    after = np.where((gap < 0) & on, -gap, np.inf).min(1, initial=np.inf)
+    return before, after
+
+
+def _raised_cosine(frames: np.ndarray, length: int, before: np.ndarray, after: np.ndarray) -> np.ndarray:
+    """Weights (F, T, K): 1 at each of ``frames``, 0 from ``before`` / ``after`` (F, K) frames away."""
+    d = (np.arange(length, dtype=np.float64)[None, :] - frames[:, None])[..., None]  # (F, T, 1)
+    r = np.where(d < 0, before[:, None], after[:, None])                       # (F, T, K)
+    return np.where(np.abs(d) < r, 0.5 * (1 + np.cos(math.pi * d / np.maximum(r, 1e-300))), 0.0)
+
+
 def _falloff(frames: Sequence[int], length: int, radius, stops: Sequence[int] = ()) -> np.ndarray:
     frames = np.asarray(frames, dtype=np.float64)
-    stops = np.asarray(sorted(stops), dtype=np.float64)
-    d = np.arange(length, dtype=np.float64)[None, :] - frames[:, None]         # (F, T)
-    left = np.broadcast_to(np.asarray(radius, dtype=np.float64), frames.shape).copy()
-    right = left.copy()
-    if len(stops):
-        gap = frames[:, None] - stops[None, :]                                 # > 0: stop on the left
-        left = np.minimum(left, np.where(gap > 0, gap, np.inf).min(1))
-        right = np.minimum(right, np.where(gap < 0, -gap, np.inf).min(1))
-    r = np.where(d < 0, left[:, None], right[:, None])
-    return np.where(np.abs(d) < r, 0.5 * (1 + np.cos(math.pi * d / np.maximum(r, 1e-300))), 0.0)
+    radius = np.broadcast_to(np.asarray(radius, dtype=np.float64), frames.shape)[:, None]
+    before, after = _gaps(frames, np.asarray(stops, dtype=np.float64))
+    return _raised_cosine(frames, length, np.minimum(before, radius), np.minimum(after, radius))[..., 0]
 
 
 def falloff(frames: Sequence[int], length: int, radius, stops: Sequence[int] = ()) -> torch.Tensor:
@@ -480,18 +491,11 @@ def _joint_falloff(frames: np.ndarray, length: int, spans: np.ndarray, keys: Seq
     passes frames where only a foot is constrained instead of stopping short of them.
     """
     fr = frames.astype(np.float64)
-    gap = fr[:, None] - fr[None, :]                                            # (F, F): > 0, the other is left
-    left = np.where((gap > 0)[..., None] & lock[None], gap[..., None], np.inf).min(1)     # (F, K)
-    right = np.where((gap < 0)[..., None] & lock[None], -gap[..., None], np.inf).min(1)
-    edge_l, edge_r = spans.copy(), spans.copy()
-    if len(keys):
-        kg = fr[:, None] - np.asarray(keys, dtype=np.float64)[None, :]
-        edge_l = np.minimum(edge_l, np.where(kg > 0, kg, np.inf).min(1))
-        edge_r = np.minimum(edge_r, np.where(kg < 0, -kg, np.inf).min(1))
-    left, right = np.minimum(left, edge_l[:, None]), np.minimum(right, edge_r[:, None])
-    d = (np.arange(length, dtype=np.float64)[None, :] - fr[:, None])[..., None]  # (F, T, 1)
-    r = np.where(d < 0, left[:, None], right[:, None])                         # (F, T, K)
-    return np.where(np.abs(d) < r, 0.5 * (1 + np.cos(math.pi * d / np.maximum(r, 1e-300))), 0.0)
+    key_before, key_after = _gaps(fr, np.asarray(keys, dtype=np.float64))    # (F, 1)
+    before, after = _gaps(fr, fr, lock)                                       # (F, K)
+    edge = spans[:, None]
+    return _raised_cosine(fr, length, np.minimum(np.minimum(before, key_before), edge),
+                          np.minimum(np.minimum(after, key_after), edge))
 
 
 def _spread(delta: np.ndarray, weights: np.ndarray) -> np.ndarray:

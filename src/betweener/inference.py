@@ -110,7 +110,7 @@ class Inbetweener:
         """
         sk = self.skeleton
         local_q, root, contacts = self._generate(r, r.masks)
-        limited = torch.isfinite(r.radius[0]) & _entries(r.masks)                   # (T, J, 3)
+        limited = torch.isfinite(r.radius[0])                                        # (T, J, 3): given entries only
         if limited.any():
             base_q, base_root, base_contacts = self._generate(r, r.without_limited())
             frames, _, _ = torch.nonzero(limited, as_tuple=True)
@@ -122,7 +122,7 @@ class Inbetweener:
             c = r.masks.constrained()
             planted = torch.where(r.given_contacts[0], r.contacts[0] > 0.5, contacts > 0.5)
             # a frame's corrections stay within the smallest area of influence of its entries
-            limits = r.radius[0, :, :, :2].where(limited[..., :2], torch.inf).amin((1, 2))  # (T,)
+            limits = r.radius[0, :, :, :2].amin((1, 2))                                 # (T,)
             local_q, root = meet_constraints(local_q, root, torch.as_tensor(sk.offsets, dtype=torch.float64),
                                              sk.parents, r.positions[0], c.position[0], r.rotations[0], c.rotation[0],
                                              keyframes=r.keyframe_frames, planted=planted, limits=limits)
@@ -171,11 +171,6 @@ class Inbetweener:
         local_q[frames] = r.keyframe_rotations
         root_w[frames] = r.keyframe_roots
         return local_q, root_w, out.contacts[0].double()
-
-
-def _entries(masks: Masks) -> torch.Tensor:
-    """The given entries (T, J, 3) of batch-1 masks: position, rotation, contact."""
-    return torch.stack([masks.position[0], masks.rotation[0], masks.contact[0]], -1)
 
 
 def _canonical_frame(gpos: torch.Tensor, grot: torch.Tensor, sk: Skeleton) -> tuple[torch.Tensor, torch.Tensor]:

@@ -115,20 +115,21 @@ class SetConstraintOp(ConstraintBody):
     op: Literal["set_constraint"]
 
 
-class RemoveConstraintOp(_Strict):
+class _ConstraintOp(_Strict):
+    """An edit of the constraint of one kind on (frame, joint)."""
+
     seq: int
+    frame: int
+    joint: str = Field(max_length=64)
+    kind: Literal["position", "rotation", "contact"]
+
+
+class RemoveConstraintOp(_ConstraintOp):
     op: Literal["remove_constraint"]
-    frame: int
-    joint: str = Field(max_length=64)
-    kind: Literal["position", "rotation", "contact"]
 
 
-class SetRadiusOp(RadiusBody):
-    seq: int
+class SetRadiusOp(_ConstraintOp, RadiusBody):
     op: Literal["set_radius"]
-    frame: int
-    joint: str = Field(max_length=64)
-    kind: Literal["position", "rotation", "contact"]
 
 
 class SetKeyframeOp(KeyframeBody):
