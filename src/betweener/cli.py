@@ -100,6 +100,12 @@ def cmd_train(args: argparse.Namespace) -> int:
         cfg = TrainConfig()
     elif args.config == "paper":
         cfg = TrainConfig(model=PRESETS["paper"], out="runs/paper")
+    elif args.config in ("edit", "edit-random"):
+        # SKEL-Betweener* (editing.py), fine-tuned from the released inbetweening model, whose
+        # motions from a disjoint constraint set are the base motions ("edit-random": the ablation)
+        random = args.config == "edit-random"
+        cfg = TrainConfig(base="random" if random else "model", init="models/skel-betweener-bn2.pt",
+                          out=f"runs/{args.config}", lr=3e-4, warmup_steps=100, steps=1500)
     elif args.config == "twostage":
         # its own losses ask for the truth everywhere, so constraints moved off the motion would
         # only teach it to ignore them: it trains on constraints from the motion, as in the paper
@@ -239,7 +245,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if args.figures:
         from .figures import write_figures
 
-        for path in write_figures(report, models, cache, args.figures, args.seed, exact=args.exact):
+        inbetweeners = {n: m for n, m in models.items() if not getattr(m.cfg, "editing", False)}
+        for path in write_figures(report, inbetweeners, cache, args.figures, args.seed, exact=args.exact):
             print(f"wrote {path}")
     print(markdown_table(report))
     return 0
@@ -315,9 +322,12 @@ cache folder: index.json plus train.npz, validation.npz and test.npz.
 
     p = sub.add_parser("train", help="train SKEL-Betweener on a prepared cache (resumable)",
                        formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
-Train SKEL-Betweener. --config is a preset (cpu, paper, or twostage: the
-adapted TwoStage baseline of the evaluation, twostage.py) or a JSON file of
-TrainConfig fields (src/betweener/train.py); --resume continues a checkpoint
+Train SKEL-Betweener. --config is a preset (cpu, paper, twostage: the
+adapted TwoStage baseline of the evaluation, twostage.py; edit: the motion
+editing model SKEL-Betweener*, fine-tuned from the released model, whose
+motions are its base motions, editing.py; edit-random: its ablation with
+random clips as base motions) or a JSON file of TrainConfig fields
+(src/betweener/train.py); --resume continues a checkpoint
 exactly (model, optimizer, schedule, RNG, data position) with its own config.
 Every --eval-every steps the fixed validation windows are measured and
 OUT/last.pt, OUT/log.csv and OUT/training_curve.png are written; OUT/best.pt
@@ -326,7 +336,7 @@ under models/ releases improvements back into it.
 
 Runs data-parallel with PyTorch's own launcher:
   torchrun --nproc_per_node=2 -m betweener train --config cpu""")
-    p.add_argument("--config", default=None, help="cpu (default), paper, twostage, or a JSON file")
+    p.add_argument("--config", default=None, help="cpu (default), paper, twostage, edit, edit-random, or a JSON file")
     p.add_argument("--resume", default=None, help="checkpoint to continue")
     p.add_argument("--release", default=None, help="write the best checkpoint here as it improves")
     p.add_argument("--data", default=None, help="prepared cache folder (default data/bn2)")

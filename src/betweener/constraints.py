@@ -24,6 +24,7 @@ import math
 from dataclasses import dataclass
 from typing import Annotated, Any
 
+import numpy as np
 import torch
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator
 
@@ -235,7 +236,7 @@ class RequestArrays:
         radius: (1, T, J, 3) float, the area of influence (frames) of each position, rotation and
             contact entry, in that order on the last axis; inf where the entry has none (or is not given).
         exact: options.exact.
-        base_motion: the raw base motion object, or None.
+        base_motion: the base motion (motion.Motion with contacts, on the model's skeleton), or None.
     """
 
     frames: int
@@ -249,7 +250,7 @@ class RequestArrays:
     given_contacts: torch.Tensor
     radius: torch.Tensor
     exact: bool
-    base_motion: dict | None
+    base_motion: Any
 
     def without_limited(self) -> Masks:
         """The masks without the entries that have an area of influence."""
@@ -319,12 +320,12 @@ def parse_request(data: Any, skeleton: Skeleton) -> RequestArrays:
             if (con.frame, con.joint, kind) in seen:
                 errors.append(f"{where}.{kind}: a {kind} constraint on {con.joint} at frame {con.frame} is already given")
             seen.add((con.frame, con.joint, kind))
+    base = None
     if req.base_motion is not None:
-        frames = req.base_motion.get("rotations")
-        if req.base_motion.get("format") != "betweener.motion/1":
-            errors.append("base_motion.format: expected 'betweener.motion/1'")
-        elif not isinstance(frames, list) or len(frames) != t:
-            errors.append(f"base_motion.rotations: expected {t} frames")
+        try:
+            base = _base_motion(req.base_motion, skeleton, t)
+        except (ValueError, TypeError, KeyError) as e:
+            errors.append(f"base_motion: {e}")
     if errors:
         raise RequestError("invalid request: " + "; ".join(errors[:20]))
 
@@ -358,4 +359,24 @@ def parse_request(data: Any, skeleton: Skeleton) -> RequestArrays:
     norm = key_rot.norm(dim=-1, keepdim=True)
     key_rot = torch.where((norm - 1).abs() < 1e-6, key_rot, key_rot / norm)
     return RequestArrays(t, frames_k, key_rot, key_root, masks, positions, rotations,
-                         contacts, given_contacts, radius, req.options.exact, req.base_motion)
+                         contacts, given_contacts, radius, req.options.exact, base)
+
+
+def _base_motion(d: dict, skeleton: Skeleton, frames: int):
+    """A request's base motion (a betweener.motion/1 object) as a Motion on the model's skeleton."""
+    from .motion import Motion
+
+    if d.get("joints") != list(skeleton.joints):
+        raise ValueError("joints: expected the model's joints, in its order (betweener info)")
+    arrays = {}
+    for key in ("rotations", "root_positions"):
+        if key not in d:
+            raise KeyError(f"{key} is missing")
+        arrays[key] = np.asarray(d[key], dtype=np.float64)
+        if not np.isfinite(arrays[key]).all():
+            raise ValueError(f"{key}: every number must be finite")
+    if len(arrays["rotations"]) != frames:
+        raise ValueError(f"rotations: expected {frames} frames, got {len(arrays['rotations'])}")
+    if arrays["rotations"].ndim == 3 and not (np.linalg.norm(arrays["rotations"], axis=-1) > 1e-6).all():
+        raise ValueError("rotations: zero quaternion")
+    return Motion.from_json_dict(d, skeleton).with_contacts()

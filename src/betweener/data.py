@@ -136,6 +136,23 @@ def initial_guess(positions: torch.Tensor, rotations: torch.Tensor, contacts: to
     return pos, rot, contact
 
 
+def base_guess(positions: torch.Tensor, rotations: torch.Tensor, contacts: torch.Tensor, masks: Masks,
+               base_positions: torch.Tensor, base_rotations: torch.Tensor, base_contacts: torch.Tensor,
+               feet: tuple[int, ...]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """SKEL-Betweener*'s initial motion: known values kept, the base motion elsewhere.
+
+    Same shapes and conventions as initial_guess; the base motion is given as
+    global positions (B, T, J, 3), orientations (B, T, J, 4) and contacts (B, T, J).
+    """
+    pos = torch.where(masks.position[..., None], positions, base_positions.to(positions.dtype))
+    rot = torch.where(masks.rotation[..., None], rotations, base_rotations.to(rotations.dtype))
+    is_foot = torch.zeros(contacts.shape[-1], dtype=torch.bool, device=contacts.device)
+    is_foot[list(feet)] = True
+    contact = torch.where(masks.contact, contacts, base_contacts.to(contacts.dtype))
+    contact = torch.where(is_foot, contact, torch.zeros_like(contact))
+    return pos, rot, contact
+
+
 class MotionCache:
     """One split of a prepared cache (see prepare.py), held in memory as tensors."""
 

@@ -31,6 +31,7 @@ from tqdm import tqdm
 
 from .constraints import Masks, protocol, sample_eval_constraints
 from .data import MotionCache, WindowSampler, initial_guess, interpolate_positions, interpolate_rotations
+from .editing import editing_tables, evaluate_editing
 from .exact import meet_constraints
 from .kinematics import forward_kinematics
 from .metrics import MetricTotals, foot_skating, mean_jerk, position_errors
@@ -86,10 +87,16 @@ def evaluate(models: dict[str, SkelBetweener], cache: MotionCache, windows: int 
     """{"results": {protocol: {method: {metric: value}}}, "per_joint", "by_length", ...} on fixed windows.
 
     With ``exact``, each model also has a row "<model> + exact" on EXACT_PROTOCOLS: its
-    motion after the exact post-pass (exact.py), on the same windows.
+    motion after the exact post-pass (exact.py), on the same windows. Editing models
+    (SKEL-Betweener*) are measured apart, in ``report["editing"]`` (editing.evaluate_editing),
+    against the first inbetweening model, which also makes their base motions.
     """
     batches = fixed_windows(cache, windows, seed)
     sk = cache.skeleton
+    editors = {n: m for n, m in models.items() if getattr(m.cfg, "editing", False)}
+    models = {n: m for n, m in models.items() if n not in editors}
+    if editors and not models:
+        raise ValueError("an editing model is measured against an inbetweening model: pass one too")
     results, per_joint, by_length = {}, {}, {}
     truth = {"foot_skating": [0.0, 0], "jerk": [0.0, 0]}  # the references for those two metrics
     for w in batches:
@@ -138,6 +145,8 @@ def evaluate(models: dict[str, SkelBetweener], cache: MotionCache, windows: int 
               "truth": {k: total / max(1, count) for k, (total, count) in truth.items()}}
     if models:
         report["stability"] = stability_errors(models, batches, sk, seed, exact)
+    if editors:
+        report["editing"] = evaluate_editing(editors, next(iter(models.values())), batches, sk, seed)
     return report
 
 
@@ -222,6 +231,8 @@ def markdown_table(report: dict) -> str:
                   "constraint is added where the joint already is (m; 0 is ideal).", "",
                   "| method | stability error |", "| --- | --- |"]
         lines += [f"| {m} | {v:.4f} |" for m, v in report["stability"].items()]
+    if report.get("editing"):
+        lines += editing_tables(report["editing"])
     if report.get("by_length"):
         lengths = list(next(iter(report["by_length"].values())))
         lines += ["", "**Motion L2P by window length** (in-distribution).", "",

@@ -19,6 +19,10 @@ state re-injected at the input of every layer, so a constraint acts at
 every depth; the last layer's output is decoded as is, so their own
 orientation still gets refined from context.
 
+An editing model (``ModelConfig.editing``, SKEL-Betweener* of section 4)
+starts from a base motion instead: its given values where the masks are
+set, the base motion everywhere else.
+
 The decoder predicts corrections to the interpolated initial guess (its
 last layer starts at zero, so the untrained model returns the guess):
 global positions, global 6D orientations and foot contacts. Orientations
@@ -37,7 +41,7 @@ import torch
 from torch import nn
 
 from .constraints import Masks
-from .data import FEATURES, features, initial_guess
+from .data import FEATURES, base_guess, features, initial_guess
 from .kinematics import forward_kinematics, global_positions, global_to_local
 from .rotations import matrix_geodesic_distance, quaternion_to_matrix, rotation_6d_to_matrix
 
@@ -57,6 +61,9 @@ class ModelConfig:
     ffn_mult: int = 2           # hidden width of the feed-forward network, in units of h
     time_encoding: int = 16     # channels of the sinusoidal frame encoding inside Node_emb
     temporal_radius: int = 2    # attend to the same joint at t-r .. t+r (paper: 1)
+    # SKEL-Betweener* (section 4, editing.py): node states start from a base motion
+    # (Inputs.base) instead of the interpolated guess; the architecture is the same
+    editing: bool = False
 
     def __post_init__(self):
         if self.width % self.heads:
@@ -234,6 +241,8 @@ class Inputs:
         root_positions: (B, T, 3) root positions, read on keyframe frames.
         offsets: (B, J, 3) bone offsets, meters.
         masks: which entries are given; keyframe frames are set in every mask.
+        base: for an editing model, the base motion to keep: global positions
+            (B, T, J, 3), global orientations (B, T, J, 4) and contacts (B, T, J).
     """
 
     positions: torch.Tensor
@@ -243,6 +252,7 @@ class Inputs:
     root_positions: torch.Tensor
     offsets: torch.Tensor
     masks: Masks
+    base: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
 
 
 @dataclass
@@ -282,7 +292,13 @@ class SkelBetweener(nn.Module):
 
     def forward(self, inputs: Inputs) -> Outputs:
         m = inputs.masks
-        pos0, rot0, con0 = initial_guess(inputs.positions, inputs.rotations, inputs.contacts, m, self.feet)
+        if self.cfg.editing:
+            if inputs.base is None:
+                raise ValueError("an editing model (SKEL-Betweener*) needs a base motion (Inputs.base)")
+            pos0, rot0, con0 = base_guess(inputs.positions, inputs.rotations, inputs.contacts, m, *inputs.base,
+                                          self.feet)
+        else:
+            pos0, rot0, con0 = initial_guess(inputs.positions, inputs.rotations, inputs.contacts, m, self.feet)
         x = features(pos0, rot0, con0)                                                # (B, T, J, 10)
         known = torch.stack([m.position, m.rotation, m.contact], dim=-1).to(x.dtype)  # (B, T, J, 3)
         emb, state0 = self.encoder(x, self._reach(pos0, rot0, inputs.offsets), known)

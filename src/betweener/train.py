@@ -22,7 +22,7 @@ import os
 import shutil
 import tempfile
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import torch
@@ -31,6 +31,8 @@ from tqdm import tqdm
 
 from .constraints import PROTOCOLS, Masks, move_constraints, sample_eval_constraints, sample_training_masks
 from .data import MotionCache, WindowSampler, neutral_pose
+from .editing import (base_from_model, base_motion_loss, preservation_weights, random_bases, sample_edit_masks,
+                      with_base)
 from .metrics import MetricTotals
 from .model import PRESETS, Inputs, LossWeights, ModelConfig, SkelBetweener, inputs_from_windows, losses
 from .twostage import TwoStage, TwoStageConfig, TwoStageLossWeights, twostage_losses
@@ -70,6 +72,22 @@ class TrainConfig:
     bf16: bool = True
     seed: int = 0
     threads: int = 0  # 0: all cores (divided among local processes)
+    # SKEL-Betweener* (editing.py): "" trains inbetweening; "model" gives each window the base
+    # motion that ``base_model`` makes from a disjoint constraint set (section 4.1); "random" gives
+    # it another clip, the paper's ablation
+    base: str = ""
+    base_model: str = "models/skel-betweener-bn2.pt"
+    base_motion_weight: float = 1.0   # w_BM, eq. 14
+    preservation_ramp: float = 5.0    # frames over which w_ME rises from 0 (a constrained frame) to 1
+    init: str = ""                    # start from this checkpoint's weights (fresh optimizer and schedule)
+
+    def __post_init__(self):
+        if self.base not in ("", "model", "random"):
+            raise ValueError(f"base: expected '', 'model' or 'random', got '{self.base}'")
+        if self.base and self.arch != "skel-betweener":
+            raise ValueError("base: only SKEL-Betweener has an editing variant")
+        if self.arch == "skel-betweener" and self.model.editing != bool(self.base):
+            self.model = replace(self.model, editing=bool(self.base))
 
     @classmethod
     def from_dict(cls, d: dict) -> "TrainConfig":
@@ -177,15 +195,17 @@ def load_model(path: str | os.PathLike) -> tuple[SkelBetweener, Skeleton, dict]:
 
 @dataclass
 class ValidationSet:
-    """Fixed validation batches: windows with in-distribution and OOD constraint sets."""
+    """Fixed validation batches: windows with in-distribution and OOD constraint sets, and for
+    an editing model a base motion each, made from a disjoint set of positions (5%)."""
 
     batches: list
 
     @classmethod
     def build(cls, cache: MotionCache, windows: int, min_frames: int, max_frames: int, seed: int = 1234,
-              batch: int = 64) -> "ValidationSet":
+              batch: int = 64, base_model=None) -> "ValidationSet":
         g = torch.Generator().manual_seed(seed)
         g_ood = torch.Generator().manual_seed(seed + 1)
+        g_base = torch.Generator().manual_seed(seed + 2)
         sampler = WindowSampler(cache, batch_size=batch, min_frames=min_frames, max_frames=max_frames, seed=seed)
         batches = []
         for _ in range(max(1, windows // batch)):
@@ -193,19 +213,29 @@ class ValidationSet:
             true_rot = quaternion_to_matrix(w.rotations)
             masks, _, _ = sample_eval_constraints(w.positions, true_rot, PROTOCOLS["in-distribution"], g)
             ood = sample_eval_constraints(w.positions, true_rot, PROTOCOLS["ood"], g_ood)
-            batches.append((w, masks, ood))
+            base = None
+            if base_model is not None:
+                draws = torch.rand(masks.position.shape, generator=g_base) < PROTOCOLS["in-distribution"].probability
+                draws &= ~(masks.position | masks.rotation)
+                masks_a = Masks(masks.keyframes, masks.position & masks.keyframes[..., None] | draws,
+                                masks.rotation & masks.keyframes[..., None], masks.contact)
+                base = base_from_model(base_model, inputs_from_windows(w, masks_a))
+            batches.append((w, masks, ood, base))
         return cls(batches)
 
     @torch.no_grad()
     def evaluate(self, model: SkelBetweener, bf16: bool) -> dict[str, float]:
         model.eval()
-        ours, interp, ours_ood = MetricTotals(), MetricTotals(), MetricTotals()
+        ours, interp, ours_ood, bases = MetricTotals(), MetricTotals(), MetricTotals(), MetricTotals()
         loss_sum = 0.0
-        for w, masks, (ood_masks, ood_pos, ood_rot) in self.batches:
+        for w, masks, (ood_masks, ood_pos, ood_rot), base in self.batches:
             arch = "twostage" if isinstance(model, TwoStage) else "skel-betweener"
+            inputs, inputs_ood = inputs_from_windows(w, masks), constrained_inputs(w, ood_masks, ood_pos, ood_rot)
+            if base is not None:
+                inputs, inputs_ood = with_base(inputs, base), with_base(inputs_ood, base)
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-                outputs = model_outputs(model, inputs_from_windows(w, masks), arch)
-                out_ood = model(constrained_inputs(w, ood_masks, ood_pos, ood_rot))
+                outputs = model_outputs(model, inputs, arch)
+                out_ood = model(inputs_ood)
             weights = TwoStageLossWeights() if arch == "twostage" else LossWeights()
             loss_sum += float(training_losses(outputs, w, masks, model.feet, arch, weights)["total"])
             out = outputs[1] if arch == "twostage" else outputs
@@ -216,12 +246,16 @@ class ValidationSet:
                          ood_pos, ood_rot)
             guess = _interpolation(model, w, masks)
             interp.add(guess[0], guess[1], w.positions, true_rot, masks, true_contacts=w.contacts, feet=model.feet)
+            if base is not None:
+                bases.add(base[0], quaternion_to_matrix(base[1]), w.positions, true_rot, masks)
         model.train()
         res = {f"val_{k}": v for k, v in ours.result().items()}
         res.update({f"interp_{k}": v for k, v in interp.result().items()})
         res["val_ood_constraint_l2p"] = ours_ood.result()["constraint_l2p"]
         res["val_loss"] = loss_sum / len(self.batches)
         res["val_l2p_ratio"] = res["val_l2p"] / res["interp_l2p"]
+        if bases.counts["l2p"]:
+            res["base_l2p"] = bases.result()["l2p"]
         return res
 
 
@@ -290,6 +324,9 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
                             seed=cfg.seed + 1000 * rank)
     mask_rng = torch.Generator().manual_seed(cfg.seed + 7 + 1000 * rank)
     model = build_model(cfg.arch, cfg.model, sk).to(device)
+    if cfg.init and not resume:
+        model.load_state_dict(load_checkpoint(cfg.init)["model"])
+    base_model = load_model(cfg.base_model)[0].to(device) if cfg.base else None
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     step, best, seen, wall = 0, math.inf, 0, 0.0
     if resume:
@@ -306,7 +343,7 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
             torch.set_rng_state(ranks[str(rank)]["torch"])
     net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
     val = ValidationSet.build(MotionCache(cfg.data, "validation"), cfg.eval_windows, cfg.min_frames,
-                              cfg.max_frames) if rank == 0 else None
+                              cfg.max_frames, base_model=base_model) if rank == 0 else None
     pose = None
     if rank == 0:  # shipped in every checkpoint: the rig starts a new shot from it
         rotations, root = neutral_pose(cache)
@@ -325,11 +362,23 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
             group["lr"] = learning_rate(cfg, step)
         w = sampler.sample()
         b, t, j = w.shape
-        masks = sample_training_masks(b, t, j, sk.feet, cfg.max_constraint_ratio, mask_rng)
+        if cfg.base:  # a training pair (editing.py): set A makes the base motion, set B edits it
+            masks_a, masks = sample_edit_masks(b, t, j, sk.feet, cfg.max_constraint_ratio, mask_rng)
+        else:
+            masks = sample_training_masks(b, t, j, sk.feet, cfg.max_constraint_ratio, mask_rng)
         targets = off_motion_constraints(w, masks, cfg.ood_fraction, mask_rng)
+        inputs = constrained_inputs(w, masks, *targets)
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
-            outputs = model_outputs(net, constrained_inputs(w, masks, *targets), cfg.arch)
+            if cfg.base:
+                base = (base_from_model(base_model, inputs_from_windows(w, masks_a)) if cfg.base == "model"
+                        else random_bases(w))
+                inputs = with_base(inputs, base)
+            outputs = model_outputs(net, inputs, cfg.arch)
         terms = training_losses(outputs, w, masks, sk.feet, cfg.arch, cfg.loss, targets)
+        if cfg.base:
+            weights = preservation_weights(masks, cfg.preservation_ramp)
+            terms["bm"] = base_motion_loss(outputs, base, weights, cfg.loss)
+            terms["total"] = terms["total"] + cfg.base_motion_weight * terms["bm"]
         opt.zero_grad(set_to_none=True)
         terms["total"].backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)

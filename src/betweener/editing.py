@@ -1,0 +1,238 @@
+"""SKEL-Betweener* (section 4): motion editing that keeps a base motion.
+
+The editing model is SKEL-Betweener with its node states initialised from a
+*base motion* instead of the interpolated guess (model.ModelConfig.editing).
+Training pairs come from a ground-truth window and two disjoint constraint
+sets (section 4.1, Fig. 5): the released inbetweening model, given set A
+and the keyframes, makes the base motion; the editing model, given the base
+motion and set B, must reach set B and the ground truth. The paper's
+ablation takes a random clip as the base motion instead (``random_bases``).
+
+The loss is L_ME = L_SB + w_BM * L_BM (eq. 14): L_BM measures the edited
+motion against the base motion, frame by frame, with the weight w_ME of
+``preservation_weights``: 0 on a frame with a constraint of set B, rising
+linearly to 1 at ``ramp`` frames from the nearest one, so a constraint may
+change the motion around it while the rest keeps the base motion.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .constraints import Masks, sample_training_masks
+from .model import Inputs, LossWeights, Outputs
+from .rotations import matrix_geodesic_distance, matrix_to_quaternion, quaternion_to_matrix
+
+Base = tuple[torch.Tensor, torch.Tensor, torch.Tensor]  # global positions, orientations (quaternions), contacts
+
+
+def sample_edit_masks(batch: int, frames: int, joints: int, feet: tuple[int, ...], p_max: float = 0.1,
+                      generator: torch.Generator | None = None) -> tuple[Masks, Masks]:
+    """Two disjoint constraint sets on the same windows (section 4.1): (A, B).
+
+    B is a training set as for SKEL-Betweener (positions, orientations,
+    contacts; constraints.sample_training_masks); A holds positions only, at
+    a ratio uniform in [0, p_max] per window, on interior entries where B has
+    neither a position nor an orientation. Both carry the keyframes.
+    """
+    b_masks = sample_training_masks(batch, frames, joints, feet, p_max, generator)
+    p = torch.rand(batch, 1, 1, generator=generator) * p_max                         # (B, 1, 1)
+    draws = torch.rand(batch, frames, joints, generator=generator) < p               # (B, T, J)
+    draws[:, [0, -1]] = False
+    draws &= ~(b_masks.position | b_masks.rotation)
+    full = b_masks.keyframes[..., None].expand(batch, frames, joints)
+    a_masks = Masks(b_masks.keyframes, full | draws, full.clone(), full.clone())
+    return a_masks, b_masks
+
+
+@torch.no_grad()
+def base_from_model(model, inputs: Inputs) -> Base:
+    """The base motion an inbetweening model makes from ``inputs`` (set A): its FK motion."""
+    out = model(inputs)
+    return (out.fk_positions.float(), matrix_to_quaternion(out.fk_rotations.float()), out.contacts.float())
+
+
+def random_bases(w) -> Base:
+    """The ablation's base motion (Agrawal et al. 2023): another clip of the batch, each window
+    taking the next one's ground truth (windows are canonical, so they start alike)."""
+    return tuple(x.roll(1, dims=0) for x in (w.positions, w.rotations, w.contacts))
+
+
+def truth_bases(w) -> Base:
+    """The ground truth as the base motion (Table 2's SKEL-Betweener* row)."""
+    return w.positions, w.rotations, w.contacts
+
+
+def edit_distance(masks: Masks) -> torch.Tensor:
+    """(B, T) frames from each frame to the nearest frame with a sparse position or orientation
+    constraint (keyframes not counted); a large number where a window has none."""
+    sparse = masks.constrained()
+    edited = (sparse.position | sparse.rotation).any(dim=-1)                          # (B, T)
+    t = edited.shape[1]
+    frames = torch.arange(t, device=edited.device, dtype=torch.float32)
+    apart = (frames[:, None] - frames[None, :]).abs()                                 # (T, T)
+    apart = torch.where(edited[:, None, :], apart, torch.full_like(apart, float(10 * t + 10)))  # (B, T, T)
+    return apart.amin(dim=-1)
+
+
+def preservation_weights(masks: Masks, ramp: float = 5.0) -> torch.Tensor:
+    """w_ME of eq. 14, (B, T): 0 on frames with a sparse constraint, 1 from ``ramp`` frames away."""
+    return (edit_distance(masks) / ramp).clamp(max=1.0)
+
+
+def base_motion_loss(out: Outputs, base: Base, weights: torch.Tensor, loss: LossWeights) -> torch.Tensor:
+    """L_BM (eq. 14): the FK motion's positions (L2) and orientations (geodesic) against the base
+    motion's, each frame weighted by ``weights`` (B, T), at the reconstruction loss's weights."""
+    pos_err = (out.fk_positions - base[0]).norm(dim=-1)                                # (B, T, J)
+    rot_err = matrix_geodesic_distance(out.fk_rotations, quaternion_to_matrix(base[1]))
+    w = weights[..., None]                                                             # (B, T, 1)
+    return (w * (loss.position * pos_err + loss.rotation * rot_err)).mean()
+
+
+def with_base(inputs: Inputs, base: Base) -> Inputs:
+    """The same inputs with a base motion (for an editing model)."""
+    return Inputs(inputs.positions, inputs.rotations, inputs.contacts, inputs.local_rotations,
+                  inputs.root_positions, inputs.offsets, inputs.masks, base)
+
+
+def far_frames(masks: Masks, k: int) -> torch.Tensor:
+    """(B, T) bool: interior frames farther than k frames from every sparse constraint (where the
+    editing benchmark measures preservation)."""
+    far = edit_distance(masks) > k
+    far[:, [0, -1]] = False
+    return far
+
+
+def preservation(positions: torch.Tensor, base_positions: torch.Tensor, far: torch.Tensor) -> tuple[float, int]:
+    """Sum and count of the per-joint distance (m) of ``positions`` to the base motion's on ``far`` frames."""
+    err = (positions.double() - base_positions.double()).norm(dim=-1)                 # (B, T, J)
+    mask = far[..., None].expand_as(err)
+    return float(err[mask].sum()), int(mask.sum())
+
+
+
+# ---- evaluation (betweener eval with an editing checkpoint) ----------------------------------
+
+EDIT_FRAMES, EDIT_JOINTS = 2, 4   # the editing benchmark's edits: frames per window, joints per frame
+FAR = 4                           # preservation is measured on frames farther than this from every edit
+BASE_RATIO = 0.05                 # set A, which makes the base motion: the in-distribution ratio
+
+
+def edit_masks(keys: Masks, generator: torch.Generator) -> Masks:
+    """The benchmark's edits (set B): EDIT_FRAMES distinct interior frames per window, position
+    constraints on EDIT_JOINTS distinct random joints at each; keyframes as in ``keys``."""
+    b, t, j = keys.position.shape
+    frames = torch.rand(b, t - 2, generator=generator).argsort(dim=1)[:, :EDIT_FRAMES] + 1      # (B, E)
+    joints = torch.rand(b, EDIT_FRAMES, j, generator=generator).argsort(dim=2)[..., :EDIT_JOINTS]  # (B, E, K)
+    edits = torch.zeros(b, t, j, dtype=torch.bool)
+    rows = torch.arange(b)[:, None, None]
+    edits[rows, frames[..., None], joints] = True
+    full = keys.keyframes[..., None].expand(b, t, j)
+    return Masks(keys.keyframes, full | edits, full.clone(), full.clone())
+
+
+def drag(positions: torch.Tensor, edits: torch.Tensor, max_offset: float, generator: torch.Generator) -> torch.Tensor:
+    """Edit values moved off the motion as a drag moves them: the edited joints of a frame
+    together, by one offset per frame (uniform direction, length uniform in [0, max_offset] m),
+    so that an edit never asks two joints of a frame to pull apart.
+
+    positions (B, T, J, 3), edits (B, T, J) bool -> (B, T, J, 3), equal to positions off the edits.
+    """
+    b, t = positions.shape[:2]
+    direction = torch.randn(b, t, 1, 3, generator=generator, dtype=positions.dtype)
+    direction = direction / direction.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+    length = torch.rand(b, t, 1, 1, generator=generator, dtype=positions.dtype) * max_offset
+    return positions + torch.where(edits[..., None], direction * length, torch.zeros_like(positions))
+
+
+@torch.no_grad()
+def evaluate_editing(editors: dict, inbetweener, batches: list, skeleton, seed: int) -> dict:
+    """Table 2's SKEL-Betweener* row and the editing benchmark, on the evaluation's windows.
+
+    - ``table2``: each editing model given the ground truth as its base motion and the keyframes
+      alone (0% constraints): motion L2P / GeoR against the ground truth.
+    - ``benchmark``, three kinds of edit. "truth" and "moved": the inbetweening model makes a
+      base motion from set A (5% of the positions, from the ground truth), and set B
+      (edit_masks) edits it with values from the ground truth ("truth": the ground truth is
+      the edited motion) or dragged by up to 28 cm ("moved", see drag). "take": the ground
+      truth itself is the base motion (an imported take), dragged by set B. Methods: the
+      base motion unchanged; each editing model (base motion + B); the inbetweening model
+      given A and B, and given B alone. Metrics pooled over the windows: constraint L2P on B,
+      L2P to the ground truth, foot skating, jerk, and ``preservation``: the mean distance to
+      the base motion on frames farther than FAR frames from every edit.
+    """
+    from .constraints import PROTOCOLS, keyframe_masks
+    from .metrics import MetricTotals
+    from .model import inputs_from_windows
+    from .train import constrained_inputs
+
+    g = torch.Generator().manual_seed(seed * 100 + 60)
+    feet = skeleton.feet
+    table2 = {n: MetricTotals() for n in editors}
+    kinds = ("truth", "moved", "take")
+    methods = ["base motion", *editors, "SKEL-Betweener (A + B)", "SKEL-Betweener (B)"]
+    totals = {k: {m: MetricTotals() for m in methods} for k in kinds}
+    kept = {k: {m: [0.0, 0] for m in methods} for k in kinds}
+    for w in batches:
+        b, t, j = w.shape
+        true_rot = quaternion_to_matrix(w.rotations)
+        keys = keyframe_masks(b, t, j)
+        for name, model in editors.items():
+            out = model(with_base(inputs_from_windows(w, keys), truth_bases(w)))
+            table2[name].add(out.fk_positions, out.fk_rotations, w.positions, true_rot, keys)
+        draws = torch.rand(b, t, j, generator=g) < BASE_RATIO
+        draws[:, [0, -1]] = False
+        masks_a = Masks(keys.keyframes, keys.position | draws, keys.rotation, keys.contact)
+        made = base_from_model(inbetweener, inputs_from_windows(w, masks_a))
+        masks_b = edit_masks(keys, g)
+        union = Masks(keys.keyframes, masks_a.position | masks_b.position, keys.rotation, keys.contact)
+        far = far_frames(masks_b, FAR)
+        moved = drag(w.positions, masks_b.constrained().position, PROTOCOLS["ood"].position_offset, g)
+        for kind, target, base in (("truth", w.positions, made), ("moved", moved, made),
+                                   ("take", moved, truth_bases(w))):
+            preds = {"base motion": (base[0], quaternion_to_matrix(base[1]))}
+            for name, model in editors.items():
+                out = model(with_base(constrained_inputs(w, masks_b, target, true_rot), base))
+                preds[name] = (out.fk_positions, out.fk_rotations)
+            for name, masks in (("SKEL-Betweener (A + B)", union), ("SKEL-Betweener (B)", masks_b)):
+                out = inbetweener(constrained_inputs(w, masks, target, true_rot))
+                preds[name] = (out.fk_positions, out.fk_rotations)
+            for name, (pos, rot) in preds.items():
+                totals[kind][name].add(pos, rot, w.positions, true_rot, masks_b, target, true_rot,
+                                       true_contacts=w.contacts, feet=feet)
+                s, c = preservation(pos, base[0], far)
+                kept[kind][name] = [kept[kind][name][0] + s, kept[kind][name][1] + c]
+    bench = {}
+    for kind in kinds:
+        bench[kind] = {}
+        for name in methods:
+            r = totals[kind][name].result()
+            s, c = kept[kind][name]
+            bench[kind][name] = {"constraint_l2p": r["constraint_l2p"], "l2p": r["l2p"], "geor": r["geor"],
+                                 "foot_skating": r["foot_skating"], "jerk": r["jerk"],
+                                 "preservation": s / c if c else float("nan"), "preservation_entries": c}
+    return {"table2": {n: {"l2p": t.result()["l2p"], "geor": t.result()["geor"]} for n, t in table2.items()},
+            "benchmark": bench,
+            "protocol": {"base_ratio": BASE_RATIO, "edit_frames": EDIT_FRAMES, "edit_joints": EDIT_JOINTS,
+                         "far": FAR, "moved_up_to_m": PROTOCOLS["ood"].position_offset}}
+
+
+def editing_tables(editing: dict) -> list[str]:
+    """Markdown lines: Table 2's SKEL-Betweener* rows and the editing benchmark."""
+    p = editing["protocol"]
+    lines = ["", "**Table 2, SKEL-Betweener\\*.** Given the ground truth as base motion and the keyframes "
+             "alone (0% constraints): motion L2P / GeoR.", "", "| model | L2P | GeoR |", "| --- | --- | --- |"]
+    lines += [f"| {n} | {v['l2p']:.4f} | {v['geor']:.4f} |" for n, v in editing["table2"].items()]
+    lines += ["", f"**Editing benchmark.** Base motion: SKEL-Betweener given {100 * p['base_ratio']:.0f}% of the "
+              "positions (set A), or the ground truth itself (\"take\"). Edits (set B): positions of "
+              f"{p['edit_joints']} joints at {p['edit_frames']} frames per window, from the ground truth "
+              f"(\"truth\") or dragged together by up to {100 * p['moved_up_to_m']:.0f} cm (\"moved\", \"take\"). "
+              f"Preservation: mean distance (m) to the base motion on frames more than {p['far']} frames from "
+              "every edit (lower keeps more of it).", "",
+              "| edits | method | constraint L2P | L2P to truth | preservation | foot skating | jerk |",
+              "| --- | --- | --- | --- | --- | --- | --- |"]
+    for kind, by_method in editing["benchmark"].items():
+        for name, r in by_method.items():
+            lines.append(f"| {kind} | {name} | {r['constraint_l2p']:.4f} | {r['l2p']:.4f} | "
+                         f"{r['preservation']:.4f} | {r['foot_skating']:.4f} | {r['jerk']:.4f} |")
+    return lines
