@@ -58,3 +58,16 @@ def model():
     net = SkelBetweener(ModelConfig(width=32, layers=2, heads=2, time_encoding=8), sk.parents, sk.feet)
     torch.nn.init.normal_(net.decoder.net[-1].weight, std=0.05)
     return Inbetweener(net, sk)
+
+
+@pytest.fixture(scope="session")
+def editing_model(model):
+    """The tiny model with a tiny editing model (SKEL-Betweener*, non-zero decoder) beside it."""
+    from betweener.inference import Inbetweener
+    from betweener.model import ModelConfig, SkelBetweener
+
+    torch.manual_seed(1)
+    sk = model.skeleton
+    net = SkelBetweener(ModelConfig(width=32, layers=2, heads=2, time_encoding=8, editing=True), sk.parents, sk.feet)
+    torch.nn.init.normal_(net.decoder.net[-1].weight, std=0.05)
+    return Inbetweener(model.model, sk, editor=Inbetweener(net, sk), neutral_pose=model.neutral_pose)

@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -121,3 +122,127 @@ def test_an_editing_config_must_name_a_known_base():
     with pytest.raises(ValueError, match="base"):
         TrainConfig(base="mocap")
     assert TrainConfig(base="random").model.editing and not TrainConfig().model.editing
+
+
+# ---- requests, the rig's editing mode and `betweener edit-motion` --------------------------------
+
+WALK = "dataset-2_walk_normal_001.bvh"
+
+
+def _take_request(rig_model, motion, start=10, frames=24, constraints=()):
+    from betweener.inference import request_from_motion
+    from betweener.motion import Motion
+
+    req = request_from_motion(motion, start, frames)
+    part = slice(start, start + frames)
+    req["base_motion"] = Motion(motion.skeleton, motion.local_rotations[part], motion.root_positions[part],
+                                motion.fps).to_json_dict()
+    req["constraints"] = list(constraints)
+    return req
+
+
+@pytest.fixture(scope="module")
+def walk_take(samples, model):
+    from betweener.rig import Rig
+
+    rig = Rig.new(model)
+    return rig.takes[rig.import_take((samples[0].parent / WALK).read_text(), "walk")]
+
+
+def test_a_request_with_a_base_motion_goes_to_the_editing_model(editing_model, model, walk_take):
+    from betweener.constraints import RequestError
+
+    req = _take_request(editing_model, walk_take)
+    a = np.asarray(editing_model(req)["positions"])
+    other = json.loads(json.dumps(req))
+    other["base_motion"]["rotations"][8] = other["base_motion"]["rotations"][16]  # another base motion
+    b = np.asarray(editing_model(other)["positions"])
+    assert np.abs(a - b).max() > 1e-3
+    with pytest.raises(RequestError, match="base_motion: no editing model"):
+        model(req)
+    with pytest.raises(RequestError, match="base_motion: this is an editing model"):
+        editing_model.editor({k: v for k, v in req.items() if k != "base_motion"})
+
+
+@pytest.mark.parametrize("change, field", [
+    (lambda b: b.update(rotations=b["rotations"][:-1]), "base_motion: rotations: expected 24 frames"),
+    (lambda b: b.update(joints=b["joints"][::-1]), "base_motion: joints"),
+    (lambda b: b["root_positions"][3].__setitem__(1, float("nan")), "base_motion: root_positions: every number"),
+    (lambda b: b["rotations"][2].__setitem__(4, [0, 0, 0, 0]), "base_motion: rotations: zero quaternion"),
+    (lambda b: b.pop("root_positions"), "base_motion: 'root_positions is missing'"),
+])
+def test_bad_base_motions_are_refused(editing_model, walk_take, change, field):
+    from betweener.constraints import RequestError
+
+    req = _take_request(editing_model, walk_take)
+    change(req["base_motion"])
+    with pytest.raises(RequestError, match=field.replace("(", r"\(")):
+        editing_model(req)
+
+
+def test_editing_mode_keys_the_take_and_undoes_in_one_step(editing_model, samples, tmp_path):
+    from betweener.constraints import RequestError
+    from betweener.inference import Inbetweener
+    from betweener.rig import KEY_EVERY, Rig
+
+    rig = Rig.new(editing_model, 30)
+    rig.set_constraint(10, "Hand_L", "position", [0.3, 1.2, 0.4])
+    name = rig.import_take((samples[0].parent / WALK).read_text(), "walk")
+    rig.edit_take(name)
+    t = rig.takes[name].num_frames
+    assert rig.frames == t and rig.editing == "walk" and not rig.shot.constraints
+    assert rig.keyframe_frames() == sorted({*range(0, t, KEY_EVERY), t - 1})
+    first, last = rig.windows()[1]
+    req = rig.window_request(first, last)
+    np.testing.assert_allclose(req["base_motion"]["root_positions"], rig.takes[name].root_positions[first:last + 1])
+    with pytest.raises(RequestError, match="stop editing first"):
+        rig.set_frames(40)
+    rig.save(tmp_path / "p.json")
+    again = Rig.load(editing_model, tmp_path / "p.json")
+    assert again.editing == "walk" and again.keyframe_frames() == rig.keyframe_frames()
+    np.testing.assert_allclose(again.shot.base[1].local_rotations, rig.shot.base[1].local_rotations)
+    assert rig.undo() == "edit take walk"
+    assert rig.frames == 30 and rig.editing is None and (10, "Hand_L", "position") in rig.shot.constraints
+    rig.redo()
+    rig.stop_editing()
+    assert rig.editing is None and rig.frames == t
+    with pytest.raises(RequestError, match="no editing model"):
+        Rig.new(Inbetweener(editing_model.model, editing_model.skeleton), 30).edit_take("walk")
+
+
+def _zero_editor(tmp_path, model):
+    """Checkpoints of the tiny model and of an untrained editing model (it returns its base motion)."""
+    sk = model.skeleton
+    paths = tmp_path / "inbetweener.pt", tmp_path / "editor.pt"
+    save_checkpoint(paths[0], model.model, sk, TrainConfig())
+    editor = SkelBetweener(ModelConfig(width=32, layers=2, heads=2, time_encoding=8, editing=True), sk.parents, sk.feet)
+    save_checkpoint(paths[1], editor, sk, TrainConfig(base="model", model=editor.cfg))
+    return paths
+
+
+def test_edit_motion_round_trips_a_sample_take(model, samples, tmp_path):
+    from betweener.motion import load_motion
+
+    take = samples[0].parent / WALK
+    original = load_motion(take)
+    _, gpos = original.global_transforms()
+    hand = original.skeleton.index("Hand_L")
+    target = (gpos[40, hand] + np.array([0.0, 0.1, 0.05])).tolist()
+    constraints = tmp_path / "c.json"
+    constraints.write_text(json.dumps([{"frame": 40, "joint": "Hand_L", "position": target, "radius": 12},
+                                       {"frame": 58, "joint": "Head", "position": gpos[58, 4].tolist()}]))
+    inbetweener, editor = _zero_editor(tmp_path, model)
+    out = tmp_path / "edited.bvh"
+    assert main(["edit-motion", str(take), "--constraints", str(constraints), "-o", str(out),
+                 "--checkpoint", str(inbetweener), "--editor", str(editor)]) == 0
+    edited = load_motion(out)
+    assert edited.num_frames == original.num_frames
+    _, epos = edited.global_transforms()
+    assert np.linalg.norm(epos[40, hand] - target) < 1e-3           # the edit is met
+    assert np.abs(epos[100:] - gpos[100:]).max() < 1e-3              # far from it, the take itself
+    assert np.abs(epos[40, hand] - gpos[40, hand]).max() > 0.09
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps([{"frame": 40, "joint": "Hand_L"}]))
+    assert main(["edit-motion", str(take), "--constraints", str(bad), "-o", str(tmp_path / "x.bvh"),
+                 "--checkpoint", str(inbetweener), "--editor", str(editor)]) == 1
+    assert not (tmp_path / "x.bvh").exists()

@@ -129,7 +129,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_inbetween(args: argparse.Namespace) -> int:
     from .inference import Inbetweener, run_file
 
-    rig = Inbetweener.load(args.checkpoint, args.backend, args.threads)
+    rig = Inbetweener.load(args.checkpoint, args.backend, args.threads, editor=args.editor)
     n = run_file(rig, args.request, args.output, args.bvh)
     print(f"{args.request} -> {args.output}: {n} motion{'s' if n != 1 else ''}"
           + (f", {args.bvh}" if args.bvh else ""))
@@ -167,7 +167,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         print(f"warning: serving on {args.host}: anyone who can reach this machine can use the rig", file=sys.stderr)
     print(f"betweener: serving on http://{args.host}:{args.port} (API docs at /docs), projects in {args.projects}")
-    serve(Inbetweener.load(args.checkpoint), args.projects, args.host, args.port)
+    serve(Inbetweener.load(args.checkpoint, editor=args.editor), args.projects, args.host, args.port)
     return 0
 
 
@@ -181,7 +181,7 @@ def cmd_edit(args: argparse.Namespace) -> int:
         print(f"error: the editor is not built ({EDITOR} is missing): run 'make run', or "
               "'npm ci && npm run build' in web/", file=sys.stderr)
         return 1
-    model = Inbetweener.load(args.checkpoint)
+    model = Inbetweener.load(args.checkpoint, editor=args.editor)
 
     def ready(url: str) -> None:
         print(f"betweener: the editor is at {url} (Ctrl+C stops it), projects in {args.projects}", flush=True)
@@ -191,6 +191,42 @@ def cmd_edit(args: argparse.Namespace) -> int:
             webbrowser.open(url)
 
     serve(model, args.projects, args.host, args.port, on_ready=ready)
+    return 0
+
+
+def cmd_edit_motion(args: argparse.Namespace) -> int:
+    import json
+
+    from .inference import Inbetweener
+    from .rig import Rig
+
+    constraints = json.loads(Path(args.constraints).read_text())
+    if isinstance(constraints, dict):
+        constraints = constraints.get("constraints")
+    if not isinstance(constraints, list) or not all(isinstance(c, dict) for c in constraints):
+        raise ValueError(f"{args.constraints}: expected a list of constraint objects (betweener.request/1's "
+                         "'constraints'), or an object with one under \"constraints\"")
+    rig = Rig.new(Inbetweener.load(args.checkpoint, threads=args.threads, editor=args.editor), 2)
+    rig.exact = not args.no_exact
+    name = rig.import_take(Path(args.input).read_text(), Path(args.input).stem[:64] or "take", unit=args.unit)
+    rig.edit_take(name)
+    for i, c in enumerate(constraints):
+        kinds = [k for k in ("position", "rotation", "contact") if k in c]
+        unknown = set(c) - {"frame", "joint", "radius", *kinds}
+        if not kinds or unknown or "frame" not in c or "joint" not in c:
+            raise ValueError(f"constraints[{i}]: expected frame, joint, and position, rotation or contact"
+                             + (f" (unknown: {', '.join(sorted(unknown))})" if unknown else ""))
+        frame = c["frame"]
+        # the take's poses are keyed every few frames; a constraint there frees its frame
+        if kinds != ["contact"] and frame in rig.shot.keyframes and 0 < frame < rig.frames - 1:
+            rig.remove_keyframe(frame)
+        for kind in kinds:
+            rig.set_constraint(frame, c["joint"], kind, c[kind])
+            if c.get("radius") is not None:
+                rig.set_radius(frame, c["joint"], kind, c["radius"])
+    rig.export_bvh(args.output, unit=args.out_unit or args.unit)
+    print(f"{args.input} -> {args.output}: {rig.frames} frames, {len(constraints)} constraint"
+          f"{'s' if len(constraints) != 1 else ''} met{' exactly' if rig.exact else ''}, the rest of the take kept")
     return 0
 
 
@@ -362,6 +398,7 @@ request is refused with the field and the reason; nothing is written then.""")
     p.add_argument("-o", "--output", required=True, help="motion .json (or .jsonl for a batch)")
     p.add_argument("--bvh", default=None, help="also write the motion as BVH (single request)")
     p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
+    p.add_argument("--editor", default=None, help="editing model for requests with a base motion (default: the bundled one with the bundled model)")
     p.add_argument("--backend", choices=BACKENDS, default=DEFAULT_BACKEND,
                    help=f"what runs the model (default {DEFAULT_BACKEND}, the fastest on a CPU; docs/model.md); "
                         "onnx exports the checkpoint beside it on first use (see export-onnx)")
@@ -369,6 +406,31 @@ request is refused with the field and the reason; nothing is written then.""")
                    help=f"intra-op threads of the model (default {DEFAULT_THREADS}; more are far slower "
                         "while other work holds the cores)")
     p.set_defaults(func=cmd_inbetween)
+
+    p = sub.add_parser("edit-motion", help="edit a BVH take with constraints, keeping the rest of it (SKEL-Betweener*)",
+                       formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
+Edit an existing motion: the take's poses every 29 frames (and at its last
+frame) are kept as keyframes, the take is the base motion of the editing
+model SKEL-Betweener* (editing.py), and the constraints are met while the
+rest of the take keeps its detail. CONSTRAINTS is a JSON list of
+betweener.request/1 constraint objects, frames counted from the take's
+first frame, e.g.
+
+  [{"frame": 40, "joint": "Hand_L", "position": [0.3, 1.4, 0.5], "radius": 10}]
+
+A position or rotation constraint on a frame the take keys frees that frame.
+The same editing runs in the rig (betweener edit: "Edit take") and through
+a request's base_motion (betweener inbetween).""")
+    p.add_argument("input", help="the take to edit (.bvh)")
+    p.add_argument("--constraints", required=True, help="JSON list of constraints (see above)")
+    p.add_argument("-o", "--output", required=True, help="the edited take (.bvh)")
+    p.add_argument("--unit", default="cm", help="unit of the BVH read (default: cm)")
+    p.add_argument("--out-unit", default=None, help="unit of the BVH written (default: --unit)")
+    p.add_argument("--no-exact", action="store_true", help="the network's answer, without the exact post-pass")
+    p.add_argument("--checkpoint", default=None, help="inbetweening model (default: the bundled model)")
+    p.add_argument("--editor", default=None, help="editing model (default: the bundled SKEL-Betweener*)")
+    p.add_argument("--threads", type=int, default=DEFAULT_THREADS, help=f"intra-op threads (default {DEFAULT_THREADS})")
+    p.set_defaults(func=cmd_edit_motion)
 
     p = sub.add_parser("eval", help="measure models against interpolation on fixed windows",
                        formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
@@ -448,6 +510,7 @@ at /docs and described by /openapi.json.
     p.add_argument("--port", type=int, default=8000)
     p.add_argument("--projects", default="projects", help="folder of the projects (default ./projects)")
     p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
+    p.add_argument("--editor", default=None, help="editing model for requests with a base motion (default: the bundled one with the bundled model)")
     p.set_defaults(func=cmd_serve)
 
     p = sub.add_parser("edit", help="open the editor (the server with the bundled model, in your browser)",
@@ -464,6 +527,7 @@ regenerated while you drag. Projects are saved in --projects.
     p.add_argument("--port", type=int, default=8000)
     p.add_argument("--projects", default="projects", help="folder of the projects (default ./projects)")
     p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
+    p.add_argument("--editor", default=None, help="editing model for requests with a base motion (default: the bundled one with the bundled model)")
     p.add_argument("--no-browser", action="store_true", help="do not open a browser, print the address")
     p.set_defaults(func=cmd_edit)
 

@@ -323,7 +323,7 @@ def parse_request(data: Any, skeleton: Skeleton) -> RequestArrays:
     base = None
     if req.base_motion is not None:
         try:
-            base = _base_motion(req.base_motion, skeleton, t)
+            base = parse_base_motion(req.base_motion, skeleton, t)
         except (ValueError, TypeError, KeyError) as e:
             errors.append(f"base_motion: {e}")
     if errors:
@@ -362,10 +362,13 @@ def parse_request(data: Any, skeleton: Skeleton) -> RequestArrays:
                          contacts, given_contacts, radius, req.options.exact, base)
 
 
-def _base_motion(d: dict, skeleton: Skeleton, frames: int):
-    """A request's base motion (a betweener.motion/1 object) as a Motion on the model's skeleton."""
+def parse_base_motion(d: Any, skeleton: Skeleton, frames: int):
+    """A request's base motion (a betweener.motion/1 object) as a Motion on the model's skeleton,
+    with contacts (detected where it has none); ValueError, TypeError or KeyError say what is wrong."""
     from .motion import Motion
 
+    if not isinstance(d, dict):
+        raise TypeError("expected a betweener.motion/1 object")
     if d.get("joints") != list(skeleton.joints):
         raise ValueError("joints: expected the model's joints, in its order (betweener info)")
     arrays = {}

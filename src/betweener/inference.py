@@ -6,6 +6,10 @@ its first keyframe (root over the origin, facing +Z, exactly as training
 windows are), runs the model, turns the motion back, and writes the
 requested keyframes back bit for bit.
 
+A request with a ``base_motion`` goes to the editing model (SKEL-Betweener*,
+editing.py), whose node states start from that motion: the bundled one, or
+the one loaded with ``editor=``.
+
 Keyframes carry no contact labels of their own; unless a request gives a
 ``contact`` constraint on a keyframe frame, a foot counts as planted there
 when the lowest joint of the foot is within ``KEYFRAME_CONTACT_HEIGHT`` of
@@ -32,6 +36,8 @@ from .runtime import TracedBetweener, intra_op_threads, load_onnx, session_optio
 from .skeleton import Skeleton
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "models" / "skel-betweener-bn2.pt"
+# SKEL-Betweener* (editing.py): answers the requests that carry a base motion
+DEFAULT_EDITOR = DEFAULT_CHECKPOINT.with_name("skel-betweener-star-bn2.pt")
 KEYFRAME_CONTACT_HEIGHT = 0.1  # m; a planted Bandai-Namco toe sits about 4 cm up
 BACKENDS = ("torchscript", "onnx", "torch")
 DEFAULT_BACKEND = "torchscript"  # the fastest on a CPU that starts at once: docs/model.md, "Real-time inference"
@@ -49,21 +55,27 @@ class Inbetweener:
 
     def __init__(self, model: SkelBetweener, skeleton: Skeleton, fps: float = 30.0,
                  forward: Callable[[Inputs], Outputs] | None = None, threads: int = DEFAULT_THREADS,
-                 neutral_pose: dict | None = None):
+                 neutral_pose: dict | None = None, editor: "Inbetweener | None" = None):
         self.model, self.skeleton, self.fps = model.eval(), skeleton, fps
         self.forward, self.threads = forward or self.model, threads
         # {"rotations": (J, 4) local, "root_position": (3,)}: the training data's average pose
         self.neutral_pose = neutral_pose
+        self.editor = editor  # answers requests with a base motion (None: they are refused)
+        if editor is not None and not editor.skeleton.same_topology(skeleton):
+            raise ValueError("the editing model was trained on another skeleton than the model's")
 
     @classmethod
     def load(cls, checkpoint: str | Path | None = None, backend: str = DEFAULT_BACKEND,
-             threads: int = DEFAULT_THREADS) -> "Inbetweener":
-        """The model of ``checkpoint`` (default: the bundled one) on a backend of BACKENDS.
+             threads: int = DEFAULT_THREADS, editor: str | Path | None = None) -> "Inbetweener":
+        """The model of ``checkpoint`` (default: the bundled one) on a backend of BACKENDS,
+        with the editing model of ``editor`` (default: with the bundled model, the bundled
+        editor where it exists).
 
         ``torchscript`` traces the model on load (about a second); ``onnx`` runs
         the export kept beside the checkpoint, exporting it first when it is
         missing or was made from other weights (runtime.load_onnx); ``torch``
-        runs the module eagerly.
+        runs the module eagerly, as an editing model always runs (its graphs
+        take no base motion).
         """
         from .train import load_model
 
@@ -74,13 +86,21 @@ class Inbetweener:
             raise FileNotFoundError(f"no model at {path}; train one with 'betweener train' or pass --checkpoint")
         model, skeleton, state = load_model(path)
         pose = state.get("neutral_pose")
+        if model.cfg.editing:
+            return cls(model, skeleton, threads=threads, neutral_pose=pose)
+        # the bundled model comes with the bundled editor; another model with the one named
+        editor = Path(editor) if editor else DEFAULT_EDITOR if checkpoint is None and DEFAULT_EDITOR.exists() else None
+        helper = cls.load(editor, "torch", threads) if editor else None
+        if helper is not None and not helper.model.cfg.editing:
+            raise ValueError(f"{editor}: not an editing model (train one with 'betweener train --config edit')")
         if backend == "torchscript":
             with intra_op_threads(threads):  # its warm-up runs too
-                return cls(model, skeleton, forward=TracedBetweener(model), threads=threads, neutral_pose=pose)
+                return cls(model, skeleton, forward=TracedBetweener(model), threads=threads, neutral_pose=pose,
+                           editor=helper)
         if backend == "onnx":
             return cls(model, skeleton, forward=load_onnx(path, model, session_options(threads)), threads=threads,
-                       neutral_pose=pose)
-        return cls(model, skeleton, threads=threads, neutral_pose=pose)
+                       neutral_pose=pose, editor=helper)
+        return cls(model, skeleton, threads=threads, neutral_pose=pose, editor=helper)
 
     def info(self) -> dict:
         """The skeleton and config, as ``betweener info --json`` prints them."""
@@ -92,10 +112,7 @@ class Inbetweener:
 
     def __call__(self, request: dict) -> dict:
         """One request object -> one ``betweener.motion/1`` object (RequestError if it is invalid)."""
-        r = parse_request(request, self.skeleton)
-        if r.base_motion is not None:
-            raise RequestError("base_motion: motion editing (SKEL-Betweener*) is not available in this model")
-        return self.run(r).to_json_dict()
+        return self.run(parse_request(request, self.skeleton)).to_json_dict()
 
     @torch.no_grad()
     def run(self, r: RequestArrays) -> Motion:
@@ -107,7 +124,16 @@ class Inbetweener:
         ``radius + 1`` frames away, so farther frames keep the motion they had
         without it (the network itself sees the whole window and would change
         them all). The exact post-pass keeps the same limits.
+
+        A request with a base motion is answered by the editing model.
         """
+        if r.base_motion is not None and not self.model.cfg.editing:
+            if self.editor is None:
+                raise RequestError("base_motion: no editing model (SKEL-Betweener*) is loaded; train one with "
+                                   "'betweener train --config edit' and pass it as the editor")
+            return self.editor.run(r)
+        if r.base_motion is None and self.model.cfg.editing:
+            raise RequestError("base_motion: this is an editing model (SKEL-Betweener*); a request needs one")
         sk = self.skeleton
         local_q, root, contacts = self._generate(r, r.masks)
         limited = torch.isfinite(r.radius[0])                                        # (T, J, 3): given entries only
@@ -159,8 +185,16 @@ class Inbetweener:
                 if not r.given_contacts[0, f, foot]:
                     lowest = key_gpos[k, sk.subtree(foot), 1].min()
                     contacts[0, f, foot] = float(lowest < KEYFRAME_CONTACT_HEIGHT)
+        base = None
+        if r.base_motion is not None:  # its global motion in the canonical frame
+            grot, gpos = (torch.from_numpy(x) for x in r.base_motion.global_transforms())
+            base_contacts = torch.zeros(t, sk.num_joints, dtype=torch.float64)
+            if sk.feet:
+                base_contacts[:, list(sk.feet)] = torch.from_numpy(r.base_motion.contacts)
+            base = (to_canon(gpos)[None].float(), quaternion_multiply(turn_q, grot)[None].float(),
+                    base_contacts[None].float())
         inputs = Inputs(positions.float(), rotations.float(), contacts.float(), local.float(), root.float(),
-                        offsets.float()[None], masks)
+                        offsets.float()[None], masks, base)
         with intra_op_threads(self.threads):
             out = self.forward(inputs)
         # back to the world frame, in float64

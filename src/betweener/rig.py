@@ -15,6 +15,10 @@ id merge into one undo step (a whole drag is one step).
 :meth:`Rig.regenerate` generates the motion window by window: one window
 between each pair of consecutive keyframes. A window's result is cached
 under its request, so an edit regenerates only the windows it touches.
+In **editing mode** (:meth:`Rig.edit_take`) the shot is an imported take:
+its poses every ``KEY_EVERY`` frames become keyframes and the take is the
+*base motion* of every window, so the editing model (SKEL-Betweener*,
+editing.py) meets the constraints while the rest keeps the take's detail.
 The *neural motion curves* (:meth:`Rig.curve`) are the generated trajectory
 of a joint: its global positions per frame and its global orientation per
 frame, as quaternions and as continuous Euler angles for a graph editor.
@@ -36,7 +40,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .constraints import RequestError, _finite, _nonzero, parse_request
+from .constraints import RequestError, _finite, _nonzero, parse_base_motion, parse_request
 from .inference import Inbetweener
 from .kinematics import forward_kinematics
 from .bvh import parse_bvh
@@ -47,6 +51,7 @@ PROJECT_FORMAT = "betweener.project/1"
 KINDS = ("position", "rotation", "contact")
 MAX_SHOT_FRAMES = 1000
 CACHED_WINDOWS = 64  # results kept for reuse: every window of a long shot, and a few undo steps back
+KEY_EVERY = 29      # editing a take: a keyframe every so many frames, windows of 30 frames as in training
 
 ConstraintKey = tuple[int, str, str]  # (frame, joint, kind)
 
@@ -68,11 +73,12 @@ class Shot:
     keyframes: dict[int, Pose] = field(default_factory=dict)
     constraints: dict[ConstraintKey, Any] = field(default_factory=dict)  # position/rotation: tuple, contact: bool
     radii: dict[ConstraintKey, int] = field(default_factory=dict)        # areas of influence, frames
+    base: tuple[str, Motion] | None = None  # editing mode: (take name, the take), as long as the shot
 
 
 # ---- commands and history ----------------------------------------------------
 
-# A slot is one addressable piece of the shot: ("frames",), ("keyframe", frame),
+# A slot is one addressable piece of the shot: ("frames",), ("base",), ("keyframe", frame),
 # ("constraint", key) or ("radius", key). A command assigns new values to slots (None removes).
 _MISSING = None
 
@@ -82,14 +88,14 @@ def _table(shot: Shot, slot: tuple) -> dict:
 
 
 def _read(shot: Shot, slot: tuple):
-    if slot[0] == "frames":
-        return shot.frames
+    if slot[0] in ("frames", "base"):
+        return getattr(shot, slot[0])
     return _table(shot, slot).get(slot[1], _MISSING)
 
 
 def _write(shot: Shot, slot: tuple, value) -> None:
-    if slot[0] == "frames":
-        shot.frames = value
+    if slot[0] in ("frames", "base"):
+        setattr(shot, slot[0], value)
         return
     table = _table(shot, slot)
     if value is _MISSING:
@@ -265,10 +271,46 @@ class Rig:
         key = self._existing(frame, joint, kind)
         self._run(f"remove {kind} constraint", self._dropping(key))
 
+    def edit_take(self, take: str) -> None:
+        """Editing mode: the shot becomes the imported take ``take`` (its length, its poses every
+        KEY_EVERY frames and at the last as keyframes, no constraints) and the take is the base
+        motion that the editing model keeps while meeting new constraints. One undoable step."""
+        if self.model.editor is None and not self.model.model.cfg.editing:
+            raise RequestError("editing: no editing model (SKEL-Betweener*) is loaded")
+        if take not in self.takes:
+            raise RequestError(f"take: unknown take '{take}' (imported: {', '.join(self.takes) or 'none'})")
+        m = self.takes[take].with_contacts()  # detected once on the whole take, not per window
+        if not 2 <= m.num_frames <= MAX_SHOT_FRAMES:
+            raise RequestError(f"take: '{take}' has {m.num_frames} frames; a shot has 2..{MAX_SHOT_FRAMES}")
+        t = m.num_frames
+        changes: dict = {("frames",): t, ("base",): (take, m)}
+        for f in self.shot.keyframes:
+            changes[("keyframe", f)] = _MISSING
+        for key in self.shot.constraints:
+            changes.update(self._dropping(key))
+        for f in sorted({*range(0, t, KEY_EVERY), t - 1}):
+            changes[("keyframe", f)] = Pose(tuple(map(tuple, m.local_rotations[f].tolist())),
+                                            tuple(m.root_positions[f].tolist()))
+        self._run(f"edit take {take}", changes)
+
+    def stop_editing(self) -> None:
+        """Leave editing mode: keyframes and constraints stay, the take is no longer kept."""
+        if self.shot.base is None:
+            raise RequestError("editing: the shot is not in editing mode")
+        self._run("stop editing", {("base",): None})
+
+    @property
+    def editing(self) -> str | None:
+        """The name of the take being edited (None outside editing mode)."""
+        return self.shot.base[0] if self.shot.base is not None else None
+
     def set_frames(self, frames: int) -> None:
         """Change the shot's length: the last keyframe moves to the new last frame; keyframes and
         constraints beyond it are removed (all in one undoable step)."""
         _check_frames(frames)
+        if self.shot.base is not None:
+            raise RequestError(f"frames: the shot is the take '{self.editing}' being edited, whose length is "
+                               "its own; stop editing first")
         old_last = self.frames - 1
         changes: dict = {("frames",): frames}
         for f in self.shot.keyframes:
@@ -303,9 +345,15 @@ class Rig:
         """The ``betweener.request/1`` of one window, frames counted from ``first``."""
         constraints = [self._constraint_json(key, key[0] - first)
                        for key in sorted(self.shot.constraints) if first <= key[0] <= last]
-        return {"format": "betweener.request/1", "frames": last - first + 1,
-                "keyframes": [self._keyframe_json(first, 0), self._keyframe_json(last, last - first)],
-                "constraints": constraints, "options": {"exact": self.exact}}
+        request = {"format": "betweener.request/1", "frames": last - first + 1,
+                   "keyframes": [self._keyframe_json(first, 0), self._keyframe_json(last, last - first)],
+                   "constraints": constraints, "options": {"exact": self.exact}}
+        if self.shot.base is not None:
+            m = self.shot.base[1]
+            part = slice(first, last + 1)
+            request["base_motion"] = Motion(self.skeleton, m.local_rotations[part], m.root_positions[part], m.fps,
+                                            None if m.contacts is None else m.contacts[part]).to_json_dict()
+        return request
 
     def regenerate(self) -> Motion:
         """The whole shot's motion; windows whose request is unchanged are reused."""
@@ -365,12 +413,18 @@ class Rig:
     def export_bvh(self, path: str | Path, unit: str | float = "cm") -> None:
         save_motion(self.regenerate(), path, unit=unit)
 
-    def to_project(self) -> dict:
-        """The ``betweener.project/1`` object of this shot."""
-        return {"format": PROJECT_FORMAT, "frames": self.frames, "fps": self.shot.fps,
-                "skeleton": {"joints": list(self.skeleton.joints), "parents": list(self.skeleton.parents)},
-                "keyframes": [self._keyframe_json(f, f) for f in self.keyframe_frames()],
-                "constraints": self.constraints()}
+    def to_project(self, base: bool = True) -> dict:
+        """The ``betweener.project/1`` object of this shot (in editing mode with the take being
+        edited as ``base_motion``: {"take": name, "motion": betweener.motion/1}, unless ``base``
+        is False, which only names it)."""
+        project = {"format": PROJECT_FORMAT, "frames": self.frames, "fps": self.shot.fps,
+                   "skeleton": {"joints": list(self.skeleton.joints), "parents": list(self.skeleton.parents)},
+                   "keyframes": [self._keyframe_json(f, f) for f in self.keyframe_frames()],
+                   "constraints": self.constraints()}
+        if self.shot.base is not None:
+            name, m = self.shot.base
+            project["base_motion"] = {"take": name, **({"motion": m.to_json_dict()} if base else {})}
+        return project
 
     def save(self, path: str | Path) -> None:
         """Write the project atomically: a crash mid-write leaves the previous file as it was."""
@@ -407,7 +461,20 @@ class Rig:
                     constraints[(c["frame"], c["joint"], kind)] = c[kind] if kind == "contact" else tuple(c[kind])
                     if c.get("radius") is not None:
                         radii[(c["frame"], c["joint"], kind)] = c["radius"]
-        return cls(model, Shot(frames, float(fps), keyframes, constraints, radii))
+        base = None
+        if project.get("base_motion") is not None:
+            b = project["base_motion"]
+            try:
+                name = b["take"] if isinstance(b, dict) and isinstance(b.get("take"), str) else None
+                if name is None:
+                    raise ValueError("expected {\"take\": name, \"motion\": betweener.motion/1}")
+                base = (name, parse_base_motion(b.get("motion"), sk, frames))
+            except (ValueError, TypeError, KeyError) as e:
+                raise RequestError(f"base_motion: {e}") from None
+        rig = cls(model, Shot(frames, float(fps), keyframes, constraints, radii, base))
+        if base is not None:
+            rig.takes[base[0]] = base[1]
+        return rig
 
     @classmethod
     def load(cls, model: Inbetweener, path: str | Path) -> "Rig":

@@ -4,7 +4,7 @@
   out (the stateless form of ``betweener inbetween``).
 - ``/api/sessions``: authoring sessions (rig.py) over REST: keyframes,
   constraints, undo/redo, the motion, neural motion curves, BVH takes in,
-  BVH out.
+  editing mode on a take (``/editing``, with the editing model), BVH out.
 - ``/``: the web editor, the Vite build in ``betweener/static`` (built from
   ``web/`` by the install script; the API works without it).
 - ``/api/projects``: projects saved as ``<name>.json`` in one projects folder.
@@ -103,6 +103,10 @@ class FramesBody(_Strict):
 class TakeKeyframeBody(_Strict):
     take: str = Field(max_length=64)
     take_frame: int
+
+
+class EditTakeBody(_Strict):
+    take: str = Field(max_length=64)
 
 
 class SaveBody(_Strict):
@@ -221,9 +225,11 @@ def create_app(model: Inbetweener, projects: str | Path) -> FastAPI:
 
     def state(s: Session, sid: str) -> dict:
         rig = s.rig
-        return {"id": sid, "project": rig.to_project(), "can_undo": bool(rig.history.undos),
+        # the take being edited is named, not sent: the client has the motion and the take's length
+        return {"id": sid, "project": rig.to_project(base=False), "can_undo": bool(rig.history.undos),
                 "can_redo": bool(rig.history.redos), "takes": {n: m.num_frames for n, m in rig.takes.items()},
-                "exact": rig.exact}
+                "exact": rig.exact, "editing": rig.editing,
+                "can_edit": model.editor is not None or model.model.cfg.editing}
 
     def edit(sid: str, change) -> dict:
         s = session(sid)
@@ -292,6 +298,15 @@ def create_app(model: Inbetweener, projects: str | Path) -> FastAPI:
     def set_radius(sid: str, kind: Literal["position", "rotation", "contact"], frame: int, joint: str,
                    body: RadiusBody) -> dict:
         return edit(sid, lambda rig: rig.set_radius(frame, joint, kind, body.radius))
+
+    @app.post("/api/sessions/{sid}/editing")
+    def edit_take(sid: str, body: EditTakeBody) -> dict:
+        """Editing mode: the shot becomes an imported take, kept by the editing model."""
+        return edit(sid, lambda rig: rig.edit_take(body.take))
+
+    @app.delete("/api/sessions/{sid}/editing")
+    def stop_editing(sid: str) -> dict:
+        return edit(sid, lambda rig: rig.stop_editing())
 
     @app.put("/api/sessions/{sid}/frames")
     def set_frames(sid: str, body: FramesBody) -> dict:
