@@ -46,6 +46,8 @@ export const api = {
   removeKeyframe: (id: string, frame: number) => call<SessionState>('DELETE', `${session(id)}/keyframes/${frame}`),
   keyframeFromTake: (id: string, frame: number, take: string, takeFrame: number) =>
     call<SessionState>('POST', `${session(id)}/keyframes/${frame}/from-take`, { take, take_frame: takeFrame }),
+  editTake: (id: string, take: string) => call<SessionState>('POST', `${session(id)}/editing`, { take }),
+  stopEditing: (id: string) => call<SessionState>('DELETE', `${session(id)}/editing`),
   setFrames: (id: string, frames: number) => call<SessionState>('PUT', `${session(id)}/frames`, { frames }),
   importTake: (id: string, name: string, bvh: string) =>
     call<SessionState>('POST', `${session(id)}/takes?name=${encodeURIComponent(name)}`, bvh, true),

@@ -3,7 +3,8 @@ import { edit, restEdit } from './session';
 import { signals } from './signals';
 import { frames, keyframeAt, state, type Vec3, type WireQuat } from './state';
 
-/** Keys at the current frame: add one from the generated pose, remove one, or take a pose from an imported take. */
+/** Keys at the current frame: add one from the generated pose, remove one, or take a pose from an
+ * imported take; and editing mode, where the shot is a take that constraints edit. */
 export function initKeyframes(): void {
   const add = document.querySelector('[data-testid=key-add]') as HTMLButtonElement;
   const remove = document.querySelector('[data-testid=key-remove]') as HTMLButtonElement;
@@ -11,6 +12,10 @@ export function initKeyframes(): void {
   const takes = document.getElementById('take-list') as HTMLSelectElement;
   const takeFrame = document.getElementById('take-frame') as HTMLInputElement;
   const info = document.getElementById('selection-info')!;
+  const editTake = document.querySelector('[data-testid=edit-take]') as HTMLButtonElement;
+  const stopEditing = document.querySelector('[data-testid=stop-editing]') as HTMLButtonElement;
+  const editingInfo = document.getElementById('editing-info')!;
+  const editTitle = editTake.title;
 
   add.addEventListener('click', () => {
     const m = state.motion;
@@ -34,6 +39,12 @@ export function initKeyframes(): void {
     restEdit((id) => api.keyframeFromTake(id, f, take, tf), `frame ${f}: pose from ${take} frame ${tf}`);
   });
   takes.addEventListener('change', () => update());
+  editTake.addEventListener('click', () => {
+    const take = takes.value;
+    if (!take) return;
+    restEdit((id) => api.editTake(id, take), `editing '${take}': drag its curves, the rest of the take is kept`);
+  });
+  stopEditing.addEventListener('click', () => restEdit((id) => api.stopEditing(id), 'editing mode left'));
 
   const update = () => {
     const f = state.frame;
@@ -50,6 +61,13 @@ export function initKeyframes(): void {
     const length = state.session?.takes[takes.value];
     takeFrame.max = length ? String(length - 1) : '0';
     fromTake.disabled = !takes.value;
+    const editing = state.session?.editing ?? null;
+    editTake.disabled = !takes.value || !state.session?.can_edit;
+    editTake.title = state.session?.can_edit ? editTitle : 'No editing model (SKEL-Betweener*) is loaded';
+    stopEditing.disabled = !editing;
+    editingInfo.hidden = !editing;
+    const note = editing ? `Editing take '${editing}': constraints change it, the rest keeps its detail.` : '';
+    if (editingInfo.textContent !== note) editingInfo.textContent = note;
     const joint = state.selectedJoint;
     const text = key
       ? `Frame ${f} is a keyframe: ${joint ? `rotate ${joint} with the gizmo, ` : 'click a joint to rotate it, '}drag a hand or foot (IK), or Move root.`

@@ -43,6 +43,10 @@ export interface SessionState {
   can_undo: boolean;
   can_redo: boolean;
   takes: Record<string, number>;
+  /** Editing mode: the take the shot is, kept by the editing model (null outside it). */
+  editing: string | null;
+  /** Whether the server has an editing model (SKEL-Betweener*). */
+  can_edit: boolean;
 }
 
 export interface Motion {

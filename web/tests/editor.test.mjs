@@ -463,6 +463,45 @@ test('timeline: play, loop, scrub and shot length', async () => {
   assert.ok(s.project.keyframes.some((k) => k.frame === 44), 'the last frame holds a keyframe');
 });
 
+test('editing mode: the shot becomes the take, a drag edits it, undo leaves it', async () => {
+  const before = await session();
+  const take = Object.keys(before.takes)[0];
+  assert.ok(take, 'a take was imported');
+  assert.ok(before.can_edit, 'the server has an editing model (SKEL-Betweener*)');
+  await page.selectOption('[data-testid=take-list]', take);
+  await page.click('[data-testid=edit-take]');
+  await page.waitForFunction((t) => window.__betweener.state.session.editing === t
+    && window.__betweener.motion.positions.length === window.__betweener.state.session.project.frames, take);
+  await settle();
+  const s = await session();
+  assert.equal(s.editing, take);
+  assert.equal(s.project.frames, before.takes[take], 'the shot is as long as the take');
+  assert.equal(s.project.constraints.length, 0);
+  assert.match(await page.locator('[data-testid=editing-info]').textContent(), /Editing take/);
+  assert.equal(await page.locator('[data-testid=stop-editing]').isEnabled(), true);
+  const frame = 12;
+  await page.keyboard.press('Home');
+  for (let i = 0; i < frame; i++) await page.keyboard.press('ArrowRight');
+  await settle();
+  const { goal } = await dragSphere(HAND, frame, [0.0, 0.08, 0.05]);
+  const edited = await session();
+  const c = findConstraint(edited.project, frame, HAND, 'position');
+  assert.ok(c, `the drag made a constraint: ${JSON.stringify(edited.project.constraints)}`);
+  assert.ok(distance(c.position, goal) < 0.05, 'where the sphere was dropped');
+  const motion = await rest(`/api/sessions/${s.id}/motion`);
+  const reached = distance(motion.positions[frame][jointIndex(motion, HAND)], c.position);
+  assert.ok(reached < 1e-3, `the edited take meets it (${(reached * 1000).toFixed(2)} mm)`);
+  await page.keyboard.press('Control+z');
+  await settle();
+  await page.keyboard.press('Control+z');
+  await page.waitForFunction(() => window.__betweener.state.session.editing === null);
+  await settle();
+  const back = await session();
+  assert.equal(back.project.frames, before.project.frames, 'undo gives the shot back');
+  assert.deepEqual(back.project.constraints, before.project.constraints);
+  assert.equal(await page.locator('[data-testid=editing-info]').isHidden(), true);
+});
+
 test('a reload reopens the same session, its work intact', async () => {
   const id = await sessionId();
   const before = (await session()).project;
