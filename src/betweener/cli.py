@@ -281,8 +281,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if args.figures:
         from .figures import write_figures
 
-        inbetweeners = {n: m for n, m in models.items() if not getattr(m.cfg, "editing", False)}
-        for path in write_figures(report, inbetweeners, cache, args.figures, args.seed, exact=args.exact):
+        editors = {n: m for n, m in models.items() if getattr(m.cfg, "editing", False)}
+        inbetweeners = {n: m for n, m in models.items() if n not in editors}
+        for path in write_figures(report, inbetweeners, cache, args.figures, args.seed, exact=args.exact,
+                                  editors=editors):
             print(f"wrote {path}")
     print(markdown_table(report))
     return 0

@@ -6,7 +6,11 @@
 - ``trajectories.png``: the paper's Fig. 4 idea: one joint's path over a
   window, seen from above and as height over time, for the truth, each
   method and the constraint points, on in-distribution and OOD windows
-  (with the eval's ``--exact``, each model also after the exact post-pass).
+  (with the eval's ``--exact``, each model also after the exact post-pass);
+- ``editing.png`` (with editing models): takes edited by dragging one hand at
+  one frame: the hand's height, and how far the whole pose is from the take
+  frame by frame, for each editing model and for SKEL-Betweener given the
+  edit alone.
 """
 
 from __future__ import annotations
@@ -15,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-from .constraints import Masks, protocol, sample_eval_constraints
+from .constraints import Masks, keyframe_masks, protocol, sample_eval_constraints
 from .data import MotionCache, WindowSampler, initial_guess
 from .evaluate import slerp_fk, with_exact_constraints
 from .model import Inputs
@@ -135,13 +139,61 @@ def plot_trajectories(models: dict, cache: MotionCache, png: str | Path, joint: 
     plt.close(fig)
 
 
+def plot_editing(editors: dict, inbetweener, cache: MotionCache, png: str | Path, joint: str = "Hand_L",
+                 windows: int = 3, seed: int = 0, lift=(0.0, 0.15, 0.1)) -> None:
+    """Takes (30-frame test windows, their ground truth as base motion) edited by moving ``joint``
+    by ``lift`` (m) at the middle frame: top, the joint's height; bottom, the mean distance of
+    all joints to the take per frame. Editing models get the take and the edit; SKEL-Betweener
+    gets the edit and the take's first and last frames."""
+    from .editing import truth_bases, with_base
+    from .train import constrained_inputs
+
+    plt = _pyplot()
+    j = cache.skeleton.index(joint)
+    w = WindowSampler(cache, batch_size=windows, min_frames=30, max_frames=30, seed=seed + 5).sample()
+    b, t, n = w.shape
+    f = t // 2
+    keys = keyframe_masks(b, t, n)
+    position = keys.position.clone()
+    position[:, f, j] = True
+    masks = Masks(keys.keyframes, position, keys.rotation, keys.contact)
+    target = w.positions.clone()
+    target[:, f, j] += torch.tensor(lift, dtype=target.dtype)
+    true_rot = quaternion_to_matrix(w.rotations)
+    inputs = constrained_inputs(w, masks, target, true_rot)
+    with torch.no_grad():
+        paths = {name: m(with_base(inputs, truth_bases(w))).fk_positions for name, m in editors.items()}
+        paths["SKEL-Betweener (the edit alone)"] = inbetweener(inputs).fk_positions
+    fig, axes = plt.subplots(2, windows, figsize=(4.6 * windows, 7), squeeze=False)
+    frames = range(t)
+    for k in range(windows):
+        top, bottom = axes[0, k], axes[1, k]
+        top.plot(frames, 100 * w.positions[k, :, j, 1], "k-", lw=2.5, label="the take")
+        for name, pos in paths.items():
+            top.plot(frames, 100 * pos[k, :, j, 1].float(), ".-", label=name)
+            bottom.plot(frames, 100 * (pos[k].float() - w.positions[k]).norm(dim=-1).mean(-1), ".-", label=name)
+        top.plot([f], [100 * target[k, f, j, 1]], "*", color="deeppink", ms=14, label="the edit")
+        bottom.axvline(f, color="deeppink", lw=1)
+        top.set_title(f"take {k + 1}: {joint} moved {100 * torch.tensor(lift).norm():.0f} cm at frame {f}")
+        top.set_ylabel(f"{joint} height (cm)")
+        bottom.set_ylabel("mean joint distance to the take (cm)")
+        bottom.set_xlabel("frame")
+    axes[0, 0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(png, dpi=100)
+    plt.close(fig)
+
+
 def write_figures(report: dict, models: dict, cache: MotionCache, folder: str | Path, seed: int = 0,
-                  exact: bool = False) -> list[Path]:
-    """All three figures into ``folder``; returns their paths."""
+                  exact: bool = False, editors: dict | None = None) -> list[Path]:
+    """All the figures into ``folder`` (editing.png with ``editors``); returns their paths."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     paths = [folder / "constraint_ratio.png", folder / "window_length.png", folder / "trajectories.png"]
     plot_constraint_ratio(report, paths[0])
     plot_window_length(report, paths[1])
     plot_trajectories(models, cache, paths[2], seed=seed, exact=exact)
+    if editors:
+        paths.append(folder / "editing.png")
+        plot_editing(editors, next(iter(models.values())), cache, paths[-1], seed=seed)
     return paths
