@@ -230,6 +230,14 @@ def cmd_edit_motion(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_blender_addon(args: argparse.Namespace) -> int:
+    from .blender import build_addon_zip
+
+    out = build_addon_zip(args.output)
+    print(f"{out}: install it in Blender 4.2+ with Edit > Preferences > Get Extensions > Install from Disk")
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     import json
 
@@ -546,6 +554,10 @@ WebSocket on loopback. With --json it prints one object:
     p.add_argument("--runs", type=int, default=50, help="timed steps per figure (default 50)")
     p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("blender-addon", help="build the Blender add-on's installable zip")
+    p.add_argument("-o", "--output", default="betweener-blender.zip", help="the zip to write (default betweener-blender.zip)")
+    p.set_defaults(func=cmd_blender_addon)
 
     p = sub.add_parser("info", help="the bundled model's skeleton and config")
     p.add_argument("--json", action="store_true",

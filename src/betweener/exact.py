@@ -32,8 +32,14 @@ How a motion is corrected (:func:`meet_constraints`):
    frame) together with the rotation constraints. The root is stiff (the body
    moves only when limbs and spine cannot reach); a rotation-constrained
    joint's own rotation is cheap (its orientation is met by itself, not by
-   its ancestors). Last, each rotation constraint is set exactly by the
-   joint's own local rotation, which does not move the joint.
+   its ancestors). Then every joint that no constraint of its frame depends
+   on (neither constrained by rotation nor an ancestor of a constrained
+   joint) keeps its orientation in the world: a spine turned to put a
+   shoulder on its target would otherwise swing the arm and its hand, and
+   hips turned for the spine would swing the legs (mean jerk 1.96 -> 1.84,
+   foot skating 0.55 -> 0.51 cm/frame on 100 validation windows). Last, each
+   rotation constraint is set exactly by the joint's own local rotation,
+   which does not move the joint.
 2. Temporal falloff (:func:`falloff`). The correction at a constrained frame,
    a left delta ``exp(a) @ L`` of each local rotation (axis-angle ``a`` in the
    parent's frame) plus a root offset, is spread over the neighbouring frames
@@ -73,7 +79,10 @@ __all__ = [
     "two_bone_ik",
 ]
 
-ROOT_STIFFNESS = 10.0           # weight of the root's rotation (per rad) and translation (per m)
+# weight of the root's rotation (per rad) and translation (per m): a root correction moves every
+# joint, so frame-to-frame differences in it show as jitter of the whole body (at 10 the post-pass
+# doubled the hips' mean jerk; at 100 the in-distribution jerk fell 1.84 -> 1.67 cm/frame^3)
+ROOT_STIFFNESS = 100.0
 JOINT_STIFFNESS = 1.0           # weight of any other joint's rotation
 OWN_ROTATION_STIFFNESS = 0.01   # weight of a rotation-constrained joint's own rotation
 ROTATION_ROW_SCALE = 0.3        # m per rad: how rotation errors weigh against position errors
@@ -332,6 +341,7 @@ def _solve(L, x, offsets, parents, pt, pm, rt, rm, iterations=12):
         return L, x
     f = L.shape[0]
     eye = np.broadcast_to(_EYE, (f, 3, 3))
+    G0 = _globals(L, parents)
 
     # 1. two-bone IK on limb ends whose chains do not overlap
     chains = limb_chains(parents)
@@ -402,7 +412,19 @@ def _solve(L, x, offsets, parents, pt, pm, rt, rm, iterations=12):
         L[:, dofs] = np.where(active[:, None, None, None], _T(gpar) @ _exp(omega * scale[..., None]) @ G[:, dofs],
                               L[:, dofs])                                       # frames met keep their bits
 
-    # 3. rotation constraints exactly, by each joint's own local rotation (parents first)
+    # 3. what no constraint of its frame depends on keeps its orientation in the world: a spine
+    # turned to put a shoulder on its target would otherwise swing the arm and its hand with it
+    strict = anc & ~np.eye(nj, dtype=bool)                                   # (J, J): [j, a] a above j
+    involved = (pm[:, :, None] & strict[None]).any(1) | rm                    # (F, J)
+    par = np.array([max(q, 0) for q in parents])
+    boundary = ~involved & involved[:, par]
+    boundary[:, 0] = False
+    if boundary.any():
+        G = _globals(L, parents)
+        for j in np.nonzero(boundary.any(0))[0]:
+            L[:, j] = np.where(boundary[:, j, None, None], _T(G[:, parents[j]]) @ G0[:, j], L[:, j])
+
+    # 4. rotation constraints exactly, by each joint's own local rotation (parents first)
     for j in rot_joints:
         G = _globals(L, parents)
         gp = G[:, parents[j]] if parents[j] >= 0 else eye
