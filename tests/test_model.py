@@ -267,3 +267,19 @@ def test_short_and_long_windows(cache):
         w = WindowSampler(cache, 2, frames, frames, seed=1).sample()
         out = model(inputs_from_windows(w, keyframe_masks(2, frames, 21)))
         assert out.fk_positions.shape == (2, frames, 21, 3) and torch.isfinite(out.fk_positions).all()
+
+
+def test_a_new_selection_criterion_on_resume_starts_from_the_checkpoints_own_figures(tmp_path, sample_cache_with_validation):
+    from betweener.train import selection_score
+
+    cfg = _tiny_config(tmp_path, sample_cache_with_validation, steps=3)
+    assert main(["train", "--config", str(cfg), "--quiet"]) == 0
+    first = load_checkpoint(tmp_path / "run" / "last.pt")
+    assert first["best_val_l2p"] == first["metrics"]["val_l2p"]
+    weighted = _tiny_config(tmp_path, sample_cache_with_validation, steps=3, select_ood_weight=1.0)
+    assert main(["train", "--config", str(weighted), "--resume", str(tmp_path / "run" / "last.pt"),
+                 "--steps", "6", "--quiet"]) == 0
+    state = load_checkpoint(tmp_path / "run" / "last.pt")
+    cfg6 = TrainConfig.from_dict(state["train_config"])
+    scores = [selection_score(cfg6, first["metrics"]), selection_score(cfg6, state["metrics"])]
+    assert state["best_val_l2p"] == min(scores) and scores[0] > first["metrics"]["val_l2p"]

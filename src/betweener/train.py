@@ -7,8 +7,9 @@ bfloat16 autocast where the hardware has it, and takes an AdamW step with
 gradient clipping on a warm-up + cosine schedule. Every ``eval_every`` steps
 rank 0 measures the fixed validation windows (in-distribution protocol,
 5% constraints), writes the CSV log and the training-curve PNG, and saves
-``last.pt``; ``best.pt`` (and the ``--release`` file) when validation L2P
-improved. A checkpoint holds the model, optimizer, schedule position, RNG
+``last.pt``; ``best.pt`` (and the ``--release`` file) when validation
+improved (motion L2P, plus ``select_ood_weight`` x the OOD constraint
+L2P). A checkpoint holds the model, optimizer, schedule position, RNG
 states and config, so ``--resume`` continues exactly where it stopped, and
 the training data's neutral pose (data.neutral_pose), where new shots start.
 """
@@ -80,6 +81,9 @@ class TrainConfig:
     base_motion_weight: float = 1.0   # w_BM, eq. 14
     preservation_ramp: float = 5.0    # frames over which w_ME rises from 0 (a constrained frame) to 1
     init: str = ""                    # start from this checkpoint's weights (fresh optimizer and schedule)
+    # what "improved" means: validation motion L2P + this x the OOD constraint L2P (both m); 0 is
+    # motion L2P alone, 0.1 trades 1 mm of motion error for 1 cm of constraint reach
+    select_ood_weight: float = 0.0
 
     def __post_init__(self):
         if self.base not in ("", "model", "random"):
@@ -334,7 +338,11 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
         model.load_state_dict(state["model"])
         if "optimizer" in state:
             opt.load_state_dict(state["optimizer"])
-        step, best = state["step"], state.get("best_val_l2p", math.inf)
+        step = state["step"]
+        metrics = state.get("metrics") or {}
+        best = state.get("best_val_l2p", math.inf)  # the best selection score so far
+        if state["train_config"].get("select_ood_weight", 0.0) != cfg.select_ood_weight and metrics:
+            best = selection_score(cfg, metrics)  # a new criterion: the resumed checkpoint sets the bar
         seen, wall = state.get("windows_seen", 0), state.get("train_seconds", 0.0)
         ranks = state.get("rng", {})
         if str(rank) in ranks:
@@ -397,8 +405,9 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
                     **{f"loss_{k}": float(v.detach()) for k, v in terms.items() if k != "total"}}
             last.update(val.evaluate(model, bf16))
             loss_sum, loss_steps = 0.0, 0
-            improved = last["val_l2p"] < best
-            best = min(best, last["val_l2p"])
+            score = selection_score(cfg, last)
+            improved = score < best
+            best = min(best, score)
             _append_csv(log_path, last)
             plot_training_curve(log_path, out / "training_curve.png")
             rng = {str(rank): {"sampler": sampler.state_dict(), "masks": mask_rng.get_state(),
@@ -425,6 +434,11 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
     if world > 1:
         dist.barrier()
     return last
+
+
+def selection_score(cfg: TrainConfig, metrics: dict) -> float:
+    """The validation figure whose improvement releases a checkpoint (lower is better)."""
+    return metrics["val_l2p"] + cfg.select_ood_weight * metrics["val_ood_constraint_l2p"]
 
 
 def _continue_log(log_path: Path, resume: Path, step: int) -> None:

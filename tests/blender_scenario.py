@@ -1,0 +1,195 @@
+"""The Blender add-on end to end, run by Blender's Python (the ``bpy`` module of
+``.venv-blender``) for tests/test_blender.py.
+
+It installs the add-on's zip as an extension (``extensions.package_install_files``
+into the ``user_default`` repository, enabling it; BLENDER_USER_RESOURCES points
+Blender's user folders at a temporary folder), sets up the rig against the real
+server at $BETWEENER_URL, uses the add-on's operators and writes what it
+measured to $BETWEENER_REPORT (JSON). Half-way it prints ``STOP-SERVER`` and
+waits for a line on stdin: the test stops the server meanwhile, and the last
+check runs against no server. No timer event loop runs in a bpy module, so
+jobs that no operator waits for (the graph-edit handler's) are applied with
+the add-on's own ``client.wait_idle`` (the same pump its timer calls).
+"""
+
+import json
+import math
+import os
+import sys
+
+import bpy
+from bpy_extras.object_utils import world_to_camera_view
+from mathutils import Quaternion, Vector
+
+URL, ZIP, REPORT = os.environ["BETWEENER_URL"], os.environ["BETWEENER_ZIP"], os.environ["BETWEENER_REPORT"]
+FIRST, LAST = 1, 30
+report: dict = {}
+
+
+def install():
+    bpy.ops.extensions.package_install_files(filepath=ZIP, repo="user_default", enable_on_install=True)
+    import addon_utils
+    name = "bl_ext.user_default.betweener"
+    loaded, enabled = addon_utils.check(name)
+    report["addon"] = {"module": name, "loaded": bool(loaded), "enabled": bool(enabled)}
+    assert enabled, f"{name} not enabled after install"
+    return sys.modules[name]
+
+
+def snapshot(obj) -> dict:
+    """Every key of the action (frame, value, type) and the constraints mirror."""
+    act = obj.animation_data.action
+    keys = {f"{fc.data_path}[{fc.array_index}]": [(k.co.x, k.co.y, k.type) for k in fc.keyframe_points]
+            for fc in act.fcurves}
+    props = bpy.context.scene.betweener
+    return {"keys": keys, "constraints": [(c.frame, c.joint, c.kind, c.value) for c in props.constraints]}
+
+
+def joint_world(obj, bone: str, frame: int) -> Vector:
+    bpy.context.scene.frame_set(frame)
+    return obj.matrix_world @ obj.pose.bones[bone].head
+
+
+def main():
+    addon = install()
+    scene = bpy.context.scene
+    for obj in list(bpy.data.objects):  # the default cube, camera and light
+        bpy.data.objects.remove(obj)
+    scene.frame_start, scene.frame_end = FIRST, LAST
+    props = scene.betweener
+    props.server_url = URL
+
+    # ---- set-up: a new armature on the model's skeleton, the default shot baked --------
+    bpy.ops.betweener.setup(mode="CREATE")
+    obj = props.armature
+    act = obj.animation_data.action
+    shot = set(range(FIRST, LAST + 1))
+    missing = {f"{fc.data_path}[{fc.array_index}]": sorted(shot - {round(k.co.x) for k in fc.keyframe_points})
+               for fc in act.fcurves}
+    types = {round(k.co.x): k.type for k in act.fcurves[0].keyframe_points}
+    report["setup"] = {"bones": len(obj.data.bones), "fcurves": len(act.fcurves),
+                       "frames": len(shot), "missing_keys": {k: v for k, v in missing.items() if v},
+                       "first_last_types": [types[FIRST], types[LAST]],
+                       "breakdowns": sum(t == "BREAKDOWN" for t in types.values())}
+
+    # Blender's own evaluation of the baked keys against the server's forward kinematics
+    server = addon.client.Server(URL)
+    motion = server.get(f"/api/sessions/{props.session_id}/motion")
+    joints = motion["joints"]
+    err = 0.0
+    for t in range(0, LAST - FIRST + 1, 3):
+        scene.frame_set(FIRST + t)
+        for j, bone in enumerate(joints):
+            want = addon.rig.world_point(obj, motion["positions"][t][j])
+            err = max(err, (obj.matrix_world @ obj.pose.bones[bone].head - want).length)
+    report["setup"]["max_fk_error_m"] = err
+
+    # ---- a fully keyed frame becomes a keyframe ---------------------------------------
+    scene.frame_set(10)
+    obj.pose.bones["Spine"].rotation_quaternion.rotate(
+        Quaternion((0.0, 0.0, 1.0), 0.3))  # the artist poses the spine...
+    posed = obj.pose.bones["Spine"].rotation_quaternion.copy()
+    bpy.ops.betweener.key_pose()  # ...and keys the whole pose
+    scene.frame_set(10)
+    kept = posed.rotation_difference(obj.pose.bones["Spine"].rotation_quaternion).angle
+    state = server.get(f"/api/sessions/{props.session_id}")
+    report["full_key"] = {"pose_kept_angle_rad": min(kept, 2 * math.pi - kept), "server_keyframes": [k["frame"] for k in state["project"]["keyframes"]],
+                          "type_at_10": next(k.type for k in act.fcurves[0].keyframe_points if round(k.co.x) == 10)}
+
+    # ---- a position constraint through the operator -----------------------------------
+    props.curve_bone_1, props.curve_bone_2, props.curve_bone_3, props.curve_bone_4 = \
+        "Hand_L", "Hand_R", "Foot_L", "Head"
+    frame = 18
+    before = joint_world(obj, "Hand_L", frame)
+    target = before + Vector((0.15, -0.30, 0.35))
+    bpy.ops.betweener.set_position(bone="Hand_L", frame=frame, location=target)
+    after = joint_world(obj, "Hand_L", frame)
+    report["position"] = {"frame": frame, "moved_m": (target - before).length,
+                          "distance_m": (after - target).length,
+                          "listed": [(c.frame, c.joint, c.kind) for c in props.constraints]}
+
+    # ---- moving a generated rotation key in the graph editor --------------------------
+    bone, frame = "UpperArm_R", 24
+    frames = addon.rig.frames_of(obj, props)
+    j = joints.index(bone)
+    before_pose = {f: addon.rig.read_pose(obj, props, f, frames)["rotations"][bone] for f in range(FIRST, LAST + 1)}
+    fc = act.fcurves.find(f'pose.bones["{bone}"].rotation_quaternion', index=2)
+    key = next(k for k in fc.keyframe_points if round(k.co.x) == frame)
+    was = key.type
+    key.co.y += 0.3          # what dragging the key up in the graph editor does
+    fc.update()
+    wanted = addon.rig.global_rotation(obj, props, frame, bone)  # the orientation the artist now sees
+    bpy.context.view_layer.update()  # the depsgraph update that the graph editor's edit sends
+    idle = addon.client.wait_idle()
+    scene.frame_set(frame)
+    m = obj.pose.bones[bone].matrix.to_3x3()  # Blender's evaluation of the new keys
+    got = (addon.convert.C_INV @ m).to_quaternion() @ frames[j].post.inverted()
+    angle = got.rotation_difference(addon.convert.quat(wanted)).angle
+    after_pose = {f: addon.rig.read_pose(obj, props, f, frames)["rotations"][bone] for f in range(FIRST, LAST + 1)}
+    changed = [f for f in range(FIRST + 1, LAST) if f != frame and
+               max(abs(a - b) for a, b in zip(before_pose[f], after_pose[f])) > 1e-4]
+    state = server.get(f"/api/sessions/{props.session_id}")
+    report["graph_edit"] = {"bone": bone, "frame": frame, "type_before": was, "idle": idle,
+                            "type_after": next(k.type for k in fc.keyframe_points if round(k.co.x) == frame),
+                            "server_rotation_constraints": [(c["frame"], c["joint"]) for c in state["project"]["constraints"]
+                                                            if "rotation" in c],
+                            "angle_rad": min(angle, 2 * math.pi - angle), "regenerated_frames": changed}
+
+    # ---- what the viewport draws, seen through a camera, for the render -----------------
+    scene.frame_set(14)
+    cam = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    center = sum((obj.matrix_world @ pb.head for pb in obj.pose.bones), Vector()) / len(obj.pose.bones)
+    cam.location = center + Vector((3.6, -1.6, 1.0))
+    cam.rotation_euler = (center - cam.location).to_track_quat("-Z", "Y").to_euler()
+    scene.render.resolution_x, scene.render.resolution_y = 960, 640
+    items = addon.curves.draw_list(obj, props, scene)
+    bpy.context.view_layer.update()
+    project = lambda p: list(world_to_camera_view(scene, cam, p))[:2]
+    report["render"] = {
+        "size": [960, 640], "frame": scene.frame_current,
+        "lines": [[list(c), [project(p) for p in pts]] for c, pts in items["lines"]],
+        "points": [[list(c), s, [project(p) for p in pts]] for c, s, pts in items["points"]],
+        "labels": [[t, project(p)] for t, p in items["labels"]],
+        "bones": [[project(obj.matrix_world @ pb.head), project(obj.matrix_world @ pb.tail)] for pb in obj.pose.bones],
+    }
+
+    # ---- editing mode: the toggle follows the server ----------------------------------
+    report["editing"] = {"can_edit": props.can_edit, "poll": bpy.ops.betweener.editing.poll()}
+    take = addon.operators.bvh_take(obj, props, scene)
+    state = server.post(f"/api/sessions/{props.session_id}/takes?name=blender", take)
+    report["editing"]["take_frames"] = state["takes"].get("blender")
+    if props.can_edit:  # the action becomes the take the editing model keeps
+        before = {f: [obj.matrix_world @ pb.head for pb in obj.pose.bones] for f in shot if not scene.frame_set(f)}
+        bpy.ops.betweener.editing(enable=True)
+        after = {f: [obj.matrix_world @ pb.head for pb in obj.pose.bones] for f in shot if not scene.frame_set(f)}
+        drift = {f: max((a - b).length for a, b in zip(before[f], after[f])) for f in shot}
+        target = joint_world(obj, "Hand_R", 12) + Vector((0.0, -0.2, 0.2))
+        bpy.ops.betweener.set_position(bone="Hand_R", frame=12, location=target)
+        report["editing"].update({
+            "editing": props.editing, "ends_kept_m": max(drift[FIRST], drift[LAST]),
+            "median_kept_m": sorted(drift.values())[len(drift) // 2],
+            "constraint_distance_m": (joint_world(obj, "Hand_R", 12) - target).length})
+        bpy.ops.betweener.editing(enable=False)
+        report["editing"]["after_stop"] = props.editing
+
+    # ---- with the server stopped: one clear error, nothing changed ----------------------
+    before = snapshot(obj)
+    print("STOP-SERVER", flush=True)
+    sys.stdin.readline()
+    try:
+        bpy.ops.betweener.set_position(bone="Hand_R", frame=12, location=(0.3, -0.4, 1.2))
+        message = None
+    except RuntimeError as e:  # an operator that reports an error raises it in a script
+        message = str(e)
+    report["server_stopped"] = {"error": message, "status": props.status, "unchanged": snapshot(obj) == before}
+
+
+try:
+    main()
+finally:
+    with open(REPORT, "w") as f:
+        json.dump(report, f, indent=1)
+    import addon_utils
+    addon_utils.disable("bl_ext.user_default.betweener")  # unregister (timers, handlers) before exit

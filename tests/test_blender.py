@@ -1,0 +1,185 @@
+"""The Blender add-on (blender/) headless, against a real ``betweener serve`` with the bundled model.
+
+Blender's Python is the ``bpy`` module from PyPI (bpy==4.2.0, built for Python
+3.11) in its own virtual environment, ``.venv-blender``, made by
+``scripts/install.sh --blender`` (``make test`` runs it through ``--browser``).
+tests/blender_scenario.py runs in it: it installs the zip that
+``build_addon_zip`` makes as an extension, sets up the rig, drives the
+add-on's operators and writes its measurements to a JSON report, asserted on
+here. A bpy module has no GPU context in the background, so the viewport's
+curves are rendered from the add-on's own draw list (``curves.draw_list``,
+what its gpu/blf handlers draw) seen through a camera, with matplotlib, to
+$BETWEENER_SCREENSHOTS/blender-curves.png (docs/ holds the committed one).
+"""
+
+import json
+import math
+import os
+import re
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from betweener.blender import ADDON, build_addon_zip
+
+ROOT = Path(__file__).resolve().parents[1]
+BLENDER_PY = ROOT / ".venv-blender" / "bin" / "python"
+SCENARIO = ROOT / "tests" / "blender_scenario.py"
+MAKE_VENV = "scripts/install.sh --blender"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def blender_python() -> Path:
+    if not BLENDER_PY.exists():
+        pytest.fail(f"the Blender tests need the bpy module in {BLENDER_PY.parent.parent}: run `{MAKE_VENV}`")
+    check = subprocess.run([str(BLENDER_PY), "-c", "import bpy; print(bpy.app.version_string)"],
+                           capture_output=True, text=True, timeout=120)
+    if check.returncode != 0:
+        pytest.fail(f"`import bpy` fails in {BLENDER_PY}: run `{MAKE_VENV}`\n{check.stderr[-2000:]}")
+    return BLENDER_PY
+
+
+@pytest.fixture
+def server(tmp_path):
+    """A real ``betweener serve`` on a free port; yields (url, process)."""
+    port = _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "betweener", "serve", "--port", str(port),
+                             "--projects", str(tmp_path / "projects")],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            urllib.request.urlopen(url + "/api/info", timeout=2).read()
+            break
+        except OSError:
+            if proc.poll() is not None or time.monotonic() > deadline:
+                proc.kill()
+                pytest.fail("the server did not start:\n" + (proc.stdout.read() if proc.stdout else ""))
+            time.sleep(0.2)
+    yield url, proc
+    if proc.poll() is None:
+        proc.terminate()
+        proc.wait(timeout=10)
+
+
+def test_addon_zip_is_an_extension_without_torch(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "betweener", "blender-addon", "-o", str(tmp_path / "b.zip")],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    names = zipfile.ZipFile(tmp_path / "b.zip").namelist()
+    assert "blender_manifest.toml" in names and "__init__.py" in names  # at the top level, for Install from Disk
+    assert not any("__pycache__" in n for n in names)
+    manifest = (ADDON / "blender_manifest.toml").read_text()
+    for field in ('id = "betweener"', 'type = "add-on"', 'blender_version_min = "4.2.0"', "network = "):
+        assert field in manifest, field
+    for path in ADDON.glob("*.py"):  # HTTP/JSON only inside Blender
+        assert not re.search(r"^\s*(import|from)\s+(torch|betweener|numpy)\b", path.read_text(), re.M), path
+
+
+def test_addon_in_headless_blender(blender_python, server, tmp_path):
+    url, proc = server
+    report = tmp_path / "report.json"
+    env = {**os.environ, "BETWEENER_URL": url, "BETWEENER_ZIP": str(build_addon_zip(tmp_path / "betweener.zip")),
+           "BETWEENER_REPORT": str(report), "BLENDER_USER_RESOURCES": str(tmp_path / "blender-user")}
+    run = subprocess.Popen([str(blender_python), str(SCENARIO)], env=env, cwd=tmp_path, text=True,
+                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    lines = []
+    for line in run.stdout:  # up to the point where the scenario wants the server gone
+        lines.append(line)
+        if line.strip() == "STOP-SERVER":
+            proc.terminate()
+            proc.wait(timeout=10)
+            run.stdin.write("stopped\n")
+            run.stdin.flush()
+            break
+    try:
+        rest, _ = run.communicate(timeout=180)
+    except subprocess.TimeoutExpired:
+        run.kill()
+        rest = run.communicate()[0]
+    output = "".join(lines) + (rest or "")
+    assert report.exists(), output[-6000:]
+    r = json.loads(report.read_text())
+    render = r.pop("render", None)
+    print("blender figures:", json.dumps(r))
+    assert run.returncode == 0, output[-6000:]
+
+    assert r["addon"]["enabled"]
+    setup = r["setup"]
+    assert setup["bones"] == 21 and setup["fcurves"] == 21 * 4 + 3
+    assert setup["missing_keys"] == {}, "every channel has a key on every frame of the shot"
+    assert setup["first_last_types"] == ["KEYFRAME", "KEYFRAME"] and setup["breakdowns"] == setup["frames"] - 2
+    assert setup["max_fk_error_m"] < 1e-4  # Blender's evaluation of the keys == the server's kinematics
+
+    assert r["full_key"]["server_keyframes"] == [0, 9, 29] and r["full_key"]["type_at_10"] == "KEYFRAME"
+    assert r["full_key"]["pose_kept_angle_rad"] < 1e-3
+
+    pos = r["position"]
+    assert pos["moved_m"] > 0.3 and pos["distance_m"] < 0.03
+    assert [pos["frame"], "Hand_L", "position"] in pos["listed"]
+
+    g = r["graph_edit"]
+    assert g["type_before"] == "BREAKDOWN" and g["type_after"] == "EXTREME"
+    assert [g["frame"] - 1, g["bone"]] in g["server_rotation_constraints"]
+    assert g["angle_rad"] < math.radians(1.0) and g["regenerated_frames"]
+
+    e = r["editing"]
+    assert e["poll"] == e["can_edit"] and e["take_frames"] == 30
+    if e["can_edit"]:  # the bundled editing model is there: editing mode keeps the action
+        assert e["editing"] == "blender" and e["after_stop"] == ""
+        assert e["ends_kept_m"] < 1e-3 and e["constraint_distance_m"] < 0.03
+
+    stopped = r["server_stopped"]
+    assert stopped["error"] and "betweener serve --port" in stopped["error"]
+    assert "betweener serve --port" in stopped["status"]  # also shown in the panel
+    assert stopped["unchanged"]
+
+    out = Path(os.environ.get("BETWEENER_SCREENSHOTS", tmp_path)) / "blender-curves.png"
+    _render(render, out)
+    assert 5_000 < out.stat().st_size < 300_000
+
+
+def _render(items: dict, path: Path) -> None:
+    """The viewport's curves (the add-on's draw list, projected through the scenario's camera) as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    w, h = items["size"]
+    fig = plt.figure(figsize=(w / 120, h / 120), dpi=120)
+    ax = fig.add_axes((0, 0, 1, 1))
+    ax.set_facecolor((0.24, 0.24, 0.24))
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.axis("off")
+    fig.patch.set_facecolor((0.24, 0.24, 0.24))
+    for head, tail in items["bones"]:
+        ax.plot([head[0], tail[0]], [head[1], tail[1]], color=(0.75, 0.75, 0.75), lw=3, solid_capstyle="round")
+    for colour, pts in items["lines"]:
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], color=colour[:3], alpha=colour[3], lw=1.5)
+    for colour, size, pts in items["points"]:
+        if pts:
+            ax.scatter([p[0] for p in pts], [p[1] for p in pts], s=size ** 2 * 0.9, color=colour[:3], zorder=3,
+                       edgecolors="none")
+    for text, p in items["labels"]:
+        ax.annotate(text, p, xytext=(4, 3), textcoords="offset points", fontsize=7, color=(0.9, 0.9, 0.9))
+    ax.text(0.015, 0.97, f"Betweener neural motion curves, frame {items['frame']}: blue generated, "
+            "orange constrained, white the current frame", transform=ax.transAxes, fontsize=8,
+            color=(0.9, 0.9, 0.9), va="top")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
