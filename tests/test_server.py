@@ -131,6 +131,35 @@ def test_takes_upload_and_become_keyframes(client, model, tmp_path):
     assert r.status_code == 400
 
 
+def test_editing_mode_over_rest(editing_model, model, tmp_path):
+    Rig.new(model, frames=40).export_bvh(tmp_path / "t.bvh")
+    with TestClient(create_app(editing_model, tmp_path / "projects")) as client:
+        sid, s = _session(client)
+        assert s["can_edit"] and s["editing"] is None
+        client.post(f"/api/sessions/{sid}/takes", params={"name": "walk"}, content=(tmp_path / "t.bvh").read_bytes())
+        r = client.post(f"/api/sessions/{sid}/editing", json={"take": "walk"})
+        assert r.status_code == 200 and r.json()["editing"] == "walk"
+        project = r.json()["project"]
+        assert project["frames"] == 40 and project["base_motion"] == {"take": "walk"}  # named, not sent
+        assert [k["frame"] for k in project["keyframes"]] == [0, 29, 39]
+        r = client.put(f"/api/sessions/{sid}/constraints", json={"frame": 12, "joint": "Hand_L", "position": [0.3, 1.1, 0.6]})
+        motion = client.get(f"/api/sessions/{sid}/motion").json()
+        assert np.linalg.norm(np.asarray(motion["positions"])[12, 8] - [0.3, 1.1, 0.6]) < 1e-3
+        assert client.put("/api/projects/edit", json={"session": sid}).status_code == 200
+        saved = json.loads((tmp_path / "projects" / "edit.json").read_text())
+        assert saved["base_motion"]["take"] == "walk" and len(saved["base_motion"]["motion"]["rotations"]) == 40
+        r = client.post("/api/sessions", json={"project": "edit"})
+        assert r.json()["editing"] == "walk" and r.json()["takes"] == {"walk": 40}
+        assert client.delete(f"/api/sessions/{sid}/editing").json()["editing"] is None
+        r = client.delete(f"/api/sessions/{sid}/editing")
+        assert r.status_code == 422 and "not in editing mode" in r.json()["detail"]
+        r = client.post(f"/api/sessions/{sid}/editing", json={"take": "nope"})
+        assert r.status_code == 422 and "unknown take" in r.json()["detail"]
+    with TestClient(create_app(model, tmp_path / "p2")) as client:
+        sid, s = _session(client)
+        assert not s["can_edit"]
+
+
 def _drag(seq: int, z: float) -> str:
     return json.dumps({"edit": {"seq": seq, "op": "set_constraint", "frame": 14, "joint": "Hand_R",
                                 "position": [0.4, 1.2, z], "drag": "d1"}, "curves": ["Hand_R"]})

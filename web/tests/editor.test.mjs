@@ -496,6 +496,10 @@ test('editing mode: the shot becomes the take, a drag edits it, undo leaves it',
   const motion = await rest(`/api/sessions/${s.id}/motion`);
   const reached = distance(motion.positions[frame][jointIndex(motion, HAND)], c.position);
   assert.ok(reached < 1e-3, `the edited take meets it (${(reached * 1000).toFixed(2)} mm)`);
+  if (SHOTS) {
+    await sharp();
+    await page.screenshot({ path: join(SHOTS, 'editor-editing.png') });
+  }
   await page.keyboard.press('Control+z');
   await settle();
   await page.keyboard.press('Control+z');
