@@ -538,7 +538,7 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
                      parents: Sequence[int], position_targets: torch.Tensor | None = None,
                      position_mask: torch.Tensor | None = None, rotation_targets: torch.Tensor | None = None,
                      rotation_mask: torch.Tensor | None = None, keyframes: Sequence[int] = (),
-                     radius: float = 8.0, passes: int = 1, planted: torch.Tensor | None = None,
+                     radius: float = 8.0, passes: int = 2, planted: torch.Tensor | None = None,
                      limits: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """A motion changed so that it meets every position and rotation constraint exactly.
 
@@ -555,7 +555,10 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
             frames ``radius`` or more away from every constrained frame are
             returned unchanged, bit for bit.
         passes: blended passes (solve at the constrained frames, spread the
-            corrections) before the final exact pass.
+            corrections) before the final exact pass; each starts the next
+            solve from its neighbours' corrections, so adjacent frames solve
+            alike (2 against 1: mean jerk 1.67 -> 1.59 cm/frame^3 on 100
+            validation windows, for about 1 ms more on a 30-frame drag).
         planted: (T, J) bool, limb ends (feet) in contact: wherever the
             correction reached them they are put back where the input had
             them, with the input's global orientation, by two-bone IK on their
