@@ -26,6 +26,23 @@ if ! { [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ] && .venv/bin/python -c
   echo "installed betweener into .venv"
 fi
 
+# ---- Blender's Python: .venv-blender with the bpy module, for the add-on's headless tests ----
+if [ "${1:-}" = "--blender" ] || [ "${1:-}" = "--browser" ]; then
+  bpy_version=4.2.0  # Blender 4.2 LTS as a module; its wheels are built for Python 3.11 only
+  stamp=.venv-blender/.betweener-installed
+  if ! { [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$bpy_version" ] && .venv-blender/bin/python -c 'import bpy' 2>/dev/null; }; then
+    if ! "$PYTHON" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))'; then
+      echo "error: bpy $bpy_version needs Python 3.11 (found $("$PYTHON" --version 2>&1)); set PYTHON=..." >&2
+      exit 1
+    fi
+    [ -x .venv-blender/bin/python ] || "$PYTHON" -m venv .venv-blender
+    .venv-blender/bin/python -m pip install --quiet --upgrade pip
+    .venv-blender/bin/python -m pip install --quiet "bpy==$bpy_version"
+    echo "$bpy_version" > "$stamp"
+    echo "installed bpy $bpy_version into .venv-blender"
+  fi
+fi
+
 # ---- the web editor: npm packages, then the Vite build into src/betweener/static ----
 if ! command -v npm >/dev/null 2>&1; then
   echo "error: the editor needs Node.js 20+ with npm (Debian: apt-get install nodejs npm)" >&2

@@ -9,7 +9,8 @@ measured to $BETWEENER_REPORT (JSON). Half-way it prints ``STOP-SERVER`` and
 waits for a line on stdin: the test stops the server meanwhile, and the last
 check runs against no server. No timer event loop runs in a bpy module, so
 jobs that no operator waits for (the graph-edit handler's) are applied with
-the add-on's own ``client.wait_idle`` (the same pump its timer calls).
+the add-on's own ``client.wait_idle`` (the same pump its timer calls), and the
+graph-edit check that the depsgraph handler schedules as a timer is called here.
 """
 
 import json
@@ -22,6 +23,7 @@ from bpy_extras.object_utils import world_to_camera_view
 from mathutils import Quaternion, Vector
 
 URL, ZIP, REPORT = os.environ["BETWEENER_URL"], os.environ["BETWEENER_ZIP"], os.environ["BETWEENER_REPORT"]
+MODE = os.environ.get("BETWEENER_SCENARIO", "full")  # or "no-editor": a server without an editing model
 FIRST, LAST = 1, 30
 report: dict = {}
 
@@ -45,19 +47,46 @@ def snapshot(obj) -> dict:
     return {"keys": keys, "constraints": [(c.frame, c.joint, c.kind, c.value) for c in props.constraints]}
 
 
+def angle(a, b) -> float:
+    """The angle (radians) between two orientations, precise for small ones (no acos)."""
+    d = a.rotation_difference(b)
+    return 2 * math.atan2(Vector((d.x, d.y, d.z)).length, abs(d.w))
+
+
 def joint_world(obj, bone: str, frame: int) -> Vector:
     bpy.context.scene.frame_set(frame)
     return obj.matrix_world @ obj.pose.bones[bone].head
 
 
-def main():
-    addon = install()
+def new_scene():
     scene = bpy.context.scene
     for obj in list(bpy.data.objects):  # the default cube, camera and light
         bpy.data.objects.remove(obj)
     scene.frame_start, scene.frame_end = FIRST, LAST
+    scene.betweener.server_url = URL
+    return scene
+
+
+def without_editor():
+    """The editing-mode toggle on a server that has no editing model: refused with the reason."""
+    scene = new_scene()
+    bpy.ops.betweener.setup(mode="CREATE")
     props = scene.betweener
-    props.server_url = URL
+    try:
+        bpy.ops.betweener.editing(enable=True)
+        error = None
+    except RuntimeError as e:  # poll() failed, with its message
+        error = str(e)
+    report["editing"] = {"can_edit": props.can_edit, "poll": bpy.ops.betweener.editing.poll(), "error": error,
+                         "keys": sum(len(fc.keyframe_points) for fc in props.armature.animation_data.action.fcurves)}
+
+
+def main():
+    addon = install()
+    if MODE == "no-editor":
+        return without_editor()
+    scene = new_scene()
+    props = scene.betweener
 
     # ---- set-up: a new armature on the model's skeleton, the default shot baked --------
     bpy.ops.betweener.setup(mode="CREATE")
@@ -91,9 +120,9 @@ def main():
     posed = obj.pose.bones["Spine"].rotation_quaternion.copy()
     bpy.ops.betweener.key_pose()  # ...and keys the whole pose
     scene.frame_set(10)
-    kept = posed.rotation_difference(obj.pose.bones["Spine"].rotation_quaternion).angle
+    kept = angle(posed, obj.pose.bones["Spine"].rotation_quaternion)
     state = server.get(f"/api/sessions/{props.session_id}")
-    report["full_key"] = {"pose_kept_angle_rad": min(kept, 2 * math.pi - kept), "server_keyframes": [k["frame"] for k in state["project"]["keyframes"]],
+    report["full_key"] = {"pose_kept_angle_rad": kept, "server_keyframes": [k["frame"] for k in state["project"]["keyframes"]],
                           "type_at_10": next(k.type for k in act.fcurves[0].keyframe_points if round(k.co.x) == 10)}
 
     # ---- a position constraint through the operator -----------------------------------
@@ -116,24 +145,43 @@ def main():
     fc = act.fcurves.find(f'pose.bones["{bone}"].rotation_quaternion', index=2)
     key = next(k for k in fc.keyframe_points if round(k.co.x) == frame)
     was = key.type
+    original = addon.convert.quat(addon.rig.global_rotation(obj, props, frame, bone))
+    if bpy.app.timers.is_registered(addon.check_graph_edits):  # scheduled by the bakes' own updates
+        bpy.app.timers.unregister(addon.check_graph_edits)
     key.co.y += 0.3          # what dragging the key up in the graph editor does
     fc.update()
     wanted = addon.rig.global_rotation(obj, props, frame, bone)  # the orientation the artist now sees
     bpy.context.view_layer.update()  # the depsgraph update that the graph editor's edit sends
+    scheduled = bpy.app.timers.is_registered(addon.check_graph_edits)
+    if scheduled:  # no timer runs in a bpy module: run the one the handler registered
+        bpy.app.timers.unregister(addon.check_graph_edits)
+        addon.check_graph_edits()
     idle = addon.client.wait_idle()
     scene.frame_set(frame)
     m = obj.pose.bones[bone].matrix.to_3x3()  # Blender's evaluation of the new keys
     got = (addon.convert.C_INV @ m).to_quaternion() @ frames[j].post.inverted()
-    angle = got.rotation_difference(addon.convert.quat(wanted)).angle
+    missed = angle(got, addon.convert.quat(wanted))
     after_pose = {f: addon.rig.read_pose(obj, props, f, frames)["rotations"][bone] for f in range(FIRST, LAST + 1)}
     changed = [f for f in range(FIRST + 1, LAST) if f != frame and
                max(abs(a - b) for a, b in zip(before_pose[f], after_pose[f])) > 1e-4]
     state = server.get(f"/api/sessions/{props.session_id}")
-    report["graph_edit"] = {"bone": bone, "frame": frame, "type_before": was, "idle": idle,
+    report["graph_edit"] = {"bone": bone, "frame": frame, "type_before": was, "scheduled": scheduled, "idle": idle,
                             "type_after": next(k.type for k in fc.keyframe_points if round(k.co.x) == frame),
                             "server_rotation_constraints": [(c["frame"], c["joint"]) for c in state["project"]["constraints"]
                                                             if "rotation" in c],
-                            "angle_rad": min(angle, 2 * math.pi - angle), "regenerated_frames": changed}
+                            "edit_angle_rad": angle(original, addon.convert.quat(wanted)), "angle_rad": missed, "regenerated_frames": changed}
+
+    # ---- the constraints panel: contact toggles and delete ------------------------------
+    listed = lambda: sorted((c.frame, c.joint, c.kind) for c in props.constraints)
+    scene.frame_set(6)
+    bpy.ops.betweener.toggle_contact(joint="Foot_L")
+    with_contact = listed()
+    bpy.ops.betweener.toggle_contact(joint="Foot_L")
+    without_contact = listed()
+    index = next(i for i, c in enumerate(props.constraints) if c.kind == "rotation")
+    bpy.ops.betweener.remove_constraint(index=index)
+    report["panel"] = {"with_contact": with_contact, "without_contact": without_contact, "after_delete": listed(),
+                       "type_after_delete": next(k.type for k in fc.keyframe_points if round(k.co.x) == frame)}
 
     # ---- what the viewport draws, seen through a camera, for the render -----------------
     scene.frame_set(14)
@@ -173,6 +221,30 @@ def main():
             "constraint_distance_m": (joint_world(obj, "Hand_R", 12) - target).length})
         bpy.ops.betweener.editing(enable=False)
         report["editing"]["after_stop"] = props.editing
+
+    # ---- binding another armature by bone names, one renamed bone mapped by hand ---------
+    other = obj.copy()
+    other.data = obj.data.copy()
+    other.animation_data_clear()
+    scene.collection.objects.link(other)
+    for bone in other.data.bones:
+        bone.name = "LeftHand" if bone.name == "Hand_L" else f"rig:{bone.name}"
+    bpy.context.view_layer.objects.active = other
+    bpy.ops.betweener.setup(mode="BIND")
+    unmapped = props.status
+    next(m for m in props.mapping if m.joint == "Hand_L").bone = "LeftHand"  # the mapping table's row
+    bpy.ops.betweener.regenerate()
+    motion = server.get(f"/api/sessions/{props.session_id}/motion")
+    err = 0.0
+    for t in range(0, LAST - FIRST + 1, 3):
+        scene.frame_set(FIRST + t)
+        for j, bone in enumerate(addon.rig.bone_names(props)):
+            want = addon.rig.world_point(other, motion["positions"][t][j])
+            err = max(err, (other.matrix_world @ other.pose.bones[bone].head - want).length)
+    report["bind"] = {"status_before_mapping": unmapped, "armature": props.armature.name,
+                      "keyed_frames": len({round(k.co.x) for k in other.animation_data.action.fcurves[0].keyframe_points}),
+                      "max_fk_error_m": err}
+    obj = other
 
     # ---- with the server stopped: one clear error, nothing changed ----------------------
     before = snapshot(obj)

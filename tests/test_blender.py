@@ -27,6 +27,7 @@ from pathlib import Path
 import pytest
 
 from betweener.blender import ADDON, build_addon_zip
+from betweener.inference import DEFAULT_CHECKPOINT
 
 ROOT = Path(__file__).resolve().parents[1]
 BLENDER_PY = ROOT / ".venv-blender" / "bin" / "python"
@@ -51,12 +52,11 @@ def blender_python() -> Path:
     return BLENDER_PY
 
 
-@pytest.fixture
-def server(tmp_path):
-    """A real ``betweener serve`` on a free port; yields (url, process)."""
+def _serve(tmp_path, *args):
+    """A real ``betweener serve`` on a free port (more options in ``args``); yields (url, process)."""
     port = _free_port()
     proc = subprocess.Popen([sys.executable, "-m", "betweener", "serve", "--port", str(port),
-                             "--projects", str(tmp_path / "projects")],
+                             "--projects", str(tmp_path / "projects"), *args],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 60
@@ -75,6 +75,48 @@ def server(tmp_path):
         proc.wait(timeout=10)
 
 
+@pytest.fixture
+def server(tmp_path):
+    """The server with the bundled model (and the bundled editing model, where there is one)."""
+    yield from _serve(tmp_path)
+
+
+@pytest.fixture
+def server_without_editor(tmp_path):
+    """The bundled model named explicitly: no editing model is loaded beside it."""
+    yield from _serve(tmp_path, "--checkpoint", str(DEFAULT_CHECKPOINT))
+
+
+def _run_scenario(blender_python: Path, url: str, tmp_path: Path, mode: str, stop=None) -> dict:
+    """Run tests/blender_scenario.py in ``mode``; ``stop()`` is called when it asks for the server
+    to be stopped. Returns its report."""
+    report = tmp_path / "report.json"
+    env = {**os.environ, "BETWEENER_URL": url, "BETWEENER_ZIP": str(build_addon_zip(tmp_path / "betweener.zip")),
+           "BETWEENER_REPORT": str(report), "BETWEENER_SCENARIO": mode,
+           "BLENDER_USER_RESOURCES": str(tmp_path / "blender-user")}
+    run = subprocess.Popen([str(blender_python), str(SCENARIO)], env=env, cwd=tmp_path, text=True,
+                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    lines = []
+    for line in run.stdout:  # up to the point where the scenario wants the server gone
+        lines.append(line)
+        if line.strip() == "STOP-SERVER":
+            stop()
+            run.stdin.write("stopped\n")
+            run.stdin.flush()
+            break
+    try:
+        rest, _ = run.communicate(timeout=180)
+    except subprocess.TimeoutExpired:
+        run.kill()
+        rest = run.communicate()[0]
+    output = "".join(lines) + (rest or "")
+    assert report.exists(), output[-6000:]
+    r = json.loads(report.read_text())
+    print("blender figures:", json.dumps({k: v for k, v in r.items() if k != "render"}))
+    assert run.returncode == 0, output[-6000:]
+    return r
+
+
 def test_addon_zip_is_an_extension_without_torch(tmp_path):
     out = subprocess.run([sys.executable, "-m", "betweener", "blender-addon", "-o", str(tmp_path / "b.zip")],
                          capture_output=True, text=True, timeout=60)
@@ -91,32 +133,13 @@ def test_addon_zip_is_an_extension_without_torch(tmp_path):
 
 def test_addon_in_headless_blender(blender_python, server, tmp_path):
     url, proc = server
-    report = tmp_path / "report.json"
-    env = {**os.environ, "BETWEENER_URL": url, "BETWEENER_ZIP": str(build_addon_zip(tmp_path / "betweener.zip")),
-           "BETWEENER_REPORT": str(report), "BLENDER_USER_RESOURCES": str(tmp_path / "blender-user")}
-    run = subprocess.Popen([str(blender_python), str(SCENARIO)], env=env, cwd=tmp_path, text=True,
-                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    lines = []
-    for line in run.stdout:  # up to the point where the scenario wants the server gone
-        lines.append(line)
-        if line.strip() == "STOP-SERVER":
-            proc.terminate()
-            proc.wait(timeout=10)
-            run.stdin.write("stopped\n")
-            run.stdin.flush()
-            break
-    try:
-        rest, _ = run.communicate(timeout=180)
-    except subprocess.TimeoutExpired:
-        run.kill()
-        rest = run.communicate()[0]
-    output = "".join(lines) + (rest or "")
-    assert report.exists(), output[-6000:]
-    r = json.loads(report.read_text())
-    render = r.pop("render", None)
-    print("blender figures:", json.dumps(r))
-    assert run.returncode == 0, output[-6000:]
 
+    def stop():
+        proc.terminate()
+        proc.wait(timeout=10)
+
+    r = _run_scenario(blender_python, url, tmp_path, "full", stop)
+    render = r.pop("render")
     assert r["addon"]["enabled"]
     setup = r["setup"]
     assert setup["bones"] == 21 and setup["fcurves"] == 21 * 4 + 3
@@ -132,15 +155,25 @@ def test_addon_in_headless_blender(blender_python, server, tmp_path):
     assert [pos["frame"], "Hand_L", "position"] in pos["listed"]
 
     g = r["graph_edit"]
+    assert g["scheduled"] and g["idle"]  # the depsgraph handler noticed the edit
     assert g["type_before"] == "BREAKDOWN" and g["type_after"] == "EXTREME"
     assert [g["frame"] - 1, g["bone"]] in g["server_rotation_constraints"]
-    assert g["angle_rad"] < math.radians(1.0) and g["regenerated_frames"]
+    assert g["edit_angle_rad"] > math.radians(5.0)  # a real edit...
+    assert g["angle_rad"] < math.radians(1.0) and g["regenerated_frames"]  # ...met, the rest regenerated
+
+    panel = r["panel"]
+    assert [6, "Foot_L", "contact"] in panel["with_contact"] and [6, "Foot_L", "contact"] not in panel["without_contact"]
+    assert panel["after_delete"] == [[18, "Hand_L", "position"]] and panel["type_after_delete"] == "BREAKDOWN"
 
     e = r["editing"]
     assert e["poll"] == e["can_edit"] and e["take_frames"] == 30
     if e["can_edit"]:  # the bundled editing model is there: editing mode keeps the action
         assert e["editing"] == "blender" and e["after_stop"] == ""
         assert e["ends_kept_m"] < 1e-3 and e["constraint_distance_m"] < 0.03
+
+    b = r["bind"]
+    assert "Hand_L" in b["status_before_mapping"] and b["armature"] != "Betweener"
+    assert b["keyed_frames"] == 30 and b["max_fk_error_m"] < 1e-4
 
     stopped = r["server_stopped"]
     assert stopped["error"] and "betweener serve --port" in stopped["error"]
@@ -150,6 +183,14 @@ def test_addon_in_headless_blender(blender_python, server, tmp_path):
     out = Path(os.environ.get("BETWEENER_SCREENSHOTS", tmp_path)) / "blender-curves.png"
     _render(render, out)
     assert 5_000 < out.stat().st_size < 300_000
+
+
+def test_editing_mode_degrades_without_an_editing_model(blender_python, server_without_editor, tmp_path):
+    url, _ = server_without_editor
+    e = _run_scenario(blender_python, url, tmp_path, "no-editor")["editing"]
+    assert e["can_edit"] is False and e["poll"] is False
+    assert "no editing model" in e["error"]  # the operator refuses with the reason, the rig still works
+    assert e["keys"] == 87 * 30
 
 
 def _render(items: dict, path: Path) -> None:
@@ -167,8 +208,9 @@ def _render(items: dict, path: Path) -> None:
     ax.set_ylim(0, 1)
     ax.axis("off")
     fig.patch.set_facecolor((0.24, 0.24, 0.24))
-    for head, tail in items["bones"]:
-        ax.plot([head[0], tail[0]], [head[1], tail[1]], color=(0.75, 0.75, 0.75), lw=3, solid_capstyle="round")
+    for head, tail in items["bones"]:  # the armature at the current frame, for context
+        ax.plot([head[0], tail[0]], [head[1], tail[1]], color=(0.62, 0.62, 0.62), lw=3, solid_capstyle="round")
+        ax.scatter([head[0]], [head[1]], s=10, color=(0.8, 0.8, 0.8), zorder=2, edgecolors="none")
     for colour, pts in items["lines"]:
         ax.plot([p[0] for p in pts], [p[1] for p in pts], color=colour[:3], alpha=colour[3], lw=1.5)
     for colour, size, pts in items["points"]:
