@@ -221,7 +221,7 @@ print(json.dumps({'dot': abs(float((q * c).sum()))}))
   assert.ok(error < 0.5, `the regenerated Euler values at the frame are near the dropped ones (${error.toFixed(3)} rad)`);
   if (SHOTS) {
     await sharp();
-    await page.locator('#graph').screenshot({ path: join(SHOTS, 'graph-editor.png') });
+    await page.locator('#graph').screenshot({ path: join(SHOTS, 'editor-graph.png') });
   }
 });
 
