@@ -32,7 +32,9 @@ How a motion is corrected (:func:`meet_constraints`):
    frame) together with the rotation constraints. The root is stiff (the body
    moves only when limbs and spine cannot reach); a rotation-constrained
    joint's own rotation is cheap (its orientation is met by itself, not by
-   its ancestors). Then every joint that no constraint of its frame depends
+   its ancestors); a joint that the constraints of nearby frames also depend
+   on is stiffer (``BUSY_STIFFNESS``), since its correction cannot spread
+   past them. Then every joint that no constraint of its frame depends
    on (neither constrained by rotation nor an ancestor of a constrained
    joint) keeps its orientation in the world: a spine turned to put a
    shoulder on its target would otherwise swing the arm and its hand, and
@@ -86,6 +88,11 @@ ROOT_STIFFNESS = 100.0
 JOINT_STIFFNESS = 1.0           # weight of any other joint's rotation
 OWN_ROTATION_STIFFNESS = 0.01   # weight of a rotation-constrained joint's own rotation
 ROTATION_ROW_SCALE = 0.3        # m per rad: how rotation errors weigh against position errors
+# how much a degree of freedom stiffens, at a frame, per nearby frame whose constraints depend on
+# it (weighted by closeness, raised-cosine radius): it cannot spread its correction there, so a
+# frame-by-frame solve on it is a frame-by-frame jitter; at 3, the solve leans on freer joints
+# (the neck for a head, not the chest) and the mean jerk with exact fell 1.59 -> 1.43 cm/frame^3
+BUSY_STIFFNESS = 3.0
 DAMPING = 1e-6                  # Levenberg-Marquardt damping, times the stiffness
 MAX_STEP = 0.5                  # rad: the largest joint turn of one least-squares step
 POSITION_TOLERANCE = 1e-7       # m: the least-squares steps stop below this ...
@@ -331,8 +338,10 @@ def two_bone_ik(a: torch.Tensor, b: torch.Tensor, c: torch.Tensor,
 
 # ---- per-frame solve ---------------------------------------------------------
 
-def _solve(L, x, offsets, parents, pt, pm, rt, rm, iterations=12):
-    """solve_poses on float64 arrays; L (F, J, 3, 3) and x (F, 3) are changed in place and returned."""
+def _solve(L, x, offsets, parents, pt, pm, rt, rm, iterations=12, busy=None):
+    """solve_poses on float64 arrays; L (F, J, 3, 3) and x (F, 3) are changed in place and returned.
+    ``busy`` (F, J + 1) scales each frame's stiffness of each joint's rotation and of the root
+    translation (last column) by 1 + BUSY_STIFFNESS x busy."""
     nj = len(parents)
     anc = _ancestry(parents)
     pos_joints = np.nonzero(pm.any(0))[0].tolist()
@@ -377,6 +386,8 @@ def _solve(L, x, offsets, parents, pt, pm, rt, rm, iterations=12):
     if dofs[0] == 0:
         stiff[:, 0] = ROOT_STIFFNESS
     stiff[:, :nd] = np.where(rm[:, dofs], OWN_ROTATION_STIFFNESS, stiff[:, :nd])
+    if busy is not None:
+        stiff *= 1.0 + BUSY_STIFFNESS * busy[:, np.append(dofs, nj)]
     diag = np.repeat(stiff, 3, axis=1) * DAMPING                              # (F, 3 nd + 3)
     w = np.concatenate([np.repeat(pm[:, pj], 3, axis=1), np.repeat(rm[:, rj], 3, axis=1)], 1).astype(np.float64)
     jac = np.zeros((f, 3 * (cp + cr), 3 * nd + 3))
@@ -607,11 +618,16 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
     lock = np.concatenate([(_ancestry(parents)[None] & (pm_f | rm_f)[..., None]).any(1),
                            pm_f.any(1, keepdims=True)], 1)                    # (F, J + 1)
 
+    apart = np.abs(frames[:, None] - frames[None, :]).astype(np.float64)
+    near = np.clip(1.0 - apart / radius, 0.0, None)
+    np.fill_diagonal(near, 0.0)
+    busy = near @ lock.astype(np.float64)                                      # (F, J + 1)
+
     def correct(weights: np.ndarray, exact: bool) -> None:
         """Solve at the constrained frames and spread each correction by ``weights`` (F, T), or
         per degree of freedom (F, T, J + 1) in the exact pass, which keeps each solve where it is locked."""
         nonlocal x
-        Ls, xs = _solve(L[frames].copy(), x[frames].copy(), off, parents, pt_f, pm_f, rt_f, rm_f)
+        Ls, xs = _solve(L[frames].copy(), x[frames].copy(), off, parents, pt_f, pm_f, rt_f, rm_f, busy=busy)
         delta = _log(Ls @ _T(L[frames]))                                       # (F, J, 3), parent frames
         shift = xs - x[frames]
         reach = np.nonzero((weights > 0).reshape(len(frames), t, -1).any((0, 2)))[0]
