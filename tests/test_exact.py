@@ -282,6 +282,23 @@ def test_meet_constraints_refuses_a_constraint_on_a_keyframe(model, generated):
                                keyframes=[0, T - 1])
 
 
+def test_a_planted_foot_moved_by_a_constraint_moves_its_whole_plant(model, generated):
+    sk = model.skeleton
+    q, root = generated
+    foot = sk.index("Foot_L")
+    offsets, before, pt, pm, rt, rm = _moved_targets(sk, q, root, positions=[(18, "Foot_L")], rotations=[])
+    pt[18, foot] = before[18, foot] + torch.tensor([0.03, 0.0, 0.02], dtype=D)   # along the ground, in reach
+    planted = torch.zeros(T, sk.num_joints, dtype=torch.bool)
+    planted[12:25, foot] = True                                                    # one plant, frames 12-24
+    q2, root2 = exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, rt, rm, keyframes=[0, T - 1],
+                                       radius=RADIUS, planted=planted)
+    _, after = forward_kinematics(quaternion_to_matrix(q2), root2, offsets, sk.parents)
+    shift = pt[18, foot] - before[18, foot]
+    torch.testing.assert_close(after[18, foot], pt[18, foot], atol=1e-6, rtol=0)   # met
+    went = [float((after[f, foot] - before[f, foot] - shift).norm()) for f in range(12, 25)]
+    assert max(went) < 1e-6, went                                                  # the plant went along
+
+
 def test_planted_feet_stay_where_they_were_while_the_rest_is_corrected(model, generated):
     sk = model.skeleton
     q, root = generated
