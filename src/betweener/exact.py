@@ -572,7 +572,9 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
             corrections) before the final exact pass; each starts the next
             solve from its neighbours' corrections, so adjacent frames solve
             alike (2 against 1: mean jerk 1.67 -> 1.59 cm/frame^3 on 100
-            validation windows, for about 1 ms more on a 30-frame drag).
+            validation windows). Skipped when no two constrained frames are
+            within ``radius`` of each other: the exact pass alone then gives
+            the same motion, at a third of the cost.
         planted: (T, J) bool, limb ends (feet) in contact: wherever the
             correction reached them they are put back where the input had
             them, with the input's global orientation, by two-bone IK on their
@@ -653,7 +655,8 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
 
     # the falloff is 0 from r frames away, so a limit of n frames is a radius of n + 1
     spans = np.full(len(frames), float(radius)) if limits is None else np.minimum(radius, _np(limits)[frames] + 1)
-    for _ in range(max(passes, 0)):
+    # blended passes only matter where corrections overlap: a lone drag is one solve, not three
+    for _ in range(max(passes, 0) if near.any() else 0):
         correct(_falloff(frames, t, spans, keys), exact=False)
     correct(_joint_falloff(frames, t, spans, keys, lock), exact=True)
 
