@@ -16,15 +16,15 @@ import json
 import math
 import os
 import re
-import socket
 import subprocess
 import sys
-import time
 import urllib.request
 import zipfile
 from pathlib import Path
 
 import pytest
+
+from servers import running_server
 
 from betweener.blender import ADDON, build_addon_zip
 from betweener.inference import DEFAULT_CHECKPOINT
@@ -33,12 +33,6 @@ ROOT = Path(__file__).resolve().parents[1]
 BLENDER_PY = ROOT / ".venv-blender" / "bin" / "python"
 SCENARIO = ROOT / "tests" / "blender_scenario.py"
 MAKE_VENV = "scripts/install.sh --blender"
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture
@@ -52,39 +46,18 @@ def blender_python() -> Path:
     return BLENDER_PY
 
 
-def _serve(tmp_path, *args):
-    """A real ``betweener serve`` on a free port (more options in ``args``); yields (url, process)."""
-    port = _free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "betweener", "serve", "--port", str(port),
-                             "--projects", str(tmp_path / "projects"), *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
-    while True:
-        try:
-            urllib.request.urlopen(url + "/api/info", timeout=2).read()
-            break
-        except OSError:
-            if proc.poll() is not None or time.monotonic() > deadline:
-                proc.kill()
-                pytest.fail("the server did not start:\n" + (proc.stdout.read() if proc.stdout else ""))
-            time.sleep(0.2)
-    yield url, proc
-    if proc.poll() is None:
-        proc.terminate()
-        proc.wait(timeout=10)
-
-
 @pytest.fixture
 def server(tmp_path):
     """The server with the bundled model (and the bundled editing model, where there is one)."""
-    yield from _serve(tmp_path)
+    with running_server(tmp_path) as server:
+        yield server
 
 
 @pytest.fixture
 def server_without_editor(tmp_path):
     """The bundled model named explicitly: no editing model is loaded beside it."""
-    yield from _serve(tmp_path, "--checkpoint", str(DEFAULT_CHECKPOINT))
+    with running_server(tmp_path, "--checkpoint", str(DEFAULT_CHECKPOINT)) as server:
+        yield server
 
 
 def _run_scenario(blender_python: Path, url: str, tmp_path: Path, mode: str, stop=None) -> dict:

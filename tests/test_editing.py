@@ -13,6 +13,7 @@ from betweener.editing import (base_motion_loss, drag, edit_masks, far_frames, p
                                sample_edit_masks, truth_bases, with_base)
 from betweener.model import LossWeights, ModelConfig, SkelBetweener, inputs_from_windows
 from betweener.train import TrainConfig, load_checkpoint, save_checkpoint
+from test_model import _tiny_config
 
 TINY = ModelConfig(width=32, layers=2, heads=2, time_encoding=8, temporal_radius=1)
 
@@ -96,15 +97,6 @@ def test_benchmark_edits_drag_a_frame_together():
     assert not far[:, [0, -1]].any()
 
 
-def _tiny_config(tmp_path, cache_dir, **kw):
-    cfg = {"data": str(cache_dir), "out": str(tmp_path / "run"), "batch_size": 4, "steps": 4,
-           "eval_every": 2, "eval_windows": 8, "warmup_steps": 1, "threads": 1,
-           "model": {"width": 32, "layers": 2, "heads": 2, "time_encoding": 8, "temporal_radius": 1}, **kw}
-    path = tmp_path / "edit.json"
-    path.write_text(json.dumps(cfg))
-    return path
-
-
 @pytest.mark.parametrize("base", ["model", "random"])
 def test_editing_training_from_an_inbetweening_model(tmp_path, sample_cache_with_validation, base):
     sk = MotionCache(sample_cache_with_validation, "train").skeleton
@@ -114,7 +106,7 @@ def test_editing_training_from_an_inbetweening_model(tmp_path, sample_cache_with
                        init=str(inbetweener))
     assert main(["train", "--config", str(cfg), "--quiet"]) == 0
     state = load_checkpoint(tmp_path / "run" / "last.pt")
-    assert state["model_config"]["editing"] and state["step"] == 4
+    assert state["model_config"]["editing"] and state["step"] == 6
     assert state["metrics"]["loss_bm"] >= 0 and state["metrics"]["base_l2p"] > 0
 
 

@@ -10,24 +10,17 @@ report printed here, and screenshots to $BETWEENER_SCREENSHOTS when it is set
 import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
-import time
 import urllib.request
 from pathlib import Path
 
 import pytest
+from servers import free_port, running_server
 
 ROOT = Path(__file__).resolve().parents[1]
 WEB = ROOT / "web"
 CHROMIUM = os.environ.get("CHROMIUM", "/usr/bin/chromium")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture
@@ -40,24 +33,8 @@ def editor_server(tmp_path):
     ] if not ok]
     if missing:
         pytest.fail("the browser tests need " + ", ".join(missing) + ": `make test` installs them")
-    port = _free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "betweener", "serve", "--port", str(port),
-                             "--projects", str(tmp_path / "projects")],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
-    while True:
-        try:
-            urllib.request.urlopen(url + "/api/info", timeout=2).read()
-            break
-        except OSError:
-            if proc.poll() is not None or time.monotonic() > deadline:
-                proc.kill()
-                pytest.fail("the server did not start:\n" + (proc.stdout.read() if proc.stdout else ""))
-            time.sleep(0.2)
-    yield url
-    proc.terminate()
-    proc.wait(timeout=10)
+    with running_server(tmp_path) as (url, _):
+        yield url
 
 
 def test_editor_in_browser(editor_server, tmp_path):
@@ -76,7 +53,7 @@ def test_editor_in_browser(editor_server, tmp_path):
 
 
 def test_edit_serves_the_editor_and_prints_its_address(tmp_path):
-    port = _free_port()
+    port = free_port()
     proc = subprocess.Popen([sys.executable, "-m", "betweener", "edit", "--no-browser", "--port", str(port),
                              "--projects", str(tmp_path / "projects")], stdout=subprocess.PIPE, text=True)
     try:
