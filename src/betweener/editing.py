@@ -17,6 +17,8 @@ change the motion around it while the rest keeps the base motion.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import torch
 
 from .constraints import Masks, sample_training_masks
@@ -37,12 +39,20 @@ def sample_edit_masks(batch: int, frames: int, joints: int, feet: tuple[int, ...
     """
     b_masks = sample_training_masks(batch, frames, joints, feet, p_max, generator)
     p = torch.rand(batch, 1, 1, generator=generator) * p_max                         # (B, 1, 1)
-    draws = torch.rand(batch, frames, joints, generator=generator) < p               # (B, T, J)
+    return position_set(b_masks.keyframes, joints, p, generator, b_masks.position | b_masks.rotation), b_masks
+
+
+def position_set(keyframes: torch.Tensor, joints: int, p, generator: torch.Generator,
+                 exclude: torch.Tensor | None = None) -> Masks:
+    """Keyframes (B, T) plus interior position constraints drawn with probability ``p`` (a float or
+    (B, 1, 1)) per entry, none where ``exclude`` (B, T, J) is set: a set A that makes a base motion."""
+    b, t = keyframes.shape
+    draws = torch.rand(b, t, joints, generator=generator) < p                        # (B, T, J)
     draws[:, [0, -1]] = False
-    draws &= ~(b_masks.position | b_masks.rotation)
-    full = b_masks.keyframes[..., None].expand(batch, frames, joints)
-    a_masks = Masks(b_masks.keyframes, full | draws, full.clone(), full.clone())
-    return a_masks, b_masks
+    if exclude is not None:
+        draws &= ~exclude
+    full = keyframes[..., None].expand(b, t, joints)
+    return Masks(keyframes, full | draws, full.clone(), full.clone())
 
 
 @torch.no_grad()
@@ -91,8 +101,7 @@ def base_motion_loss(out: Outputs, base: Base, weights: torch.Tensor, loss: Loss
 
 def with_base(inputs: Inputs, base: Base) -> Inputs:
     """The same inputs with a base motion (for an editing model)."""
-    return Inputs(inputs.positions, inputs.rotations, inputs.contacts, inputs.local_rotations,
-                  inputs.root_positions, inputs.offsets, inputs.masks, base)
+    return replace(inputs, base=base)
 
 
 def far_frames(masks: Masks, k: int) -> torch.Tensor:
@@ -180,9 +189,7 @@ def evaluate_editing(editors: dict, inbetweener, batches: list, skeleton, seed: 
         for name, model in editors.items():
             out = model(with_base(inputs_from_windows(w, keys), truth_bases(w)))
             table2[name].add(out.fk_positions, out.fk_rotations, w.positions, true_rot, keys)
-        draws = torch.rand(b, t, j, generator=g) < BASE_RATIO
-        draws[:, [0, -1]] = False
-        masks_a = Masks(keys.keyframes, keys.position | draws, keys.rotation, keys.contact)
+        masks_a = position_set(keys.keyframes, j, BASE_RATIO, g)
         made = base_from_model(inbetweener, inputs_from_windows(w, masks_a))
         masks_b = edit_masks(keys, g)
         union = Masks(keys.keyframes, masks_a.position | masks_b.position, keys.rotation, keys.contact)

@@ -32,8 +32,8 @@ from tqdm import tqdm
 
 from .constraints import PROTOCOLS, Masks, move_constraints, sample_eval_constraints, sample_training_masks
 from .data import MotionCache, WindowSampler, neutral_pose
-from .editing import (base_from_model, base_motion_loss, preservation_weights, random_bases, sample_edit_masks,
-                      with_base)
+from .editing import (base_from_model, base_motion_loss, position_set, preservation_weights, random_bases,
+                      sample_edit_masks, with_base)
 from .metrics import MetricTotals
 from .model import PRESETS, Inputs, LossWeights, ModelConfig, SkelBetweener, inputs_from_windows, losses
 from .twostage import TwoStage, TwoStageConfig, TwoStageLossWeights, twostage_losses
@@ -219,10 +219,8 @@ class ValidationSet:
             ood = sample_eval_constraints(w.positions, true_rot, PROTOCOLS["ood"], g_ood)
             base = None
             if base_model is not None:
-                draws = torch.rand(masks.position.shape, generator=g_base) < PROTOCOLS["in-distribution"].probability
-                draws &= ~(masks.position | masks.rotation)
-                masks_a = Masks(masks.keyframes, masks.position & masks.keyframes[..., None] | draws,
-                                masks.rotation & masks.keyframes[..., None], masks.contact)
+                masks_a = position_set(masks.keyframes, w.shape[2], PROTOCOLS["in-distribution"].probability, g_base,
+                                       masks.position | masks.rotation)
                 base = base_from_model(base_model, inputs_from_windows(w, masks_a))
             batches.append((w, masks, ood, base))
         return cls(batches)
