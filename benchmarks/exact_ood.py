@@ -1,11 +1,16 @@
 """Where the exact post-pass misses OOD constraints: frames with one position constraint against
 frames where several (each moved independently by up to 28 cm) share a frame and may contradict
-each other (a hand moved away from its own shoulder beyond the arm's length).
+each other (a hand moved away from its own elbow, whose distance the forearm fixes), and the
+least error any rigid skeleton can have: for each pair of position constraints in one frame,
+their two errors sum to at least how far the targets' distance lies outside what the bones
+between them allow (exactly one bone's length for a parent and its child, at most the path's
+length otherwise).
 
     python benchmarks/exact_ood.py --data data/bn2 --split validation --windows 100
 """
 
 import argparse
+import itertools
 
 import numpy as np
 import torch
@@ -30,7 +35,8 @@ def main() -> None:
     model, sk, _ = load_model(args.checkpoint)
     proto = protocol("ood")
     g = torch.Generator().manual_seed(args.seed * 100 + PROTOCOL_SEEDS.index("ood"))  # the eval's own draws
-    single, shared = [], []
+    single, shared, feasible = [], [], []
+    bound, count = 0.0, 0
     for w in fixed_windows(MotionCache(args.data, args.split), args.windows, args.seed):
         true_rot = quaternion_to_matrix(w.rotations)
         masks, target_pos, target_rot = sample_eval_constraints(w.positions, true_rot, proto, g)
@@ -43,12 +49,40 @@ def main() -> None:
         many = (c.sum(-1, keepdim=True).expand_as(c) > 1)[c]
         single += err[~many].tolist()
         shared += err[many].tolist()
+        lengths = w.offsets.double().norm(dim=-1)                                     # (B, J) bone to the parent
+        ok = torch.ones_like(c)
+        for b, f in c.any(-1).nonzero().tolist():
+            joints = c[b, f].nonzero()[:, 0].tolist()
+            count += len(joints)
+            for i, k in itertools.combinations(joints, 2):
+                gap = _outside(float((target_pos[b, f, i] - target_pos[b, f, k]).norm()), i, k, sk.parents,
+                               lengths[b])
+                bound += gap
+                if gap > 0:
+                    ok[b, f] = False
+        feasible += err[ok[c]].tolist()
     single, shared = np.array(single), np.array(shared)
     print(f"position constraints alone in their frame: {len(single)}, mean error {1000 * single.mean():.3f} mm, "
           f"max {1000 * single.max():.3f} mm")
     print(f"sharing a frame with another: {len(shared)}, mean error {1000 * shared.mean():.1f} mm, "
           f"max {1000 * shared.max():.1f} mm")
-    print(f"all: mean {1000 * np.concatenate([single, shared]).mean():.2f} mm")
+    print(f"in frames whose pairs all fit the bones: {len(feasible)}, mean error {1000 * np.mean(feasible):.3f} mm")
+    print(f"all: mean {1000 * np.concatenate([single, shared]).mean():.2f} mm; "
+          f"no rigid skeleton does better than {1000 * bound / count:.2f} mm")
+
+
+def _outside(distance: float, i: int, k: int, parents, lengths) -> float:
+    """How far (m) a distance between joints i and k lies outside what the bones between them allow."""
+    def up(j):
+        out = [j]
+        while parents[out[-1]] >= 0:
+            out.append(parents[out[-1]])
+        return out
+    a, b = up(i), up(k)
+    common = next(j for j in a if j in b)
+    bones = a[:a.index(common)] + b[:b.index(common)]                                # each bone named by its child
+    reach = float(lengths[bones].sum())
+    return abs(distance - reach) if len(bones) == 1 else max(0.0, distance - reach)
 
 
 if __name__ == "__main__":

@@ -26,91 +26,6 @@ def _rand(n, *shape, gen):
     return torch.randn(n, *shape, generator=gen, dtype=D)
 
 
-def _apply_two_bone(a, b, c, t):
-    rot_a, rot_b = exact.two_bone_ik(a, b, c, t)
-    b2 = a + (rot_a @ (b - a)[..., None])[..., 0]
-    c2 = b2 + (rot_a @ rot_b @ (c - b)[..., None])[..., 0]
-    return b2, c2
-
-
-def _chains(n, gen):
-    a = _rand(n, 3, gen=gen)
-    b = a + _rand(n, 3, gen=gen) * 0.2
-    c = b + _rand(n, 3, gen=gen) * 0.2
-    return a, b, c
-
-
-def _normal(a, b, c):
-    n = torch.cross(a - b, c - b, dim=-1)
-    return n / n.norm(dim=-1, keepdim=True)
-
-
-def test_two_bone_reaches_reachable_targets_keeping_bone_lengths_and_the_pole_plane():
-    gen = torch.Generator().manual_seed(0)
-    a, b, c = _chains(500, gen)
-    l1, l2 = (b - a).norm(dim=-1), (c - b).norm(dim=-1)
-    # targets at a reachable distance, in random directions
-    lo, hi = (l1 - l2).abs(), l1 + l2
-    dist = lo + (hi - lo) * (0.05 + 0.9 * torch.rand(500, generator=gen, dtype=D))
-    direction = _rand(500, 3, gen=gen)
-    t = a + direction / direction.norm(dim=-1, keepdim=True) * dist[:, None]
-    b2, c2 = _apply_two_bone(a, b, c, t)
-    assert (c2 - t).norm(dim=-1).max() < 1e-6
-    torch.testing.assert_close((b2 - a).norm(dim=-1), l1, atol=1e-12, rtol=0)
-    torch.testing.assert_close((c2 - b2).norm(dim=-1), l2, atol=1e-12, rtol=0)
-    # the new plane contains the target axis and its normal is the old one's nearest such normal
-    m = _normal(a, b, c)
-    u = (t - a) / (t - a).norm(dim=-1, keepdim=True)
-    want = m - (m * u).sum(-1, keepdim=True) * u
-    want = want / want.norm(dim=-1, keepdim=True)
-    assert ((_normal(a, b2, c2) * want).sum(-1) > 1 - 1e-9).all()   # same plane and the same bending side
-    # a target moved inside the chain's own plane leaves the plane as it was
-    inside = a + 0.7 * (c - a) + 0.2 * (b - a)
-    d = (inside - a).norm(dim=-1)
-    ok = (d > lo + 1e-3) & (d < hi - 1e-3)
-    assert ok.sum() > 100
-    b3, c3 = _apply_two_bone(a[ok], b[ok], c[ok], inside[ok])
-    assert (c3 - inside[ok]).norm(dim=-1).max() < 1e-9
-    assert ((_normal(a[ok], b3, c3) * m[ok]).sum(-1) > 1 - 1e-9).all()
-
-
-def test_two_bone_meets_an_unreachable_target_fully_extended_toward_it():
-    gen = torch.Generator().manual_seed(1)
-    a, b, c = _chains(200, gen)
-    l1, l2 = (b - a).norm(dim=-1), (c - b).norm(dim=-1)
-    direction = _rand(200, 3, gen=gen)
-    u = direction / direction.norm(dim=-1, keepdim=True)
-    far = a + u * (l1 + l2)[:, None] * 1.5
-    b2, c2 = _apply_two_bone(a, b, c, far)
-    torch.testing.assert_close(c2, a + u * (l1 + l2)[:, None], atol=1e-6, rtol=0)   # as close as it gets
-    torch.testing.assert_close(b2, a + u * l1[:, None], atol=2e-4, rtol=0)           # straight
-
-
-def test_two_bone_on_a_three_bone_skeleton_through_solve_poses():
-    """Root -> hip -> knee -> foot: the foot reaches, the knee plane is the network's, the foot keeps its orientation."""
-    parents = (-1, 0, 1, 2)
-    offsets = torch.tensor([[0, 0, 0], [0.1, -0.05, 0], [0, -0.4, 0], [0, -0.42, 0]], dtype=D)
-    gen = torch.Generator().manual_seed(2)
-    local = quaternion_to_matrix(random_quaternion((16, 4), generator=gen, dtype=D))
-    local[:, 2] = axis_angle_to_matrix(torch.tensor([1.2, 0.0, 0.0], dtype=D))   # a bent knee
-    root = _rand(16, 3, gen=gen)
-    grot, gpos = forward_kinematics(local, root, offsets, parents)
-    target = gpos.clone()
-    target[:, 3] += _rand(16, 3, gen=gen) * 0.1
-    pm = torch.zeros(16, 4, dtype=torch.bool)
-    pm[:, 3] = True
-    eye = torch.eye(3, dtype=D).expand(16, 4, 3, 3)
-    new, new_root = exact.solve_poses(local, root, offsets, parents, target, pm, eye, torch.zeros_like(pm))
-    grot2, gpos2 = forward_kinematics(new, new_root, offsets, parents)
-    assert (gpos2[:, 3] - target[:, 3]).norm(dim=-1).max() < 1e-6
-    reach = (target[:, 3] - gpos[:, 1]).norm(dim=-1) < 0.4 + 0.42 - 1e-3
-    assert 8 < reach.sum() < 16
-    # the two bones did it where they reach; else the root turned and moved too
-    assert torch.equal(new[reach, 0], local[reach, 0]) and torch.equal(new_root[reach], root[reach])
-    assert not torch.equal(new_root[~reach], root[~reach])
-    torch.testing.assert_close(grot2[reach, 3], grot[reach, 3], atol=1e-9, rtol=0)  # the foot is carried
-
-
 # ---- a real motion -----------------------------------------------------------
 
 T = 40
@@ -272,6 +187,47 @@ def test_exact_option_through_the_request_path(model, walk_motion):
     np.testing.assert_allclose(back.global_transforms()[1], np.asarray(out["positions"]), atol=1e-9)
 
 
+def test_contradictory_targets_cost_only_their_least_error_and_hold_back_no_other(model, generated):
+    """A hand and its elbow moved apart beyond the forearm's length: together they miss by the
+    least any pose can (the excess, split between them); a head alone in its frame is still met."""
+    sk = model.skeleton
+    q, root = generated
+    offsets, before, pt, pm, rt, rm = _moved_targets(sk, q, root, positions=[(20, "Head")], rotations=[])
+    hand, elbow = sk.index("Hand_L"), sk.index("LowerArm_L")
+    pt[12, hand] = before[12, hand] + torch.tensor([0.15, 0.0, 0.0], dtype=D)
+    pt[12, elbow] = before[12, elbow] - torch.tensor([0.15, 0.0, 0.0], dtype=D)
+    pm[12, [hand, elbow]] = True
+    forearm = float(offsets[hand].norm())
+    excess = float((pt[12, hand] - pt[12, elbow]).norm()) - forearm
+    assert excess > 0.1
+    q2, root2 = exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, rt, rm, keyframes=[0, T - 1],
+                                       radius=RADIUS)
+    _, after = forward_kinematics(quaternion_to_matrix(q2), root2, offsets, sk.parents)
+    errors = (after[12, [hand, elbow]] - pt[12, [hand, elbow]]).norm(dim=-1)
+    assert abs(float(errors.sum()) - excess) < 1e-6 and abs(float(errors[0] - errors[1])) < 1e-6
+    assert float((after[20, sk.index("Head")] - pt[20, sk.index("Head")]).norm()) < 1e-6
+
+
+def test_nearby_constraints_share_one_smooth_correction(model, generated):
+    """Constraints on consecutive frames, each moved its own way: the joint's path through them has
+    far less jerk than when each frame is corrected alone (radius 1, no sharing)."""
+    sk = model.skeleton
+    q, root = generated
+    frames = list(range(14, 24, 2))
+    offsets, before, pt, pm, rt, rm = _moved_targets(sk, q, root, seed=7,
+                                                     positions=[(f, "Hand_R") for f in frames], rotations=[])
+    hand = sk.index("Hand_R")
+
+    def jerk(radius):
+        q2, root2 = exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, keyframes=[0, T - 1], radius=radius)
+        _, gpos = forward_kinematics(quaternion_to_matrix(q2), root2, offsets, sk.parents)
+        assert float((gpos[frames, hand] - pt[frames, hand]).norm(dim=-1).max()) < 1e-6
+        p = gpos[:, hand]
+        return float((p[3:] - 3 * p[2:-1] + 3 * p[1:-2] - p[:-3]).norm(dim=-1).sum())
+
+    assert jerk(RADIUS) < 0.5 * jerk(1)
+
+
 def test_meet_constraints_refuses_a_constraint_on_a_keyframe(model, generated):
     sk = model.skeleton
     q, root = generated
@@ -288,15 +244,21 @@ def test_a_planted_foot_moved_by_a_constraint_moves_its_whole_plant(model, gener
     foot = sk.index("Foot_L")
     offsets, before, pt, pm, rt, rm = _moved_targets(sk, q, root, positions=[(18, "Foot_L")], rotations=[])
     pt[18, foot] = before[18, foot] + torch.tensor([0.03, 0.0, 0.02], dtype=D)   # along the ground, in reach
+    shift = pt[18, foot] - before[18, foot]
     planted = torch.zeros(T, sk.num_joints, dtype=torch.bool)
     planted[12:25, foot] = True                                                    # one plant, frames 12-24
-    q2, root2 = exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, rt, rm, keyframes=[0, T - 1],
-                                       radius=RADIUS, planted=planted)
-    _, after = forward_kinematics(quaternion_to_matrix(q2), root2, offsets, sk.parents)
-    shift = pt[18, foot] - before[18, foot]
-    torch.testing.assert_close(after[18, foot], pt[18, foot], atol=1e-6, rtol=0)   # met
-    went = [float((after[f, foot] - before[f, foot] - shift).norm()) for f in range(12, 25)]
-    assert max(went) < 1e-6, went                                                  # the plant went along
+
+    def went(plants):
+        q2, root2 = exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, rt, rm, keyframes=[0, T - 1],
+                                           radius=RADIUS, planted=plants)
+        _, after = forward_kinematics(quaternion_to_matrix(q2), root2, offsets, sk.parents)
+        torch.testing.assert_close(after[18, foot], pt[18, foot], atol=1e-6, rtol=0)   # met
+        return (after[12:25, foot] - before[12:25, foot] - shift).norm(dim=-1)      # (13,) off the moved plant
+
+    alone = went(None)
+    assert float(alone[0]) > 0.9 * float(shift.norm())           # unplanted: the plant's ends stay behind
+    along = went(planted)
+    assert float(along.max()) < 0.1 * float(shift.norm()), along  # planted: the whole plant goes along
 
 
 def test_planted_feet_stay_where_they_were_while_the_rest_is_corrected(model, generated):
@@ -315,8 +277,10 @@ def test_planted_feet_stay_where_they_were_while_the_rest_is_corrected(model, ge
     grot0, _ = forward_kinematics(quaternion_to_matrix(q), root, offsets, sk.parents)
     _, slid = forward_kinematics(quaternion_to_matrix(free_q), free_root, offsets, sk.parents)
     grot2, kept = forward_kinematics(quaternion_to_matrix(q2), root2, offsets, sk.parents)
-    assert float((slid[:, foot] - before[:, foot]).norm(dim=-1).max()) > 0.02      # without: the foot moves
-    assert float((kept[:, foot] - before[:, foot]).norm(dim=-1).max()) < 1e-6      # with: it stays put ...
+    slide = float((slid[:, foot] - before[:, foot]).norm(dim=-1).max())
+    assert slide > 0.02                                                            # without: the foot moves
+    # with: it gives way a little (its rows are soft, PLANT_SOFTNESS) and keeps its turn
+    assert float((kept[:, foot] - before[:, foot]).norm(dim=-1).max()) < 0.2 * slide
     torch.testing.assert_close(grot2[:, foot], grot0[:, foot], atol=1e-9, rtol=0)  # ... and keeps its turn
     pos_err, _ = exact.constraint_errors(q2, root2, offsets, sk.parents, pt, pm, rt, rm)
     assert pos_err.max() < 1e-6                                                    # the constraints still hold

@@ -4,7 +4,7 @@ The network meets position and rotation constraints only approximately
 (SKEL-Betweener, section 6). The functions here change the local rotations
 and the root translation of a motion so that every position constraint and
 every rotation constraint holds to rounding, keyframes stay bit for bit, and
-the change fades in and out smoothly in time.
+the change is as smooth in time as the constraints allow.
 
 Conventions are those of ``rotations.py`` and ``kinematics.py``: Y up,
 meters, quaternions (w, x, y, z), rotation matrices act on column vectors,
@@ -16,51 +16,52 @@ tiny (tens of frames, ~20 joints), where NumPy's per-call overhead is several
 times below torch's, and the whole post-pass has to fit in a few
 milliseconds.
 
-How a motion is corrected (:func:`meet_constraints`):
+How a motion is corrected (:func:`meet_constraints`): one solve for the
+whole window, not one per frame.
 
-1. Pose solve (:func:`solve_poses`), batched over the constrained frames.
-   A position constraint on a limb end (a joint whose parent and grandparent
-   each have a single child: Hand, Foot, Toes, LowerArm on the bundled
-   skeleton, see :func:`limb_chains`) is met by analytic two-bone IK
-   (:func:`two_bone_ik`): the knee bends in the chain's own plane, the chain
-   swings so that its new plane is the one through the target nearest the
-   network's, the end keeps its global orientation, and an unreachable
-   target is met as closely as the bones allow (fully extended toward it).
-   Then a few weighted, damped Gauss-Newton steps over the rotations of every
-   ancestor of a constrained joint and the root translation meet whatever is
-   left (head, spine, hips, unreachable limbs, several constraints in one
-   frame) together with the rotation constraints. The root is stiff (the body
-   moves only when limbs and spine cannot reach); a rotation-constrained
-   joint's own rotation is cheap (its orientation is met by itself, not by
-   its ancestors); a joint that the constraints of nearby frames also depend
-   on is stiffer (``BUSY_STIFFNESS``), since its correction cannot spread
-   past them. Then every joint that no constraint of its frame depends
-   on (neither constrained by rotation nor an ancestor of a constrained
-   joint) keeps its orientation in the world: a spine turned to put a
-   shoulder on its target would otherwise swing the arm and its hand, and
-   hips turned for the spine would swing the legs (mean jerk 1.96 -> 1.84,
-   foot skating 0.55 -> 0.51 cm/frame on 100 validation windows). Last, each
-   rotation constraint is set exactly by the joint's own local rotation,
-   which does not move the joint.
-2. Temporal falloff (:func:`falloff`). The correction at a constrained frame,
-   a left delta ``exp(a) @ L`` of each local rotation (axis-angle ``a`` in the
-   parent's frame) plus a root offset, is spread over the neighbouring frames
-   with a raised-cosine weight: 1 at the frame, 0 at ``radius`` frames or at
-   the nearest keyframe, whichever is nearer, with zero slope at both ends.
-   Where the falloffs of nearby constraints overlap, their deltas are summed
-   per joint and divided by how many of them move that joint (weighted by
-   size), so two constraints that want the same change do not double it.
-   This is done ``passes`` times, each solving the residual on the motion as
-   corrected so far. A last pass solves the remaining residual at every
-   constrained frame and spreads it per degree of freedom (each joint's
-   rotation, the root translation), stopping at the other constrained frames
-   whose constraints depend on that degree of freedom (the constrained
-   joints, their ancestors, the root for positions): every constraint keeps
-   exactly its own solve, so all are exact at once, while a correction passes
-   frames it cannot disturb (a hand's goes on through frames where only a foot
-   is constrained), which keeps the motion smoother than stopping at every
-   constrained frame (mean jerk 2.35 against 2.70 cm/frame^3 on 50
-   validation windows, 5% constraints).
+- **Unknowns.** A correction of every frame: a turn (axis-angle, world
+  frame) of the global orientation of each joint that some constraint
+  depends on (an ancestor of a position-constrained joint, or a
+  rotation-constrained joint itself), and a shift of the root. A joint's
+  turn moves the bones below it but turns none of its descendants: a joint
+  that is not turned keeps its orientation in the world, so a spine bent to
+  put a shoulder on its target leaves the arm's and the hand's orientations
+  alone, and hips turned for the spine leave the legs' alone.
+- **Smooth in time.** Each degree of freedom's correction over the window is
+  a combination of one kernel's columns, one per constrained frame f: column
+  f of the inverse of ``D3' D3 + ALPHA I`` (D3 the third difference over the
+  window, zero at keyframes, which must not move) times a raised cosine of
+  ``radius`` frames around f. It is the correction of least jerk (and size,
+  through ALPHA) that takes a given value at f, cut off so that frames
+  ``radius`` or more from every constraint stay bit for bit.
+- **All constraints at once.** Linearised at the current motion, every
+  constraint row (3 per position, 3 per rotation) of every frame is one
+  equation in those combinations; their minimum-norm solution, each degree
+  of freedom weighed by its stiffness (the root's shift and turn move the
+  whole body, so they are stiff), is a dense system with one row per
+  constraint row. Gauss-Newton repeats it until every constraint is met to
+  1e-7 m and rad. Two nearby constraints share one smooth correction, where
+  solving each frame alone and blending the corrections made each pull its
+  neighbours off again. Against the network's own motion, on 200 validation
+  windows with 5% constraints: mean jerk +1.1% and foot skating +2.2%, where
+  the frame-by-frame pass had +16% and +11%.
+- **Contradictory targets.** Two position targets in one frame farther apart
+  than the bones between them reach (a hand moved away from its own elbow)
+  are first brought together along their line, each by half the excess
+  (``_reachable``): the least error any pose has for the pair. Frames
+  whose constraints are still far off after ``STALL_STEP`` steps (a chest
+  turned one way, the head and a shoulder on it moved another) give way to
+  the least-squares sense.
+- **Planted feet.** Where a foot is in contact (``planted``) and the
+  correction reaches, its position in the input is one more row, held a
+  little softly (``PLANT_SOFTNESS``): the legs bend to keep it where it was
+  while the body is corrected, and it gives way to the constraints only as
+  much as they need. A plant in which the foot itself carries a position
+  constraint is held where the constraint moves it (the input's foot plus
+  the constraint's mean displacement), over the whole plant, so a foot put
+  down elsewhere stays put there.
+- Last, each rotation constraint is set exactly by the joint's own local
+  rotation (what Gauss-Newton left is rounding).
 """
 
 from __future__ import annotations
@@ -71,32 +72,41 @@ from typing import Sequence
 
 import numpy as np
 import torch
+from threadpoolctl import ThreadpoolController
 
 __all__ = [
     "constraint_errors",
     "falloff",
     "limb_chains",
     "meet_constraints",
-    "solve_poses",
-    "two_bone_ik",
 ]
 
-# weight of the root's rotation (per rad) and translation (per m): a root correction moves every
-# joint, so frame-to-frame differences in it show as jitter of the whole body (at 10 the post-pass
-# doubled the hips' mean jerk; at 100 the in-distribution jerk fell 1.84 -> 1.67 cm/frame^3)
+# weight of the root's shift (per m) and turn (per rad) against any other joint's turn (1): a root
+# correction moves every joint, so it is what the solve reaches for last
 ROOT_STIFFNESS = 100.0
-JOINT_STIFFNESS = 1.0           # weight of any other joint's rotation
-OWN_ROTATION_STIFFNESS = 0.01   # weight of a rotation-constrained joint's own rotation
+ROOT_ROTATION_STIFFNESS = 10.0
 ROTATION_ROW_SCALE = 0.3        # m per rad: how rotation errors weigh against position errors
-# how much a degree of freedom stiffens, at a frame, per nearby frame whose constraints depend on
-# it (weighted by closeness, raised-cosine radius): it cannot spread its correction there, so a
-# frame-by-frame solve on it is a frame-by-frame jitter; at 3, the solve leans on freer joints
-# (the neck for a head, not the chest) and the mean jerk with exact fell 1.59 -> 1.43 cm/frame^3
-BUSY_STIFFNESS = 3.0
-DAMPING = 1e-6                  # Levenberg-Marquardt damping, times the stiffness
-MAX_STEP = 0.5                  # rad: the largest joint turn of one least-squares step
-POSITION_TOLERANCE = 1e-7       # m: the least-squares steps stop below this ...
-ROTATION_TOLERANCE = 1e-7       # rad: ... and this
+# the kernel's size penalty against its jerk: one constraint's correction falls to half about 2
+# frames away (on 200 validation windows, OOD: foot skating +30% at 1e-2, +14% at 3e-2 and 1e-1,
+# constraint L2P 8.4, 7.5 and 7.3 mm; in distribution +3.1%, +2.2% and +2.4%)
+ALPHA = 3e-2
+# the diagonal (m^2) of a planted foot's row, against ~0.1 for a limb's own rows: held hard (0),
+# foot skating in distribution is +5.5% of the network's instead of +2.2%, since the network's
+# feet slide a little themselves and the constraints are the true positions; at 0.1 the plant
+# lags 1 cm behind a foot constraint that moves it 3.6 cm
+PLANT_SOFTNESS = 0.01
+# after this many steps, the position rows of a frame with several constraints, one of them still
+# this far off (m), give way this much (m^2 on their diagonal): else the ever larger steps toward
+# them (each step is cut to MAX_STEP) left OOD constraints alone in their frame 0.58 mm off on
+# average, and up to 7 cm
+STALL_STEP = 6
+STALL_DISTANCE = 1e-3
+GIVE = 1e-3
+DAMPING = 1e-9                  # added to the system's diagonal: rows that depend on the same joints
+MAX_STEP = 0.5                  # rad: the largest joint turn of one Gauss-Newton step
+ITERATIONS = 20                 # at most this many steps ...
+POSITION_TOLERANCE = 1e-7       # ... they stop once every constraint is met to this (m) ...
+ROTATION_TOLERANCE = 1e-7       # ... and this (rad)
 
 
 # ---- small rotation helpers (NumPy, float64) --------------------------------
@@ -123,18 +133,6 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _norm(v: np.ndarray) -> np.ndarray:
     return np.sqrt((v * v).sum(-1))
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.maximum(_norm(v), 1e-300)[..., None]
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
-    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
-    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-    return out
 
 
 _EYE = np.eye(3)
@@ -206,21 +204,8 @@ def _matrix(q: np.ndarray) -> np.ndarray:
                      2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1).reshape(q.shape[:-1] + (3, 3))
 
 
-def _perpendicular(v: np.ndarray) -> np.ndarray:
-    """A unit vector perpendicular to each (..., 3)."""
-    e = np.zeros_like(v)
-    np.put_along_axis(e, np.abs(v).argmin(-1)[..., None], 1.0, -1)
-    return _unit(_cross(v, e))
 
 
-def _turn(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """The smallest rotation (..., 3, 3) turning direction u onto direction v (both (..., 3))."""
-    u, v = _unit(u), _unit(v)
-    axis = _cross(u, v)
-    s = _norm(axis)
-    angle = np.arctan2(s, _dot(u, v))
-    axis = np.where((s > 1e-12)[..., None], axis / np.maximum(s, 1e-300)[..., None], _perpendicular(u))
-    return _exp(axis * angle[..., None])
 
 
 # ---- skeleton helpers --------------------------------------------------------
@@ -285,191 +270,11 @@ def _globals(L: np.ndarray, parents: tuple[int, ...]) -> np.ndarray:
     return G
 
 
-# ---- two-bone IK -------------------------------------------------------------
-
-def _two_bone(a, b, c, target):
-    x, y = a - b, c - b
-    l1, l2 = _norm(x), _norm(y)
-    dt = _norm(target - a)
-    m = _cross(x, y)
-    mn = _norm(m)
-    straight = mn <= 1e-9 * l1 * l2
-    m = np.where(straight[..., None], _perpendicular(x), m / np.maximum(mn, 1e-300)[..., None])
-    beta = np.arctan2(mn, _dot(x, y))
-    cos_new = np.clip((l1 * l1 + l2 * l2 - dt * dt) / np.maximum(2 * l1 * l2, 1e-300), -1.0, 1.0)
-    rot_b = _exp(m * (np.arccos(cos_new) - beta)[..., None])
-    e1 = _unit(b + _mv(rot_b, y) - a)
-    u = target - a
-    un = _norm(u)
-    f1 = np.where((un > 1e-12)[..., None], u / np.maximum(un, 1e-300)[..., None], e1)
-    n = m - _dot(m, f1)[..., None] * f1          # the chain's plane normal, made perpendicular to the new axis
-    nn = _norm(n)
-    f2 = n / np.maximum(nn, 1e-300)[..., None]
-    e2 = _unit(m - _dot(m, e1)[..., None] * e1)  # m is perpendicular to e1 but for rounding
-    E = np.stack([e1, e2, _cross(e1, e2)], -1)
-    F = np.stack([f1, f2, _cross(f1, f2)], -1)
-    rot_a = np.where((nn > 1e-6)[..., None, None], F @ _T(E), _turn(e1, f1))
-    return rot_a, rot_b
-
-
-def two_bone_ik(a: torch.Tensor, b: torch.Tensor, c: torch.Tensor,
-                target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Analytic two-bone IK: the global turns at a and b that bring the chain end c onto target.
-
-    Args:
-        a, b, c: (..., 3) global positions of the chain's root ("hip"),
-            middle ("knee") and end ("foot").
-        target: (..., 3) where c should go.
-
-    Returns:
-        rot_a, rot_b: (..., 3, 3) global rotations. Turning the bone b -> c
-        about b by rot_b, then the whole chain about a by rot_a, puts c on the
-        target. The knee bends in the chain's own plane (about its normal
-        ``(a - b) x (c - b)``; any normal for a straight chain), and the chain
-        swings so that its new plane is, of the planes through a and the
-        target, the one whose normal is nearest the old one: the knee keeps
-        pointing where it did. A target nearer than |ab - bc| or farther than
-        |ab| + |bc| is met as closely as the bones allow (fully folded or
-        fully extended toward it).
-    """
-    rot_a, rot_b = _two_bone(_np(a), _np(b), _np(c), _np(target))
-    return _tensor(rot_a, a), _tensor(rot_b, a)
-
-
-# ---- per-frame solve ---------------------------------------------------------
-
-def _solve(L, x, offsets, parents, pt, pm, rt, rm, iterations=12, busy=None):
-    """solve_poses on float64 arrays; L (F, J, 3, 3) and x (F, 3) are changed in place and returned.
-    ``busy`` (F, J + 1) scales each frame's stiffness of each joint's rotation and of the root
-    translation (last column) by 1 + BUSY_STIFFNESS x busy."""
-    nj = len(parents)
-    anc = _ancestry(parents)
-    pos_joints = np.nonzero(pm.any(0))[0].tolist()
-    rot_joints = np.nonzero(rm.any(0))[0].tolist()
-    if not pos_joints and not rot_joints:
-        return L, x
-    f = L.shape[0]
-    eye = np.broadcast_to(_EYE, (f, 3, 3))
-    G0 = _globals(L, parents)
-
-    # 1. two-bone IK on limb ends whose chains do not overlap
-    chains = limb_chains(parents)
-    todo, used = [], []
-    for j in pos_joints:
-        if j in chains and not any(anc[chains[j][0], u] or anc[u, chains[j][0]] for u in used):
-            used.append(chains[j][0])
-            todo.append((j,) + chains[j])
-    if todo:
-        G, P = _fk(L, x, offsets, parents)
-        for j, g, p in todo:
-            mask = pm[:, j, None, None]
-            rot_a, rot_b = _two_bone(P[:, g], P[:, p], P[:, j], pt[:, j])
-            gpar = G[:, parents[g]] if parents[g] >= 0 else eye
-            new_g = rot_a @ G[:, g]
-            new_p = rot_a @ rot_b @ G[:, p]
-            L[:, g] = np.where(mask, _T(gpar) @ new_g, L[:, g])
-            L[:, p] = np.where(mask, _T(new_g) @ new_p, L[:, p])
-            L[:, j] = np.where(mask, _T(new_p) @ G[:, j], L[:, j])    # the end keeps its orientation
-
-    # 2. weighted damped least squares over the ancestors' rotations and the root translation
-    # a rotation row depends on the joint's own rotation only here: ancestors that turn it are put
-    # right by the next step, and a rotation constraint alone leaves the ancestors as they are
-    pj, rj = np.array(pos_joints, dtype=int), np.array(rot_joints, dtype=int)
-    wanted = (anc[pj] & ~np.eye(nj, dtype=bool)[pj]).any(0)
-    wanted[rj] = True
-    dofs = np.nonzero(wanted)[0]
-    cp, cr, nd = len(pj), len(rj), len(dofs)
-    a_pos = anc[pj][:, dofs] & (pj[:, None] != dofs[None, :])                # (cp, nd)
-    a_rot = (rj[:, None] == dofs[None, :]).astype(np.float64)                 # (cr, nd)
-    stiff = np.full((f, nd + 1), JOINT_STIFFNESS)
-    stiff[:, nd] = ROOT_STIFFNESS
-    if dofs[0] == 0:
-        stiff[:, 0] = ROOT_STIFFNESS
-    stiff[:, :nd] = np.where(rm[:, dofs], OWN_ROTATION_STIFFNESS, stiff[:, :nd])
-    if busy is not None:
-        stiff *= 1.0 + BUSY_STIFFNESS * busy[:, np.append(dofs, nj)]
-    diag = np.repeat(stiff, 3, axis=1) * DAMPING                              # (F, 3 nd + 3)
-    w = np.concatenate([np.repeat(pm[:, pj], 3, axis=1), np.repeat(rm[:, rj], 3, axis=1)], 1).astype(np.float64)
-    jac = np.zeros((f, 3 * (cp + cr), 3 * nd + 3))
-    jac[:, :3 * cp, 3 * nd:] = np.tile(_EYE, (cp, 1))
-    jac[:, 3 * cp:, :3 * nd] = np.kron(a_rot, _EYE) * ROTATION_ROW_SCALE
-    t_pos, t_rot = pt[:, pj], rt[:, rj]
-    par_d = np.array([max(parents[d], 0) for d in dofs])
-    root_d = np.array([parents[d] < 0 for d in dofs])
-    mask_p, mask_r = pm[:, pj, None], rm[:, rj, None]
-    ii = np.arange(3 * nd + 3)
-    for _ in range(iterations if cp else 0):
-        G, P = _fk(L, x, offsets, parents)
-        e_pos = (t_pos - P[:, pj]) * mask_p                                   # (F, cp, 3)
-        e_rot = _log(t_rot @ _T(G[:, rj])) * mask_r if cr else np.zeros((f, 0, 3))
-        active = _norm(e_pos).max(-1) >= POSITION_TOLERANCE                      # (F,) frames still off
-        if cr:
-            active |= _norm(e_rot).max(-1) >= ROTATION_TOLERANCE
-        if not active.any():
-            break
-        if cp:
-            r = P[:, pj, None, :] - P[:, None, dofs, :]                       # (F, cp, nd, 3)
-            jp = -_skew(r) * a_pos[None, :, :, None, None]                    # (F, cp, nd, 3, 3)
-            jac[:, :3 * cp, :3 * nd] = jp.transpose(0, 1, 3, 2, 4).reshape(f, 3 * cp, 3 * nd)
-        err = np.concatenate([e_pos.reshape(f, -1), e_rot.reshape(f, -1) * ROTATION_ROW_SCALE], 1)
-        jw = _T(jac) * w[:, None, :]
-        lhs = jw @ jac
-        lhs[:, ii, ii] += diag
-        step = np.linalg.solve(lhs, jw @ err[..., None])[..., 0]
-        omega = step[:, :3 * nd].reshape(f, nd, 3)
-        scale = np.minimum(MAX_STEP / np.maximum(_norm(omega).max(-1), 1e-300), 1.0)[:, None]
-        x = np.where(active[:, None], x + step[:, 3 * nd:] * scale, x)
-        gpar = np.where(root_d[None, :, None, None], _EYE, G[:, par_d])
-        L[:, dofs] = np.where(active[:, None, None, None], _T(gpar) @ _exp(omega * scale[..., None]) @ G[:, dofs],
-                              L[:, dofs])                                       # frames met keep their bits
-
-    # 3. what no constraint of its frame depends on keeps its orientation in the world: a spine
-    # turned to put a shoulder on its target would otherwise swing the arm and its hand with it
-    strict = anc & ~np.eye(nj, dtype=bool)                                   # (J, J): [j, a] a above j
-    involved = (pm[:, :, None] & strict[None]).any(1) | rm                    # (F, J)
-    par = np.array([max(q, 0) for q in parents])
-    boundary = ~involved & involved[:, par]
-    boundary[:, 0] = False
-    if boundary.any():
-        G = _globals(L, parents)
-        for j in np.nonzero(boundary.any(0))[0]:
-            L[:, j] = np.where(boundary[:, j, None, None], _T(G[:, parents[j]]) @ G0[:, j], L[:, j])
-
-    # 4. rotation constraints exactly, by each joint's own local rotation (parents first)
-    for j in rot_joints:
-        G = _globals(L, parents)
-        gp = G[:, parents[j]] if parents[j] >= 0 else eye
-        L[:, j] = np.where(rm[:, j, None, None], _T(gp) @ rt[:, j], L[:, j])
-    return L, x
-
-
-def solve_poses(local_rotations: torch.Tensor, root_positions: torch.Tensor, offsets: torch.Tensor,
-                parents: Sequence[int], position_targets: torch.Tensor, position_mask: torch.Tensor,
-                rotation_targets: torch.Tensor, rotation_mask: torch.Tensor,
-                iterations: int = 12) -> tuple[torch.Tensor, torch.Tensor]:
-    """Poses that meet their constraints exactly, each changed little (see the module docstring).
-
-    Args:
-        local_rotations: (F, J, 3, 3) local rotation matrices of F independent poses.
-        root_positions: (F, 3) root positions.
-        offsets: (J, 3) bone offsets; parents: J ints, topological order.
-        position_targets: (F, J, 3) global positions, used where position_mask (F, J) is True.
-        rotation_targets: (F, J, 3, 3) global orientations, used where rotation_mask (F, J) is True.
-        iterations: at most this many least-squares steps (they stop once
-            every constraint is met to 1e-7 m and 1e-7 rad).
-
-    Returns:
-        local rotations (F, J, 3, 3) and root positions (F, 3). Joints that
-        are neither constrained nor an ancestor of a constrained joint keep
-        their local rotations. Constraints no pose can meet together (a
-        rotation and a position that contradict each other) are met in the
-        least-squares sense, and then the rotations exactly.
-    """
-    parents = tuple(int(p) for p in parents)
-    L, x = _solve(_np(local_rotations).copy(), _np(root_positions).copy(), _np(offsets), parents,
-                  _np(position_targets), _np(position_mask).astype(bool), _np(rotation_targets),
-                  _np(rotation_mask).astype(bool), iterations)
-    return _tensor(L, local_rotations), _tensor(x, root_positions)
+def _locals(G: np.ndarray, parents: tuple[int, ...]) -> np.ndarray:
+    L = G.copy()
+    for js, ps in _levels(parents):
+        L[..., js, :, :] = _T(G[..., ps, :, :]) @ G[..., js, :, :]
+    return L
 
 
 # ---- temporal falloff --------------------------------------------------------
@@ -513,34 +318,196 @@ def falloff(frames: Sequence[int], length: int, radius, stops: Sequence[int] = (
     return torch.from_numpy(_falloff(frames, length, radius, stops))
 
 
-def _joint_falloff(frames: np.ndarray, length: int, spans: np.ndarray, keys: Sequence[int],
-                   lock: np.ndarray) -> np.ndarray:
-    """Raised-cosine weights (F, T, K) of the correction at each constrained frame, one column per
-    degree of freedom (lock's K: the joints, then the root translation).
+# ---- the window solve --------------------------------------------------------
 
-    On each side a column stops at the nearest keyframe, at ``spans`` frames, and at the nearest
-    other constrained frame whose constraints depend on it (``lock`` (F, K)): there only that
-    frame's own solve may act, so every constraint is met exactly, while a hand's correction
-    passes frames where only a foot is constrained instead of stopping short of them.
-    """
-    fr = frames.astype(np.float64)
-    key_before, key_after = _gaps(fr, np.asarray(keys, dtype=np.float64))    # (F, 1)
-    before, after = _gaps(fr, fr, lock)                                       # (F, K)
-    edge = spans[:, None]
-    return _raised_cosine(fr, length, np.minimum(np.minimum(before, key_before), edge),
-                          np.minimum(np.minimum(after, key_after), edge))
+@functools.cache
+def _threadpools() -> ThreadpoolController:
+    return ThreadpoolController()
 
 
-def _spread(delta: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Per-frame sums (n, ..., C) of the deltas (F, ..., C) under weights (F, n) (or (F, n, ...) per
-    joint), each joint divided
-    by how many deltas move it there (their weights times their size over the largest one), at least 1."""
-    size = _norm(delta)                                                        # (F, ...)
-    w = weights.reshape(weights.shape + (1,) * (delta.ndim - weights.ndim))    # (F, n, 1...) or per joint
-    big = np.where(w > 0, size[:, None], 0.0).max(0)                           # (n, ...)
-    share = (w * size[:, None]).sum(0) / np.maximum(big, 1e-300)
-    total = (w[..., None] * delta[:, None]).sum(0)
-    return total / np.maximum(share, 1.0)[..., None]
+@functools.lru_cache(maxsize=64)
+def _smooth_kernel(length: int, keys: tuple[int, ...]) -> np.ndarray:
+    """(T, T): the inverse of D3' D3 + ALPHA I over the frames that are not keyframes (zero rows and
+    columns at keyframes); column f is the least-jerk correction of unit size at f."""
+    free = np.setdiff1d(np.arange(length), keys)
+    d3 = np.diff(np.eye(length), 3, axis=0)
+    q = d3.T @ d3 + ALPHA * np.eye(length)
+    k = np.zeros((length, length))
+    k[np.ix_(free, free)] = np.linalg.inv(q[np.ix_(free, free)])
+    k.flags.writeable = False
+    return k
+
+
+def _columns(frames: np.ndarray, length: int, keys: Sequence[int], spans: np.ndarray) -> np.ndarray:
+    """(F, T): the correction of each constrained frame over the window, 1 at its frame and 0 from
+    ``spans`` (F,) frames away (see the module docstring)."""
+    k = _smooth_kernel(length, tuple(keys))[:, frames].T                     # (F, T)
+    k = k / k[np.arange(len(frames)), frames][:, None]
+    return k * _falloff(frames, length, spans)
+
+
+@functools.lru_cache(maxsize=16)
+def _path_child(parents: tuple[int, ...]) -> np.ndarray:
+    """(J, J) int: entry (j, a) is the child of a on the way down to j (a strict ancestor of j), else 0."""
+    out = np.zeros((len(parents), len(parents)), dtype=int)
+    for j in range(len(parents)):
+        a = j
+        while parents[a] >= 0:
+            out[j, parents[a]] = a
+            a = parents[a]
+    return out
+
+
+def _solve_window(L, x, offsets, parents, frames, pt, pm, rt, rm, columns, softness) -> None:
+    """Gauss-Newton on the whole window (module docstring); L (T, J, 3, 3) and x (T, 3) change in place.
+
+    frames (F,): the constrained frames; pt (F, J, 3), pm (F, J), rt (F, J, 3, 3), rm (F, J) their
+    constraints; columns (F, T) the kernel columns; softness (F, J): diagonal added to each
+    position row (0: hard)."""
+    nj = len(parents)
+    strict = _ancestry(parents) & ~np.eye(nj, dtype=bool)                   # (J, J): [j, a] a above j
+    pf, pj = np.nonzero(pm)                                                  # position rows (frame, joint)
+    rf, rj = np.nonzero(rm)
+    need = strict[pj].any(0)
+    need[rj] = True
+    dofs = np.nonzero(need)[0]
+    nd, cp, cr = len(dofs), len(pf), len(rf)
+    col = np.zeros(nj, dtype=int)
+    col[dofs] = np.arange(nd)
+    stiff = np.ones(3 * nd + 3)
+    stiff[3 * nd:] = ROOT_STIFFNESS
+    if nd and dofs[0] == 0:
+        stiff[:3] = ROOT_ROTATION_STIFFNESS
+    row_frame = np.concatenate([np.repeat(pf, 3), np.repeat(rf, 3)])          # (R,)
+    n = len(row_frame)
+    couple = columns[:, frames][row_frame][:, row_frame].T                   # (R, R): [a, b] k_b at a's frame
+    diag = np.full(n, DAMPING)
+    diag[:3 * cp] += np.repeat(softness[pf, pj], 3)
+    jac = np.zeros((n, 3 * nd + 3))
+    jac[:3 * cp, 3 * nd:] = np.tile(_EYE, (cp, 1))
+    rot_cols = (3 * col[rj][:, None] + np.arange(3)).reshape(-1)
+    jac[3 * cp + np.arange(3 * cr), rot_cols] = ROTATION_ROW_SCALE
+    above = strict[pj][:, dofs]                                              # (cp, nd)
+    child = _path_child(parents)[pj][:, dofs]                                # (cp, nd)
+    changed = np.nonzero(need | need[np.maximum(parents, 0)])[0]             # turned, or a turned joint's child
+    reach = np.nonzero((columns > 0).any(0))[0]
+    spread = columns[:, reach].T                                             # (n_reach, F)
+    hard = softness[pf, pj] == 0                                             # (cp,): soft rows only shape the correction
+    shared = np.bincount(row_frame, minlength=len(frames))[pf] > 3           # (cp,) more than one row in its frame
+    for step in range(ITERATIONS):
+        G, P = _fk(L[frames], x[frames], offsets, parents)
+        e_pos = pt[pf, pj] - P[pf, pj]                                       # (cp, 3)
+        e_rot = _log(rt[rf, rj] @ _T(G[rf, rj]))                             # (cr, 3)
+        if step == 1 and not hard.all():
+            # soft rows have had their say: they hold where the first step balanced them, or each
+            # later step would give way a little more, as many times as the hard rows take to converge
+            pt = pt.copy()
+            pt[pf[~hard], pj[~hard]] = P[pf[~hard], pj[~hard]]
+            e_pos[~hard] = 0.0
+            diag[:3 * cp] = DAMPING
+            hard[:] = True
+        if (_norm(e_pos[hard]) < POSITION_TOLERANCE).all() and (_norm(e_rot) < ROTATION_TOLERANCE).all():
+            break
+        if step == STALL_STEP:
+            # constraints that share a frame and are still far off contradict each other (a chest
+            # turned one way, the head and a shoulder on it moved another): they are met in the
+            # least-squares sense, or their ever larger steps would stall every other frame's solve
+            stuck = hard & shared & (_norm(e_pos) > STALL_DISTANCE)
+            give = np.isin(pf, pf[stuck]) & hard
+            hard = hard & ~give
+            diag[:3 * cp] += np.repeat(np.where(give, GIVE, 0.0), 3)
+        # a turn w of dof a moves joint j by w x (bone of a towards j)
+        bone = (P[pf[:, None], child] - P[pf[:, None], dofs[None]]) * above[..., None]   # (cp, nd, 3)
+        jac[:3 * cp, :3 * nd] = (-_skew(bone)).transpose(0, 2, 1, 3).reshape(3 * cp, 3 * nd)
+        weighted = jac / stiff                                               # (R, D)
+        system = (weighted @ jac.T) * couple
+        system[np.arange(n), np.arange(n)] += diag
+        lam = np.linalg.solve(system, np.concatenate([e_pos.reshape(-1), ROTATION_ROW_SCALE * e_rot.reshape(-1)]))
+        per_frame = np.zeros((len(frames), 3 * nd + 3))
+        np.add.at(per_frame, row_frame, weighted * lam[:, None])
+        delta = spread @ per_frame                                           # (n_reach, D)
+        turn = delta[:, :3 * nd].reshape(-1, nd, 3)
+        scale = min(1.0, MAX_STEP / max(float(_norm(turn).max(initial=0.0)), 1e-300))
+        G = _globals(L[reach], parents)
+        G[:, dofs] = _exp(turn * scale) @ G[:, dofs]
+        L[np.ix_(reach, changed)] = _locals(G, parents)[:, changed]          # the others keep their bits
+        x[reach] += delta[:, 3 * nd:] * scale
+    # rotation constraints exactly, by each joint's own local rotation (parents first)
+    for j in np.unique(rj):
+        G = _globals(L[frames], parents)
+        gp = G[:, parents[j]] if parents[j] >= 0 else _EYE
+        L[frames, j] = np.where(rm[:, j, None, None], _T(gp) @ rt[:, j], L[frames, j])
+
+
+@functools.lru_cache(maxsize=16)
+def _bones_between(parents: tuple[int, ...]) -> np.ndarray:
+    """(J, J, J) bool: entry (i, k, b) is True when the bone from b's parent to b lies on the way from i to k."""
+    anc = _ancestry(parents)
+    on = anc[:, None, :] ^ anc[None, :, :]                                   # below the common ancestor on one side
+    on[..., 0] = False
+    return on
+
+
+def _reachable(pt: np.ndarray, pm: np.ndarray, offsets: np.ndarray, parents: tuple[int, ...],
+               sweeps: int = 20) -> np.ndarray:
+    """Position targets (T, J, 3) the bones can meet together: where two in one frame are farther
+    apart than the bones between them reach (or, for a joint and its parent, at another distance
+    than their bone's length, or nearer than a folded chain allows), both move along their line,
+    each by half the excess, in a few sweeps over the pairs. For one pair that is the least total
+    error any pose can have; the exact solve then meets the moved targets."""
+    out = pt
+    lengths = _norm(offsets)                                                 # (J,) the bone to each joint's parent
+    between = _bones_between(parents)
+    for f in np.nonzero(pm.sum(1) > 1)[0]:
+        joints = np.nonzero(pm[f])[0]
+        pairs = []
+        for a in range(len(joints)):
+            for b in range(a + 1, len(joints)):
+                i, k = joints[a], joints[b]
+                bones = lengths[between[i, k]]
+                pairs.append((i, k, max(0.0, 2 * bones.max() - bones.sum()), bones.sum()))
+        for _ in range(sweeps):
+            worst = 0.0
+            for i, k, near, far in pairs:
+                d = out[f, k] - out[f, i]
+                n = float(_norm(d))
+                excess = n - min(max(n, near), far)
+                if abs(excess) > 1e-12:
+                    out = out.copy() if out is pt else out
+                    out[f, i] += d * (0.5 * excess / max(n, 1e-300))
+                    out[f, k] -= d * (0.5 * excess / max(n, 1e-300))
+                    worst = max(worst, abs(excess))
+            if worst < 1e-10:
+                break
+    return out
+
+
+def _plant_rows(L0, x0, offsets, parents, planted, pm, rm, pt, near, whole, keys) -> tuple[np.ndarray, ...]:
+    """Position rows that hold planted feet: (targets (T, J, 3), mask (T, J), softness (T, J)).
+
+    On the planted frames in ``near`` (T,) where the foot's limb carries no constraint of its own;
+    a plant in which the foot carries a position constraint is held where the constraint moves it,
+    and with ``whole`` over all its frames, unless it holds one of ``keys``."""
+    t, nj = planted.shape
+    targets, mask, soft = np.zeros((t, nj, 3)), np.zeros((t, nj), bool), np.zeros((t, nj))
+    chains = limb_chains(parents)
+    below = _ancestry(parents)                     # (J, J): [k, j] true when j is k or an ancestor of k
+    p0 = None
+    for end in np.nonzero(planted.any(0))[0]:
+        if end not in chains:
+            continue
+        p0 = _fk(L0, x0, offsets, parents)[1] if p0 is None else p0
+        held = ((pm | rm) & below[:, chains[end][0]][None]).any(1)          # (T,) the limb carries a constraint
+        run = np.cumsum(np.diff(planted[:, end].astype(int), prepend=0) == 1) * planted[:, end]   # (T,) 0: not planted
+        for r in np.unique(run[run > 0]):
+            pinned = (run == r) & pm[:, end]
+            shift = (pt[pinned, end] - p0[pinned, end]).mean(0) if pinned.any() else np.zeros(3)
+            along = pinned.any() and whole and not (run[list(keys)] == r).any()
+            rows = (run == r) & (True if along else near) & ~held
+            targets[rows, end] = p0[rows, end] + shift
+            mask[rows, end] = True
+            soft[rows, end] = PLANT_SOFTNESS
+    return targets, mask, soft
 
 
 # ---- the post-pass -----------------------------------------------------------
@@ -549,7 +516,7 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
                      parents: Sequence[int], position_targets: torch.Tensor | None = None,
                      position_mask: torch.Tensor | None = None, rotation_targets: torch.Tensor | None = None,
                      rotation_mask: torch.Tensor | None = None, keyframes: Sequence[int] = (),
-                     radius: float = 6.0, passes: int = 2, planted: torch.Tensor | None = None,
+                     radius: float = 6.0, planted: torch.Tensor | None = None,
                      limits: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """A motion changed so that it meets every position and rotation constraint exactly.
 
@@ -564,37 +531,20 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
         keyframes: frames that must not change (no constraint may be on one).
         radius: frames over which a correction fades out on each side (> 0);
             frames ``radius`` or more away from every constrained frame are
-            returned unchanged, bit for bit. Where constraints are dense a
-            shorter falloff disturbs less (mean jerk 1.43 at 8 frames, 1.36
-            at 6, 1.28 at 4 on 100 validation windows with 5% constraints);
-            6 keeps a lone drag's change from popping.
-        passes: blended passes (solve at the constrained frames, spread the
-            corrections) before the final exact pass; each starts the next
-            solve from its neighbours' corrections, so adjacent frames solve
-            alike (2 against 1: mean jerk 1.67 -> 1.59 cm/frame^3 on 100
-            validation windows). Skipped when no two constrained frames are
-            within ``radius`` of each other: the exact pass alone then gives
-            the same motion, at a third of the cost.
-        planted: (T, J) bool, limb ends (feet) in contact: wherever the
-            correction reached them they are put back where the input had
-            them, with the input's global orientation, by two-bone IK on their
-            limb, so a drag elsewhere does not make a planted foot slide.
-            Skipped on frames where the limb itself carries a constraint; the
-            rest of such a plant moves with the constraint instead (over the
-            whole plant when no keyframe is in it and no constraint has an area
-            of influence), so a foot put down elsewhere stays put there (foot
-            skating with exact 0.46 -> 0.43 cm/frame on 100 validation windows).
+            returned unchanged, bit for bit.
+        planted: (T, J) bool, limb ends (feet) in contact: held where the
+            input has them while the rest is corrected (module docstring).
         limits: (T,) areas of influence, frames (inf: none): a correction at a
             frame f changes no frame farther than limits[f] from f.
 
     Returns:
         local rotations (T, J, 4) and root positions (T, 3), new tensors of
         the inputs' dtype and device. Frames no correction reaches
-        (keyframes among them; a moved plant counts as reached) are
-        bit-for-bit the inputs; every constrained
+        (keyframes among them) are bit-for-bit the inputs; every constrained
         entry meets its target to rounding, unless the targets contradict
-        each other (then positions in the least-squares sense, rotations
-        exactly).
+        each other (a hand and its elbow moved apart by more than the
+        forearm's length): then positions in the least-squares sense and
+        rotations exactly.
     """
     if radius <= 0:
         raise ValueError(f"radius: must be positive, got {radius}")
@@ -609,113 +559,48 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
     else:
         rt = _np(rotation_targets)
         rt = _matrix(rt) if rt.shape[-1] == 4 else rt
+    pt = _reachable(pt, pm, _np(offsets), parents)
     constrained = (pm | rm).any(-1)
-    frames = np.nonzero(constrained)[0]
     keys = sorted({int(k) % t for k in keyframes})
     if any(constrained[k] for k in keys):
         raise ValueError("keyframes: a keyframe frame carries a constraint; a keyframe is met already")
-    if len(frames) == 0:
+    if not constrained.any():
         return local_rotations.clone(), root_positions.clone()
     off = _np(offsets)
     L0 = _matrix(q_in)
-    L = L0.copy()
-    x = _np(root_positions).copy()
-    touched = np.zeros(t, bool)
-    pt_f, pm_f, rt_f, rm_f = pt[frames], pm[frames], rt[frames], rm[frames]
-
-    # what each constrained frame's constraints depend on: its constrained joints and their
-    # ancestors, and the root translation when it has a position constraint
-    lock = np.concatenate([(_ancestry(parents)[None] & (pm_f | rm_f)[..., None]).any(1),
-                           pm_f.any(1, keepdims=True)], 1)                    # (F, J + 1)
-
-    apart = np.abs(frames[:, None] - frames[None, :]).astype(np.float64)
-    near = np.clip(1.0 - apart / radius, 0.0, None)
-    np.fill_diagonal(near, 0.0)
-    busy = near @ lock.astype(np.float64)                                      # (F, J + 1)
-
-    def correct(weights: np.ndarray, exact: bool) -> None:
-        """Solve at the constrained frames and spread each correction by ``weights`` (F, T), or
-        per degree of freedom (F, T, J + 1) in the exact pass, which keeps each solve where it is locked."""
-        nonlocal x
-        Ls, xs = _solve(L[frames].copy(), x[frames].copy(), off, parents, pt_f, pm_f, rt_f, rm_f, busy=busy)
-        delta = _log(Ls @ _T(L[frames]))                                       # (F, J, 3), parent frames
-        shift = xs - x[frames]
-        reach = np.nonzero((weights > 0).reshape(len(frames), t, -1).any((0, 2)))[0]
-        w = weights[:, reach]                                                  # (F, n) or (F, n, J + 1)
-        if exact:
-            spread, move = _spread(delta, w[..., :nj]), _spread(shift, w[..., nj])
-        else:
-            spread, move = _spread(delta, w), _spread(shift, w)
-        L[reach] = _exp(spread) @ L[reach]
-        x[reach] += move
-        if exact:  # bit for bit the solve where it is locked (the spread gives it to rounding)
-            L[frames] = np.where(lock[:, :nj, None, None], Ls, L[frames])
-            x[frames] = np.where(lock[:, nj:], xs, x[frames])
-        touched[reach] = True
-
+    x0 = _np(root_positions)
     # the falloff is 0 from r frames away, so a limit of n frames is a radius of n + 1
-    spans = np.full(len(frames), float(radius)) if limits is None else np.minimum(radius, _np(limits)[frames] + 1)
-    # blended passes only matter where corrections overlap: a lone drag is one solve, not three
-    for _ in range(max(passes, 0) if near.any() else 0):
-        correct(_falloff(frames, t, spans, keys), exact=False)
-    correct(_joint_falloff(frames, t, spans, keys, lock), exact=True)
-
+    span = np.minimum(float(radius), (np.inf if limits is None else _np(limits)) + 1) * np.ones(t)   # (T,)
+    user = np.nonzero(constrained)[0]
+    # how far the constraints' corrections reach: a planted foot's row spreads no farther
+    room = (span[user, None] - np.abs(np.arange(t)[None, :] - user[:, None])).max(0)   # (T,)
+    room[keys] = 0
+    soft = np.zeros((t, nj))
     if planted is not None:
-        # a plant that a constraint moved goes along as a whole, unless an area of influence forbids
-        free = np.isinf(_np(limits)).all() if limits is not None else True
-        _replant(L, x, L0, _np(root_positions), off, parents, _np(planted).astype(bool), touched, pm | rm, free,
-                 keys)
-    idx = np.nonzero(touched)[0]
+        plant_pt, plant_pm, soft = _plant_rows(L0, x0, off, parents, _np(planted).astype(bool), pm, rm, pt, room > 0,
+                                               limits is None or np.isinf(_np(limits)).all(), keys)
+        pt = np.where(plant_pm[..., None], plant_pt, pt)
+        pm = pm | plant_pm
+    frames = np.nonzero((pm | rm).any(-1))[0]
+    # a plant row spreads as far as the constraints' corrections still reach it, or, on a plant
+    # that moves along with its foot's constraint, as far as any
+    spans = np.where(constrained[frames], span[frames], np.where(room[frames] > 0, room[frames], span[frames]))
+    columns = _columns(frames, t, keys, spans)
+    L, x = L0.copy(), x0.copy()
+    # the systems are a few hundred rows: BLAS threads only wait on each other (a 200-row solve took
+    # 38 ms with them while training ran on the other cores, 0.7 ms on one thread)
+    with _threadpools().limit(limits=1, user_api="blas"):
+        _solve_window(L, x, off, parents, frames, pt[frames], pm[frames], rt[frames], rm[frames], columns,
+                      soft[frames])
+    idx = np.nonzero((columns > 0).any(0))[0]
     q = q_in.copy()
     new_q = _quat(L[idx])
     new_q = np.where(_dot(new_q, q_in[idx])[..., None] < 0, -new_q, new_q)    # the input's hemisphere
     moved = (L[idx] != L0[idx]).any((-1, -2))[..., None]                       # others keep their bits
     q[idx] = np.where(moved, new_q, q_in[idx])
-    x_out = _np(root_positions).copy()
+    x_out = x0.copy()
     x_out[idx] = x[idx]
     return _tensor(q, local_rotations), _tensor(x_out, root_positions)
-
-
-def _replant(L, x, L0, x0, offsets, parents, planted, touched, constrained, whole: bool, keys=()) -> None:
-    """Put planted limb ends (T, J) back where the motion L0, x0 had them on the ``touched`` (T,)
-    frames; L and touched changed in place.
-
-    A plant (a run of planted frames) in which the limb carries a constraint moves with it: the
-    end goes where L0 had it plus the mean displacement the constraint gave it, so a foot put
-    down somewhere else stays there instead of sliding to it; with ``whole``, over the whole
-    plant, past the frames the correction reached, unless it holds a keyframe (``keys``), which
-    must not change."""
-    chains = limb_chains(parents)
-    below = _ancestry(parents)                     # (J, J): [k, j] true when j is k or an ancestor of k
-    for end in np.nonzero(planted.any(0))[0]:
-        if end not in chains:
-            continue
-        hip, knee = chains[end]
-        limb = below[:, hip]                       # the hip and everything under it
-        held = (constrained & limb[None]).any(1)   # (T,) the limb carries a constraint there
-        run = np.cumsum(np.diff(planted[:, end].astype(int), prepend=0) == 1) * planted[:, end]   # (T,) 0: not planted
-        pinned = np.nonzero(planted[:, end] & held)[0]
-        spread = np.setdiff1d(run[pinned], run[list(keys)]) if whole else []   # plants free to move whole
-        reach = touched | (np.isin(run, spread) & (run > 0))
-        frames = np.nonzero(planted[:, end] & ~held & reach)[0]
-        if len(frames) == 0:
-            continue
-        touched[frames] = True
-        G, P = _fk(L[frames], x[frames], offsets, parents)
-        G0, P0 = _fk(L0[frames], x0[frames], offsets, parents)
-        target = P0[:, end].copy()
-        if len(pinned):
-            moved = _fk(L[pinned], x[pinned], offsets, parents)[1][:, end] - _fk(L0[pinned], x0[pinned], offsets,
-                                                                                  parents)[1][:, end]
-            for r in np.unique(run[pinned]):
-                target[run[frames] == r] += moved[run[pinned] == r].mean(0)
-        rot_a, rot_b = _two_bone(P[:, hip], P[:, knee], P[:, end], target)
-        parent_g = G[:, parents[hip]] if parents[hip] >= 0 else np.broadcast_to(_EYE, rot_a.shape)
-        hip_g = rot_a @ G[:, hip]
-        knee_g = rot_a @ rot_b @ G[:, knee]
-        L[frames, hip] = _T(parent_g) @ hip_g
-        L[frames, knee] = _T(G[:, hip]) @ rot_b @ G[:, knee]
-        L[frames, end] = _T(knee_g) @ G0[:, end]
 
 
 def constraint_errors(local_rotations: torch.Tensor, root_positions: torch.Tensor, offsets: torch.Tensor,
