@@ -279,29 +279,27 @@ def _locals(G: np.ndarray, parents: tuple[int, ...]) -> np.ndarray:
 
 # ---- temporal falloff --------------------------------------------------------
 
-def _gaps(frames: np.ndarray, stops: np.ndarray, lock: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Distances (F, K) from each of ``frames`` (F,) to the nearest of ``stops`` (S,) before it and
-    after it, inf where there is none; with ``lock`` (S, K) stop s counts for column k only where
-    lock[s, k] (K = 1 without)."""
-    gap = (frames[:, None] - stops[None, :])[..., None]                        # (F, S, 1): > 0, the stop is before
-    on = (np.ones((len(stops), 1), bool) if lock is None else lock)[None]      # (1, S, K)
-    before = np.where((gap > 0) & on, gap, np.inf).min(1, initial=np.inf)
-    after = np.where((gap < 0) & on, -gap, np.inf).min(1, initial=np.inf)
+def _gaps(frames: np.ndarray, stops: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distances (F,) from each of ``frames`` (F,) to the nearest of ``stops`` (S,) before it and
+    after it, inf where there is none."""
+    gap = frames[:, None] - stops[None, :]                                     # (F, S): > 0, the stop is before
+    before = np.where(gap > 0, gap, np.inf).min(1, initial=np.inf)
+    after = np.where(gap < 0, -gap, np.inf).min(1, initial=np.inf)
     return before, after
 
 
 def _raised_cosine(frames: np.ndarray, length: int, before: np.ndarray, after: np.ndarray) -> np.ndarray:
-    """Weights (F, T, K): 1 at each of ``frames``, 0 from ``before`` / ``after`` (F, K) frames away."""
-    d = (np.arange(length, dtype=np.float64)[None, :] - frames[:, None])[..., None]  # (F, T, 1)
-    r = np.where(d < 0, before[:, None], after[:, None])                       # (F, T, K)
+    """Weights (F, T): 1 at each of ``frames``, 0 from ``before`` / ``after`` (F,) frames away."""
+    d = np.arange(length, dtype=np.float64)[None, :] - frames[:, None]         # (F, T)
+    r = np.where(d < 0, before[:, None], after[:, None])                       # (F, T)
     return np.where(np.abs(d) < r, 0.5 * (1 + np.cos(math.pi * d / np.maximum(r, 1e-300))), 0.0)
 
 
 def _falloff(frames: Sequence[int], length: int, radius, stops: Sequence[int] = ()) -> np.ndarray:
     frames = np.asarray(frames, dtype=np.float64)
-    radius = np.broadcast_to(np.asarray(radius, dtype=np.float64), frames.shape)[:, None]
+    radius = np.broadcast_to(np.asarray(radius, dtype=np.float64), frames.shape)
     before, after = _gaps(frames, np.asarray(stops, dtype=np.float64))
-    return _raised_cosine(frames, length, np.minimum(before, radius), np.minimum(after, radius))[..., 0]
+    return _raised_cosine(frames, length, np.minimum(before, radius), np.minimum(after, radius))
 
 
 def falloff(frames: Sequence[int], length: int, radius, stops: Sequence[int] = ()) -> torch.Tensor:
