@@ -44,7 +44,10 @@ whole window, not one per frame.
   solving each frame alone and blending the corrections made each pull its
   neighbours off again. Against the network's own motion, on 200 validation
   windows with 5% constraints: mean jerk +1.1% and foot skating +2.2%, where
-  the frame-by-frame pass had +16% and +11%.
+  the frame-by-frame pass had +16% and +11% (``betweener eval --split
+  validation --windows 200 --seed 1 --exact --protocol in-distribution
+  --protocol ood`` with the step-10,500 checkpoint; the figures in this
+  module's comments are the same command with one constant changed).
 - **Contradictory targets.** Two position targets in one frame farther apart
   than the bones between them reach (a hand moved away from its own elbow)
   are first brought together along their line, each by half the excess
