@@ -236,7 +236,7 @@ def test_three_part_projection_equals_the_linear_map_of_node_emb():
 
     enc = JointEncoder(TINY, 5)
     x, known = torch.randn(2, 7, 5, 10), (torch.rand(2, 7, 5, 3) < 0.5).float()
-    emb, _ = enc(x, torch.randn(2, 7, 5, 3), known)
+    emb, _ = enc(x, torch.randn(2, 7, 5, 3), known, torch.tensor([1.0, 3.5]))
     linear = torch.nn.Linear(TINY.width, 16)
     assert emb.full().shape == (2, 7, 5, TINY.width)
     torch.testing.assert_close(emb.project(linear), linear(emb.full()), atol=1e-5, rtol=1e-5)

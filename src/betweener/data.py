@@ -1,7 +1,9 @@
 """Training windows from a prepared cache, the model's features, and the initial guess.
 
 A window is T consecutive frames of one take (T drawn from 10 to 30, one T
-per batch so a batch stacks). Windows are canonicalised: the root is moved
+per batch so a batch stacks), or, for coarse-to-fine generation of long
+shots, T samples a stride s > 1 apart (sample i at frame round(i s); one s
+per batch). Windows are canonicalised: the root is moved
 to the origin of the ground plane (its height is kept) and the whole window
 is turned about Y so that the character faces +Z at the first frame. Facing
 is ``cross(left_hip - right_hip, up)``, from the joints under the root that
@@ -46,6 +48,7 @@ class Windows:
         rotations: (B, T, J, 4) global joint orientations.
         contacts: (B, T, J) foot contact labels (0 on joints that are not feet).
         offsets: (B, J, 3) bone offsets, meters.
+        stride: frames of the take between two samples (1: consecutive frames).
     """
 
     local_rotations: torch.Tensor
@@ -54,6 +57,11 @@ class Windows:
     rotations: torch.Tensor
     contacts: torch.Tensor
     offsets: torch.Tensor
+    stride: float = 1.0
+
+    def strides(self) -> torch.Tensor:
+        """(B,) the stride of each window, as the model takes it."""
+        return torch.full((self.positions.shape[0],), float(self.stride), device=self.positions.device)
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -195,15 +203,16 @@ class MotionCache:
         return self._starts[frames]
 
     def windows(self, starts: torch.Tensor, frames: int, mirror: torch.Tensor | None = None,
-                reflections: torch.Tensor | None = None) -> Windows:
-        """Canonicalised windows of ``frames`` frames at the given start frames (B,).
+                reflections: torch.Tensor | None = None, stride: float = 1.0) -> Windows:
+        """Canonicalised windows of ``frames`` samples at the given start frames (B,),
+        sample i at frame ``start + round(i * stride)`` (see :func:`strided_span`).
 
         ``mirror`` (B,) bool mirrors the chosen windows left/right using the
         per-joint ``reflections`` of :func:`mirror_reflections`.
         """
-        idx = starts[:, None] + torch.arange(frames)  # (B, T)
+        idx = starts[:, None] + sample_frames(frames, stride)  # (B, T)
         w = Windows(self.local_rotations[idx], self.root_positions[idx], self.positions[idx],
-                    self.rotations[idx], self.contacts[idx], self.take_offsets[self.frame_take[starts]])
+                    self.rotations[idx], self.contacts[idx], self.take_offsets[self.frame_take[starts]], stride)
         if mirror is not None and bool(mirror.any()):
             if reflections is None:
                 raise ValueError("mirroring needs the skeleton's reflections (see mirror_reflections)")
@@ -214,9 +223,19 @@ class MotionCache:
         return canonicalize(w, self.skeleton)
 
 
+def sample_frames(samples: int, stride: float) -> torch.Tensor:
+    """(T,) the frames, from 0, of ``samples`` samples ``stride`` frames apart (rounded)."""
+    return torch.round(torch.arange(samples, dtype=torch.float64) * stride).long()
+
+
+def strided_span(samples: int, stride: float) -> int:
+    """Frames of the take that ``samples`` samples ``stride`` apart cover."""
+    return int(sample_frames(samples, stride)[-1]) + 1
+
+
 def _select(w: Windows, index: torch.Tensor) -> Windows:
     return Windows(w.local_rotations[index], w.root_positions[index], w.positions[index], w.rotations[index],
-                   w.contacts[index], w.offsets[index])
+                   w.contacts[index], w.offsets[index], w.stride)
 
 
 def _global_frames(local_rotations: torch.Tensor, root_positions: torch.Tensor, offsets: torch.Tensor,
@@ -273,7 +292,7 @@ def canonicalize(w: Windows, skeleton: Skeleton) -> Windows:
     rotations = (w.rotations.reshape(b, t * j, 4) @ left).view(b, t, j, 4)
     local = w.local_rotations.clone()
     local[:, :, 0] = w.local_rotations[:, :, 0] @ left
-    return Windows(local, root, positions, rotations, w.contacts, w.offsets)
+    return Windows(local, root, positions, rotations, w.contacts, w.offsets, w.stride)
 
 
 def yaw_quaternion(angle: torch.Tensor) -> torch.Tensor:
@@ -352,7 +371,7 @@ def mirror_windows(w: Windows, skeleton: Skeleton, reflections: torch.Tensor) ->
     local[..., 0, :] = grot[..., 0, :]
     x_flip = m_axis.to(w.positions)
     return Windows(local, w.root_positions * x_flip, w.positions[..., perm, :] * x_flip, grot,
-                   w.contacts[..., perm], w.offsets)
+                   w.contacts[..., perm], w.offsets, w.stride)
 
 
 class WindowSampler:
@@ -361,10 +380,14 @@ class WindowSampler:
     Each batch draws one length uniformly in [min_frames, max_frames] and
     start frames uniformly among the windows of that length that fit inside
     a take; with ``mirror`` each window is mirrored with probability 0.5.
+    A ``strided`` share of the batches holds coarse windows: a stride drawn
+    uniformly in [1.5, max_stride], the length shortened where no take is
+    long enough for it (long takes are few).
     """
 
     def __init__(self, cache: MotionCache, batch_size: int = 32, min_frames: int = MIN_FRAMES,
-                 max_frames: int = MAX_FRAMES, mirror: bool = False, seed: int = 0):
+                 max_frames: int = MAX_FRAMES, mirror: bool = False, seed: int = 0, strided: float = 0.0,
+                 max_stride: float = 9.0):
         if not 2 <= min_frames <= max_frames:
             raise ValueError(f"window lengths: need 2 <= min_frames <= max_frames, got {min_frames}, {max_frames}")
         if len(cache.window_starts(min_frames)) == 0:
@@ -377,16 +400,24 @@ class WindowSampler:
             sample = quaternion_to_matrix(cache.local_rotations[:: max(1, cache.num_frames // 4000)].double())
             self.reflections = mirror_reflections(cache.skeleton, sample)
         self.mirror = mirror
+        self.strided, self.max_stride = strided, max_stride
 
     def sample(self) -> Windows:
         g = self.generator
         frames = int(torch.randint(self.min_frames, self.max_frames + 1, (1,), generator=g))
-        while len(self.cache.window_starts(frames)) == 0:
+        stride = 1.0
+        if self.strided > 0 and float(torch.rand(1, generator=g)) < self.strided:
+            stride = 1.5 + float(torch.rand(1, generator=g)) * (self.max_stride - 1.5)
+            while frames > self.min_frames and len(self.cache.window_starts(strided_span(frames, stride))) == 0:
+                frames -= 1
+            if len(self.cache.window_starts(strided_span(frames, stride))) == 0:
+                stride = 1.0
+        while len(self.cache.window_starts(strided_span(frames, stride))) == 0:
             frames -= 1
-        valid = self.cache.window_starts(frames)
+        valid = self.cache.window_starts(strided_span(frames, stride))
         starts = valid[torch.randint(len(valid), (self.batch_size,), generator=g)]
         mirror = torch.rand(self.batch_size, generator=g) < 0.5 if self.mirror else None
-        return self.cache.windows(starts, frames, mirror, self.reflections)
+        return self.cache.windows(starts, frames, mirror, self.reflections, stride)
 
     def state_dict(self) -> dict:
         return {"generator": self.generator.get_state()}

@@ -19,6 +19,19 @@ state re-injected at the input of every layer, so a constraint acts at
 every depth; the last layer's output is decoded as is, so their own
 orientation still gets refined from context.
 
+Beyond the paper (docs/model.md, "Beyond the paper"), each measured:
+
+- **Whole-pose context** (``pose_context``): every layer adds to each node a
+  summary of all nodes of its frame, so a joint sees the whole pose, not
+  only its skeletal neighbours.
+- **Smooth corrections** (``smooth_output``): the decoder's position and
+  orientation corrections pass through a least-acceleration smoother over
+  frames that is zero at both ends of the window (exactly diagonal in the
+  sine basis), so jitter cannot be made frame by frame.
+- **Stride** (``stride_input``): a window may hold every s-th frame of a
+  shot (coarse-to-fine generation of long shots, inference.py); the frame
+  encoding reads real time (frame index x s) and the state sees log2 s.
+
 An editing model (``ModelConfig.editing``, SKEL-Betweener* of section 4)
 starts from a base motion instead: its given values where the masks are
 set, the base motion everywhere else.
@@ -64,6 +77,10 @@ class ModelConfig:
     # SKEL-Betweener* (section 4, editing.py): node states start from a base motion
     # (Inputs.base) instead of the interpolated guess; the architecture is the same
     editing: bool = False
+    # beyond the paper (module docstring); a checkpoint without these fields had none of them
+    pose_context: bool = True   # a per-frame summary of all nodes added to each node in every layer
+    smooth_output: float = 4.0  # lambda of the corrections' smoother over frames (0: none)
+    stride_input: bool = True   # windows may hold every s-th frame; s is an input
 
     def __post_init__(self):
         if self.width % self.heads:
@@ -78,8 +95,18 @@ class ModelConfig:
 POSITION_SCALE = 0.05
 ROTATION_SCALE = 0.1
 
+# what a checkpoint written before these options existed was built with
+LEGACY = {"pose_context": False, "smooth_output": 0.0, "stride_input": False}
+
+
+def model_config(d: dict) -> ModelConfig:
+    """A ModelConfig from a checkpoint's dict; options it predates take their LEGACY values."""
+    return ModelConfig(**{**LEGACY, **d})
+
+
 PRESETS = {
     "cpu": ModelConfig(),
+    "cpu-paper": ModelConfig(**LEGACY),  # the paper's design at the CPU size: Table 1's ablation row
     "paper": ModelConfig(width=128, layers=18, heads=8, ffn_mult=4, time_encoding=32, temporal_radius=1),
 }
 
@@ -94,14 +121,31 @@ def spatial_neighbours(parents: Sequence[int]) -> torch.Tensor:
     return adj
 
 
-def frame_encoding(frames: int, channels: int, device=None) -> torch.Tensor:
-    """Sinusoidal encoding (T, C) of the frame index (Vaswani et al. 2017)."""
-    t = torch.arange(frames, dtype=torch.float32, device=device)[:, None]
-    freq = torch.exp(torch.arange(0, channels, 2, dtype=torch.float32, device=device) * (-math.log(1e4) / channels))
-    enc = torch.zeros(frames, channels, device=device)
-    enc[:, 0::2] = torch.sin(t * freq)
-    enc[:, 1::2] = torch.cos(t * freq[: channels // 2])
-    return enc
+def frame_encoding(frames: int, channels: int, stride: torch.Tensor) -> torch.Tensor:
+    """Sinusoidal encoding (B, T, C) of each sample's time in frames, index x ``stride`` (B,)
+    (Vaswani et al. 2017): a coarse window's samples are encoded where they are in the shot."""
+    t = torch.arange(frames, dtype=torch.float32, device=stride.device)[None, :, None] * stride.float()[:, None, None]
+    freq = torch.exp(torch.arange(0, channels, 2, dtype=torch.float32, device=stride.device)
+                     * (-math.log(1e4) / channels))
+    return torch.stack([torch.sin(t * freq), torch.cos(t * freq)], dim=-1).flatten(-2)  # (B, T, C) sin/cos pairs
+
+
+def dirichlet_smoother(frames: int, strength: float, device=None) -> torch.Tensor:
+    """(T, T) least-acceleration smoother of a signal that is zero at frames 0 and T-1.
+
+    ``S @ x`` minimises ``|y - x|^2 + strength * |D2 y|^2`` over y with y = 0 at
+    both ends (D2 the second difference). The sine basis sin(pi k n / (T-1))
+    diagonalises D2 under those ends, so S is that basis with gains
+    ``1 / (1 + strength * e_k^2)``, e_k = 4 sin^2(pi k / (2 (T-1))): plain
+    tensor products, which trace and export like the rest of the model.
+    Half the amplitude passes at about ``strength^(-1/4)`` radians per frame.
+    """
+    n = max(frames - 1, 1)
+    k = torch.arange(1, n, dtype=torch.float32, device=device)                        # (T-2,)
+    basis = torch.sin(math.pi * k[:, None] * k[None, :] / n)                         # (T-2, T-2) frame x mode
+    gain = 1.0 / (1.0 + strength * (4 * torch.sin(math.pi * k / (2 * n)) ** 2) ** 2)
+    inner = (basis * gain) @ basis.T * (2.0 / n)
+    return nn.functional.pad(inner, (1, 1, 1, 1))                                     # (T, T), zero rows at the ends
 
 
 @dataclass
@@ -114,7 +158,7 @@ class NodeEmbedding:
     """
 
     joint: torch.Tensor   # (J, hj) learned joint embedding
-    time: torch.Tensor    # (T, te) sinusoidal frame encoding
+    time: torch.Tensor    # (B, T, te) sinusoidal frame encoding
     masks: torch.Tensor   # (B, T, J, 3) position / orientation / contact given
 
     def project(self, linear: nn.Linear) -> torch.Tensor:
@@ -122,13 +166,13 @@ class NodeEmbedding:
         hj, te = self.joint.shape[-1], self.time.shape[-1]
         w = linear.weight                                             # (out, hj + te + 3)
         joint = self.joint @ w[:, :hj].T                               # (J, out)
-        time = self.time @ w[:, hj:hj + te].T + linear.bias            # (T, out)
-        return self.masks @ w[:, -3:].T + (time[:, None] + joint)  # (B, T, J, out)
+        time = self.time @ w[:, hj:hj + te].T + linear.bias            # (B, T, out)
+        return self.masks @ w[:, -3:].T + (time[:, :, None] + joint)  # (B, T, J, out)
 
     def full(self) -> torch.Tensor:
         """The concatenated Node_emb (B, T, J, h), as eq. 3 writes it."""
         b, t, j, _ = self.masks.shape
-        return torch.cat([self.joint.expand(b, t, j, -1), self.time[None, :, None].expand(b, t, j, -1),
+        return torch.cat([self.joint.expand(b, t, j, -1), self.time[:, :, None].expand(b, t, j, -1),
                           self.masks], dim=-1)
 
 
@@ -139,14 +183,20 @@ class JointEncoder(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.joint = nn.Embedding(joints, cfg.width - cfg.time_encoding - 3)  # W_emb 1_A(j), eq. 1
-        self.state = nn.Sequential(nn.Linear(FEATURES + 3 + 3, cfg.width), nn.GELU(), nn.Linear(cfg.width, cfg.width))
+        inputs = FEATURES + 3 + 3 + int(cfg.stride_input)
+        self.state = nn.Sequential(nn.Linear(inputs, cfg.width), nn.GELU(), nn.Linear(cfg.width, cfg.width))
 
-    def forward(self, x: torch.Tensor, reach: torch.Tensor, known: torch.Tensor) -> tuple[NodeEmbedding, torch.Tensor]:
-        """x (B, T, J, 10) features, reach (B, T, J, 3), known (B, T, J, 3) masks -> Node_emb, Node_state (B, T, J, h)."""
-        emb = NodeEmbedding(self.joint.weight, frame_encoding(x.shape[1], self.cfg.time_encoding, x.device), known)
+    def forward(self, x: torch.Tensor, reach: torch.Tensor, known: torch.Tensor,
+                stride: torch.Tensor) -> tuple[NodeEmbedding, torch.Tensor]:
+        """x (B, T, J, 10) features, reach (B, T, J, 3), known (B, T, J, 3) masks, stride (B,)
+        -> Node_emb, Node_state (B, T, J, h)."""
+        emb = NodeEmbedding(self.joint.weight, frame_encoding(x.shape[1], self.cfg.time_encoding, stride), known)
+        parts = [x, reach, known]
+        if self.cfg.stride_input:
+            parts.append(torch.log2(stride.to(x.dtype))[:, None, None, None].expand(*x.shape[:3], 1))
         # fp32 even under bfloat16 autocast: 8 bits of mantissa would round a 3 m position to 1.6 cm
         with torch.autocast(x.device.type, enabled=False):
-            return emb, self.state(torch.cat([x, reach, known], dim=-1).float())
+            return emb, self.state(torch.cat(parts, dim=-1).float())
 
 
 def _frames_apart(x: torch.Tensor, y: torch.Tensor, offset: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -197,36 +247,71 @@ class SkeletalAttention(nn.Module):
         return self.out(out.transpose(2, 3).reshape(b, t, j, h))
 
 
+class PoseContext(nn.Module):
+    """Each node gets a summary of every node of its frame (the whole pose).
+
+    Skeletal attention only reaches a joint's parent and children, so the
+    pose as a whole (TwoStage's token per frame) takes many layers to see.
+    The summary is a mean over joints of per-node features (a set function,
+    so it needs no joint order), mapped back to the width and added to every
+    node; that map starts at zero, so a layer begins as it was without it.
+    """
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        h = cfg.width
+        self.norm = nn.LayerNorm(h)
+        self.gather = nn.Linear(h, h)
+        self.spread = nn.Linear(h, h)
+        nn.init.zeros_(self.spread.weight)
+        nn.init.zeros_(self.spread.bias)
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        """(B, T, J, h) -> the per-frame update (B, T, 1, h), added to every joint."""
+        pooled = nn.functional.gelu(self.gather(self.norm(state))).mean(dim=2, keepdim=True)  # (B, T, 1, h)
+        return self.spread(pooled)
+
+
 class SkeletalLayer(nn.Module):
-    """state' = MHA(Q = K = emb, V = state); state = FCN(state') + state (eq. 5)."""
+    """state' = MHA(Q = K = emb, V = state) (+ the pose context); state = FCN(state') + state (eq. 5)."""
 
     def __init__(self, cfg: ModelConfig):
         super().__init__()
         h = cfg.width
         self.norm = nn.LayerNorm(h)
         self.attention = SkeletalAttention(cfg)
+        self.pose = PoseContext(cfg) if cfg.pose_context else None
         self.ffn = nn.Sequential(nn.LayerNorm(h), nn.Linear(h, cfg.ffn_mult * h), nn.GELU(),
                                  nn.Linear(cfg.ffn_mult * h, h))
 
     def forward(self, emb: NodeEmbedding, state: torch.Tensor, spatial_bias: torch.Tensor) -> torch.Tensor:
         mixed = state + self.attention(emb, self.norm(state), spatial_bias)
+        if self.pose is not None:
+            mixed = mixed + self.pose(mixed)
         return state + self.ffn(mixed)
 
 
 class JointDecoder(nn.Module):
-    """Node states -> corrections to the initial guess: position (3), 6D (6), contact logit (1)."""
+    """Node states -> corrections to the initial guess: position (3), 6D (6), contact logit (1),
+    and with ``smooth_output`` a constrained node's own reach (position 3, 6D 6), which the
+    model spreads over its neighbouring frames as one smooth bump (SkelBetweener.forward)."""
 
     def __init__(self, cfg: ModelConfig):
         super().__init__()
         h = cfg.width
         self.net = nn.Sequential(nn.LayerNorm(h), nn.Linear(h, h), nn.GELU(), nn.Linear(h, FEATURES))
-        nn.init.zeros_(self.net[-1].weight)  # the untrained model returns the interpolated guess
-        nn.init.zeros_(self.net[-1].bias)
+        self.reach = nn.Linear(h, 9) if cfg.smooth_output > 0 else None
+        for layer in (self.net[-1], self.reach):  # the untrained model returns the interpolated guess
+            if layer is not None:
+                nn.init.zeros_(layer.weight)
+                nn.init.zeros_(layer.bias)
 
-    def forward(self, state: torch.Tensor) -> torch.Tensor:
+    def forward(self, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(B, T, J, h) -> corrections (B, T, J, 10) and reaches (B, T, J, 9) (None without a smoother)."""
         # fp32 even under bfloat16 autocast: these are centimetre-scale corrections
         with torch.autocast(state.device.type, enabled=False):
-            return self.net(state.float())
+            hidden = self.net[:-1](state.float())
+            return self.net[-1](hidden), None if self.reach is None else self.reach(hidden)
 
 
 @dataclass
@@ -243,6 +328,8 @@ class Inputs:
         masks: which entries are given; keyframe frames are set in every mask.
         base: for an editing model, the base motion to keep: global positions
             (B, T, J, 3), global orientations (B, T, J, 4) and contacts (B, T, J).
+        stride: (B,) frames of the shot between two samples of the window
+            (default 1: every frame).
     """
 
     positions: torch.Tensor
@@ -253,6 +340,13 @@ class Inputs:
     offsets: torch.Tensor
     masks: Masks
     base: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+    stride: torch.Tensor | None = None
+
+    def strides(self) -> torch.Tensor:
+        """(B,) the stride of every window (ones when none is given)."""
+        if self.stride is None:
+            return torch.ones(self.positions.shape[0], device=self.positions.device)
+        return self.stride
 
 
 @dataclass
@@ -301,14 +395,24 @@ class SkelBetweener(nn.Module):
             pos0, rot0, con0 = initial_guess(inputs.positions, inputs.rotations, inputs.contacts, m, self.feet)
         x = features(pos0, rot0, con0)                                                # (B, T, J, 10)
         known = torch.stack([m.position, m.rotation, m.contact], dim=-1).to(x.dtype)  # (B, T, J, 3)
-        emb, state0 = self.encoder(x, self._reach(pos0, rot0, inputs.offsets), known)
+        emb, state0 = self.encoder(x, self._reach(pos0, rot0, inputs.offsets), known, inputs.strides())
         constrained = (m.position | m.rotation)[..., None]                            # (B, T, J, 1)
         state = state0
         for layer in self.layers:
             state = layer(emb, torch.where(constrained, state0, state), self.spatial_bias)
-        delta = self.decoder(state)                                                    # (B, T, J, 10)
-        positions = x[..., :3] + POSITION_SCALE * delta[..., :3]
-        rotations = rotation_6d_to_matrix(x[..., 3:9] + ROTATION_SCALE * delta[..., 3:9])
+        delta, reach = self.decoder(state)                                             # (B, T, J, 10), (B, T, J, 9)
+        motion = delta[..., :9]
+        if reach is not None:
+            # free corrections are smoothed over frames; a constrained node's reach moves it and
+            # its neighbours as one bump (the smoother's column, 1 at its own frame), so a
+            # constraint is reached without a pop
+            smoother = dirichlet_smoother(x.shape[1], self.cfg.smooth_output, x.device)  # (T, T)
+            bumps = smoother / smoother.diagonal().clamp(min=1e-6)[None, :]              # (T, T), column t: bump at t
+            interior = constrained & ~m.keyframes[..., None, None]                       # (B, T, J, 1)
+            motion = (torch.einsum("st,btjc->bsjc", smoother, motion)
+                      + torch.einsum("st,btjc->bsjc", bumps, reach * interior))
+        positions = x[..., :3] + POSITION_SCALE * motion[..., :3]
+        rotations = rotation_6d_to_matrix(x[..., 3:9] + ROTATION_SCALE * motion[..., 3:9])
         contacts = torch.where(m.contact, inputs.contacts, torch.sigmoid(delta[..., 9]))
         contacts = contacts * self.is_foot
         with torch.autocast(x.device.type, enabled=False):  # kinematics in fp32: errors compound down the chain
@@ -343,7 +447,8 @@ class SkelBetweener(nn.Module):
 
 def inputs_from_windows(w, masks: Masks) -> Inputs:
     """Training inputs from canonical windows (data.Windows): every value is the truth."""
-    return Inputs(w.positions, w.rotations, w.contacts, w.local_rotations, w.root_positions, w.offsets, masks)
+    return Inputs(w.positions, w.rotations, w.contacts, w.local_rotations, w.root_positions, w.offsets, masks,
+                  stride=w.strides())
 
 
 # ---- losses (section 3.5, eqs. 6-13) ---------------------------------------
@@ -363,6 +468,14 @@ class LossWeights:
     # beyond the paper: the FK positions' accelerations against the truth's; without it the
     # motion's mean acceleration was 2.5x the truth's at step 5,500 (jitter users see at once)
     smoothness: float = 4.0
+    # beyond the paper: the FK positions' velocities against the truth's (a sliding foot, a
+    # drifting hand between samples); 0 in checkpoints that predate it (train.TrainConfig.from_dict)
+    velocity: float = 2.0
+
+
+def _velocity(positions: torch.Tensor) -> torch.Tensor:
+    """(B, T, J, 3) -> (B, T-1, J, 3) first differences over frames."""
+    return positions[:, 1:] - positions[:, :-1]
 
 
 def _acceleration(positions: torch.Tensor) -> torch.Tensor:
@@ -409,8 +522,9 @@ def losses(out: Outputs, w, masks: Masks, feet: Sequence[int], weights: LossWeig
     else:
         terms["contact"] = terms["foot_vel"] = pos_err.new_zeros(())
     terms["smooth"] = (_acceleration(out.fk_positions) - _acceleration(w.positions)).norm(dim=-1).mean()
+    terms["vel"] = (_velocity(out.fk_positions) - _velocity(w.positions)).norm(dim=-1).mean()
     terms["total"] = (weights.position * terms["pos"] + weights.rotation * terms["rot"]
                       + weights.fk_position * terms["fk_pos"] + weights.ik * terms["ik"] + weights.fk * terms["fk"]
                       + weights.contact * terms["contact"] + weights.foot_velocity * terms["foot_vel"]
-                      + weights.smoothness * terms["smooth"])
+                      + weights.smoothness * terms["smooth"] + weights.velocity * terms["vel"])
     return terms

@@ -38,10 +38,10 @@ from .rotations import random_quaternion
 
 # graph inputs in the order of Inputs, with the masks spelled out
 INPUT_NAMES = ("positions", "rotations", "contacts", "local_rotations", "root_positions", "offsets",
-               "keyframes", "position_mask", "rotation_mask", "contact_mask")
+               "keyframes", "position_mask", "rotation_mask", "contact_mask", "stride")
 # an ONNX graph has one namespace for its values, and three outputs share a name with an input
 OUTPUT_NAMES = tuple(f"out_{f.name}" for f in fields(Outputs))
-GRAPH_FORMAT = "betweener.onnx/1"  # bump when the graph's inputs or outputs change
+GRAPH_FORMAT = "betweener.onnx/2"  # bump when the graph's inputs or outputs change
 OPSET = 17
 EXPORT_FRAMES = 30  # the example window traced; any length runs
 CHECK_FRAMES = (2, 17, EXPORT_FRAMES, 61, 120)  # window lengths an export is checked on
@@ -50,7 +50,7 @@ TOLERANCE = 1e-4  # largest accepted difference from torch: FK positions (m), lo
 
 def _dynamic_axes() -> dict[str, dict[int, str]]:
     axes = {name: {0: "batch", 1: "frames"} for name in INPUT_NAMES + OUTPUT_NAMES}
-    axes["offsets"] = {0: "batch"}
+    axes["offsets"] = axes["stride"] = {0: "batch"}
     return axes
 
 
@@ -58,7 +58,7 @@ def flatten_inputs(inputs: Inputs) -> tuple[torch.Tensor, ...]:
     """Inputs as the graph takes them, in INPUT_NAMES order."""
     m = inputs.masks
     return (inputs.positions, inputs.rotations, inputs.contacts, inputs.local_rotations, inputs.root_positions,
-            inputs.offsets, m.keyframes, m.position, m.rotation, m.contact)
+            inputs.offsets, m.keyframes, m.position, m.rotation, m.contact, inputs.strides())
 
 
 class TensorForward(nn.Module):
@@ -69,9 +69,10 @@ class TensorForward(nn.Module):
         self.model = model
 
     def forward(self, positions, rotations, contacts, local_rotations, root_positions, offsets,
-                keyframes, position_mask, rotation_mask, contact_mask) -> tuple[torch.Tensor, ...]:
+                keyframes, position_mask, rotation_mask, contact_mask, stride) -> tuple[torch.Tensor, ...]:
         masks = Masks(keyframes, position_mask, rotation_mask, contact_mask)
-        out = self.model(Inputs(positions, rotations, contacts, local_rotations, root_positions, offsets, masks))
+        out = self.model(Inputs(positions, rotations, contacts, local_rotations, root_positions, offsets, masks,
+                                stride=stride))
         return tuple(getattr(out, f.name) for f in fields(Outputs))
 
 

@@ -35,7 +35,8 @@ from .data import MotionCache, WindowSampler, neutral_pose
 from .editing import (base_from_model, base_motion_loss, position_set, preservation_weights, random_bases,
                       sample_edit_masks, with_base)
 from .metrics import MetricTotals
-from .model import PRESETS, Inputs, LossWeights, ModelConfig, SkelBetweener, inputs_from_windows, losses
+from .model import (PRESETS, Inputs, LossWeights, ModelConfig, SkelBetweener, inputs_from_windows, losses,
+                    model_config)
 from .twostage import TwoStage, TwoStageConfig, TwoStageLossWeights, twostage_losses
 from .rotations import matrix_to_quaternion, quaternion_to_matrix
 from .skeleton import Skeleton
@@ -57,6 +58,10 @@ class TrainConfig:
     min_frames: int = 10
     max_frames: int = 30
     mirror: bool = True
+    # share of batches of coarse windows (samples 1.5-max_stride frames apart), which the
+    # coarse pass of a long shot runs on (inference.py); 0 in checkpoints that predate it
+    strided: float = 0.3
+    max_stride: float = 9.0
     max_constraint_ratio: float = 0.1
     # share of windows whose sparse constraints are moved off the motion as in
     # the OOD protocol, the handle losses aimed at the moved values: windows
@@ -92,6 +97,8 @@ class TrainConfig:
             raise ValueError("base: only SKEL-Betweener has an editing variant")
         if self.arch == "skel-betweener" and self.model.editing != bool(self.base):
             self.model = replace(self.model, editing=bool(self.base))
+        if self.arch != "skel-betweener" or not self.model.stride_input:
+            self.strided = 0.0  # coarse windows only for a model that is told their stride
 
     @classmethod
     def from_dict(cls, d: dict) -> "TrainConfig":
@@ -107,10 +114,11 @@ class TrainConfig:
         if isinstance(d.get("model"), str):
             d["model"] = PRESETS[d["model"]]
         elif isinstance(d.get("model"), dict):
-            d["model"] = model_cls(**d["model"])
+            d["model"] = model_config(d["model"]) if arch == "skel-betweener" else model_cls(**d["model"])
         d.setdefault("model", model_cls())
         if isinstance(d.get("loss"), dict):
-            d["loss"] = loss_cls(**d["loss"])
+            legacy = {"velocity": 0.0} if arch == "skel-betweener" else {}
+            d["loss"] = loss_cls(**{**legacy, **d["loss"]})
         d.setdefault("loss", loss_cls())
         return cls(**d)
 
@@ -169,8 +177,33 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
 def build_model(arch: str, config: ModelConfig | TwoStageConfig | dict, skeleton: Skeleton):
     """A fresh model of an architecture of ARCHS on a skeleton."""
     model_cls, _ = ARCHS[arch]
-    cfg = model_cls(**config) if isinstance(config, dict) else config
-    return (SkelBetweener if arch == "skel-betweener" else TwoStage)(cfg, skeleton.parents, skeleton.feet)
+    if isinstance(config, dict):
+        config = model_config(config) if arch == "skel-betweener" else model_cls(**config)
+    return (SkelBetweener if arch == "skel-betweener" else TwoStage)(config, skeleton.parents, skeleton.feet)
+
+
+def load_weights(model, weights: dict) -> list[str]:
+    """Start ``model`` from the weights of another design: every tensor of the same name and shape
+    is copied, an input layer that gained input columns keeps the old ones (the new start at zero),
+    and modules the other design lacks keep their own start (zero where they add to a residual, so
+    the function starts as it was). Returns the names that were not copied whole."""
+    own = model.state_dict()
+    partial = []
+    for name, value in own.items():
+        old = weights.get(name)
+        if old is not None and old.shape == value.shape:
+            value.copy_(old)
+        elif old is not None and old.dim() == 2 and old.shape[0] == value.shape[0] and old.shape[1] < value.shape[1]:
+            value.zero_()
+            value[:, :old.shape[1]] = old
+            partial.append(name)
+        else:
+            partial.append(name)
+    unknown = set(weights) - set(own)
+    if unknown:
+        raise ValueError(f"these weights have no place in the model: {', '.join(sorted(unknown))}")
+    model.load_state_dict(own)
+    return partial
 
 
 def model_outputs(model, inputs: Inputs, arch: str):
@@ -267,7 +300,8 @@ def constrained_inputs(w, masks: Masks, positions: torch.Tensor, rotations: torc
     sparse = masks.constrained()
     quats = torch.where(sparse.rotation[..., None], matrix_to_quaternion(rotations), w.rotations)
     positions = torch.where(sparse.position[..., None], positions, w.positions)
-    return Inputs(positions, quats, w.contacts, w.local_rotations, w.root_positions, w.offsets, masks)
+    return Inputs(positions, quats, w.contacts, w.local_rotations, w.root_positions, w.offsets, masks,
+                  stride=w.strides())
 
 
 def off_motion_constraints(w, masks: Masks, fraction: float,
@@ -323,11 +357,13 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
     cache = MotionCache(cfg.data, "train")
     sk = cache.skeleton
     sampler = WindowSampler(cache, cfg.batch_size, cfg.min_frames, cfg.max_frames, mirror=cfg.mirror,
-                            seed=cfg.seed + 1000 * rank)
+                            seed=cfg.seed + 1000 * rank, strided=cfg.strided, max_stride=cfg.max_stride)
     mask_rng = torch.Generator().manual_seed(cfg.seed + 7 + 1000 * rank)
     model = build_model(cfg.arch, cfg.model, sk).to(device)
     if cfg.init and not resume:
-        model.load_state_dict(load_checkpoint(cfg.init)["model"])
+        fresh = load_weights(model, load_checkpoint(cfg.init)["model"])
+        if fresh and rank == 0:
+            print(f"from {cfg.init}; new or widened: {', '.join(fresh)}")
     base_model = load_model(cfg.base_model)[0].to(device) if cfg.base else None
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     step, best, seen, wall = 0, math.inf, 0, 0.0
@@ -354,7 +390,7 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
     if rank == 0:  # shipped in every checkpoint: the rig starts a new shot from it
         rotations, root = neutral_pose(cache)
         pose = {"rotations": rotations.tolist(), "root_position": root.tolist()}
-    bf16 = cfg.bf16 and device.type == "cpu" and _has_bf16()
+    bf16 = cfg.bf16 and device.type == "cpu" and native_bf16()
     end = cfg.steps if max_steps is None else min(cfg.steps, step + max_steps)
     started = time.perf_counter()
     bar = tqdm(total=end, initial=step, desc="train", unit="step", disable=not progress or rank != 0)
@@ -514,8 +550,28 @@ def plot_training_curve(log: Path, png: Path) -> None:
     plt.close(fig)
 
 
-def _has_bf16() -> bool:
+def native_bf16() -> bool:
+    """Whether this CPU runs bfloat16 matrix products natively (AMX or AVX512-BF16).
+
+    oneDNN reports bfloat16 "supported" on any AVX-512 CPU, where it is
+    emulated and several times slower than float32 (docs/model.md,
+    "Precision"), so the CPU's own flags decide.
+    """
     try:
-        return torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()
-    except (AttributeError, RuntimeError):
+        flags = Path("/proc/cpuinfo").read_text().split()
+    except OSError:
         return False
+    return bool({"amx_bf16", "avx512_bf16"} & set(flags)) and torch.backends.mkldnn.is_available()
+
+
+def cpu_name() -> str:
+    """The CPU's model name, as figures are reported beside it."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    import platform
+
+    return platform.processor() or "unknown CPU"

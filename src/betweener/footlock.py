@@ -1,0 +1,162 @@
+"""Planted feet stay planted: contact spans, one pin per span, two-bone IK.
+
+The network predicts a contact per foot and frame, but nothing in its
+output ties a planted foot to one spot, so it drifts by centimetres. Here
+the contacts become *spans* (runs of planted frames); each span pins its
+foot to one place, and the leg reaches that place by two-bone IK (hip and
+knee turned in the plane of the leg, the foot keeping its own global
+orientation), blended in and out over ``blend`` frames beyond the span's
+ends so the leg does not snap.
+
+Where a span's pin lies:
+- a span that holds a keyframe frame is pinned where the keyframe puts the
+  foot (keyframes are kept exactly, and the pin must not pull against them);
+- otherwise at the contact-weighted mean of the network's own foot
+  positions over the span: its best estimate of where the foot is.
+
+User contact marks (``contact`` constraints) are planted frames whatever the
+network says; a mark of "not planted" breaks a span there.
+
+Shapes: local rotations (..., T, J, 3, 3), root positions (..., T, 3),
+offsets (..., J, 3), contacts (..., T, J) (feet only are read); the leading
+axes are windows, handled one by one (spans differ per window).
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+
+from .kinematics import forward_kinematics
+from .rotations import axis_angle_to_matrix
+
+BLEND = 4          # frames over which a pin fades in before a span and out after it
+MIN_SPAN = 2       # a single planted frame is not pinned: nothing can slide within it
+THRESHOLD = 0.5    # contact probability from which a frame counts as planted
+
+
+def contact_spans(planted: torch.Tensor) -> list[tuple[int, int]]:
+    """(T,) bool -> [(first, last)] frames of each run of planted frames."""
+    spans, start = [], None
+    for t, p in enumerate(planted.tolist()):
+        if p and start is None:
+            start = t
+        elif not p and start is not None:
+            spans.append((start, t - 1))
+            start = None
+    if start is not None:
+        spans.append((start, len(planted) - 1))
+    return spans
+
+
+def leg_of(foot: int, parents: Sequence[int]) -> tuple[int, int]:
+    """(hip, knee): the foot's grandparent and parent, the two joints that the IK turns."""
+    knee = parents[foot]
+    hip = parents[knee] if knee >= 0 else -1
+    if hip <= 0:
+        raise ValueError(f"joint {foot} has no two-bone leg above it (a foot needs a knee and a hip below the root)")
+    return hip, knee
+
+
+def two_bone_ik(hip_rot: torch.Tensor, knee_rot: torch.Tensor, hip: torch.Tensor, knee: torch.Tensor,
+                ankle: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Global orientations of hip and knee (N, 3, 3) turned so that the ankle reaches ``target``.
+
+    ``hip``, ``knee``, ``ankle``, ``target`` are global positions (N, 3). The
+    knee bends in the leg's current plane (so the knee keeps pointing where it
+    did), then the whole leg swings about the hip onto the target; a target
+    out of reach is met as nearly as the bone lengths allow.
+    """
+    eps = 1e-9
+    l1, l2 = (knee - hip).norm(dim=-1), (ankle - knee).norm(dim=-1)
+    reach = (target - hip).norm(dim=-1).clamp((l1 - l2).abs() + 1e-6, l1 + l2 - 1e-6)
+
+    def unit(v):
+        return v / v.norm(dim=-1, keepdim=True).clamp(min=eps)
+
+    def angle(u, v):
+        return (unit(u) * unit(v)).sum(-1).clamp(-1.0, 1.0).acos()
+
+    # interior angles at the hip (thigh to hip-ankle line) and at the knee, now and wanted
+    hip_now, knee_now = angle(ankle - hip, knee - hip), angle(hip - knee, ankle - knee)
+    hip_want = ((l1 ** 2 + reach ** 2 - l2 ** 2) / (2 * l1 * reach)).clamp(-1.0, 1.0).acos()
+    knee_want = ((l1 ** 2 + l2 ** 2 - reach ** 2) / (2 * l1 * l2)).clamp(-1.0, 1.0).acos()
+    plane = unit(torch.linalg.cross(ankle - hip, knee - hip))
+    bend_hip = axis_angle_to_matrix(plane * (hip_want - hip_now)[..., None])
+    bend_knee = axis_angle_to_matrix(plane * (knee_want - knee_now)[..., None])
+    # after the bend the hip-ankle line is where it was; swing it onto the target
+    swing_axis = torch.linalg.cross(ankle - hip, target - hip)
+    swing_angle = angle(ankle - hip, target - hip)
+    swing = axis_angle_to_matrix(unit(swing_axis) * swing_angle[..., None])
+    # world-frame turns: the shin about the knee, then the leg about the hip, then the swing
+    return swing @ bend_hip @ hip_rot, swing @ bend_hip @ bend_knee @ knee_rot
+
+
+def lock_feet(local: torch.Tensor, root: torch.Tensor, offsets: torch.Tensor, parents: Sequence[int],
+              feet: Sequence[int], contacts: torch.Tensor, given: torch.Tensor | None = None,
+              keyframes: torch.Tensor | None = None, blend: int = BLEND) -> torch.Tensor:
+    """Local rotations (B, T, J, 3, 3) with every planted foot held on its span's pin.
+
+    Args:
+        local: (B, T, J, 3, 3) local rotations; root (B, T, 3); offsets (B, J, 3).
+        contacts: (B, T, J) contact probabilities (feet only read).
+        given: (B, T, J) bool, the entries where ``contacts`` are the user's marks (hard).
+        keyframes: (B, T) bool; keyframe frames are returned unchanged.
+
+    The root is not moved: only hips, knees and feet turn (the foot keeps its
+    global orientation), so every other joint keeps its motion.
+    """
+    b, t = local.shape[:2]
+    feet = list(feet)
+    if not feet or t < 2:
+        return local
+    parents = list(parents)
+    grot, gpos = forward_kinematics(local, root, offsets[:, None], parents)    # (B, T, J, 3, 3), (B, T, J, 3)
+    out = local.clone()
+    key = keyframes if keyframes is not None else torch.zeros(b, t, dtype=torch.bool, device=local.device)
+    for i in range(b):
+        for foot in feet:
+            planted = contacts[i, :, foot] > THRESHOLD
+            weight = contacts[i, :, foot].clamp(0.0, 1.0)
+            if given is not None:
+                planted = torch.where(given[i, :, foot], contacts[i, :, foot] > THRESHOLD, planted)
+            targets, amount = _pins(gpos[i, :, foot], weight, planted, key[i], blend)
+            frames = ((amount > 0) & ~key[i]).nonzero()[:, 0]
+            if len(frames) == 0:
+                continue
+            hip, knee = leg_of(foot, parents)
+            p = gpos[i, frames]                                                      # (N, J, 3)
+            wanted = torch.lerp(p[:, foot], targets[frames], amount[frames, None].to(p.dtype))
+            new_hip, new_knee = two_bone_ik(grot[i, frames, hip], grot[i, frames, knee], p[:, hip], p[:, knee],
+                                            p[:, foot], wanted)
+            parent_rot = grot[i, frames, parents[hip]]
+            out[i, frames, hip] = parent_rot.transpose(-1, -2) @ new_hip
+            out[i, frames, knee] = new_hip.transpose(-1, -2) @ new_knee
+            out[i, frames, foot] = new_knee.transpose(-1, -2) @ grot[i, frames, foot]  # the foot keeps its turn
+    return out
+
+
+def _pins(foot: torch.Tensor, weight: torch.Tensor, planted: torch.Tensor, keyframes: torch.Tensor,
+          blend: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per frame, where the foot (T, 3) is pinned (T, 3) and how much (T,) in [0, 1]:
+    1 inside a span, a cosine ramp to 0 over ``blend`` frames outside it."""
+    t = foot.shape[0]
+    targets = foot.clone()
+    amount = torch.zeros(t, dtype=foot.dtype, device=foot.device)
+    for first, last in contact_spans(planted):
+        if last - first + 1 < MIN_SPAN:
+            continue
+        keys = keyframes[first:last + 1].nonzero()[:, 0]
+        if len(keys):
+            pin = foot[first + int(keys[0])]
+        else:
+            w = weight[first:last + 1, None].to(foot.dtype).clamp(min=1e-3)
+            pin = (foot[first:last + 1] * w).sum(0) / w.sum()
+        frames = torch.arange(max(0, first - blend), min(t, last + blend + 1), device=foot.device)
+        gap = torch.clamp(torch.maximum(first - frames, frames - last), min=0).to(foot.dtype)  # 0 inside
+        ramp = 0.5 * (1 + torch.cos(torch.pi * gap / (blend + 1)))
+        take = ramp > amount[frames]  # where two spans' ramps overlap, the nearer pin holds
+        targets[frames[take]] = pin
+        amount[frames[take]] = ramp[take]
+    return targets, amount
