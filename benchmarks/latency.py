@@ -32,7 +32,7 @@ def main() -> None:
     rig = Inbetweener.load(args.checkpoint, args.backend, args.threads)
     motion = load_motion(args.sample).with_contacts()
     request = request_from_motion(motion, 0, 30, positions=[(10, "Hand_L"), (20, "Foot_R")], rotations=[(15, "Head")])
-    from betweener.constraints import parse_request
+    from betweener.request import parse_request
 
     parsed = parse_request(request, rig.skeleton)
     captured = {}

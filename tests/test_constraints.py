@@ -4,8 +4,9 @@ import math
 import pytest
 import torch
 
-from betweener.constraints import (PROTOCOLS, RequestError, keyframe_masks, parse_request, protocol,
-                                   sample_eval_constraints, sample_training_masks)
+from betweener.constraints import (PROTOCOLS, keyframe_masks, protocol, sample_eval_constraints,
+                                   sample_training_masks)
+from betweener.request import RequestError, parse_request
 from betweener.rotations import matrix_geodesic_distance, quaternion_to_matrix, random_quaternion
 from betweener.skeleton import Skeleton
 

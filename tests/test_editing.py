@@ -142,7 +142,7 @@ def walk_take(samples, model):
 
 
 def test_a_request_with_a_base_motion_goes_to_the_editing_model(editing_model, model, walk_take):
-    from betweener.constraints import RequestError
+    from betweener.request import RequestError
 
     req = _take_request(editing_model, walk_take)
     a = np.asarray(editing_model(req)["positions"])
@@ -164,7 +164,7 @@ def test_a_request_with_a_base_motion_goes_to_the_editing_model(editing_model, m
     (lambda b: b.pop("root_positions"), "base_motion: 'root_positions is missing'"),
 ])
 def test_bad_base_motions_are_refused(editing_model, walk_take, change, field):
-    from betweener.constraints import RequestError
+    from betweener.request import RequestError
 
     req = _take_request(editing_model, walk_take)
     change(req["base_motion"])
@@ -173,7 +173,7 @@ def test_bad_base_motions_are_refused(editing_model, walk_take, change, field):
 
 
 def test_editing_mode_keys_the_take_and_undoes_in_one_step(editing_model, samples, tmp_path):
-    from betweener.constraints import RequestError
+    from betweener.request import RequestError
     from betweener.inference import Inbetweener
     from betweener.rig import KEY_EVERY, Rig
 

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from betweener import exact
-from betweener.constraints import parse_request
+from betweener.request import parse_request
 from betweener.inference import request_from_motion
 from betweener.kinematics import forward_kinematics
 from betweener.motion import Motion, load_motion

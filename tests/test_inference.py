@@ -124,7 +124,7 @@ def test_area_of_influence_leaves_farther_frames_alone(checkpoint, motion, exact
 
 
 def test_radius_is_validated(checkpoint, motion):
-    from betweener.constraints import RequestError
+    from betweener.request import RequestError
 
     rig = Inbetweener.load(checkpoint)
     req = request_from_motion(motion, 20, 12)

@@ -283,3 +283,66 @@ def test_a_new_selection_criterion_on_resume_starts_from_the_checkpoints_own_fig
     cfg6 = TrainConfig.from_dict(state["train_config"])
     scores = [selection_score(cfg6, first["metrics"]), selection_score(cfg6, state["metrics"])]
     assert state["best_val_l2p"] == min(scores) and scores[0] > first["metrics"]["val_l2p"]
+
+
+def test_smoother_is_the_least_acceleration_solve_with_fixed_ends():
+    from betweener.model import dirichlet_smoother
+
+    for t, strength in ((3, 1.0), (17, 2.0), (30, 16.0)):
+        s = dirichlet_smoother(t, strength).double()
+        d2 = torch.zeros(t - 2, t, dtype=torch.float64)
+        for i in range(t - 2):
+            d2[i, i:i + 3] = torch.tensor([1.0, -2.0, 1.0], dtype=torch.float64)
+        inner = torch.eye(t, dtype=torch.float64)[1:-1]                       # the frames free to move
+        a = inner @ (torch.eye(t, dtype=torch.float64) + strength * d2.T @ d2) @ inner.T
+        torch.testing.assert_close(s, inner.T @ torch.linalg.solve(a, inner), atol=1e-5, rtol=0)
+        assert s[0].abs().max() == 0 and s[-1].abs().max() == 0               # zero at the keyframes
+    assert dirichlet_smoother(2, 1.0).abs().max() == 0
+
+
+def test_a_checkpoint_from_before_the_new_options_loads_as_it_was_built(cache):
+    from betweener.model import LEGACY, model_config
+
+    old = {"width": 32, "layers": 2, "heads": 2, "ffn_mult": 2, "time_encoding": 8, "temporal_radius": 1,
+           "editing": False}
+    cfg = model_config(old)
+    assert all(getattr(cfg, k) == v for k, v in LEGACY.items())
+    legacy = TrainConfig.from_dict({"model": old, "loss": {"position": 4.0}, "strided": 0.3})
+    assert legacy.loss.velocity == 0.0 and legacy.strided == 0.0  # no stride input: no coarse windows
+
+
+def test_new_parts_start_as_the_old_model_did(cache):
+    """Warm start (train.load_weights): with the smoother off, pose context and stride input added at
+    zero give the old model's output exactly."""
+    from betweener.model import LEGACY
+    from betweener.train import load_weights
+
+    torch.manual_seed(0)
+    old = SkelBetweener(ModelConfig(**{**TINY.__dict__, **LEGACY}), cache.skeleton.parents, cache.skeleton.feet)
+    torch.nn.init.normal_(old.decoder.net[-1].weight, std=0.05)
+    new = SkelBetweener(ModelConfig(**{**TINY.__dict__, "smooth_output": 0.0}), cache.skeleton.parents,
+                        cache.skeleton.feet)
+    fresh = load_weights(new, old.state_dict())
+    assert "encoder.state.0.weight" in fresh and any(".pose." in n for n in fresh)
+    w, masks = _batch(cache)
+    with torch.no_grad():
+        torch.testing.assert_close(new.eval()(inputs_from_windows(w, masks)).fk_positions,
+                                   old.eval()(inputs_from_windows(w, masks)).fk_positions)
+
+
+def test_strided_windows_hold_every_sth_frame_and_the_model_takes_them(cache):
+    from betweener.data import sample_frames
+
+    sampler = WindowSampler(cache, 3, 10, 12, seed=0, strided=1.0, max_stride=4.0)
+    w = sampler.sample()
+    assert 1.5 <= w.stride <= 4.0
+    frames = sample_frames(w.shape[1], w.stride)
+    assert frames[0] == 0 and (frames[1:] - frames[:-1]).min() >= 1
+    start = int(cache.window_starts(2)[0])
+    raw = cache.windows(torch.tensor([start]), w.shape[1], stride=w.stride)
+    direct = cache.local_rotations[start + frames]
+    torch.testing.assert_close(raw.local_rotations[0, :, 1:], direct[:, 1:])  # below the root: not canonicalised
+    model = SkelBetweener(TINY, cache.skeleton.parents, cache.skeleton.feet)
+    masks = sample_training_masks(3, w.shape[1], 21, cache.skeleton.feet, 0.1, torch.Generator().manual_seed(0))
+    out = model(inputs_from_windows(w, masks))
+    assert out.fk_positions.shape == w.positions.shape

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from betweener.constraints import RequestError
+from betweener.request import RequestError
 from betweener.inference import Inbetweener
 from betweener.rig import Pose, Rig, continuous_euler
 from betweener.rotations import euler_to_matrix, matrix_geodesic_distance, quaternion_to_matrix

@@ -3,7 +3,9 @@
 A shot of 30, 60 or 120 frames has a keyframe every 30 frames (the training
 window length); each timed step moves one position constraint in one
 window, as a drag does, and regenerates the shot: the touched window runs,
-the others are reused. Measured for the fast backend and for eager torch,
+the others are reused. The long shot (240 frames) has its two keyframes
+only, and the drag is in its middle: one window, made coarse to fine
+(longshot.py), of which the drag reruns one segment. Measured for the fast backend and for eager torch,
 then end to end through ``betweener serve``'s WebSocket on loopback.
 """
 
@@ -13,13 +15,11 @@ import asyncio
 import json
 import math
 import os
-import platform
 import socket
 import statistics
 import tempfile
 import threading
 import time
-from pathlib import Path
 
 import torch
 
@@ -27,6 +27,7 @@ from .inference import DEFAULT_BACKEND, Inbetweener
 from .rig import Pose, Rig
 
 SHOTS = (30, 60, 120)
+LONG_SHOT = 240  # frames between the shot's only two keyframes
 
 
 def _figures(ms: list[float]) -> dict:
@@ -36,6 +37,8 @@ def _figures(ms: list[float]) -> dict:
 
 def _shot(model: Inbetweener, frames: int) -> Rig:
     rig = Rig.new(model, frames=frames, distance=frames / 30.0)
+    if frames == LONG_SHOT:
+        return rig
     first = rig.pose(0)
     for f in range(29, frames - 1, 30):
         rig.set_keyframe(f, Pose(first.rotations, (0.0, first.root_position[1], f / 30.0)))
@@ -52,7 +55,7 @@ def regenerate_latency(model: Inbetweener, frames: int, runs: int, exact: bool =
     exact post-pass (its default) or without it."""
     rig = _shot(model, frames)
     rig.exact = exact
-    frame = min(frames - 2, 14)  # inside the first window
+    frame = frames // 2 if frames == LONG_SHOT else min(frames - 2, 14)  # inside the first window
     rig.regenerate()
     times = []
     for i in range(runs + 3):
@@ -107,22 +110,16 @@ async def _round_trips(port: int, frames: int, runs: int) -> dict:
 
 
 def hardware(threads: int) -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{cpu}, {os.cpu_count()} cores; torch {torch.__version__}, {threads} intra-op thread(s) per request"
+    from .train import cpu_name
+
+    return f"{cpu_name()}, {os.cpu_count()} cores; torch {torch.__version__}, {threads} intra-op thread(s) per request"
 
 
 def run(checkpoint: str | None = None, runs: int = 50, progress=print) -> dict:
     fast = Inbetweener.load(checkpoint, backend=DEFAULT_BACKEND)
     eager = Inbetweener.load(checkpoint, backend="torch")
     out = {"hardware": hardware(fast.threads), "backend": DEFAULT_BACKEND, "regenerate": {}, "eager": {}}
-    for frames in SHOTS:
+    for frames in (*SHOTS, LONG_SHOT):
         progress(f"regenerate, {frames} frames ({DEFAULT_BACKEND})")
         out["regenerate"][str(frames)] = regenerate_latency(fast, frames, runs)
         progress(f"regenerate, {frames} frames (eager torch)")

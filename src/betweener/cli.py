@@ -277,7 +277,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     cache = MotionCache(args.data, args.split)
     protocols = args.protocol or DEFAULT_PROTOCOLS
     report = evaluate(models, cache, args.windows, args.seed, protocols, progress=not args.quiet,
-                      exact=args.exact)
+                      exact=args.exact, long_windows=args.long_windows)
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         write_report(report, args.out)
@@ -470,6 +470,9 @@ bundled: run 'betweener prepare lafan1 --source DIR --out data/lafan1'.
     p.add_argument("--data", default="data/bn2", help="prepared cache folder")
     p.add_argument("--split", default="test", choices=["train", "validation", "test"])
     p.add_argument("--windows", type=int, default=1000)
+    p.add_argument("--long-windows", type=int, default=0, metavar="N",
+                   help="also measure N windows in each long bucket (31-60, 61-120, 121-240 frames; "
+                        "in-distribution and keyframes only): docs/data.md, 'Long windows'")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--protocol", action="append",
                    help="protocol to run (repeatable; default: all of them, Tables 1 and 2), "

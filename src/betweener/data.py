@@ -59,6 +59,11 @@ class Windows:
     offsets: torch.Tensor
     stride: float = 1.0
 
+    def to(self, device) -> "Windows":
+        """The same windows on ``device``."""
+        return Windows(*(getattr(self, f).to(device) for f in ("local_rotations", "root_positions", "positions",
+                                                               "rotations", "contacts", "offsets")), self.stride)
+
     def strides(self) -> torch.Tensor:
         """(B,) the stride of each window, as the model takes it."""
         return torch.full((self.positions.shape[0],), float(self.stride), device=self.positions.device)
@@ -174,7 +179,10 @@ class MotionCache:
         self.fps = float(self.index["fps"])
         self.split = split
         with np.load(folder / f"{split}.npz", allow_pickle=False) as z:
-            self.local_rotations = torch.from_numpy(z["local_rotations"])  # (N, J, 4)
+            if "local_rotations_q15" in z:  # a packed cache (pack_cache)
+                self.local_rotations = unpack_quaternions(z["local_rotations_largest"], z["local_rotations_q15"])
+            else:
+                self.local_rotations = torch.from_numpy(z["local_rotations"])  # (N, J, 4)
             self.root_positions = torch.from_numpy(z["root_positions"])    # (N, 3)
             contacts = torch.from_numpy(z["contacts"].astype(np.float32))  # (N, F)
             self.take_starts = torch.from_numpy(z["take_starts"])
@@ -231,6 +239,44 @@ def sample_frames(samples: int, stride: float) -> torch.Tensor:
 def strided_span(samples: int, stride: float) -> int:
     """Frames of the take that ``samples`` samples ``stride`` apart cover."""
     return int(sample_frames(samples, stride)[-1]) + 1
+
+
+def pack_quaternions(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit quaternions (..., 4) -> ("smallest three") the index of the largest component (...,)
+    uint8 and the other three (..., 3) int16 in units of 2^-15 / sqrt(2), of the sign that makes
+    the largest positive: under 1e-4 rad of error anywhere, 180-degree turns included."""
+    largest = np.abs(q).argmax(-1)
+    q = q * np.where(np.take_along_axis(q, largest[..., None], -1) < 0, -1.0, 1.0)
+    keep = np.ones(q.shape, dtype=bool)
+    np.put_along_axis(keep, largest[..., None], False, -1)
+    others = q[keep].reshape(*q.shape[:-1], 3)
+    return largest.astype(np.uint8), np.round(others * np.sqrt(2) * 32767).astype(np.int16)
+
+
+def unpack_quaternions(largest: np.ndarray, others: np.ndarray) -> torch.Tensor:
+    """Inverse of pack_quaternions -> unit quaternions (..., 4) float32."""
+    small = others.astype(np.float64) / (np.sqrt(2) * 32767)
+    big = np.sqrt(np.clip(1 - (small * small).sum(-1), 0, None))
+    q = np.zeros((*others.shape[:-1], 4))
+    keep = np.ones(q.shape, dtype=bool)
+    np.put_along_axis(keep, largest[..., None].astype(np.int64), False, -1)
+    q[keep] = small.reshape(-1)
+    np.put_along_axis(q, largest[..., None].astype(np.int64), big[..., None], -1)
+    return quaternion_normalize(torch.from_numpy(q)).float()
+
+
+def pack_cache(src: str | Path, dst: str | Path, splits=("train", "validation")) -> int:
+    """Copy a prepared cache's ``splits`` into ``dst`` with 16-bit quaternions, compressed (a cache
+    that travels: a third of the size, read by MotionCache as the original). Returns its bytes."""
+    src, dst = Path(src), Path(dst)
+    dst.mkdir(parents=True, exist_ok=True)
+    (dst / "index.json").write_text((src / "index.json").read_text())
+    for split in splits:
+        with np.load(src / f"{split}.npz", allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files if k != "local_rotations"}
+            arrays["local_rotations_largest"], arrays["local_rotations_q15"] = pack_quaternions(z["local_rotations"])
+        np.savez_compressed(dst / f"{split}.npz", **arrays)
+    return sum(f.stat().st_size for f in dst.iterdir())
 
 
 def _select(w: Windows, index: torch.Tensor) -> Windows:

@@ -10,10 +10,18 @@ draws the same constraints whichever others run beside it). Methods:
   positions, slerp orientations), the paper's initial guess;
 - ``slerp-fk``: the keyframes' local rotations slerped and the root lerped,
   through forward kinematics (a valid skeleton; constraints ignored);
-- the model(s), and with ``exact`` each model after the exact post-pass, on
-  the protocols of Table 1 (``EXACT_PROTOCOLS``) and in the stability error:
-  the post-pass runs window by window in numpy, and on the denser sweeps of
-  Table 2 it would take most of an evaluation's time.
+- the model(s) as ``betweener inbetween`` returns their motion: each window
+  a request to an :class:`~betweener.inference.Inbetweener` (planted feet
+  held, footlock.py; long windows coarse to fine, longshot.py), and beside
+  each SKEL-Betweener "<model> (network)", the network's own output, batched;
+- with ``exact`` each model after the exact post-pass, on the protocols of
+  Table 1 (``EXACT_PROTOCOLS``) and in the stability error: the post-pass
+  runs window by window in numpy, and on the denser sweeps of Table 2 it
+  would take most of an evaluation's time.
+
+With ``long_windows``, the same methods are measured again on longer windows
+(``LONG_BUCKETS``: 31-60, 61-120 and 121-240 frames, otherwise contracts.md's
+windows), in-distribution and keyframes only, in ``report["long"]``.
 
 Metrics are pooled over all evaluated entries (metrics.py). The report also
 holds, for the in-distribution protocol, motion L2P per joint and per
@@ -30,7 +38,8 @@ import torch
 from tqdm import tqdm
 
 from .constraints import Masks, protocol, sample_eval_constraints
-from .data import MotionCache, WindowSampler, initial_guess, interpolate_positions, interpolate_rotations
+from .request import RequestArrays
+from .data import MAX_FRAMES, MotionCache, WindowSampler, initial_guess, interpolate_positions, interpolate_rotations
 from .editing import editing_tables, evaluate_editing
 from .exact import meet_constraints
 from .kinematics import forward_kinematics
@@ -39,15 +48,47 @@ from .model import Inputs, SkelBetweener
 from .rotations import matrix_to_quaternion, quaternion_to_matrix
 
 PROTOCOL_SEEDS = ("in-distribution", "ratio-0", "ood", "ratio-10", "ratio-15", "ratio-20")
+LONG_BUCKETS = ((31, 60), (61, 120), (121, 240))
+LONG_PROTOCOLS = ("in-distribution", "ratio-0")
 DEFAULT_PROTOCOLS = PROTOCOL_SEEDS
 EXACT_PROTOCOLS = ("in-distribution", "ood")
 BASELINES = ("interpolation", "slerp-fk")
 
 
-def fixed_windows(cache: MotionCache, windows: int, seed: int, batch: int = 50) -> list:
+def fixed_windows(cache: MotionCache, windows: int, seed: int, batch: int = 50, min_frames: int = 10,
+                  max_frames: int = 30) -> list:
     """ceil(windows / batch) batches of canonical windows, the same for a given seed."""
-    sampler = WindowSampler(cache, batch_size=batch, seed=seed)
+    sampler = WindowSampler(cache, batch_size=batch, seed=seed, min_frames=min_frames, max_frames=max_frames)
     return [sampler.sample() for _ in range(math.ceil(windows / batch))]
+
+
+def window_request(w, b: int, masks: Masks, target_pos: torch.Tensor, target_rot: torch.Tensor,
+                   exact: bool = False) -> RequestArrays:
+    """Window ``b`` of a batch, with its constraints, as the validated request the rig would get."""
+    t, j = w.shape[1], w.shape[2]
+    sel = slice(b, b + 1)
+    return RequestArrays(
+        frames=t, keyframe_frames=[0, t - 1], keyframe_rotations=w.local_rotations[b, [0, -1]].double(),
+        keyframe_roots=w.root_positions[b, [0, -1]].double(),
+        masks=Masks(masks.keyframes[sel], masks.position[sel], masks.rotation[sel], masks.contact[sel]),
+        positions=target_pos[sel].double(), rotations=target_rot[sel].double(),
+        contacts=torch.zeros(1, t, j, dtype=torch.float64), given_contacts=torch.zeros(1, t, j, dtype=torch.bool),
+        radius=torch.full((1, t, j, 3), math.inf, dtype=torch.float64), exact=exact, base_motion=None)
+
+
+def product_motion(rig, w, masks: Masks, target_pos: torch.Tensor, target_rot: torch.Tensor,
+                   exact: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """The rig's motion for every window of a batch, as ``betweener inbetween`` returns it:
+    global positions (B, T, J, 3) and orientations (B, T, J, 3, 3)."""
+    sk = rig.skeleton
+    local, root = [], []
+    for b in range(w.shape[0]):
+        m = rig.run(window_request(w, b, masks, target_pos, target_rot, exact))
+        local.append(torch.from_numpy(m.local_rotations))
+        root.append(torch.from_numpy(m.root_positions))
+    rot, pos = forward_kinematics(quaternion_to_matrix(torch.stack(local)), torch.stack(root),
+                                  w.offsets[:, None].double(), sk.parents)
+    return pos, rot
 
 
 def with_exact_constraints(out, w, masks: Masks, target_pos: torch.Tensor, target_rot: torch.Tensor,
@@ -83,7 +124,7 @@ def slerp_fk(w, masks: Masks, parents) -> tuple[torch.Tensor, torch.Tensor]:
 
 @torch.no_grad()
 def evaluate(models: dict[str, SkelBetweener], cache: MotionCache, windows: int = 1000, seed: int = 0,
-             protocols=DEFAULT_PROTOCOLS, progress: bool = True, exact: bool = False) -> dict:
+             protocols=DEFAULT_PROTOCOLS, progress: bool = True, exact: bool = False, long_windows: int = 0) -> dict:
     """{"results": {protocol: {method: {metric: value}}}, "per_joint", "by_length", ...} on fixed windows.
 
     With ``exact``, each model also has a row "<model> + exact" on EXACT_PROTOCOLS: its
@@ -91,22 +132,24 @@ def evaluate(models: dict[str, SkelBetweener], cache: MotionCache, windows: int 
     (SKEL-Betweener*) are measured apart, in ``report["editing"]`` (editing.evaluate_editing),
     against the first inbetweening model, which also makes their base motions.
     """
+    from .inference import Inbetweener
+
     batches = fixed_windows(cache, windows, seed)
     sk = cache.skeleton
     editors = {n: m for n, m in models.items() if getattr(m.cfg, "editing", False)}
     models = {n: m for n, m in models.items() if n not in editors}
     if editors and not models:
         raise ValueError("an editing model is measured against an inbetweening model: pass one too")
+    rigs = {n: Inbetweener(m, sk) for n, m in models.items() if isinstance(m, SkelBetweener)}
     results, per_joint, by_length = {}, {}, {}
-    truth = {"foot_skating": [0.0, 0], "jerk": [0.0, 0]}  # the references for those two metrics
-    for w in batches:
-        for key, (total, count) in (("foot_skating", foot_skating(w.positions, w.contacts, sk.feet)),
-                                    ("jerk", mean_jerk(w.positions))):
-            truth[key] = [truth[key][0] + total, truth[key][1] + count]
+    truth = _truth(batches, sk)
     for name in protocols:
         proto = protocol(name)
         with_exact = exact and name in EXACT_PROTOCOLS
-        methods = [*BASELINES, *[n for m in models for n in ([m, f"{m} + exact"] if with_exact else [m])]]
+        methods = [*BASELINES]
+        for m in models:
+            methods += [m, f"{m} (network)"] if m in rigs else [m]
+            methods += [f"{m} + exact"] if with_exact else []
         g = torch.Generator().manual_seed(seed * 100 + PROTOCOL_SEEDS.index(name))
         totals = {m: MetricTotals() for m in methods}
         joint_sums = {m: torch.zeros(sk.num_joints, dtype=torch.float64) for m in methods}
@@ -115,16 +158,7 @@ def evaluate(models: dict[str, SkelBetweener], cache: MotionCache, windows: int 
         for w in tqdm(batches, desc=f"eval {name}", disable=not progress):
             true_rot = quaternion_to_matrix(w.rotations)
             masks, target_pos, target_rot = sample_eval_constraints(w.positions, true_rot, proto, g)
-            target_q = torch.where(masks.rotation[..., None], matrix_to_quaternion(target_rot), w.rotations)
-            pos0, rot0, _ = initial_guess(target_pos, target_q, w.contacts, masks, sk.feet)
-            predictions = {"interpolation": (pos0, quaternion_to_matrix(rot0)), "slerp-fk": slerp_fk(w, masks, sk.parents)}
-            inputs = Inputs(target_pos, target_q, w.contacts, w.local_rotations, w.root_positions, w.offsets, masks)
-            for m_name, model in models.items():
-                out = model(inputs)
-                predictions[m_name] = (out.fk_positions, out.fk_rotations)
-                if with_exact:
-                    predictions[f"{m_name} + exact"] = with_exact_constraints(
-                        out, w, masks, target_pos, target_rot, sk.parents)
+            predictions = _predictions(models, rigs, sk, w, masks, target_pos, target_rot, with_exact)
             unknown = (~masks.position).double()                                        # (B, T, J)
             joint_counts += unknown.sum(dim=(0, 1))
             frames = w.shape[1]
@@ -147,7 +181,70 @@ def evaluate(models: dict[str, SkelBetweener], cache: MotionCache, windows: int 
         report["stability"] = stability_errors(models, batches, sk, seed, exact)
     if editors:
         report["editing"] = evaluate_editing(editors, next(iter(models.values())), batches, sk, seed)
+    if long_windows:
+        report["long"] = evaluate_long(models, rigs, cache, long_windows, seed, progress)
     return report
+
+
+def _truth(batches: list, sk) -> dict[str, list[float]]:
+    """[sum, count] of the truth's own foot skating and jerk over the batches (those rows' references)."""
+    truth = {"foot_skating": [0.0, 0], "jerk": [0.0, 0]}
+    for w in batches:
+        for key, (total, count) in (("foot_skating", foot_skating(w.positions, w.contacts, sk.feet)),
+                                    ("jerk", mean_jerk(w.positions))):
+            truth[key] = [truth[key][0] + total, truth[key][1] + count]
+    return truth
+
+
+def _predictions(models: dict, rigs: dict, sk, w, masks: Masks, target_pos, target_rot, with_exact: bool) -> dict:
+    """{method: (global positions (B, T, J, 3), orientations (B, T, J, 3, 3))} on one batch."""
+    target_q = torch.where(masks.rotation[..., None], matrix_to_quaternion(target_rot), w.rotations)
+    pos0, rot0, _ = initial_guess(target_pos, target_q, w.contacts, masks, sk.feet)
+    parents = sk.parents
+    predictions = {"interpolation": (pos0, quaternion_to_matrix(rot0)), "slerp-fk": slerp_fk(w, masks, parents)}
+    inputs = Inputs(target_pos, target_q, w.contacts, w.local_rotations, w.root_positions, w.offsets, masks)
+    for m_name, model in models.items():
+        rig = rigs.get(m_name)
+        if rig is not None:
+            predictions[m_name] = product_motion(rig, w, masks, target_pos, target_rot)
+            if w.shape[1] <= MAX_FRAMES:
+                out = model(inputs)
+                predictions[f"{m_name} (network)"] = (out.fk_positions, out.fk_rotations)
+            if with_exact:
+                predictions[f"{m_name} + exact"] = product_motion(rig, w, masks, target_pos, target_rot, exact=True)
+        else:
+            out = model(inputs)
+            predictions[m_name] = (out.fk_positions, out.fk_rotations)
+            if with_exact:
+                predictions[f"{m_name} + exact"] = with_exact_constraints(out, w, masks, target_pos, target_rot,
+                                                                          parents)
+    return predictions
+
+
+@torch.no_grad()
+def evaluate_long(models: dict, rigs: dict, cache: MotionCache, windows: int, seed: int,
+                  progress: bool = True) -> dict:
+    """{"a-b": {"windows", "truth", "results": {protocol: {method: metrics}}}} on LONG_BUCKETS."""
+    sk = cache.skeleton
+    out = {}
+    for lo, hi in LONG_BUCKETS:
+        batches = fixed_windows(cache, windows, seed + hi, batch=10, min_frames=lo, max_frames=hi)
+        truth = _truth(batches, sk)
+        results = {}
+        for name in LONG_PROTOCOLS:
+            g = torch.Generator().manual_seed(seed * 100 + hi + PROTOCOL_SEEDS.index(name))
+            totals: dict[str, MetricTotals] = {}
+            for w in tqdm(batches, desc=f"eval {lo}-{hi} frames, {name}", disable=not progress):
+                true_rot = quaternion_to_matrix(w.rotations)
+                masks, target_pos, target_rot = sample_eval_constraints(w.positions, true_rot, protocol(name), g)
+                for m_name, (pos, rot) in _predictions(models, rigs, sk, w, masks, target_pos, target_rot, False).items():
+                    totals.setdefault(m_name, MetricTotals()).add(pos, rot, w.positions, true_rot, masks, target_pos,
+                                                                  target_rot, true_contacts=w.contacts, feet=sk.feet)
+            results[name] = {m: t.result() for m, t in totals.items()}
+        out[f"{lo}-{hi}"] = {"windows": sum(w.shape[0] for w in batches),
+                             "truth": {k: total / max(1, count) for k, (total, count) in truth.items()},
+                             "results": results}
+    return out
 
 
 @torch.no_grad()

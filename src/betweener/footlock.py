@@ -11,11 +11,15 @@ ends so the leg does not snap.
 Where a span's pin lies:
 - a span that holds a keyframe frame is pinned where the keyframe puts the
   foot (keyframes are kept exactly, and the pin must not pull against them);
+- else a span that holds a position constraint on the foot is pinned there;
 - otherwise at the contact-weighted mean of the network's own foot
   positions over the span: its best estimate of where the foot is.
 
 User contact marks (``contact`` constraints) are planted frames whatever the
-network says; a mark of "not planted" breaks a span there.
+network says; a mark of "not planted" breaks a span there. Constraints on
+the hip or knee inside a span give way to the pin (leaving those frames out
+made the foot pop back and forth: 2x the jerk); the exact post-pass, when
+asked for, meets them again afterwards with the feet as soft rows.
 
 Shapes: local rotations (..., T, J, 3, 3), root positions (..., T, 3),
 offsets (..., J, 3), contacts (..., T, J) (feet only are read); the leading
@@ -31,7 +35,7 @@ import torch
 from .kinematics import forward_kinematics
 from .rotations import axis_angle_to_matrix
 
-BLEND = 4          # frames over which a pin fades in before a span and out after it
+BLEND = 3          # frames over which a pin fades in before a span and out after it
 MIN_SPAN = 2       # a single planted frame is not pinned: nothing can slide within it
 THRESHOLD = 0.5    # contact probability from which a frame counts as planted
 
@@ -94,15 +98,17 @@ def two_bone_ik(hip_rot: torch.Tensor, knee_rot: torch.Tensor, hip: torch.Tensor
 
 
 def lock_feet(local: torch.Tensor, root: torch.Tensor, offsets: torch.Tensor, parents: Sequence[int],
-              feet: Sequence[int], contacts: torch.Tensor, given: torch.Tensor | None = None,
-              keyframes: torch.Tensor | None = None, blend: int = BLEND) -> torch.Tensor:
+              feet: Sequence[int], contacts: torch.Tensor, masks=None, positions: torch.Tensor | None = None,
+              blend: int = BLEND) -> torch.Tensor:
     """Local rotations (B, T, J, 3, 3) with every planted foot held on its span's pin.
 
     Args:
         local: (B, T, J, 3, 3) local rotations; root (B, T, 3); offsets (B, J, 3).
         contacts: (B, T, J) contact probabilities (feet only read).
-        given: (B, T, J) bool, the entries where ``contacts`` are the user's marks (hard).
-        keyframes: (B, T) bool; keyframe frames are returned unchanged.
+        masks: the request's constraints.Masks (B, T, J): keyframe frames are returned
+            unchanged, ``contact`` entries are marks (hard), position and rotation
+            constraints are kept (module docstring).
+        positions: (B, T, J, 3) the position constraints' values, where ``masks.position``.
 
     The root is not moved: only hips, knees and feet turn (the foot keeps its
     global orientation), so every other joint keeps its motion.
@@ -114,18 +120,24 @@ def lock_feet(local: torch.Tensor, root: torch.Tensor, offsets: torch.Tensor, pa
     parents = list(parents)
     grot, gpos = forward_kinematics(local, root, offsets[:, None], parents)    # (B, T, J, 3, 3), (B, T, J, 3)
     out = local.clone()
-    key = keyframes if keyframes is not None else torch.zeros(b, t, dtype=torch.bool, device=local.device)
+    no = torch.zeros(b, t, len(parents), dtype=torch.bool, device=local.device)
+    key = masks.keyframes if masks is not None else no[..., 0]
+    given = masks.contact if masks is not None else no
+    sparse = masks.constrained() if masks is not None else None
     for i in range(b):
         for foot in feet:
-            planted = contacts[i, :, foot] > THRESHOLD
+            hip, knee = leg_of(foot, parents)
+            planted = torch.where(given[i, :, foot], contacts[i, :, foot] > THRESHOLD,
+                                  contacts[i, :, foot] > THRESHOLD)
             weight = contacts[i, :, foot].clamp(0.0, 1.0)
-            if given is not None:
-                planted = torch.where(given[i, :, foot], contacts[i, :, foot] > THRESHOLD, planted)
-            targets, amount = _pins(gpos[i, :, foot], weight, planted, key[i], blend)
+            placed = sparse.position[i, :, foot] if sparse is not None else None  # (T,)
+            anchors = gpos[i, :, foot].clone()
+            if placed is not None and positions is not None and placed.any():
+                anchors[placed] = positions[i, placed, foot].to(anchors.dtype)
+            targets, amount = _pins(gpos[i, :, foot], anchors, weight, planted, key[i], placed, blend)
             frames = ((amount > 0) & ~key[i]).nonzero()[:, 0]
             if len(frames) == 0:
                 continue
-            hip, knee = leg_of(foot, parents)
             p = gpos[i, frames]                                                      # (N, J, 3)
             wanted = torch.lerp(p[:, foot], targets[frames], amount[frames, None].to(p.dtype))
             new_hip, new_knee = two_bone_ik(grot[i, frames, hip], grot[i, frames, knee], p[:, hip], p[:, knee],
@@ -137,10 +149,11 @@ def lock_feet(local: torch.Tensor, root: torch.Tensor, offsets: torch.Tensor, pa
     return out
 
 
-def _pins(foot: torch.Tensor, weight: torch.Tensor, planted: torch.Tensor, keyframes: torch.Tensor,
-          blend: int) -> tuple[torch.Tensor, torch.Tensor]:
+def _pins(foot: torch.Tensor, anchors: torch.Tensor, weight: torch.Tensor, planted: torch.Tensor,
+          keyframes: torch.Tensor, placed: torch.Tensor | None, blend: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Per frame, where the foot (T, 3) is pinned (T, 3) and how much (T,) in [0, 1]:
-    1 inside a span, a cosine ramp to 0 over ``blend`` frames outside it."""
+    1 inside a span, a cosine ramp to 0 over ``blend`` frames outside it. ``anchors`` (T, 3)
+    are the foot's given positions on keyframes and on ``placed`` (T,) frames."""
     t = foot.shape[0]
     targets = foot.clone()
     amount = torch.zeros(t, dtype=foot.dtype, device=foot.device)
@@ -148,8 +161,11 @@ def _pins(foot: torch.Tensor, weight: torch.Tensor, planted: torch.Tensor, keyfr
         if last - first + 1 < MIN_SPAN:
             continue
         keys = keyframes[first:last + 1].nonzero()[:, 0]
+        given = placed[first:last + 1].nonzero()[:, 0] if placed is not None else keys[:0]
         if len(keys):
-            pin = foot[first + int(keys[0])]
+            pin = anchors[first + int(keys[0])]
+        elif len(given):
+            pin = anchors[first + int(given[0])]
         else:
             w = weight[first:last + 1, None].to(foot.dtype).clamp(min=1e-3)
             pin = (foot[first:last + 1] * w).sum(0) / w.sum()

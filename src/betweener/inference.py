@@ -10,6 +10,11 @@ A request with a ``base_motion`` goes to the editing model (SKEL-Betweener*,
 editing.py), whose node states start from that motion: the bundled one, or
 the one loaded with ``editor=``.
 
+A window longer than the network's training windows (30 frames) is made
+coarse to fine (longshot.py) by a model that takes a stride. Planted feet
+are then held in place (footlock.py: contact spans, one pin each, two-bone
+IK), user contact marks as hard pins, before the optional exact post-pass.
+
 Keyframes carry no contact labels of their own; unless a request gives a
 ``contact`` constraint on a keyframe frame, a foot counts as planted there
 when the lowest joint of the foot is within ``KEYFRAME_CONTACT_HEIGHT`` of
@@ -18,17 +23,23 @@ the ground (y = 0).
 
 from __future__ import annotations
 
+import hashlib
 import json
+import threading
+from collections import OrderedDict
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 import torch
 
-from .constraints import Masks, RequestArrays, RequestError, parse_request
+from .constraints import Masks
+from .request import RequestArrays, RequestError, parse_request
 from .data import facing_turn, yaw_matrix
 from .exact import falloff, meet_constraints
+from .footlock import lock_feet
 from .kinematics import forward_kinematics
+from .longshot import generate_long, is_long
 from .model import Inputs, Outputs, SkelBetweener
 from .motion import Motion
 from .rotations import matrix_to_quaternion, quaternion_multiply, quaternion_slerp, quaternion_to_matrix
@@ -38,9 +49,10 @@ from .skeleton import Skeleton
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "models" / "skel-betweener-bn2.pt"
 # SKEL-Betweener* (editing.py): answers the requests that carry a base motion
 DEFAULT_EDITOR = DEFAULT_CHECKPOINT.with_name("skel-betweener-star-bn2.pt")
-KEYFRAME_CONTACT_HEIGHT = 0.1  # m; a planted Bandai-Namco toe sits about 4 cm up
+KEYFRAME_CONTACT_HEIGHT = 0.065  # m; the most accurate on the validation frames (97% against 91% at 0.1)
 BACKENDS = ("torchscript", "onnx", "torch")
 DEFAULT_BACKEND = "torchscript"  # the fastest on a CPU that starts at once: docs/model.md, "Real-time inference"
+CACHED_PASSES = 256  # coarse and fine passes of long shots kept for reuse (a few shots' worth)
 DEFAULT_THREADS = 1  # 2 threads were 2-15x slower while training held both cores (docs/model.md)
 
 
@@ -55,8 +67,12 @@ class Inbetweener:
 
     def __init__(self, model: SkelBetweener, skeleton: Skeleton, fps: float = 30.0,
                  forward: Callable[[Inputs], Outputs] | None = None, threads: int = DEFAULT_THREADS,
-                 neutral_pose: dict | None = None, editor: "Inbetweener | None" = None):
+                 neutral_pose: dict | None = None, editor: "Inbetweener | None" = None, lock_feet: bool = True):
         self.model, self.skeleton, self.fps = model.eval(), skeleton, fps
+        self.lock_feet = lock_feet  # planted feet held on their spans' pins (footlock.py)
+        # the passes of long shots (longshot.py) by their request: an edit reruns only its segment
+        self._passes: OrderedDict[str, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = OrderedDict()
+        self._passes_lock = threading.Lock()
         self.forward, self.threads = forward or self.model, threads
         # {"rotations": (J, 4) local, "root_position": (3,)}: the training data's average pose
         self.neutral_pose = neutral_pose
@@ -157,7 +173,46 @@ class Inbetweener:
 
     def _generate(self, r: RequestArrays, masks: Masks) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The network's motion for a request under ``masks``, in the world frame, float64:
-        local rotations (T, J, 4), root positions (T, 3), contacts (T, J); keyframes exact."""
+        local rotations (T, J, 4), root positions (T, 3), contacts (T, J); keyframes exact.
+        A long window goes coarse to fine where the model takes a stride; planted feet are
+        then held (footlock.py), before any blend, so an area of influence holds for them too."""
+        if is_long(r.frames) and self.model.cfg.stride_input and r.base_motion is None:
+            local_q, root, contacts = generate_long(self._cached_window, r, masks)
+        else:
+            local_q, root, contacts = self._window(r, masks, 1.0)
+        sk = self.skeleton
+        if self.lock_feet and sk.feet:
+            before = quaternion_to_matrix(local_q)
+            locked = lock_feet(before[None], root[None], torch.as_tensor(sk.offsets, dtype=torch.float64)[None],
+                               sk.parents, sk.feet, contacts[None], masks, r.positions)[0]
+            changed = (locked != before).flatten(-2).any(-1)                             # (T, J)
+            q = matrix_to_quaternion(locked[changed])
+            local_q[changed] = q * torch.sign((q * local_q[changed]).sum(-1, keepdim=True) + 1e-30)
+        return local_q, root, contacts
+
+    def _cached_window(self, r: RequestArrays, masks: Masks,
+                       stride: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """_window, answered from the cache of passes when the same pass was run before."""
+        digest = hashlib.sha1(repr((r.frames, r.keyframe_frames, stride)).encode())
+        for x in (r.keyframe_rotations, r.keyframe_roots, masks.keyframes, masks.position, masks.rotation,
+                  masks.contact, r.positions, r.rotations, r.contacts, r.given_contacts):
+            digest.update(x.contiguous().numpy().tobytes())
+        key = digest.hexdigest()
+        with self._passes_lock:
+            hit = self._passes.get(key)
+            if hit is not None:
+                self._passes.move_to_end(key)
+        if hit is None:
+            hit = self._window(r, masks, stride)
+            with self._passes_lock:
+                self._passes[key] = hit
+                while len(self._passes) > CACHED_PASSES:
+                    self._passes.popitem(last=False)
+        return tuple(x.clone() for x in hit)
+
+    def _window(self, r: RequestArrays, masks: Masks,
+                stride: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One pass of the network over a request's window whose samples are ``stride`` frames apart."""
         sk, t = self.skeleton, r.frames
         offsets = torch.as_tensor(sk.offsets, dtype=torch.float64)
         key_rot_m = quaternion_to_matrix(r.keyframe_rotations)                          # (K, J, 3, 3)
@@ -194,7 +249,7 @@ class Inbetweener:
             base = (to_canon(gpos)[None].float(), quaternion_multiply(turn_q, grot)[None].float(),
                     base_contacts[None].float())
         inputs = Inputs(positions.float(), rotations.float(), contacts.float(), local.float(), root.float(),
-                        offsets.float()[None], masks, base)
+                        offsets.float()[None], masks, base, torch.tensor([stride]))
         with intra_op_threads(self.threads):
             out = self.forward(inputs)
         # back to the world frame, in float64

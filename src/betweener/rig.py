@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .constraints import RequestError, _finite, _nonzero, parse_base_motion, parse_request
+from .request import RequestError, _finite, _nonzero, parse_base_motion, parse_request
 from .inference import Inbetweener
 from .kinematics import forward_kinematics
 from .bvh import parse_bvh

@@ -43,7 +43,7 @@ from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from .bvh import format_bvh
-from .constraints import Quat, RequestError, Vec3
+from .request import Quat, RequestError, Vec3
 from .inference import Inbetweener
 from .rig import MAX_SHOT_FRAMES, Rig
 

@@ -263,12 +263,17 @@ class ValidationSet:
         model.eval()
         ours, interp, ours_ood, bases = MetricTotals(), MetricTotals(), MetricTotals(), MetricTotals()
         loss_sum = 0.0
+        device = next(model.parameters()).device
         for w, masks, (ood_masks, ood_pos, ood_rot), base in self.batches:
+            w, masks, ood_masks, ood_pos, ood_rot = w.to(device), masks.to(device), ood_masks.to(device), \
+                ood_pos.to(device), ood_rot.to(device)
+            if base is not None:
+                base = tuple(x.to(device) for x in base)
             arch = "twostage" if isinstance(model, TwoStage) else "skel-betweener"
             inputs, inputs_ood = inputs_from_windows(w, masks), constrained_inputs(w, ood_masks, ood_pos, ood_rot)
             if base is not None:
                 inputs, inputs_ood = with_base(inputs, base), with_base(inputs_ood, base)
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
                 outputs = model_outputs(model, inputs, arch)
                 out_ood = model(inputs_ood)
             weights = TwoStageLossWeights() if arch == "twostage" else LossWeights()
@@ -311,7 +316,7 @@ def off_motion_constraints(w, masks: Masks, fraction: float,
 
     Returns: positions (B, T, J, 3) and global rotations (B, T, J, 3, 3).
     """
-    moved = (torch.rand(w.shape[0], generator=generator) < fraction)[:, None, None]  # (B, 1, 1)
+    moved = (torch.rand(w.shape[0], generator=generator) < fraction).to(w.positions.device)[:, None, None]  # (B, 1, 1)
     sparse = masks.constrained()
     proto = PROTOCOLS["ood"]
     return move_constraints(w.positions, quaternion_to_matrix(w.rotations), sparse.position & moved,
@@ -402,12 +407,13 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
     while step < end:
         for group in opt.param_groups:
             group["lr"] = learning_rate(cfg, step)
-        w = sampler.sample()
+        w = sampler.sample().to(device)
         b, t, j = w.shape
         if cfg.base:  # a training pair (editing.py): set A makes the base motion, set B edits it
             masks_a, masks = sample_edit_masks(b, t, j, sk.feet, cfg.max_constraint_ratio, mask_rng)
+            masks_a, masks = masks_a.to(device), masks.to(device)
         else:
-            masks = sample_training_masks(b, t, j, sk.feet, cfg.max_constraint_ratio, mask_rng)
+            masks = sample_training_masks(b, t, j, sk.feet, cfg.max_constraint_ratio, mask_rng).to(device)
         targets = off_motion_constraints(w, masks, cfg.ood_fraction, mask_rng)
         inputs = constrained_inputs(w, masks, *targets)
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):

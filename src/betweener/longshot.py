@@ -1,0 +1,162 @@
+"""Long shots, coarse to fine: a gap of any length between two keyframes.
+
+The network sees windows of at most ``MAX_FRAMES`` (30) frames; its
+receptive field ends there (the paper's section 6). A longer window is made
+in two passes of the same network:
+
+1. **Coarse.** The window sampled at ``n`` = MAX_FRAMES samples, s = (T-1) /
+   (n-1) frames apart (sample i at frame round(i s)), run with its stride
+   as an input (the model is trained on such windows, data.WindowSampler):
+   the plan of where the body goes. It sees the keyframes (each interior one
+   at its nearest sample) and the root's position constraints, which move
+   the whole body; every other constraint acts in the fine pass, at its own
+   frame (on the coarse samples it would land up to s/2 frames off, and the
+   fine pass would then meet it twice, frames apart).
+2. **Fine.** The window is cut at some coarse samples (and at every interior
+   keyframe) into segments of at most MAX_FRAMES frames; each segment is a
+   window of its own between two full poses (the coarse pass's, or the
+   keyframes), with the request's constraints inside it and the coarse
+   root positions of the samples it spans as root position constraints, so
+   the timing of the coarse plan is kept.
+
+Everything is a :class:`~betweener.request.RequestArrays`, so each pass
+is a request the rig already knows how to run (``run_window``). An edit of
+a hand or a foot changes one segment's request only; the rig keeps the
+other passes' results (inference.Inbetweener's window cache), so a long
+shot edited in one place regenerates that segment alone.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from typing import Callable
+
+import torch
+
+from .constraints import Masks
+from .request import RequestArrays
+from .data import MAX_FRAMES, sample_frames
+
+# (request, masks, stride) -> local rotations (T, J, 4), root (T, 3), contacts (T, J), world frame
+WindowRunner = Callable[[RequestArrays, Masks, float], tuple[torch.Tensor, torch.Tensor, torch.Tensor]]
+
+
+def is_long(frames: int) -> bool:
+    return frames > MAX_FRAMES
+
+
+def coarse_grid(frames: int, samples: int = MAX_FRAMES) -> tuple[torch.Tensor, float]:
+    """(n,) the frames of the coarse samples of a window of ``frames`` frames, and their stride."""
+    stride = (frames - 1) / (samples - 1)
+    grid = sample_frames(samples, stride)
+    grid[-1] = frames - 1
+    return grid, stride
+
+
+def fine_keys(frames: int, grid: torch.Tensor, keyframes: list[int], longest: int = MAX_FRAMES) -> list[int]:
+    """The frames where the window is cut for the fine pass: both ends, every keyframe, and coarse
+    samples as evenly spread as segments of at most ``longest`` frames allow."""
+    bounds = sorted(set(keyframes) | {0, frames - 1})
+    keys: list[int] = []
+    samples = grid.tolist()
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        keys.append(a)
+        pieces = math.ceil((b - a) / (longest - 1))
+        if pieces > 1:
+            inside = [g for g in samples if a < g < b]
+            for k in range(1, pieces):
+                wanted = a + k * (b - a) / pieces
+                keys.append(min(inside, key=lambda g: abs(g - wanted)) if inside else round(wanted))
+    keys.append(frames - 1)
+    return sorted(set(keys))
+
+
+def coarse_request(r: RequestArrays, grid: torch.Tensor) -> RequestArrays:
+    """The request on the coarse samples: each given entry and interior keyframe at its nearest sample."""
+    n, t = len(grid), r.frames
+    stride = (t - 1) / (n - 1)
+    nearest = torch.round(torch.arange(t, dtype=torch.float64) / stride).long().clamp(0, n - 1)  # (T,)
+    m = r.masks
+    sample_of_key = {f: int(nearest[f]) for f in r.keyframe_frames}
+    sample_of_key[0], sample_of_key[t - 1] = 0, n - 1
+    keys = sorted(set(sample_of_key.values()))
+    key_rot = torch.stack([r.keyframe_rotations[[sample_of_key[f] for f in r.keyframe_frames].index(i)] for i in keys])
+    key_root = torch.stack([r.keyframe_roots[[sample_of_key[f] for f in r.keyframe_frames].index(i)] for i in keys])
+    key = torch.zeros(1, n, dtype=torch.bool)
+    key[0, keys] = True
+
+    def gather(mask: torch.Tensor, values: torch.Tensor | None):
+        """(1, T, J) mask and (1, T, J, ...) values -> the same on the n samples (interior frames only)."""
+        out_mask = torch.zeros(1, n, mask.shape[2], dtype=torch.bool)
+        out_values = None if values is None else values.new_zeros((1, n) + values.shape[2:])
+        sparse = mask & ~m.keyframes[..., None] & ~key[:, nearest, None]
+        frames, joints = torch.nonzero(sparse[0], as_tuple=True)
+        out_mask[0, nearest[frames], joints] = True
+        if values is not None:
+            out_values[0, nearest[frames], joints] = values[0, frames, joints]
+        return out_mask, out_values
+
+    root_only = torch.zeros_like(m.position)
+    root_only[..., 0] = True
+    pos_mask, positions = gather(m.position & root_only, r.positions)
+    rot_mask, rotations = gather(torch.zeros_like(m.rotation), r.rotations)
+    con_mask, contacts = gather(torch.zeros_like(m.contact), r.contacts)
+    given = torch.zeros_like(con_mask)
+    radius = torch.full((1, n, m.position.shape[2], 3), math.inf, dtype=r.radius.dtype)
+    rotations = torch.where(rot_mask[..., None, None], rotations, torch.eye(3, dtype=rotations.dtype))
+    full = key[..., None].expand_as(pos_mask)
+    masks = Masks(key, pos_mask | full, rot_mask | full, con_mask | full)
+    return replace(r, frames=n, keyframe_frames=keys, keyframe_rotations=key_rot, keyframe_roots=key_root,
+                   masks=masks, positions=positions, rotations=rotations, contacts=contacts, given_contacts=given,
+                   radius=radius)
+
+
+def segment_request(r: RequestArrays, masks: Masks, a: int, b: int, key_rot: torch.Tensor, key_root: torch.Tensor,
+                    hips: dict[int, torch.Tensor]) -> tuple[RequestArrays, Masks]:
+    """Frames a..b of ``r`` (under ``masks``) as a window between two full poses ``key_rot`` (2, J, 4) /
+    ``key_root`` (2, 3), with the root held at ``hips`` ({frame: position (3,)}) where nothing else holds it."""
+    sl = slice(a, b + 1)
+    t = b - a + 1
+    key = torch.zeros(1, t, dtype=torch.bool)
+    key[0, [0, t - 1]] = True
+    full = key[..., None].expand(1, t, masks.position.shape[2])
+    position = (masks.position[:, sl] & ~masks.keyframes[:, sl, None]) | full
+    positions = r.positions[:, sl].clone()
+    for f, p in hips.items():
+        if a < f < b and not position[0, f - a, 0]:
+            position[0, f - a, 0] = True
+            positions[0, f - a, 0] = p
+    seg_masks = Masks(key, position, (masks.rotation[:, sl] & ~masks.keyframes[:, sl, None]) | full,
+                      (masks.contact[:, sl] & ~masks.keyframes[:, sl, None]) | full)
+    seg = replace(r, frames=t, keyframe_frames=[0, t - 1], keyframe_rotations=key_rot, keyframe_roots=key_root,
+                  masks=seg_masks, positions=positions, rotations=r.rotations[:, sl], contacts=r.contacts[:, sl],
+                  given_contacts=r.given_contacts[:, sl], radius=r.radius[:, sl])
+    return seg, seg_masks
+
+
+def generate_long(run_window: WindowRunner, r: RequestArrays,
+                  masks: Masks) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The motion of a window longer than MAX_FRAMES, coarse to fine (module docstring); same
+    returns as ``run_window``: local rotations (T, J, 4), root (T, 3), contacts (T, J)."""
+    t = r.frames
+    grid, stride = coarse_grid(t)
+    coarse = coarse_request(replace(r, masks=masks), grid)
+    c_rot, c_root, _ = run_window(coarse, coarse.masks, stride)                         # (n, J, 4), (n, 3)
+    keys = fine_keys(t, grid, r.keyframe_frames)
+    pose_rot, pose_root = {}, {}
+    for i, g in enumerate(grid.tolist()):
+        pose_rot[g], pose_root[g] = c_rot[i], c_root[i]
+    for k, f in enumerate(r.keyframe_frames):
+        pose_rot[f], pose_root[f] = r.keyframe_rotations[k], r.keyframe_roots[k]
+    j = r.keyframe_rotations.shape[1]
+    local = torch.zeros(t, j, 4, dtype=torch.float64)
+    root = torch.zeros(t, 3, dtype=torch.float64)
+    contacts = torch.zeros(t, j, dtype=torch.float64)
+    hips = {g: pose_root[g] for g in grid.tolist()}
+    for a, b in zip(keys[:-1], keys[1:]):
+        seg, seg_masks = segment_request(r, masks, a, b, torch.stack([pose_rot[a], pose_rot[b]]),
+                                         torch.stack([pose_root[a], pose_root[b]]), hips)
+        q, p, c = run_window(seg, seg_masks, 1.0)
+        local[a:b + 1], root[a:b + 1], contacts[a:b + 1] = q, p, c
+    return local, root, contacts

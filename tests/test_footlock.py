@@ -1,0 +1,92 @@
+"""Planted feet: contact spans, pins, two-bone IK (footlock.py)."""
+
+import torch
+
+from betweener.constraints import keyframe_masks
+from betweener.footlock import contact_spans, lock_feet, two_bone_ik
+from betweener.kinematics import forward_kinematics
+from betweener.rotations import axis_angle_to_matrix, quaternion_to_matrix, random_quaternion
+
+# Hips, UpperLeg_L, LowerLeg_L, Foot_L, Toes_L, Spine
+PARENTS = [-1, 0, 1, 2, 3, 0]
+OFFSETS = torch.tensor([[0, 0, 0], [0.1, -0.05, 0], [0, -0.42, 0], [0, -0.41, 0], [0, -0.05, 0.12],
+                        [0, 0.2, 0]], dtype=torch.float64)
+FOOT = 3
+
+
+def _walk(frames: int = 24) -> tuple[torch.Tensor, torch.Tensor]:
+    """Local rotations (1, T, 6, 3, 3) and root (1, T, 3): a bent leg swinging a little as the root drifts."""
+    g = torch.Generator().manual_seed(0)
+    t = torch.arange(frames, dtype=torch.float64)
+    local = torch.eye(3, dtype=torch.float64).repeat(1, frames, 6, 1, 1)
+    local[0, :, 1] = axis_angle_to_matrix(torch.stack([0.2 * torch.sin(t / 4), 0 * t, 0 * t], -1))
+    local[0, :, 2] = axis_angle_to_matrix(torch.stack([0.6 + 0.1 * torch.cos(t / 3), 0 * t, 0 * t], -1))
+    local[0, :, 3] = axis_angle_to_matrix(torch.stack([-0.2 + 0 * t, 0.05 * torch.sin(t / 2), 0 * t], -1))
+    local[0, :, 5] = quaternion_to_matrix(random_quaternion((frames,), generator=g).double())
+    root = torch.stack([0.003 * t, 0.85 + 0.005 * torch.sin(t), 0.004 * t], -1)[None]
+    return local, root
+
+
+def test_contact_spans():
+    assert contact_spans(torch.tensor([0, 1, 1, 0, 1, 0, 1, 1, 1], dtype=torch.bool)) == [(1, 2), (4, 4), (6, 8)]
+    assert contact_spans(torch.zeros(4, dtype=torch.bool)) == []
+
+
+def test_two_bone_ik_reaches_every_target_in_reach_and_the_nearest_point_beyond():
+    g = torch.Generator().manual_seed(1)
+    n = 300
+    hip_rot = quaternion_to_matrix(random_quaternion((n,), generator=g).double())
+    knee_rot = quaternion_to_matrix(random_quaternion((n,), generator=g).double())
+    thigh, shin = torch.tensor([0, -0.4, 0.0], dtype=torch.float64), torch.tensor([0, -0.42, 0.0], dtype=torch.float64)
+    hip = torch.randn(n, 3, generator=g, dtype=torch.float64)
+    knee = hip + hip_rot @ thigh
+    ankle = knee + knee_rot @ shin
+    direction = torch.nn.functional.normalize(torch.randn(n, 3, generator=g, dtype=torch.float64), dim=-1)
+    reach = 0.05 + 1.0 * torch.rand(n, generator=g, dtype=torch.float64)          # some beyond 0.82 m
+    target = hip + direction * reach[:, None]
+    new_hip, new_knee = two_bone_ik(hip_rot, knee_rot, hip, knee, ankle, target)
+    got = hip + new_hip @ thigh + new_knee @ shin
+    inside = reach < 0.81
+    assert (got - target).norm(dim=-1)[inside].max() < 1e-9
+    # beyond reach: the leg straight towards the target
+    far = reach > 0.83
+    assert ((got - hip)[far] / (got - hip)[far].norm(dim=-1, keepdim=True) - direction[far]).norm(dim=-1).max() < 1e-6
+    for m in (new_hip, new_knee):  # still rotations
+        assert torch.allclose(m @ m.transpose(-1, -2), torch.eye(3, dtype=torch.float64).expand_as(m), atol=1e-12)
+
+
+def test_a_planted_span_holds_its_foot_still_and_leaves_the_rest_alone():
+    local, root = _walk()
+    t = local.shape[1]
+    contacts = torch.zeros(1, t, 6, dtype=torch.float64)
+    contacts[0, 5:15, FOOT] = 0.9
+    masks = keyframe_masks(1, t, 6, keyframes=(0, t - 1))
+    masks.contact[:] = False
+    masks.contact[:, [0, t - 1]] = True
+    out = lock_feet(local, root, OFFSETS[None], PARENTS, [FOOT], contacts, masks)
+    before_rot, before = forward_kinematics(local, root, OFFSETS[None, None], PARENTS)
+    after_rot, after = forward_kinematics(out, root, OFFSETS[None, None], PARENTS)
+    foot = after[0, 5:15, FOOT]
+    assert (foot - foot[0]).norm(dim=-1).max() < 1e-9                       # one place over the whole span
+    assert (before[0, 5:15, FOOT] - before[0, 5, FOOT]).norm(dim=-1).max() > 0.01  # where it slid before
+    assert torch.equal(out[:, :, [0, 5]], local[:, :, [0, 5]])             # root and spine untouched
+    assert torch.allclose(after_rot[0, :, FOOT], before_rot[0, :, FOOT], atol=1e-12)  # the foot keeps its turn
+    assert torch.equal(out[0, :2], local[0, :2])                            # far from the span (blend 3): as it was
+    assert torch.equal(out[0, t - 1], local[0, t - 1])
+
+
+def test_a_mark_is_a_hard_pin_and_a_position_constraint_sets_the_pin():
+    local, root = _walk()
+    t = local.shape[1]
+    contacts = torch.zeros(1, t, 6, dtype=torch.float64)                    # the network sees no contact
+    masks = keyframe_masks(1, t, 6, keyframes=(0, t - 1))
+    masks.contact[0, 8:13, FOOT] = True                                    # the user's marks
+    contacts[0, 8:13, FOOT] = 1.0
+    _, before = forward_kinematics(local, root, OFFSETS[None, None], PARENTS)
+    target = before[0, 10, FOOT] + torch.tensor([0.03, 0.0, 0.02], dtype=torch.float64)
+    positions = torch.zeros(1, t, 6, 3, dtype=torch.float64)
+    positions[0, 10, FOOT] = target
+    masks.position[0, 10, FOOT] = True
+    out = lock_feet(local, root, OFFSETS[None], PARENTS, [FOOT], contacts, masks, positions)
+    _, after = forward_kinematics(out, root, OFFSETS[None, None], PARENTS)
+    assert (after[0, 8:13, FOOT] - target).norm(dim=-1).max() < 1e-9

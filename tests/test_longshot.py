@@ -1,0 +1,89 @@
+"""Long shots, coarse to fine (longshot.py), through the rig's Inbetweener."""
+
+import numpy as np
+import pytest
+import torch
+
+from betweener.data import MAX_FRAMES
+from betweener.inference import Inbetweener, request_from_motion
+from betweener.longshot import coarse_grid, fine_keys
+from betweener.model import ModelConfig, SkelBetweener
+from betweener.motion import load_motion
+from betweener.request import parse_request
+
+
+@pytest.fixture(scope="module")
+def take(walk):
+    return load_motion(walk).with_contacts()
+
+
+@pytest.fixture(scope="module")
+def rig(take):
+    sk = take.skeleton
+    torch.manual_seed(0)
+    net = SkelBetweener(ModelConfig(width=32, layers=2, heads=2, time_encoding=8), sk.parents, sk.feet)
+    torch.nn.init.normal_(net.decoder.net[-1].weight, std=0.05)
+    return Inbetweener(net, sk)
+
+
+@pytest.mark.parametrize("frames", [31, 61, 121, 240, 500])
+def test_coarse_grid_and_fine_segments_cover_the_window(frames):
+    grid, stride = coarse_grid(frames)
+    assert len(grid) == MAX_FRAMES and grid[0] == 0 and grid[-1] == frames - 1
+    assert (grid[1:] > grid[:-1]).all() and stride == pytest.approx((frames - 1) / (MAX_FRAMES - 1))
+    keys = fine_keys(frames, grid, [0, 77 % frames, frames - 1])
+    assert keys[0] == 0 and keys[-1] == frames - 1 and (77 % frames) in keys
+    assert max(b - a + 1 for a, b in zip(keys[:-1], keys[1:])) <= MAX_FRAMES + int(stride)
+
+
+def test_a_long_window_is_one_call_with_exact_keyframes_and_its_constraints_acting(rig, take):
+    n = min(take.num_frames, 200)
+    req = request_from_motion(take, 0, n, positions=[(n // 2, "Hand_L")])
+    out = rig(req)
+    rot, root = np.asarray(out["rotations"]), np.asarray(out["root_positions"])
+    assert rot.shape == (n, 21, 4)
+    for f in (0, n - 1):
+        assert np.array_equal(rot[f], take.local_rotations[f]) and np.array_equal(root[f], take.root_positions[f])
+    moved = request_from_motion(take, 0, n, positions=[(n // 2, "Hand_L")])
+    moved["constraints"][0]["position"][1] += 0.3
+    moved["options"] = {"exact": True}
+    hand = np.asarray(rig(moved)["positions"])[n // 2, take.skeleton.index("Hand_L")]
+    assert np.linalg.norm(hand - moved["constraints"][0]["position"]) < 1e-6
+
+
+def test_an_edit_in_one_place_reruns_one_segment(rig, take):
+    n = min(take.num_frames, 200)
+    calls = []
+    window = rig._window
+
+    def counting(r, masks, stride):
+        calls.append((r.frames, stride))
+        return window(r, masks, stride)
+
+    rig._window = counting
+    rig._passes.clear()
+    try:
+        base = request_from_motion(take, 0, n, positions=[(n // 2, "Hand_L")])
+        first = np.asarray(rig(base)["positions"])
+        runs = len(calls)
+        assert runs >= 3 and calls[0][1] > 1                                   # coarse, then the segments
+        base["constraints"][0]["position"][0] += 0.05
+        second = np.asarray(rig(base)["positions"])
+        assert len(calls) == runs + 1 and calls[-1][1] == 1.0                  # the touched segment alone
+        changed = np.linalg.norm(second - first, axis=-1).max(-1) > 0
+        assert changed[n // 2] and not changed[:5].any() and not changed[-5:].any()
+    finally:
+        rig._window = window
+
+
+def test_coarse_pass_gets_the_root_constraints_at_their_nearest_samples(rig, take):
+    from betweener.longshot import coarse_request
+
+    n = 150
+    req = request_from_motion(take, 0, n, positions=[(40, "Hips"), (41, "Hand_L")])
+    r = parse_request(req, take.skeleton)
+    grid, stride = coarse_grid(n)
+    c = coarse_request(r, grid)
+    sample = round(40 / stride)
+    assert c.masks.position[0, sample, 0] and c.masks.position[0, 1:-1].sum() == 1   # the hand waits for the fine pass
+    np.testing.assert_allclose(c.positions[0, sample, 0], r.positions[0, 40, 0])
