@@ -230,20 +230,29 @@ def evaluate_long(models: dict, rigs: dict, cache: MotionCache, windows: int, se
     for lo, hi in LONG_BUCKETS:
         batches = fixed_windows(cache, windows, seed + hi, batch=10, min_frames=lo, max_frames=hi)
         truth = _truth(batches, sk)
-        results = {}
+        results, by_length = {}, {}
         for name in LONG_PROTOCOLS:
             g = torch.Generator().manual_seed(seed * 100 + hi + PROTOCOL_SEEDS.index(name))
             totals: dict[str, MetricTotals] = {}
             for w in tqdm(batches, desc=f"eval {lo}-{hi} frames, {name}", disable=not progress):
                 true_rot = quaternion_to_matrix(w.rotations)
                 masks, target_pos, target_rot = sample_eval_constraints(w.positions, true_rot, protocol(name), g)
-                for m_name, (pos, rot) in _predictions(models, rigs, sk, w, masks, target_pos, target_rot, False).items():
+                predictions = _predictions(models, rigs, sk, w, masks, target_pos, target_rot, False)
+                for m_name, (pos, rot) in predictions.items():
                     totals.setdefault(m_name, MetricTotals()).add(pos, rot, w.positions, true_rot, masks, target_pos,
                                                                   target_rot, true_contacts=w.contacts, feet=sk.feet)
+                    if name == "in-distribution":
+                        unknown = (~masks.position).double()
+                        err = position_errors(pos.double(), w.positions.double()) * unknown
+                        s, c = by_length.setdefault(m_name, {}).setdefault(str(w.shape[1]), [0.0, 0.0])
+                        by_length[m_name][str(w.shape[1])] = [s + float(err.sum()), c + float(unknown.sum())]
             results[name] = {m: t.result() for m, t in totals.items()}
         out[f"{lo}-{hi}"] = {"windows": sum(w.shape[0] for w in batches),
                              "truth": {k: total / max(1, count) for k, (total, count) in truth.items()},
-                             "results": results}
+                             "results": results,
+                             "by_length": {m: {f: v[0] / max(1.0, v[1]) for f, v in sorted(d.items(), key=lambda kv:
+                                                                                          int(kv[0]))}
+                                           for m, d in by_length.items()}}
     return out
 
 
@@ -330,6 +339,8 @@ def markdown_table(report: dict) -> str:
         lines += [f"| {m} | {v:.4f} |" for m, v in report["stability"].items()]
     if report.get("editing"):
         lines += editing_tables(report["editing"])
+    if report.get("long"):
+        lines += long_tables(report["long"])
     if report.get("by_length"):
         lengths = list(next(iter(report["by_length"].values())))
         lines += ["", "**Motion L2P by window length** (in-distribution).", "",
@@ -343,6 +354,41 @@ def markdown_table(report: dict) -> str:
         for j in joints:
             lines.append(f"| {j} | " + " | ".join(f"{report['per_joint'][m][j]:.4f}" for m in methods) + " |")
     return "\n".join(lines) + "\n"
+
+
+LONG_ROWS = {"l2p": "Motion L2P", "constraint_l2p": "Constraint L2P", "npss": "NPSS", "jerk": "Mean jerk",
+             "foot_skating": "Foot skating"}
+
+
+def long_tables(long: dict) -> list[str]:
+    """Markdown lines: per long bucket, every method's motion on both protocols, jerk and foot
+    skating also as ratios to the truth's own, L2P also as a ratio to interpolation's."""
+    lines = ["", "**Long windows** (two keyframes seconds apart; in-distribution 5% constraints and "
+             "keyframes only; jerk and foot skating as x the test motion's own, L2P as x interpolation's).", ""]
+    for bucket, b in long.items():
+        methods = list(next(iter(b["results"].values())))
+        lines += [f"*{bucket} frames* ({b['windows']} windows; the test motion's own jerk "
+                  f"{b['truth']['jerk']:.3f} cm/frame^3, foot skating {b['truth']['foot_skating']:.3f} cm/frame).", "",
+                  "| protocol | metric | " + " | ".join(methods) + " |",
+                  "| --- | --- | " + " | ".join("---" for _ in methods) + " |"]
+        for proto, res in b["results"].items():
+            interp = res["interpolation"]["l2p"]
+            for key, label in LONG_ROWS.items():
+                cells = []
+                for m in methods:
+                    v = res[m].get(key, math.nan)
+                    if math.isnan(v):
+                        cells.append("")
+                    elif key == "l2p":
+                        cells.append(f"{v:.4f} ({v / interp:.2f}x)")
+                    elif key in ("jerk", "foot_skating"):
+                        cells.append(f"{v:.3f} ({v / b['truth'][key]:.2f}x)")
+                    else:
+                        cells.append(f"{v:.4f}")
+                if any(cells):
+                    lines.append(f"| {proto} | {label} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return lines
 
 
 def write_report(report: dict, out: str | Path) -> None:

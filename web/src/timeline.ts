@@ -1,4 +1,4 @@
-import { fail, restEdit, setFrame } from './session';
+import { edit, endPreview, fail, newDragId, report, restEdit, setFrame } from './session';
 import { api } from './api';
 import { signals } from './signals';
 import { frames, state } from './state';
@@ -11,7 +11,19 @@ function $(id: string): HTMLElement {
   return document.getElementById(id)!;
 }
 
-/** Play/pause, scrubbing, frame counter, loop, fps and shot length; keyframes as markers. */
+/** A contact marked over a range of frames by Shift-dragging along the track (Alt: "free"). */
+interface Marking {
+  foot: string;
+  contact: boolean;
+  drag: string;
+  from: number;
+  to: number;
+  sent: Set<number>;
+}
+
+/** Play/pause, scrubbing, frame counter, loop, fps and shot length; keyframes as markers.
+ * Shift-drag along the track marks the selected foot planted over the frames it passes (Alt-Shift:
+ * free); the whole range is one undo step. */
 export function initTimeline(): void {
   const track = $('timeline-track') as HTMLCanvasElement;
   const play = $('play') as HTMLButtonElement;
@@ -75,6 +87,11 @@ export function initTimeline(): void {
       ctx.closePath();
       ctx.fill();
     }
+    if (marking) {
+      const [a, b] = [Math.min(marking.from, marking.to), Math.max(marking.from, marking.to)];
+      ctx.fillStyle = marking.contact ? 'rgba(61, 220, 132, 0.35)' : 'rgba(244, 114, 182, 0.35)';
+      ctx.fillRect(xOf(a) - 3, 12, xOf(b) - xOf(a) + 6, h - 12);
+    }
     const x = xOf(state.frame);
     ctx.strokeStyle = '#4aa3ff';
     ctx.lineWidth = 2;
@@ -96,16 +113,49 @@ export function initTimeline(): void {
   };
 
   let scrubbing = false;
+  let marking: Marking | null = null;
+  /** Mark every frame from the drag's start to ``to`` not yet sent (a fast drag skips frames). */
+  const markTo = (to: number) => {
+    if (!marking) return;
+    marking.to = to;
+    const [a, b] = [Math.min(marking.from, to), Math.max(marking.from, to)];
+    for (let f = a; f <= b; f++) {
+      if (marking.sent.has(f)) continue;
+      marking.sent.add(f);
+      edit({ op: 'set_constraint', frame: f, joint: marking.foot, contact: marking.contact, drag: marking.drag });
+    }
+    draw();
+  };
   track.addEventListener('pointerdown', (e) => {
-    scrubbing = true;
     track.setPointerCapture(e.pointerId);
-    setFrame(frameAtX(e.offsetX));
+    const frame = frameAtX(e.offsetX);
+    if (e.shiftKey) {
+      const foot = state.selectedJoint;
+      if (!foot || !state.info?.feet.includes(foot)) {
+        report(`select a foot (${state.info?.feet.join(' or ') ?? 'none'}) to mark its contact over frames`, true);
+        return;
+      }
+      marking = { foot, contact: !e.altKey, drag: newDragId(), from: frame, to: frame, sent: new Set() };
+      markTo(frame);
+      return;
+    }
+    scrubbing = true;
+    setFrame(frame);
   });
   track.addEventListener('pointermove', (e) => {
-    if (scrubbing) setFrame(frameAtX(e.offsetX));
+    if (marking) markTo(frameAtX(e.offsetX));
+    else if (scrubbing) setFrame(frameAtX(e.offsetX));
   });
   track.addEventListener('pointerup', () => {
     scrubbing = false;
+    if (marking) {
+      const m = marking;
+      marking = null;
+      const [a, b] = [Math.min(m.from, m.to), Math.max(m.from, m.to)];
+      report(`${m.foot} ${m.contact ? 'planted' : 'free'} over frames ${a}-${b}`);
+      endPreview();
+      draw();
+    }
   });
   play.addEventListener('click', () => togglePlay());
   loop.addEventListener('change', () => {

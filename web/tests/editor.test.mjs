@@ -348,6 +348,34 @@ async function importTake() {
   await page.waitForFunction(() => document.querySelector('[data-testid=take-list]').value !== '');
 }
 
+test('Shift-drag along the timeline plants the selected foot over a range: it stays within 2 mm, one undo step', async () => {
+  const [first, last] = [8, 16];
+  await page.selectOption('[data-testid=graph-joint]', 'Foot_L');
+  const track = await page.locator('[data-testid=timeline-track]').boundingBox();
+  const frames = (await session()).project.frames;
+  const xOf = (f) => track.x + 10 + (f / (frames - 1)) * (track.width - 20);
+  const y = track.y + track.height / 2;
+  const before = (await session()).project.constraints.length;
+  await page.keyboard.down('Shift');
+  await drag({ x: xOf(first), y }, { x: xOf(last), y }, 12, 400);
+  await page.keyboard.up('Shift');
+  await settle();
+  const project = (await session()).project;
+  for (let f = first; f <= last; f++) {
+    assert.equal(findConstraint(project, f, 'Foot_L', 'contact')?.contact, true, `Foot_L planted at frame ${f}`);
+  }
+  const motion = await rest(`/api/sessions/${await sessionId()}/motion`);
+  const foot = jointIndex(motion, 'Foot_L');
+  const start = motion.positions[first][foot];
+  let moved = 0;
+  for (let f = first; f <= last; f++) moved = Math.max(moved, distance(motion.positions[f][foot], start));
+  figures.planted_foot_motion_m = moved;
+  assert.ok(moved <= 0.002, `the planted foot moves ${(moved * 1000).toFixed(2)} mm over frames ${first}-${last}`);
+  await page.keyboard.press('Control+z');
+  await settle();
+  assert.equal((await session()).project.constraints.length, before, 'one undo removes the whole range');
+});
+
 test('a keyframe from an imported BVH take', async () => {
   await importTake();
   const track = await page.locator('[data-testid=timeline-track]').boundingBox();
