@@ -2,7 +2,11 @@
 
 - ``constraint_ratio.png``: constraint L2P against the constraint ratio (5%
   in-distribution, then the 10/15/20% sweep), one line per method;
-- ``window_length.png``: motion L2P against the window length;
+- ``window_length.png``: motion L2P against the window length, up to 240
+  frames when the evaluation measured long windows;
+- ``smoothness.png``: one test window's joint jerk and planted-foot speed
+  frame by frame, for each model (as ``betweener inbetween`` returns it)
+  and the mocap itself;
 - ``trajectories.png``: the paper's Fig. 4 idea: one joint's path over a
   window, seen from above and as height over time, for the truth, each
   method and the constraint points, on in-distribution and OOD windows
@@ -57,15 +61,20 @@ def plot_constraint_ratio(report: dict, png: str | Path) -> None:
 
 
 def plot_window_length(report: dict, png: str | Path) -> None:
-    """Motion L2P (cm) against the window length, per method (in-distribution protocol)."""
+    """Motion L2P (cm) against the window length, per method (in-distribution protocol), the
+    long buckets' lengths included."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(5.5, 4))
-    for method, by_length in report["by_length"].items():
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    curves: dict[str, dict[str, float]] = {m: dict(v) for m, v in report["by_length"].items()}
+    for bucket in report.get("long", {}).values():
+        for method, by_length in bucket.get("by_length", {}).items():
+            curves.setdefault(method, {}).update(by_length)
+    for method, by_length in curves.items():
         frames = sorted(by_length, key=int)
-        ax.plot([int(f) for f in frames], [100 * by_length[f] for f in frames], "o-", label=method)
+        ax.plot([int(f) for f in frames], [100 * by_length[f] for f in frames], ".-", label=method, lw=1)
     ax.set_xlabel("window length (frames)")
     ax.set_ylabel("motion L2P (cm), 5% constraints")
-    ax.legend()
+    ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(png, dpi=110)
     plt.close(fig)
@@ -184,15 +193,67 @@ def plot_editing(editors: dict, inbetweener, cache: MotionCache, png: str | Path
     plt.close(fig)
 
 
+@torch.no_grad()
+def plot_smoothness(rigs: dict, twostage: dict, cache: MotionCache, png: str | Path, seed: int = 0,
+                    frames: int = 30) -> None:
+    """Jerk (cm/frame^3, mean over joints) and each foot's speed while the mocap's foot is planted
+    (cm/frame), frame by frame over one test window with 5% constraints: each rig (the product's
+    motion), each TwoStage model and the mocap."""
+    from .evaluate import product_motion
+
+    plt = _pyplot()
+    sampler = WindowSampler(cache, batch_size=8, min_frames=frames, max_frames=frames, seed=seed + 3)
+    w = sampler.sample()
+    pick = int(w.contacts[:, :, list(cache.skeleton.feet)].sum((1, 2)).argmax())  # the window with most contact
+    w = type(w)(*(getattr(w, f)[pick:pick + 1] for f in ("local_rotations", "root_positions", "positions",
+                                                         "rotations", "contacts", "offsets")))
+    true_rot = quaternion_to_matrix(w.rotations)
+    masks, target_pos, target_rot = sample_eval_constraints(w.positions, true_rot, protocol("in-distribution"),
+                                                            torch.Generator().manual_seed(seed))
+    motions = {"mocap": w.positions.double()}
+    for name, rig in rigs.items():
+        motions[name] = product_motion(rig, w, masks, target_pos, target_rot)[0]
+    target_q = torch.where(masks.rotation[..., None], matrix_to_quaternion(target_rot), w.rotations)
+    for name, model in twostage.items():
+        motions[name] = model(Inputs(target_pos, target_q, w.contacts, w.local_rotations, w.root_positions,
+                                     w.offsets, masks)).fk_positions.double()
+    feet = list(cache.skeleton.feet)
+    fig, (a, b) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for name, p in motions.items():
+        p = p[0]
+        jerk = 100 * (p[3:] - 3 * p[2:-1] + 3 * p[1:-2] - p[:-3]).norm(dim=-1).mean(-1)          # (T-3,)
+        a.plot(range(2, frames - 1), jerk, "-" if name != "mocap" else "k-", lw=2 if name == "mocap" else 1,
+               label=name)
+        step = 100 * (p[1:, feet] - p[:-1, feet])[..., [0, 2]].norm(dim=-1)                        # (T-1, F)
+        planted = (w.contacts[0, 1:, feet] > 0.5) & (w.contacts[0, :-1, feet] > 0.5)
+        speed = torch.where(planted, step, torch.full_like(step, float("nan")))
+        b.plot(range(1, frames), speed[:, 0], "-" if name != "mocap" else "k-", lw=2 if name == "mocap" else 1,
+               label=f"{name}")
+    a.set_ylabel("jerk (cm/frame^3), mean over joints")
+    b.set_ylabel("left foot speed while planted (cm/frame)")
+    b.set_xlabel("frame")
+    a.legend(fontsize=8)
+    a.set_title(f"one {cache.split} window, 5% constraints")
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+
+
 def write_figures(report: dict, models: dict, cache: MotionCache, folder: str | Path, seed: int = 0,
                   exact: bool = False, editors: dict | None = None) -> list[Path]:
     """All the figures into ``folder`` (editing.png with ``editors``); returns their paths."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    paths = [folder / "constraint_ratio.png", folder / "window_length.png", folder / "trajectories.png"]
+    from .inference import Inbetweener
+    from .model import SkelBetweener
+
+    paths = [folder / "constraint_ratio.png", folder / "window_length.png", folder / "trajectories.png",
+             folder / "smoothness.png"]
     plot_constraint_ratio(report, paths[0])
     plot_window_length(report, paths[1])
     plot_trajectories(models, cache, paths[2], seed=seed, exact=exact)
+    rigs = {n: Inbetweener(m, cache.skeleton) for n, m in models.items() if isinstance(m, SkelBetweener)}
+    plot_smoothness(rigs, {n: m for n, m in models.items() if n not in rigs}, cache, paths[3], seed=seed)
     if editors:
         paths.append(folder / "editing.png")
         plot_editing(editors, next(iter(models.values())), cache, paths[-1], seed=seed)
