@@ -23,6 +23,28 @@ import numpy as np
 from .skeleton import Skeleton
 
 
+POSE_CONTACT_HEIGHT = 0.065  # m; on the validation frames' labels 97% right, against 91% at 0.1 m
+
+
+def pose_contacts(global_positions, skeleton: Skeleton, height: float = POSE_CONTACT_HEIGHT):
+    """Contacts of a pose seen alone (a keyframe: no speed to go by), as the training labels would
+    have them: a foot is planted when the lowest joint of its subtree is under ``height`` (Y up).
+
+    Args:
+        global_positions: (..., J, 3) torch tensor, meters.
+
+    Returns:
+        (..., J) float, 1 or 0 on the feet, 0 on every other joint.
+    """
+    import torch
+
+    out = torch.zeros(global_positions.shape[:-1], dtype=global_positions.dtype, device=global_positions.device)
+    for foot in skeleton.feet:
+        lowest = global_positions[..., skeleton.subtree(foot), 1].amin(-1)
+        out[..., foot] = (lowest < height).to(out.dtype)
+    return out
+
+
 @dataclass(frozen=True)
 class ContactThresholds:
     speed: float = 0.6        # m/s; a planted foot moves less than 2 cm/frame at 30 fps

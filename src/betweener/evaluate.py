@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -41,7 +42,9 @@ from .constraints import Masks, protocol, sample_eval_constraints
 from .request import RequestArrays
 from .data import MAX_FRAMES, MotionCache, WindowSampler, initial_guess, interpolate_positions, interpolate_rotations
 from .editing import editing_tables, evaluate_editing
+from .contacts import pose_contacts
 from .exact import meet_constraints
+from .footlock import lock_feet
 from .kinematics import forward_kinematics
 from .metrics import MetricTotals, foot_skating, mean_jerk, position_errors
 from .model import Inputs, SkelBetweener
@@ -205,13 +208,23 @@ def _predictions(models: dict, rigs: dict, sk, w, masks: Masks, target_pos, targ
     inputs = Inputs(target_pos, target_q, w.contacts, w.local_rotations, w.root_positions, w.offsets, masks)
     for m_name, model in models.items():
         rig = rigs.get(m_name)
-        if rig is not None:
+        if rig is not None and w.shape[1] > MAX_FRAMES:  # coarse to fine: window by window
             predictions[m_name] = product_motion(rig, w, masks, target_pos, target_rot)
-            if w.shape[1] <= MAX_FRAMES:
-                out = model(inputs)
-                predictions[f"{m_name} (network)"] = (out.fk_positions, out.fk_rotations)
+        elif rig is not None:
+            out = model(inputs)
+            predictions[f"{m_name} (network)"] = (out.fk_positions, out.fk_rotations)
+            # what inbetween returns, batched: keyframe contacts from the pose alone, then planted feet held
+            key_contacts = pose_contacts(w.positions, rig.skeleton)
+            given = torch.where(masks.keyframes[..., None], key_contacts, w.contacts)
+            out = model(replace(inputs, contacts=given))
+            locked = lock_feet(out.local_rotations.double(), out.root_positions.double(), w.offsets.double(), parents,
+                               sk.feet, out.contacts.double(), masks, target_pos.double())
+            out = replace(out, local_rotations=locked)
+            rot, pos = forward_kinematics(locked, out.root_positions.double(), w.offsets[:, None].double(), parents)
+            predictions[m_name] = (pos, rot)
             if with_exact:
-                predictions[f"{m_name} + exact"] = product_motion(rig, w, masks, target_pos, target_rot, exact=True)
+                predictions[f"{m_name} + exact"] = with_exact_constraints(out, w, masks, target_pos, target_rot,
+                                                                          parents)
         else:
             out = model(inputs)
             predictions[m_name] = (out.fk_positions, out.fk_rotations)

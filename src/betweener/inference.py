@@ -17,8 +17,8 @@ IK), user contact marks as hard pins, before the optional exact post-pass.
 
 Keyframes carry no contact labels of their own; unless a request gives a
 ``contact`` constraint on a keyframe frame, a foot counts as planted there
-when the lowest joint of the foot is within ``KEYFRAME_CONTACT_HEIGHT`` of
-the ground (y = 0).
+when the lowest joint of the foot is within 6.5 cm of the ground
+(contacts.pose_contacts).
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ import torch
 from .constraints import Masks
 from .request import RequestArrays, RequestError, parse_request
 from .data import facing_turn, yaw_matrix
+from .contacts import pose_contacts
 from .exact import falloff, meet_constraints
 from .footlock import lock_feet
 from .kinematics import forward_kinematics
@@ -49,7 +50,6 @@ from .skeleton import Skeleton
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "models" / "skel-betweener-bn2.pt"
 # SKEL-Betweener* (editing.py): answers the requests that carry a base motion
 DEFAULT_EDITOR = DEFAULT_CHECKPOINT.with_name("skel-betweener-star-bn2.pt")
-KEYFRAME_CONTACT_HEIGHT = 0.065  # m; the most accurate on the validation frames (97% against 91% at 0.1)
 BACKENDS = ("torchscript", "onnx", "torch")
 DEFAULT_BACKEND = "torchscript"  # the fastest on a CPU that starts at once: docs/model.md, "Real-time inference"
 CACHED_PASSES = 256  # coarse and fine passes of long shots kept for reuse (a few shots' worth)
@@ -235,11 +235,7 @@ class Inbetweener:
         root = torch.zeros(1, t, 3, dtype=torch.float64)
         root[0, frames] = to_canon(r.keyframe_roots)
         contacts = r.contacts.clone()
-        for k, f in enumerate(frames):
-            for foot in sk.feet:
-                if not r.given_contacts[0, f, foot]:
-                    lowest = key_gpos[k, sk.subtree(foot), 1].min()
-                    contacts[0, f, foot] = float(lowest < KEYFRAME_CONTACT_HEIGHT)
+        contacts[0, frames] = torch.where(r.given_contacts[0, frames], contacts[0, frames], pose_contacts(key_gpos, sk))
         base = None
         if r.base_motion is not None:  # its global motion in the canonical frame
             grot, gpos = (torch.from_numpy(x) for x in r.base_motion.global_transforms())
