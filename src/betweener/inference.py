@@ -102,12 +102,12 @@ class Inbetweener:
             raise FileNotFoundError(f"no model at {path}; train one with 'betweener train' or pass --checkpoint")
         model, skeleton, state = load_model(path)
         pose = state.get("neutral_pose")
-        if model.cfg.editing:
+        if getattr(model.cfg, "editing", False):
             return cls(model, skeleton, threads=threads, neutral_pose=pose)
         # the bundled model comes with the bundled editor; another model with the one named
         editor = Path(editor) if editor else DEFAULT_EDITOR if checkpoint is None and DEFAULT_EDITOR.exists() else None
         helper = cls.load(editor, "torch", threads) if editor else None
-        if helper is not None and not helper.model.cfg.editing:
+        if helper is not None and not helper.editing:
             raise ValueError(f"{editor}: not an editing model (train one with 'betweener train --config edit')")
         if backend == "torchscript":
             with intra_op_threads(threads):  # its warm-up runs too
@@ -117,6 +117,16 @@ class Inbetweener:
             return cls(model, skeleton, forward=load_onnx(path, model, session_options(threads)), threads=threads,
                        neutral_pose=pose, editor=helper)
         return cls(model, skeleton, threads=threads, neutral_pose=pose, editor=helper)
+
+    @property
+    def editing(self) -> bool:
+        """Whether this is an editing model (SKEL-Betweener*: requests need a base motion)."""
+        return bool(getattr(self.model.cfg, "editing", False))
+
+    @property
+    def takes_stride(self) -> bool:
+        """Whether the model takes windows of every s-th frame (long shots go coarse to fine)."""
+        return bool(getattr(self.model.cfg, "stride_input", False))
 
     def info(self) -> dict:
         """The skeleton and config, as ``betweener info --json`` prints them."""
@@ -143,12 +153,12 @@ class Inbetweener:
 
         A request with a base motion is answered by the editing model.
         """
-        if r.base_motion is not None and not self.model.cfg.editing:
+        if r.base_motion is not None and not self.editing:
             if self.editor is None:
                 raise RequestError("base_motion: no editing model (SKEL-Betweener*) is loaded; train one with "
                                    "'betweener train --config edit' and pass it as the editor")
             return self.editor.run(r)
-        if r.base_motion is None and self.model.cfg.editing:
+        if r.base_motion is None and self.editing:
             raise RequestError("base_motion: this is an editing model (SKEL-Betweener*); a request needs one")
         sk = self.skeleton
         local_q, root, contacts = self._generate(r, r.masks)
@@ -176,7 +186,7 @@ class Inbetweener:
         local rotations (T, J, 4), root positions (T, 3), contacts (T, J); keyframes exact.
         A long window goes coarse to fine where the model takes a stride; planted feet are
         then held (footlock.py), before any blend, so an area of influence holds for them too."""
-        if is_long(r.frames) and self.model.cfg.stride_input and r.base_motion is None:
+        if is_long(r.frames) and self.takes_stride and r.base_motion is None:
             local_q, root, contacts = generate_long(self._cached_window, r, masks)
         else:
             local_q, root, contacts = self._window(r, masks, 1.0)

@@ -79,7 +79,8 @@ class ModelConfig:
     editing: bool = False
     # beyond the paper (module docstring); a checkpoint without these fields had none of them
     pose_context: bool = True   # a per-frame summary of all nodes added to each node in every layer
-    smooth_output: float = 4.0  # lambda of the corrections' smoother over frames (0: none)
+    smooth_output: float = 2.0  # lambda of the corrections' smoother over frames (0: none)
+    reach_spread: float = 64.0  # lambda of the smoother whose columns spread a constrained node's reach
     stride_input: bool = True   # windows may hold every s-th frame; s is an input
 
     def __post_init__(self):
@@ -407,7 +408,8 @@ class SkelBetweener(nn.Module):
             # its neighbours as one bump (the smoother's column, 1 at its own frame), so a
             # constraint is reached without a pop
             smoother = dirichlet_smoother(x.shape[1], self.cfg.smooth_output, x.device)  # (T, T)
-            bumps = smoother / smoother.diagonal().clamp(min=1e-6)[None, :]              # (T, T), column t: bump at t
+            spread = dirichlet_smoother(x.shape[1], self.cfg.reach_spread, x.device)
+            bumps = spread / spread.diagonal().clamp(min=1e-6)[None, :]                  # (T, T), column t: bump at t
             interior = constrained & ~m.keyframes[..., None, None]                       # (B, T, J, 1)
             motion = (torch.einsum("st,btjc->bsjc", smoother, motion)
                       + torch.einsum("st,btjc->bsjc", bumps, reach * interior))

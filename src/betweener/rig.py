@@ -275,7 +275,7 @@ class Rig:
         """Editing mode: the shot becomes the imported take ``take`` (its length, its poses every
         KEY_EVERY frames and at the last as keyframes, no constraints) and the take is the base
         motion that the editing model keeps while meeting new constraints. One undoable step."""
-        if self.model.editor is None and not self.model.model.cfg.editing:
+        if self.model.editor is None and not self.model.editing:
             raise RequestError("editing: no editing model (SKEL-Betweener*) is loaded")
         if take not in self.takes:
             raise RequestError(f"take: unknown take '{take}' (imported: {', '.join(self.takes) or 'none'})")

@@ -229,7 +229,7 @@ def create_app(model: Inbetweener, projects: str | Path) -> FastAPI:
         return {"id": sid, "project": rig.to_project(base=False), "can_undo": bool(rig.history.undos),
                 "can_redo": bool(rig.history.redos), "takes": {n: m.num_frames for n, m in rig.takes.items()},
                 "exact": rig.exact, "editing": rig.editing,
-                "can_edit": model.editor is not None or model.model.cfg.editing}
+                "can_edit": model.editor is not None or model.editing}
 
     def edit(sid: str, change) -> dict:
         s = session(sid)
