@@ -15,9 +15,16 @@ in two passes of the same network:
 2. **Fine.** The window is cut at some coarse samples (and at every interior
    keyframe) into segments of at most MAX_FRAMES frames; each segment is a
    window of its own between two full poses (the coarse pass's, or the
-   keyframes), with the request's constraints inside it and the coarse
-   root positions of the samples it spans as root position constraints, so
-   the timing of the coarse plan is kept.
+   keyframes), with the request's constraints inside it. (Holding the root
+   also at the coarse samples between, every s frames, made the motion
+   follow the coarse pass's own error: on 20 validation windows of 61-120
+   frames, L2P 0.72x against 0.64x interpolation's, jerk 4.8x against 3.4x
+   the truth's.)
+3. **Joins.** Two segments meet at a coarse pose with velocities that
+   need not agree; over ``JOIN`` frames each side of such a join the motion
+   is blended towards its own smoothed self (a raised cosine, 1 at the
+   join), so the velocity turns there without a kink. Keyframes are never
+   joins and stay exact.
 
 Everything is a :class:`~betweener.request.RequestArrays`, so each pass
 is a request the rig already knows how to run (``run_window``). An edit of
@@ -37,6 +44,8 @@ import torch
 from .constraints import Masks
 from .request import RequestArrays
 from .data import MAX_FRAMES, sample_frames
+
+JOIN = 4  # frames on each side of a join between fine segments that are blended
 
 # (request, masks, stride) -> local rotations (T, J, 4), root (T, 3), contacts (T, J), world frame
 WindowRunner = Callable[[RequestArrays, Masks, float], tuple[torch.Tensor, torch.Tensor, torch.Tensor]]
@@ -112,21 +121,17 @@ def coarse_request(r: RequestArrays, grid: torch.Tensor) -> RequestArrays:
                    radius=radius)
 
 
-def segment_request(r: RequestArrays, masks: Masks, a: int, b: int, key_rot: torch.Tensor, key_root: torch.Tensor,
-                    hips: dict[int, torch.Tensor]) -> tuple[RequestArrays, Masks]:
+def segment_request(r: RequestArrays, masks: Masks, a: int, b: int, key_rot: torch.Tensor,
+                    key_root: torch.Tensor) -> tuple[RequestArrays, Masks]:
     """Frames a..b of ``r`` (under ``masks``) as a window between two full poses ``key_rot`` (2, J, 4) /
-    ``key_root`` (2, 3), with the root held at ``hips`` ({frame: position (3,)}) where nothing else holds it."""
+    ``key_root`` (2, 3)."""
     sl = slice(a, b + 1)
     t = b - a + 1
     key = torch.zeros(1, t, dtype=torch.bool)
     key[0, [0, t - 1]] = True
     full = key[..., None].expand(1, t, masks.position.shape[2])
     position = (masks.position[:, sl] & ~masks.keyframes[:, sl, None]) | full
-    positions = r.positions[:, sl].clone()
-    for f, p in hips.items():
-        if a < f < b and not position[0, f - a, 0]:
-            position[0, f - a, 0] = True
-            positions[0, f - a, 0] = p
+    positions = r.positions[:, sl]
     seg_masks = Masks(key, position, (masks.rotation[:, sl] & ~masks.keyframes[:, sl, None]) | full,
                       (masks.contact[:, sl] & ~masks.keyframes[:, sl, None]) | full)
     seg = replace(r, frames=t, keyframe_frames=[0, t - 1], keyframe_rotations=key_rot, keyframe_roots=key_root,
@@ -153,10 +158,43 @@ def generate_long(run_window: WindowRunner, r: RequestArrays,
     local = torch.zeros(t, j, 4, dtype=torch.float64)
     root = torch.zeros(t, 3, dtype=torch.float64)
     contacts = torch.zeros(t, j, dtype=torch.float64)
-    hips = {g: pose_root[g] for g in grid.tolist()}
     for a, b in zip(keys[:-1], keys[1:]):
         seg, seg_masks = segment_request(r, masks, a, b, torch.stack([pose_rot[a], pose_rot[b]]),
-                                         torch.stack([pose_root[a], pose_root[b]]), hips)
+                                         torch.stack([pose_root[a], pose_root[b]]))
         q, p, c = run_window(seg, seg_masks, 1.0)
         local[a:b + 1], root[a:b + 1], contacts[a:b + 1] = q, p, c
-    return local, root, contacts
+    joins = [k for k in keys[1:-1] if k not in r.keyframe_frames]
+    return (*smooth_joins(local, root, joins, r.keyframe_frames), contacts)
+
+
+def smooth_joins(local: torch.Tensor, root: torch.Tensor, joins: list[int], keyframes: list[int],
+                 width: int = JOIN) -> tuple[torch.Tensor, torch.Tensor]:
+    """Local rotations (T, J, 4) and root (T, 3) blended towards their smoothed selves around each
+    join frame (module docstring); keyframe frames kept."""
+    t = local.shape[0]
+    if not joins:
+        return local, root
+    frames = torch.arange(t, dtype=torch.float64)
+    gap = (frames[:, None] - torch.tensor(joins, dtype=torch.float64)[None]).abs().amin(1)   # (T,)
+    weight = torch.where(gap <= width, 0.5 * (1 + torch.cos(torch.pi * gap / (width + 1))), torch.zeros_like(gap))
+    weight[keyframes] = 0.0
+    q = local.clone()
+    flip = ((q[1:] * q[:-1]).sum(-1) < 0).to(torch.float64)                                   # (T-1, J)
+    sign = 1 - 2 * (torch.cumsum(flip, 0) % 2)                                                 # a continuous path
+    q[1:] = q[1:] * sign[..., None]
+    kernel = torch.exp(-0.5 * (torch.arange(-width, width + 1, dtype=torch.float64) / (width / 2)) ** 2)
+    kernel = kernel / kernel.sum()
+
+    def smoothed(x):  # (T, C): Gaussian over frames, the ends held
+        padded = torch.cat([x[:1].expand(width, -1), x, x[-1:].expand(width, -1)])
+        return torch.nn.functional.conv1d(padded.T[:, None], kernel[None, None])[:, 0].T
+
+    sq = smoothed(q.reshape(t, -1)).reshape(q.shape)
+    sq = sq / sq.norm(dim=-1, keepdim=True)
+    w = weight[:, None, None]
+    out_q = (1 - w) * q + w * sq
+    out_q = out_q / out_q.norm(dim=-1, keepdim=True)
+    out_q[keyframes] = local[keyframes]
+    out_root = torch.lerp(root, smoothed(root), weight[:, None])
+    out_root[keyframes] = root[keyframes]
+    return out_q, out_root
