@@ -87,3 +87,21 @@ def test_coarse_pass_gets_the_root_constraints_at_their_nearest_samples(rig, tak
     sample = round(40 / stride)
     assert c.masks.position[0, sample, 0] and c.masks.position[0, 1:-1].sum() == 1   # the hand waits for the fine pass
     np.testing.assert_allclose(c.positions[0, sample, 0], r.positions[0, 40, 0])
+
+
+def test_joins_turn_smoothly_and_nothing_else_moves():
+    from betweener.longshot import JOIN, smooth_joins
+    from betweener.rotations import random_quaternion
+
+    t = 40
+    g = torch.Generator().manual_seed(0)
+    local = random_quaternion((t, 3), generator=g).double()
+    root = torch.zeros(t, 3, dtype=torch.float64)
+    root[:20, 0] = torch.arange(20.0)            # a kink at frame 19: 1 m/frame, then standing
+    root[20:, 0] = 19.0
+    q, r = smooth_joins(local, root, [19], [0, t - 1])
+    far = (torch.arange(t) - 19).abs() > JOIN
+    assert torch.equal(q[far], local[far]) and torch.equal(r[far], root[far])
+    torch.testing.assert_close(q.norm(dim=-1), torch.ones(t, 3, dtype=torch.float64))
+    accel = lambda x: (x[2:] - 2 * x[1:-1] + x[:-2]).norm(dim=-1).max()
+    assert accel(r) < 0.5 * accel(root)          # the kink is rounded off

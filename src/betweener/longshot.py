@@ -193,8 +193,7 @@ def smooth_joins(local: torch.Tensor, root: torch.Tensor, joins: list[int], keyf
     sq = sq / sq.norm(dim=-1, keepdim=True)
     w = weight[:, None, None]
     out_q = (1 - w) * q + w * sq
-    out_q = out_q / out_q.norm(dim=-1, keepdim=True)
-    out_q[keyframes] = local[keyframes]
+    out_q = torch.where(w > 0, out_q / out_q.norm(dim=-1, keepdim=True), local)  # elsewhere bit for bit
     out_root = torch.lerp(root, smoothed(root), weight[:, None])
     out_root[keyframes] = root[keyframes]
     return out_q, out_root
