@@ -346,3 +346,15 @@ def test_strided_windows_hold_every_sth_frame_and_the_model_takes_them(cache):
     masks = sample_training_masks(3, w.shape[1], 21, cache.skeleton.feet, 0.1, torch.Generator().manual_seed(0))
     out = model(inputs_from_windows(w, masks))
     assert out.fk_positions.shape == w.positions.shape
+
+
+def test_a_checkpoint_that_would_run_code_is_refused(tmp_path):
+    class Payload:
+        def __reduce__(self):
+            return (os.system, (f"touch {tmp_path / 'ran'}",))
+
+    bad = tmp_path / "bad.pt"
+    torch.save({"format": "betweener.checkpoint/1", "model": Payload()}, bad)
+    with pytest.raises(ValueError, match="not a betweener checkpoint"):
+        load_checkpoint(bad)
+    assert not (tmp_path / "ran").exists()

@@ -1,0 +1,28 @@
+"""What an animator sees of the bundled model: a big drag does not make the hand pop."""
+
+import numpy as np
+import pytest
+
+from betweener.inference import DEFAULT_CHECKPOINT, Inbetweener
+from betweener.rig import Rig
+
+
+def _jerk(p: np.ndarray) -> float:
+    """Mean norm of the third differences of a trajectory (T, 3) over frames."""
+    return float(np.linalg.norm(p[3:] - 3 * p[2:-1] + 3 * p[1:-2] - p[:-3], axis=-1).mean())
+
+
+@pytest.mark.skipif(not DEFAULT_CHECKPOINT.exists(), reason="no bundled model")
+@pytest.mark.parametrize("offset", [(0, 0.25, 0), (0.25, 0, 0), (0, 0, 0.25)])
+def test_a_25_cm_hand_drag_at_most_doubles_the_hands_jerk(offset):
+    """The rig as the editor runs it (exact post-pass on): a hand dragged 25 cm at frame 12 of a new
+    30-frame shot moves there smoothly; its mean jerk over the window stays within 2x what it was."""
+    model = Inbetweener.load(backend="torch")
+    rig = Rig.new(model, frames=30)
+    hand = model.skeleton.index("Hand_L")
+    before = rig.regenerate().global_transforms()[1][:, hand]
+    target = before[12] + np.asarray(offset)
+    rig.set_constraint(12, "Hand_L", "position", target.tolist())
+    after = rig.regenerate().global_transforms()[1][:, hand]
+    assert np.linalg.norm(after[12] - target) < 1e-6                      # met, as the editor shows it
+    assert _jerk(after) <= 2.0 * _jerk(before), f"jerk {_jerk(after) / _jerk(before):.2f}x the undragged hand's"
