@@ -294,7 +294,7 @@ class SkeletalLayer(nn.Module):
 
 class JointDecoder(nn.Module):
     """Node states -> corrections to the initial guess: position (3), 6D (6), contact logit (1),
-    and with ``smooth_output`` a constrained node's own reach (position 3, 6D 6), which the
+    and with ``smooth_output`` a reach (position 3, 6D 6) used at frames that hold a constraint, which the
     model spreads over its neighbouring frames as one smooth bump (SkelBetweener.forward)."""
 
     def __init__(self, cfg: ModelConfig):
@@ -404,13 +404,14 @@ class SkelBetweener(nn.Module):
         delta, reach = self.decoder(state)                                             # (B, T, J, 10), (B, T, J, 9)
         motion = delta[..., :9]
         if reach is not None:
-            # free corrections are smoothed over frames; a constrained node's reach moves it and
-            # its neighbours as one bump (the smoother's column, 1 at its own frame), so a
-            # constraint is reached without a pop
+            # free corrections are smoothed over frames; at a frame that holds a constraint every
+            # node also has a reach, spread over the neighbouring frames as one bump (a wider
+            # smoother's column, 1 at its own frame): every node, since a hand is reached by
+            # turning the arm, whose nodes are not the constrained one
             smoother = dirichlet_smoother(x.shape[1], self.cfg.smooth_output, x.device)  # (T, T)
             spread = dirichlet_smoother(x.shape[1], self.cfg.reach_spread, x.device)
             bumps = spread / spread.diagonal().clamp(min=1e-6)[None, :]                  # (T, T), column t: bump at t
-            interior = constrained & ~m.keyframes[..., None, None]                       # (B, T, J, 1)
+            interior = constrained.any(dim=2, keepdim=True) & ~m.keyframes[..., None, None]  # (B, T, 1, 1)
             motion = (torch.einsum("st,btjc->bsjc", smoother, motion)
                       + torch.einsum("st,btjc->bsjc", bumps, reach * interior))
         positions = x[..., :3] + POSITION_SCALE * motion[..., :3]
