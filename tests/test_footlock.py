@@ -63,7 +63,8 @@ def test_a_planted_span_holds_its_foot_still_and_leaves_the_rest_alone():
     masks = keyframe_masks(1, t, 6, keyframes=(0, t - 1))
     masks.contact[:] = False
     masks.contact[:, [0, t - 1]] = True
-    out = lock_feet(local, root, OFFSETS[None], PARENTS, [FOOT], contacts, masks)
+    out, lowered = lock_feet(local, root, OFFSETS[None], PARENTS, [FOOT], contacts, masks)
+    assert torch.equal(lowered, root)                                      # all in reach: the root stays
     before_rot, before = forward_kinematics(local, root, OFFSETS[None, None], PARENTS)
     after_rot, after = forward_kinematics(out, root, OFFSETS[None, None], PARENTS)
     foot = after[0, 5:15, FOOT]
@@ -87,6 +88,24 @@ def test_a_mark_is_a_hard_pin_and_a_position_constraint_sets_the_pin():
     positions = torch.zeros(1, t, 6, 3, dtype=torch.float64)
     positions[0, 10, FOOT] = target
     masks.position[0, 10, FOOT] = True
-    out = lock_feet(local, root, OFFSETS[None], PARENTS, [FOOT], contacts, masks, positions)
-    _, after = forward_kinematics(out, root, OFFSETS[None, None], PARENTS)
+    out, lowered = lock_feet(local, root, OFFSETS[None], PARENTS, [FOOT], contacts, masks, positions)
+    _, after = forward_kinematics(out, lowered, OFFSETS[None, None], PARENTS)
     assert (after[0, 8:13, FOOT] - target).norm(dim=-1).max() < 1e-9
+
+
+def test_a_pin_out_of_reach_lowers_the_root_smoothly_just_enough():
+    local, root = _walk()
+    t = local.shape[1]
+    root[0, :, 2] = 0.025 * torch.arange(t, dtype=torch.float64)           # 2.5 cm/frame: the leg cannot keep up
+    contacts = torch.zeros(1, t, 6, dtype=torch.float64)
+    contacts[0, 6:16, FOOT] = 0.9
+    masks = keyframe_masks(1, t, 6, keyframes=(0, t - 1))
+    masks.contact[:] = False
+    out, lowered = lock_feet(local, root, OFFSETS[None], PARENTS, [FOOT], contacts, masks)
+    _, after = forward_kinematics(out, lowered, OFFSETS[None, None], PARENTS)
+    foot = after[0, 6:16, FOOT]
+    assert (foot - foot[0]).norm(dim=-1).max() < 1e-6
+    drop = root[0, :, 1] - lowered[0, :, 1]
+    assert drop.min() >= 0 and 0 < drop.max() <= 0.15 and drop[0] == 0 and drop[-1] == 0
+    assert torch.equal(lowered[..., [0, 2]], root[..., [0, 2]])             # only down
+    assert (drop[2:] - 2 * drop[1:-1] + drop[:-2]).abs().max() < 0.5 * drop.max()  # no step in it

@@ -217,10 +217,10 @@ def _predictions(models: dict, rigs: dict, sk, w, masks: Masks, target_pos, targ
             key_contacts = pose_contacts(w.positions, rig.skeleton)
             given = torch.where(masks.keyframes[..., None], key_contacts, w.contacts)
             out = model(replace(inputs, contacts=given))
-            locked = lock_feet(out.local_rotations.double(), out.root_positions.double(), w.offsets.double(), parents,
-                               sk.feet, out.contacts.double(), masks, target_pos.double())
-            out = replace(out, local_rotations=locked)
-            rot, pos = forward_kinematics(locked, out.root_positions.double(), w.offsets[:, None].double(), parents)
+            locked, lowered = lock_feet(out.local_rotations.double(), out.root_positions.double(), w.offsets.double(),
+                                        parents, sk.feet, out.contacts.double(), masks, target_pos.double())
+            out = replace(out, local_rotations=locked, root_positions=lowered)
+            rot, pos = forward_kinematics(locked, lowered, w.offsets[:, None].double(), parents)
             predictions[m_name] = (pos, rot)
             if with_exact:
                 predictions[f"{m_name} + exact"] = with_exact_constraints(out, w, masks, target_pos, target_rot,

@@ -16,7 +16,9 @@ Where a span's pin lies:
   positions over the span: its best estimate of where the foot is.
 
 User contact marks (``contact`` constraints) are planted frames whatever the
-network says; a mark of "not planted" breaks a span there. Constraints on
+network says (a mark of "not planted" breaks a span there), and a run of
+marked frames is a span of its own, pinned apart from any contact the
+network predicts next to it. Constraints on
 the hip or knee inside a span give way to the pin (leaving those frames out
 made the foot pop back and forth: 2x the jerk); the exact post-pass, when
 asked for, meets them again afterwards with the feet as soft rows.
@@ -99,65 +101,113 @@ def two_bone_ik(hip_rot: torch.Tensor, knee_rot: torch.Tensor, hip: torch.Tensor
 
 def lock_feet(local: torch.Tensor, root: torch.Tensor, offsets: torch.Tensor, parents: Sequence[int],
               feet: Sequence[int], contacts: torch.Tensor, masks=None, positions: torch.Tensor | None = None,
-              blend: int = BLEND) -> torch.Tensor:
-    """Local rotations (B, T, J, 3, 3) with every planted foot held on its span's pin.
+              blend: int = BLEND) -> tuple[torch.Tensor, torch.Tensor]:
+    """Local rotations (B, T, J, 3, 3) and root positions (B, T, 3) with every planted foot held on
+    its span's pin.
 
     Args:
         local: (B, T, J, 3, 3) local rotations; root (B, T, 3); offsets (B, J, 3).
         contacts: (B, T, J) contact probabilities (feet only read).
         masks: the request's constraints.Masks (B, T, J): keyframe frames are returned
-            unchanged, ``contact`` entries are marks (hard), position and rotation
-            constraints are kept (module docstring).
+            unchanged, ``contact`` entries are marks (hard), position constraints on a foot
+            set its pin (module docstring).
         positions: (B, T, J, 3) the position constraints' values, where ``masks.position``.
 
-    The root is not moved: only hips, knees and feet turn (the foot keeps its
-    global orientation), so every other joint keeps its motion.
+    Hips, knees and feet turn (the foot keeps its global orientation). Where a pin is out of
+    the leg's reach the root is lowered just enough, smoothly over time (``_root_drop``), and
+    every joint comes down with it; elsewhere every other joint keeps its motion.
     """
     b, t = local.shape[:2]
     feet = list(feet)
     if not feet or t < 2:
-        return local
+        return local, root
     parents = list(parents)
     grot, gpos = forward_kinematics(local, root, offsets[:, None], parents)    # (B, T, J, 3, 3), (B, T, J, 3)
-    out = local.clone()
+    out, out_root = local.clone(), root.clone()
     no = torch.zeros(b, t, len(parents), dtype=torch.bool, device=local.device)
     key = masks.keyframes if masks is not None else no[..., 0]
     given = masks.contact if masks is not None else no
     sparse = masks.constrained() if masks is not None else None
+    legs = {foot: leg_of(foot, parents) for foot in feet}
     for i in range(b):
+        pins = {}
         for foot in feet:
-            hip, knee = leg_of(foot, parents)
-            planted = torch.where(given[i, :, foot], contacts[i, :, foot] > THRESHOLD,
-                                  contacts[i, :, foot] > THRESHOLD)
-            weight = contacts[i, :, foot].clamp(0.0, 1.0)
             placed = sparse.position[i, :, foot] if sparse is not None else None  # (T,)
             anchors = gpos[i, :, foot].clone()
             if placed is not None and positions is not None and placed.any():
                 anchors[placed] = positions[i, placed, foot].to(anchors.dtype)
-            targets, amount = _pins(gpos[i, :, foot], anchors, weight, planted, key[i], placed, blend)
-            frames = ((amount > 0) & ~key[i]).nonzero()[:, 0]
-            if len(frames) == 0:
-                continue
-            p = gpos[i, frames]                                                      # (N, J, 3)
-            wanted = torch.lerp(p[:, foot], targets[frames], amount[frames, None].to(p.dtype))
+            marked = given[i, :, foot] & ~key[i]  # the user's marks: spans of their own
+            targets, amount = _pins(gpos[i, :, foot], anchors, contacts[i, :, foot].clamp(0.0, 1.0),
+                                    contacts[i, :, foot] > THRESHOLD, marked, key[i], placed, blend)
+            amount = torch.where(key[i], torch.zeros_like(amount), amount)
+            if (amount > 0).any():
+                pins[foot] = (torch.lerp(gpos[i, :, foot], targets, amount[:, None].to(gpos.dtype)), amount)
+        if not pins:
+            continue
+        drop = _root_drop(gpos[i], pins, legs, offsets[i], key[i], blend)             # (T,)
+        out_root[i, :, 1] -= drop
+        p_all = gpos[i].clone()
+        p_all[..., 1] -= drop[:, None]
+        for foot, (wanted, amount) in pins.items():
+            hip, knee = legs[foot]
+            frames = (amount > 0).nonzero()[:, 0]
+            p = p_all[frames]                                                             # (N, J, 3)
             new_hip, new_knee = two_bone_ik(grot[i, frames, hip], grot[i, frames, knee], p[:, hip], p[:, knee],
-                                            p[:, foot], wanted)
+                                            p[:, foot], wanted[frames])
             parent_rot = grot[i, frames, parents[hip]]
             out[i, frames, hip] = parent_rot.transpose(-1, -2) @ new_hip
             out[i, frames, knee] = new_hip.transpose(-1, -2) @ new_knee
             out[i, frames, foot] = new_knee.transpose(-1, -2) @ grot[i, frames, foot]  # the foot keeps its turn
-    return out
+    return out, out_root
+
+
+MAX_DROP = 0.15    # m; the most the root is lowered for a pin out of the leg's reach
+REACH = 0.995      # share of the leg's length a pinned leg may stretch to
+
+
+def _root_drop(gpos: torch.Tensor, pins: dict, legs: dict, offsets: torch.Tensor, keyframes: torch.Tensor,
+               blend: int) -> torch.Tensor:
+    """(T,) how far to lower the root (m, >= 0) so that every pinned foot is within reach of its
+    hip: per frame the least drop that does it, spread over ``blend`` frames each side by a
+    raised cosine (the running maximum of bumps, so no frame gets less than it needs) and
+    zero on keyframes. ``gpos`` (T, J, 3); ``pins`` {foot: (wanted (T, 3), amount (T,))}."""
+    t = gpos.shape[0]
+    need = torch.zeros(t, dtype=gpos.dtype, device=gpos.device)
+    for foot, (wanted, amount) in pins.items():
+        hip, knee = legs[foot]
+        length = REACH * (offsets[knee].norm() + offsets[foot].norm()).to(gpos.dtype)
+        d = wanted - gpos[:, hip]                                                  # (T, 3) hip to target
+        across = d[:, [0, 2]].norm(dim=-1).clamp(max=length)
+        below = -d[:, 1]                                                           # how far the target is under the hip
+        drop = below - torch.sqrt(length ** 2 - across ** 2)                       # lower by this to reach
+        need = torch.maximum(need, torch.where(amount > 0, drop.clamp(min=0.0, max=MAX_DROP), torch.zeros_like(drop)))
+    if not (need > 0).any():
+        return need
+    offsets_t = torch.arange(-blend - 1, blend + 2, device=gpos.device)
+    bump = 0.5 * (1 + torch.cos(torch.pi * offsets_t.to(gpos.dtype) / (blend + 2)))  # (2 blend + 3,)
+    spread = torch.zeros_like(need)
+    for k, o in enumerate(offsets_t.tolist()):
+        shifted = torch.roll(need, o)
+        if o > 0:
+            shifted[:o] = 0
+        elif o < 0:
+            shifted[o:] = 0
+        spread = torch.maximum(spread, bump[k] * shifted)
+    return torch.where(keyframes, torch.zeros_like(spread), spread)
 
 
 def _pins(foot: torch.Tensor, anchors: torch.Tensor, weight: torch.Tensor, planted: torch.Tensor,
-          keyframes: torch.Tensor, placed: torch.Tensor | None, blend: int) -> tuple[torch.Tensor, torch.Tensor]:
+          marked: torch.Tensor, keyframes: torch.Tensor, placed: torch.Tensor | None,
+          blend: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Per frame, where the foot (T, 3) is pinned (T, 3) and how much (T,) in [0, 1]:
     1 inside a span, a cosine ramp to 0 over ``blend`` frames outside it. ``anchors`` (T, 3)
-    are the foot's given positions on keyframes and on ``placed`` (T,) frames."""
+    are the foot's given positions on keyframes and on ``placed`` (T,) frames. Marked (T,)
+    frames and the other planted ones make separate spans: a run the user marked is pinned on
+    its own, not merged with the network's contact next to it."""
     t = foot.shape[0]
     targets = foot.clone()
     amount = torch.zeros(t, dtype=foot.dtype, device=foot.device)
-    for first, last in contact_spans(planted):
+    for first, last in contact_spans(planted & marked) + contact_spans(planted & ~marked):
         if last - first + 1 < MIN_SPAN:
             continue
         keys = keyframes[first:last + 1].nonzero()[:, 0]

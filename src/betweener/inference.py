@@ -193,8 +193,9 @@ class Inbetweener:
         sk = self.skeleton
         if self.lock_feet and sk.feet:
             before = quaternion_to_matrix(local_q)
-            locked = lock_feet(before[None], root[None], torch.as_tensor(sk.offsets, dtype=torch.float64)[None],
-                               sk.parents, sk.feet, contacts[None], masks, r.positions)[0]
+            locked, lowered = lock_feet(before[None], root[None], torch.as_tensor(sk.offsets, dtype=torch.float64)[None],
+                                        sk.parents, sk.feet, contacts[None], masks, r.positions)
+            locked, root = locked[0], lowered[0]
             changed = (locked != before).flatten(-2).any(-1)                             # (T, J)
             q = matrix_to_quaternion(locked[changed])
             local_q[changed] = q * torch.sign((q * local_q[changed]).sum(-1, keepdim=True) + 1e-30)
