@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
 
     resume = Path(args.resume)
     state = load_checkpoint(resume)
-    cfg = TrainConfig.from_dict(state["train_config"])
+    cfg = TrainConfig.from_dict(state["train_config"], checkpoint=True)
     cfg.data = str(args.cache)
     cfg.out = str(args.out or os.environ.get("OUT") or GPU / "out")
     cfg.threads = 0

@@ -18,6 +18,6 @@ def test_bench_json_has_every_figure(tmp_path, capsys):
     assert set(res) >= {"hardware", "regenerate", "eager", "websocket", "exact_post_pass"}
     assert res["exact_post_pass"]["30"]["without_ms"] > 0
     for name in ("regenerate", "eager"):
-        assert set(res[name]) == {"30", "60", "120"}
+        assert set(res[name]) == {"30", "60", "120", "240"}  # 240: two keyframes, one coarse-to-fine window
     for fig in [*res["regenerate"].values(), *res["eager"].values(), res["websocket"]["30"]]:
         assert 0 < fig["median_ms"] <= fig["p95_ms"]

@@ -280,7 +280,7 @@ def test_a_new_selection_criterion_on_resume_starts_from_the_checkpoints_own_fig
     assert main(["train", "--config", str(weighted), "--resume", str(tmp_path / "run" / "last.pt"),
                  "--steps", "6", "--quiet"]) == 0
     state = load_checkpoint(tmp_path / "run" / "last.pt")
-    cfg6 = TrainConfig.from_dict(state["train_config"])
+    cfg6 = TrainConfig.from_dict(state["train_config"], checkpoint=True)
     scores = [selection_score(cfg6, first["metrics"]), selection_score(cfg6, state["metrics"])]
     assert state["best_val_l2p"] == min(scores) and scores[0] > first["metrics"]["val_l2p"]
 
@@ -307,7 +307,7 @@ def test_a_checkpoint_from_before_the_new_options_loads_as_it_was_built(cache):
            "editing": False}
     cfg = model_config(old)
     assert all(getattr(cfg, k) == v for k, v in LEGACY.items())
-    legacy = TrainConfig.from_dict({"model": old, "loss": {"position": 4.0}, "strided": 0.3})
+    legacy = TrainConfig.from_dict({"model": old, "loss": {"position": 4.0}, "strided": 0.3}, checkpoint=True)
     assert legacy.loss.velocity == 0.0 and legacy.strided == 0.0  # no stride input: no coarse windows
 
 

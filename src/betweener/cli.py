@@ -95,7 +95,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from .train import TrainConfig, load_checkpoint, train
 
     if args.config is None and args.resume:
-        cfg = TrainConfig.from_dict(load_checkpoint(args.resume)["train_config"])
+        cfg = TrainConfig.from_dict(load_checkpoint(args.resume)["train_config"], checkpoint=True)
     elif args.config in (None, "cpu"):
         cfg = TrainConfig()
     elif args.config == "paper":

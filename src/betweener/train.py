@@ -101,7 +101,9 @@ class TrainConfig:
             self.strided = 0.0  # coarse windows only for a model that is told their stride
 
     @classmethod
-    def from_dict(cls, d: dict) -> "TrainConfig":
+    def from_dict(cls, d: dict, checkpoint: bool = False) -> "TrainConfig":
+        """A config from a JSON object; ``checkpoint``: one stored in a checkpoint, whose missing
+        fields predate them (the model's options then take model.LEGACY, the velocity loss 0)."""
         known = {f.name for f in fields(cls)}
         unknown = set(d) - known
         if unknown:
@@ -114,10 +116,11 @@ class TrainConfig:
         if isinstance(d.get("model"), str):
             d["model"] = PRESETS[d["model"]]
         elif isinstance(d.get("model"), dict):
-            d["model"] = model_config(d["model"]) if arch == "skel-betweener" else model_cls(**d["model"])
+            legacy = checkpoint and arch == "skel-betweener"
+            d["model"] = model_config(d["model"]) if legacy else model_cls(**d["model"])
         d.setdefault("model", model_cls())
         if isinstance(d.get("loss"), dict):
-            legacy = {"velocity": 0.0} if arch == "skel-betweener" else {}
+            legacy = {"velocity": 0.0} if checkpoint and arch == "skel-betweener" else {}
             d["loss"] = loss_cls(**{**legacy, **d["loss"]})
         d.setdefault("loss", loss_cls())
         return cls(**d)
