@@ -28,10 +28,13 @@ def test_evaluate_reports_tables_per_joint_and_per_length_and_figures(sample_cac
     report = evaluate({"tiny": model}, cache, windows=40, seed=3, progress=False)
     res = report["results"]
     assert set(res) == {"in-distribution", "ratio-0", "ood", "ratio-10", "ratio-15", "ratio-20"}
-    assert list(res["ood"]) == [*BASELINES, "tiny"]
-    # interpolation passes through every constraint; the untrained model returns the guess
+    assert list(res["ood"]) == [*BASELINES, "tiny", "tiny (network)"]
+    # interpolation passes through every constraint; the untrained network returns the guess
     assert res["in-distribution"]["interpolation"]["constraint_l2p"] < 1e-6
-    assert math.isclose(res["ratio-0"]["tiny"]["l2p"], res["ratio-0"]["interpolation"]["l2p"], rel_tol=0.05)
+    assert math.isclose(res["ratio-0"]["tiny (network)"]["l2p"], res["ratio-0"]["interpolation"]["l2p"],
+                        rel_tol=0.05)
+    # as inbetween returns it, planted feet are held: they slide less than the network's own
+    assert res["ratio-0"]["tiny"]["foot_skating"] < res["ratio-0"]["tiny (network)"]["foot_skating"]
     assert math.isnan(res["ratio-0"]["tiny"]["constraint_l2p"])
     assert res["ood"]["interpolation"]["foot_skating"] >= 0 and res["ood"]["tiny"]["npss"] >= 0
     # more constraints, less motion error
@@ -46,8 +49,28 @@ def test_evaluate_reports_tables_per_joint_and_per_length_and_figures(sample_cac
     from betweener.figures import write_figures
 
     paths = write_figures(report, {"tiny": model}, cache, tmp_path / "figures", exact=True)
-    assert [p.name for p in paths] == ["constraint_ratio.png", "window_length.png", "trajectories.png"]
+    assert [p.name for p in paths] == ["constraint_ratio.png", "window_length.png", "trajectories.png",
+                                       "smoothness.png"]
     assert all(p.read_bytes()[:4] == b"\x89PNG" and p.stat().st_size > 10_000 for p in paths)
+
+
+def test_long_windows_are_measured_per_bucket_with_the_truths_references(sample_cache):
+    from betweener.evaluate import LONG_BUCKETS, long_tables
+
+    cache = MotionCache(sample_cache, "train")
+    sk = cache.skeleton
+    torch.manual_seed(0)
+    model = SkelBetweener(ModelConfig(width=16, layers=1, heads=2, time_encoding=8), sk.parents, sk.feet).eval()
+    report = evaluate({"tiny": model}, cache, windows=10, seed=3, protocols=("in-distribution",), progress=False,
+                      long_windows=10)
+    long = report["long"]
+    assert list(long) == [f"{lo}-{hi}" for lo, hi in LONG_BUCKETS]
+    for (lo, hi), b in zip(LONG_BUCKETS, long.values()):
+        assert b["windows"] == 10 and b["truth"]["jerk"] > 0
+        assert set(b["results"]) == {"in-distribution", "ratio-0"}
+        assert {"interpolation", "tiny"} <= set(b["results"]["ratio-0"])
+        assert all(int(f) <= hi for f in b["by_length"]["tiny"])
+    assert any("121-240 frames" in line for line in long_tables(long))
 
 
 def test_exact_rows_meet_the_constraints_on_the_same_windows(sample_cache):
@@ -57,10 +80,10 @@ def test_exact_rows_meet_the_constraints_on_the_same_windows(sample_cache):
     model = SkelBetweener(ModelConfig(width=16, layers=1, heads=2, time_encoding=8), sk.parents, sk.feet).eval()
     report = evaluate({"tiny": model}, cache, windows=20, seed=3, protocols=("in-distribution", "ratio-10"),
                       progress=False, exact=True)
-    assert list(report["results"]["ratio-10"]) == [*BASELINES, "tiny"]  # the sweep has no exact rows
+    assert list(report["results"]["ratio-10"]) == [*BASELINES, "tiny", "tiny (network)"]  # no exact rows
     assert "| tiny + exact |" not in markdown_table(report).split("**Table 2.**")[1].split("**Stability")[0]
     res = report["results"]["in-distribution"]
-    assert list(res) == [*BASELINES, "tiny", "tiny + exact"]
+    assert list(res) == [*BASELINES, "tiny", "tiny (network)", "tiny + exact"]
     assert res["tiny"]["constraint_l2p"] > 0.01 > res["tiny + exact"]["constraint_l2p"]
     assert res["tiny + exact"]["constraint_geor"] < 0.01
     assert set(report["stability"]) == {"tiny", "tiny + exact"}

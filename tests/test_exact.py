@@ -42,9 +42,17 @@ def walk_motion(walk):
 
 @pytest.fixture(scope="module")
 def generated(model, walk_motion):
-    """The tiny model's answer to a 40-frame request: (local quats (T, J, 4), root (T, 3))."""
-    r = parse_request(request_from_motion(walk_motion, 30, T, positions=POSITIONS), model.skeleton)
-    m = model.run(r)
+    """A tiny model's answer to a 40-frame request: (local quats (T, J, 4), root (T, 3)); the
+    paper's design in one pass, feet free, so these tests see the post-pass alone at work."""
+    from betweener.inference import Inbetweener
+    from betweener.model import LEGACY, ModelConfig, SkelBetweener
+
+    sk = model.skeleton
+    torch.manual_seed(0)
+    net = SkelBetweener(ModelConfig(width=32, layers=2, heads=2, time_encoding=8, **LEGACY), sk.parents, sk.feet)
+    torch.nn.init.normal_(net.decoder.net[-1].weight, std=0.05)
+    r = parse_request(request_from_motion(walk_motion, 30, T, positions=POSITIONS), sk)
+    m = Inbetweener(net, sk, lock_feet=False).run(r)
     return torch.tensor(m.local_rotations), torch.tensor(m.root_positions)
 
 

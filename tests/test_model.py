@@ -163,7 +163,7 @@ def test_a_few_training_steps_lower_the_loss(cache):
     opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
     w, masks = _batch(cache, b=4, frames=12)
     first = None
-    for _ in range(30):
+    for _ in range(60):  # the smoothed corrections start slower than free ones (30 steps: 0.99 against 0.88)
         loss = losses(model(inputs_from_windows(w, masks)), w, masks, sk.feet, LossWeights())["total"]
         first = float(loss.detach()) if first is None else first
         opt.zero_grad()
