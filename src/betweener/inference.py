@@ -178,6 +178,9 @@ class Inbetweener:
             local_q, root = meet_constraints(local_q, root, torch.as_tensor(sk.offsets, dtype=torch.float64),
                                              sk.parents, r.positions[0], c.position[0], r.rotations[0], c.rotation[0],
                                              keyframes=r.keyframe_frames, planted=planted, limits=limits)
+            if self.lock_feet and r.given_contacts.any():  # the post-pass's plant rows are soft; marks are hard
+                marks = torch.where(r.given_contacts[0], r.contacts[0], torch.zeros_like(contacts))
+                local_q, root = self._hold_feet(r, r.masks, local_q, root, marks)
         contacts_out = contacts[:, list(sk.feet)].numpy() if sk.feet else None
         return Motion(sk, local_q.numpy(), root.numpy(), self.fps, contacts_out)
 
@@ -190,16 +193,26 @@ class Inbetweener:
             local_q, root, contacts = generate_long(self._cached_window, r, masks)
         else:
             local_q, root, contacts = self._window(r, masks, 1.0)
-        sk = self.skeleton
-        if self.lock_feet and sk.feet:
-            before = quaternion_to_matrix(local_q)
-            locked, lowered = lock_feet(before[None], root[None], torch.as_tensor(sk.offsets, dtype=torch.float64)[None],
-                                        sk.parents, sk.feet, contacts[None], masks, r.positions)
-            locked, root = locked[0], lowered[0]
-            changed = (locked != before).flatten(-2).any(-1)                             # (T, J)
-            q = matrix_to_quaternion(locked[changed])
-            local_q[changed] = q * torch.sign((q * local_q[changed]).sum(-1, keepdim=True) + 1e-30)
+        if self.lock_feet:
+            local_q, root = self._hold_feet(r, masks, local_q, root, contacts)
         return local_q, root, contacts
+
+    def _hold_feet(self, r: RequestArrays, masks: Masks, local_q: torch.Tensor, root: torch.Tensor,
+                   contacts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """footlock.lock_feet on one motion (local quaternions (T, J, 4), root (T, 3), contacts (T, J));
+        the quaternions it leaves alone are returned bit for bit."""
+        sk = self.skeleton
+        if not sk.feet:
+            return local_q, root
+        before = quaternion_to_matrix(local_q)
+        locked, lowered = lock_feet(before[None], root[None], torch.as_tensor(sk.offsets, dtype=torch.float64)[None],
+                                    sk.parents, sk.feet, contacts[None], masks, r.positions)
+        locked = locked[0]
+        changed = (locked != before).flatten(-2).any(-1)                                 # (T, J)
+        q = matrix_to_quaternion(locked[changed])
+        local_q = local_q.clone()
+        local_q[changed] = q * torch.sign((q * local_q[changed]).sum(-1, keepdim=True) + 1e-30)
+        return local_q, lowered[0]
 
     def _cached_window(self, r: RequestArrays, masks: Masks,
                        stride: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
