@@ -93,14 +93,17 @@ def test_a_mark_is_a_hard_pin_and_a_position_constraint_sets_the_pin():
     assert (after[0, 8:13, FOOT] - target).norm(dim=-1).max() < 1e-9
 
 
-def test_a_pin_out_of_reach_lowers_the_root_smoothly_just_enough():
+def test_a_marked_pin_out_of_reach_lowers_the_root_smoothly_just_enough():
     local, root = _walk()
     t = local.shape[1]
     root[0, :, 2] = 0.025 * torch.arange(t, dtype=torch.float64)           # 2.5 cm/frame: the leg cannot keep up
     contacts = torch.zeros(1, t, 6, dtype=torch.float64)
-    contacts[0, 6:16, FOOT] = 0.9
+    contacts[0, 6:16, FOOT] = 1.0
     masks = keyframe_masks(1, t, 6, keyframes=(0, t - 1))
     masks.contact[:] = False
+    _, unmarked = lock_feet(local, root, OFFSETS[None], PARENTS, [FOOT], contacts, masks)
+    assert torch.equal(unmarked, root)                                      # the network's own contact: no drop
+    masks.contact[0, 6:16, FOOT] = True                                    # the user's marks
     out, lowered = lock_feet(local, root, OFFSETS[None], PARENTS, [FOOT], contacts, masks)
     _, after = forward_kinematics(out, lowered, OFFSETS[None, None], PARENTS)
     foot = after[0, 6:16, FOOT]
