@@ -19,6 +19,12 @@ Two steps, the first here and the second there:
       the same code path on this CPU for a few steps on a tiny batch: what
       the tests run, so the GPU step is known to work before it is lent.
 
+Size: the device carries the working tree (26 MB of tracked files at
+session 7, 24 MB of them checkpoints) and at most 64 MiB in all, so with the
+44 MB cache it is 3 MB over; until the cache is cut down (a subset of the
+train takes, or fewer bits), carry gpu/ from a checkout without the
+editing and TwoStage checkpoints.
+
 The script needs only torch and numpy there: it puts src/ on the path (the
 package is not installed there), and tqdm, the one other import of
 training, is carried from .venv (the device tool's ``carry``:
