@@ -10,10 +10,12 @@ draws the same constraints whichever others run beside it). Methods:
   positions, slerp orientations), the paper's initial guess;
 - ``slerp-fk``: the keyframes' local rotations slerped and the root lerped,
   through forward kinematics (a valid skeleton; constraints ignored);
-- the model(s) as ``betweener inbetween`` returns their motion: each window
-  a request to an :class:`~betweener.inference.Inbetweener` (planted feet
-  held, footlock.py; long windows coarse to fine, longshot.py), and beside
-  each SKEL-Betweener "<model> (network)", the network's own output, batched;
+- the model(s) as ``betweener inbetween`` returns their motion (keyframe
+  contacts from the pose, planted feet held, footlock.py): batched for
+  windows of up to 30 frames, which matches the rig's answer to 2 um, and
+  window by window through an :class:`~betweener.inference.Inbetweener` for
+  longer ones (coarse to fine, longshot.py); beside each SKEL-Betweener
+  "<model> (network)", the network's own output (short windows only);
 - with ``exact`` each model after the exact post-pass, on the protocols of
   Table 1 (``EXACT_PROTOCOLS``) and in the stability error: the post-pass
   runs window by window in numpy, and on the denser sweeps of Table 2 it
