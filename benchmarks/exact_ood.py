@@ -15,13 +15,12 @@ import itertools
 import numpy as np
 import torch
 
-from betweener.constraints import protocol, sample_eval_constraints
-from betweener.data import MotionCache
-from betweener.evaluate import PROTOCOL_SEEDS, fixed_windows, with_exact_constraints
-from betweener.inference import DEFAULT_CHECKPOINT
-from betweener.model import Inputs
-from betweener.rotations import matrix_to_quaternion, quaternion_to_matrix
-from betweener.train import load_model
+from betweener.core.rotations import matrix_to_quaternion, quaternion_to_matrix
+from betweener.data.cache import MotionCache
+from betweener.evaluation.evaluate import PROTOCOL_SEEDS, fixed_windows, with_exact_constraints
+from betweener.evaluation.protocols import protocol, sample_eval_constraints
+from betweener.models.registry import DEFAULT_CHECKPOINT, load_model
+from betweener.models.skel_betweener import Inputs
 
 
 def main() -> None:

@@ -26,10 +26,9 @@ from pathlib import Path
 
 import torch
 
-from betweener.inference import DEFAULT_CHECKPOINT
-from betweener.model import Inputs, Outputs
-from betweener.runtime import OnnxBetweener, TracedBetweener, example_inputs, export_onnx, session_options
-from betweener.train import load_model
+from betweener.models.registry import DEFAULT_CHECKPOINT, load_model
+from betweener.models.skel_betweener import Inputs, Outputs
+from betweener.rig.runtime import OnnxBetweener, TracedBetweener, example_inputs, export_onnx, session_options
 
 BLOCK = 10  # calls per backend before moving on to the next
 

@@ -16,8 +16,9 @@ import time
 
 import torch
 
-from betweener.inference import BACKENDS, DEFAULT_CHECKPOINT, Inbetweener, request_from_motion
-from betweener.motion import load_motion
+from betweener.formats.motion import load_motion
+from betweener.models.registry import DEFAULT_CHECKPOINT
+from betweener.rig.inference import BACKENDS, Inbetweener, request_from_motion
 
 
 def main() -> None:
@@ -32,7 +33,7 @@ def main() -> None:
     rig = Inbetweener.load(args.checkpoint, args.backend, args.threads)
     motion = load_motion(args.sample).with_contacts()
     request = request_from_motion(motion, 0, 30, positions=[(10, "Hand_L"), (20, "Foot_R")], rotations=[(15, "Head")])
-    from betweener.request import parse_request
+    from betweener.rig.request import parse_request
 
     parsed = parse_request(request, rig.skeleton)
     captured = {}

@@ -14,8 +14,9 @@ import time
 
 import torch
 
-from betweener.constraints import sample_training_masks
-from betweener.data import MotionCache, WindowSampler, features, initial_guess
+from betweener.data.cache import MotionCache, WindowSampler
+from betweener.models.features import features, initial_guess
+from betweener.models.masks import sample_training_masks
 
 
 def main() -> None:

@@ -10,17 +10,16 @@ windows, in-distribution protocol (5% constraints).
 from __future__ import annotations
 
 import argparse
-from dataclasses import asdict
 
 import torch
 
-from betweener.constraints import PROTOCOLS, sample_eval_constraints
-from betweener.data import MotionCache
-from betweener.evaluate import fixed_windows
-from betweener.metrics import MetricTotals, foot_skating, mean_jerk
-from betweener.model import Inputs, SkelBetweener, model_config
-from betweener.rotations import matrix_to_quaternion, quaternion_to_matrix
-from betweener.train import load_checkpoint
+from betweener.core.rotations import matrix_to_quaternion, quaternion_to_matrix
+from betweener.data.cache import MotionCache
+from betweener.evaluation.evaluate import fixed_windows
+from betweener.evaluation.metrics import MetricTotals, foot_skating, mean_jerk
+from betweener.evaluation.protocols import PROTOCOLS, sample_eval_constraints
+from betweener.models.registry import architecture, load_checkpoint
+from betweener.models.skel_betweener import Inputs, SkelBetweener
 
 
 @torch.no_grad()
@@ -39,7 +38,7 @@ def main() -> None:
     skate = [foot_skating(w.positions, w.contacts, sk.feet) for w in batches]
     truth_skate = sum(s for s, _ in skate) / sum(c for _, c in skate)
     for strength in args.strength:
-        cfg = model_config({**state["model_config"], "smooth_output": strength})
+        cfg = architecture("skel-betweener").config({**state["model_config"], "smooth_output": strength}, checkpoint=True)
         model = SkelBetweener(cfg, sk.parents, sk.feet).eval()
         model.load_state_dict(state["model"])
         totals, g = MetricTotals(), torch.Generator().manual_seed(0)

@@ -20,10 +20,10 @@ import time
 
 import torch
 
-from betweener.constraints import sample_training_masks
-from betweener.data import MotionCache, WindowSampler
-from betweener.model import PRESETS, LossWeights, SkelBetweener, inputs_from_windows, losses
-from betweener.train import cpu_name, native_bf16
+from betweener.data.cache import MotionCache, WindowSampler
+from betweener.models.masks import sample_training_masks
+from betweener.models.skel_betweener import PRESETS, LossWeights, SkelBetweener, inputs_from_windows, losses
+from betweener.training.train import cpu_name, native_bf16
 
 
 def throughput(cache: MotionCache, preset: str, bf16: bool, batch: int, seconds: float) -> tuple[float, int]:

@@ -66,7 +66,7 @@ def _paths() -> None:
 
 
 def pack(args: argparse.Namespace) -> int:
-    from betweener.data import pack_cache
+    from betweener.data.cache import pack_cache
 
     size = pack_cache(args.cache, GPU / "cache")
     shutil.copyfile(args.resume, GPU / "resume.pt")
@@ -78,7 +78,8 @@ def pack(args: argparse.Namespace) -> int:
 def run(args: argparse.Namespace) -> int:
     import torch
 
-    from betweener.train import TrainConfig, load_checkpoint, train
+    from betweener.models.registry import load_checkpoint
+    from betweener.training.train import TrainConfig, train
 
     resume = Path(args.resume)
     state = load_checkpoint(resume)

@@ -28,7 +28,7 @@ def walk(samples) -> Path:
 @pytest.fixture(scope="session")
 def sample_cache(tmp_path_factory, samples) -> Path:
     """A cache prepared from the sample takes (all in the train split)."""
-    from betweener.prepare import iter_folder_bvh, prepare
+    from betweener.data.prepare import iter_folder_bvh, prepare
 
     out = tmp_path_factory.mktemp("cache")
     prepare(iter_folder_bvh(SAMPLES), out, lambda name: "train", "samples", progress=False, workers=1)
@@ -38,7 +38,7 @@ def sample_cache(tmp_path_factory, samples) -> Path:
 @pytest.fixture(scope="session")
 def sample_cache_with_validation(tmp_path_factory, samples) -> Path:
     """A cache of the sample takes with the normal walk as the validation split."""
-    from betweener.prepare import iter_folder_bvh, prepare
+    from betweener.data.prepare import iter_folder_bvh, prepare
 
     out = tmp_path_factory.mktemp("cachev")
     prepare(iter_folder_bvh(SAMPLES), out, lambda n: "validation" if "walk_normal" in n else "train",
@@ -49,9 +49,9 @@ def sample_cache_with_validation(tmp_path_factory, samples) -> Path:
 @pytest.fixture(scope="session")
 def model():
     """A tiny Inbetweener with a non-zero decoder on the bundled model's skeleton (no data needed)."""
-    from betweener.inference import DEFAULT_CHECKPOINT, Inbetweener
-    from betweener.model import ModelConfig, SkelBetweener
-    from betweener.train import load_model
+    from betweener.models.registry import DEFAULT_CHECKPOINT, load_model
+    from betweener.models.skel_betweener import ModelConfig, SkelBetweener
+    from betweener.rig.inference import Inbetweener
 
     _, sk, _ = load_model(DEFAULT_CHECKPOINT)
     torch.manual_seed(0)
@@ -63,8 +63,8 @@ def model():
 @pytest.fixture(scope="session")
 def editing_model(model):
     """The tiny model with a tiny editing model (SKEL-Betweener*, non-zero decoder) beside it."""
-    from betweener.inference import Inbetweener
-    from betweener.model import ModelConfig, SkelBetweener
+    from betweener.models.skel_betweener import ModelConfig, SkelBetweener
+    from betweener.rig.inference import Inbetweener
 
     torch.manual_seed(1)
     sk = model.skeleton

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from betweener.bvh import Bvh, format_bvh
+from betweener.formats.bvh import Bvh, format_bvh
 
 # LAFAN1's 22 joints and hierarchy, with plausible bone offsets (cm)
 LAFAN1_JOINTS = [

@@ -1,11 +1,9 @@
 import json
 
-import torch
-
 from betweener.cli import main
-from betweener.inference import DEFAULT_CHECKPOINT
-from betweener.model import ModelConfig, SkelBetweener
-from betweener.train import TrainConfig, load_model, save_checkpoint
+from betweener.models.registry import DEFAULT_CHECKPOINT, load_model, save_checkpoint
+from betweener.models.skel_betweener import ModelConfig, SkelBetweener
+from betweener.training.train import TrainConfig
 
 
 def test_bench_json_has_every_figure(tmp_path, capsys):

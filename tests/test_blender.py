@@ -18,16 +18,14 @@ import os
 import re
 import subprocess
 import sys
-import urllib.request
 import zipfile
 from pathlib import Path
 
 import pytest
-
 from servers import running_server
 
 from betweener.blender import ADDON, build_addon_zip
-from betweener.inference import DEFAULT_CHECKPOINT
+from betweener.models.registry import DEFAULT_CHECKPOINT
 
 ROOT = Path(__file__).resolve().parents[1]
 BLENDER_PY = ROOT / ".venv-blender" / "bin" / "python"

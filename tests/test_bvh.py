@@ -12,17 +12,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from betweener import bvh as bvh_mod
-from betweener.bvh import (
-    CHANNEL_NAMES,
-    Bvh,
-    BvhError,
-    format_bvh,
-    parse_bvh,
-    read_bvh,
-    unit_scale,
-    write_bvh,
-)
+from betweener.formats import bvh as bvh_mod
+from betweener.formats.bvh import CHANNEL_NAMES, Bvh, BvhError, format_bvh, parse_bvh, read_bvh, unit_scale, write_bvh
 
 SAMPLES = Path("/work/shared/data/samples")
 SAMPLE_FILES = sorted(SAMPLES.glob("*.bvh")) if SAMPLES.is_dir() else []

@@ -1,16 +1,15 @@
 import copy
 import math
 
+import numpy as np
 import pytest
 import torch
 
-from betweener.constraints import (PROTOCOLS, keyframe_masks, protocol, sample_eval_constraints,
-                                   sample_training_masks)
-from betweener.request import RequestError, parse_request
-from betweener.rotations import matrix_geodesic_distance, quaternion_to_matrix, random_quaternion
-from betweener.skeleton import Skeleton
-
-import numpy as np
+from betweener.core.rotations import matrix_geodesic_distance, quaternion_to_matrix, random_quaternion
+from betweener.core.skeleton import Skeleton
+from betweener.evaluation.protocols import PROTOCOLS, protocol, sample_eval_constraints
+from betweener.models.masks import keyframe_masks, sample_training_masks
+from betweener.rig.request import RequestError, parse_request
 
 SK = Skeleton.from_hierarchy(["Hips", "Spine", "Head", "UpperLeg_L", "Foot_L", "UpperLeg_R", "Foot_R"],
                              [-1, 0, 1, 0, 3, 0, 5], np.ones((7, 3)))

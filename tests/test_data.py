@@ -1,13 +1,18 @@
-import math
 
 import pytest
 import torch
 
-from betweener.constraints import Masks, keyframe_masks, sample_training_masks
-from betweener.data import (FEATURES, MotionCache, Windows, WindowSampler, features, initial_guess,
-                            interpolate_positions, interpolate_rotations, mirror_windows, yaw_matrix)
-from betweener.kinematics import forward_kinematics
-from betweener.rotations import matrix_geodesic_distance, quaternion_geodesic_distance, quaternion_slerp, quaternion_to_matrix, matrix_to_quaternion
+from betweener.core.kinematics import forward_kinematics
+from betweener.core.rotations import (
+    matrix_geodesic_distance,
+    matrix_to_quaternion,
+    quaternion_geodesic_distance,
+    quaternion_to_matrix,
+)
+from betweener.data.cache import MotionCache, WindowSampler
+from betweener.data.windows import Windows, mirror_windows, yaw_matrix
+from betweener.models.features import FEATURES, features, initial_guess, interpolate_positions, interpolate_rotations
+from betweener.models.masks import keyframe_masks, sample_training_masks
 
 
 @pytest.fixture(scope="module")
@@ -125,7 +130,7 @@ def test_initial_guess_keeps_known_values(cache):
 
 
 def test_neutral_pose_is_an_upright_pose_over_the_origin(cache):
-    from betweener.data import neutral_pose
+    from betweener.data.cache import neutral_pose
 
     rotations, root = neutral_pose(cache, windows=512)
     sk = cache.skeleton

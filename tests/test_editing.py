@@ -5,15 +5,17 @@ import json
 import numpy as np
 import pytest
 import torch
+from test_model import _tiny_config
 
 from betweener.cli import main
-from betweener.constraints import Masks, keyframe_masks
-from betweener.data import MotionCache, WindowSampler
-from betweener.editing import (base_motion_loss, drag, edit_masks, far_frames, preservation_weights, random_bases,
-                               sample_edit_masks, truth_bases, with_base)
-from betweener.model import LossWeights, ModelConfig, SkelBetweener, inputs_from_windows
-from betweener.train import TrainConfig, load_checkpoint, save_checkpoint
-from test_model import _tiny_config
+from betweener.data.cache import MotionCache, WindowSampler
+from betweener.evaluation.editing import drag, edit_masks, far_frames
+from betweener.models.base_motion import random_bases, truth_bases, with_base
+from betweener.models.masks import Masks, keyframe_masks
+from betweener.models.registry import load_checkpoint, save_checkpoint
+from betweener.models.skel_betweener import LossWeights, ModelConfig, SkelBetweener, inputs_from_windows
+from betweener.training.editing import base_motion_loss, preservation_weights, sample_edit_masks
+from betweener.training.train import TrainConfig
 
 TINY = ModelConfig(width=32, layers=2, heads=2, time_encoding=8, temporal_radius=1)
 
@@ -122,8 +124,8 @@ WALK = "dataset-2_walk_normal_001.bvh"
 
 
 def _take_request(rig_model, motion, start=10, frames=24, constraints=()):
-    from betweener.inference import request_from_motion
-    from betweener.motion import Motion
+    from betweener.formats.motion import Motion
+    from betweener.rig.inference import request_from_motion
 
     req = request_from_motion(motion, start, frames)
     part = slice(start, start + frames)
@@ -135,14 +137,14 @@ def _take_request(rig_model, motion, start=10, frames=24, constraints=()):
 
 @pytest.fixture(scope="module")
 def walk_take(samples, model):
-    from betweener.rig import Rig
+    from betweener.rig.session import Rig
 
     rig = Rig.new(model)
     return rig.takes[rig.import_take((samples[0].parent / WALK).read_text(), "walk")]
 
 
 def test_a_request_with_a_base_motion_goes_to_the_editing_model(editing_model, model, walk_take):
-    from betweener.request import RequestError
+    from betweener.rig.request import RequestError
 
     req = _take_request(editing_model, walk_take)
     a = np.asarray(editing_model(req)["positions"])
@@ -164,7 +166,7 @@ def test_a_request_with_a_base_motion_goes_to_the_editing_model(editing_model, m
     (lambda b: b.pop("root_positions"), "base_motion: 'root_positions is missing'"),
 ])
 def test_bad_base_motions_are_refused(editing_model, walk_take, change, field):
-    from betweener.request import RequestError
+    from betweener.rig.request import RequestError
 
     req = _take_request(editing_model, walk_take)
     change(req["base_motion"])
@@ -173,9 +175,9 @@ def test_bad_base_motions_are_refused(editing_model, walk_take, change, field):
 
 
 def test_editing_mode_keys_the_take_and_undoes_in_one_step(editing_model, samples, tmp_path):
-    from betweener.request import RequestError
-    from betweener.inference import Inbetweener
-    from betweener.rig import KEY_EVERY, Rig
+    from betweener.rig.inference import Inbetweener
+    from betweener.rig.request import RequestError
+    from betweener.rig.session import KEY_EVERY, Rig
 
     rig = Rig.new(editing_model, 30)
     rig.set_constraint(10, "Hand_L", "position", [0.3, 1.2, 0.4])
@@ -213,7 +215,7 @@ def _zero_editor(tmp_path, model):
 
 
 def test_edit_motion_round_trips_a_sample_take(model, samples, tmp_path):
-    from betweener.motion import load_motion
+    from betweener.formats.motion import load_motion
 
     take = samples[0].parent / WALK
     original = load_motion(take)

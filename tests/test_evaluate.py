@@ -2,15 +2,15 @@ import math
 
 import torch
 
-from betweener.constraints import keyframe_masks
-from betweener.data import MotionCache
-from betweener.evaluate import BASELINES, evaluate, markdown_table, slerp_fk
-from betweener.model import ModelConfig, SkelBetweener
+from betweener.data.cache import MotionCache
+from betweener.evaluation.evaluate import BASELINES, evaluate, markdown_table, slerp_fk
+from betweener.models.masks import keyframe_masks
+from betweener.models.skel_betweener import ModelConfig, SkelBetweener
 
 
 def test_slerp_fk_keeps_the_keyframes_and_bone_lengths(sample_cache):
     cache = MotionCache(sample_cache, "train")
-    from betweener.data import WindowSampler
+    from betweener.data.cache import WindowSampler
 
     w = WindowSampler(cache, 3, 12, 12, seed=0).sample()
     pos, rot = slerp_fk(w, keyframe_masks(3, 12, cache.skeleton.num_joints), cache.skeleton.parents)
@@ -46,7 +46,7 @@ def test_evaluate_reports_tables_per_joint_and_per_length_and_figures(sample_cac
     assert alone["results"]["ood"] == res["ood"]
     table = markdown_table(report)
     assert "**Table 2.**" in table and "| ood | Constraint L2P |" in table and "per joint" in table
-    from betweener.figures import write_figures
+    from betweener.evaluation.figures import write_figures
 
     paths = write_figures(report, {"tiny": model}, cache, tmp_path / "figures", exact=True)
     assert [p.name for p in paths] == ["constraint_ratio.png", "window_length.png", "trajectories.png",
@@ -55,7 +55,7 @@ def test_evaluate_reports_tables_per_joint_and_per_length_and_figures(sample_cac
 
 
 def test_long_windows_are_measured_per_bucket_with_the_truths_references(sample_cache):
-    from betweener.evaluate import LONG_BUCKETS, long_tables
+    from betweener.evaluation.evaluate import LONG_BUCKETS, long_tables
 
     cache = MotionCache(sample_cache, "train")
     sk = cache.skeleton
@@ -91,7 +91,7 @@ def test_exact_rows_meet_the_constraints_on_the_same_windows(sample_cache):
 
 
 def test_stability_error_is_zero_for_a_model_that_ignores_constraints_only(sample_cache):
-    from betweener.evaluate import fixed_windows, stability_errors
+    from betweener.evaluation.evaluate import fixed_windows, stability_errors
 
     cache = MotionCache(sample_cache, "train")
     sk = cache.skeleton
@@ -110,7 +110,7 @@ def test_stability_error_is_zero_for_a_model_that_ignores_constraints_only(sampl
 
 
 def test_splice_tables_replaces_only_the_marked_part(tmp_path):
-    from betweener.evaluate import TABLES_BEGIN, TABLES_END, splice_tables
+    from betweener.evaluation.evaluate import TABLES_BEGIN, TABLES_END, splice_tables
 
     report = {"split": "test", "windows": 2, "seed": 0, "per_joint": {}, "by_length": {},
               "results": {"in-distribution": {"interpolation": {"l2p": 0.5, "geor": 0.25, "constraint_l2p": 0.0,

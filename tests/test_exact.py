@@ -6,18 +6,17 @@ import numpy as np
 import pytest
 import torch
 
-from betweener import exact
-from betweener.request import parse_request
-from betweener.inference import request_from_motion
-from betweener.kinematics import forward_kinematics
-from betweener.motion import Motion, load_motion
-from betweener.rotations import (
+from betweener.core import exact
+from betweener.core.kinematics import forward_kinematics
+from betweener.core.rotations import (
     axis_angle_to_matrix,
     matrix_geodesic_distance,
     matrix_to_quaternion,
     quaternion_to_matrix,
-    random_quaternion,
 )
+from betweener.formats.motion import Motion, load_motion
+from betweener.rig.inference import request_from_motion
+from betweener.rig.request import parse_request
 
 D = torch.float64
 
@@ -44,8 +43,8 @@ def walk_motion(walk):
 def generated(model, walk_motion):
     """A tiny model's answer to a 40-frame request: (local quats (T, J, 4), root (T, 3)); the
     paper's design in one pass, feet free, so these tests see the post-pass alone at work."""
-    from betweener.inference import Inbetweener
-    from betweener.model import LEGACY, ModelConfig, SkelBetweener
+    from betweener.models.skel_betweener import LEGACY, ModelConfig, SkelBetweener
+    from betweener.rig.inference import Inbetweener
 
     sk = model.skeleton
     torch.manual_seed(0)

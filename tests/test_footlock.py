@@ -2,10 +2,10 @@
 
 import torch
 
-from betweener.constraints import keyframe_masks
-from betweener.footlock import contact_spans, lock_feet, two_bone_ik
-from betweener.kinematics import forward_kinematics
-from betweener.rotations import axis_angle_to_matrix, quaternion_to_matrix, random_quaternion
+from betweener.core.footlock import contact_spans, lock_feet, two_bone_ik
+from betweener.core.kinematics import forward_kinematics
+from betweener.core.rotations import axis_angle_to_matrix, quaternion_to_matrix, random_quaternion
+from betweener.models.masks import keyframe_masks
 
 # Hips, UpperLeg_L, LowerLeg_L, Foot_L, Toes_L, Spine
 PARENTS = [-1, 0, 1, 2, 3, 0]

@@ -5,10 +5,11 @@ import pytest
 import torch
 
 from betweener.cli import main
-from betweener.inference import Inbetweener, request_from_motion
-from betweener.model import ModelConfig, SkelBetweener
-from betweener.motion import Motion, load_motion
-from betweener.train import TrainConfig, save_checkpoint
+from betweener.formats.motion import Motion, load_motion
+from betweener.models.registry import save_checkpoint
+from betweener.models.skel_betweener import ModelConfig, SkelBetweener
+from betweener.rig.inference import Inbetweener, request_from_motion
+from betweener.training.train import TrainConfig
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +58,7 @@ def test_world_frame_does_not_change_the_answer(checkpoint, motion):
     c, s = np.cos(0.7), np.sin(0.7)
     turn = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
     q = [np.cos(0.35), 0, np.sin(0.35), 0]
-    from betweener.rotations import quaternion_multiply
+    from betweener.core.rotations import quaternion_multiply
 
     moved = json.loads(json.dumps(req))
     for k in moved["keyframes"]:
@@ -124,7 +125,7 @@ def test_area_of_influence_leaves_farther_frames_alone(checkpoint, motion, exact
 
 
 def test_radius_is_validated(checkpoint, motion):
-    from betweener.request import RequestError
+    from betweener.rig.request import RequestError
 
     rig = Inbetweener.load(checkpoint)
     req = request_from_motion(motion, 20, 12)

@@ -2,10 +2,10 @@ import numpy as np
 import pytest
 import torch
 
-from betweener.bvh import read_bvh
-from betweener.kinematics import forward_kinematics, global_to_local, local_to_global
-from betweener.motion import Motion
-from betweener.rotations import quaternion_to_matrix, random_quaternion
+from betweener.core.kinematics import forward_kinematics, global_to_local, local_to_global
+from betweener.core.rotations import quaternion_to_matrix, random_quaternion
+from betweener.formats.bvh import read_bvh
+from betweener.formats.motion import Motion
 
 
 def _elementary(axis: str, deg: np.ndarray) -> np.ndarray:
@@ -114,7 +114,7 @@ def test_fk_rejects_wrong_shapes():
 
 
 def test_global_positions_equal_fk_positions():
-    from betweener.kinematics import global_positions
+    from betweener.core.kinematics import global_positions
 
     parents = [-1, 0, 1, 2, 1, 4, 0, 6]
     g = torch.Generator().manual_seed(5)

@@ -15,16 +15,24 @@ import math
 import numpy as np
 import pytest
 import torch
+from synthetic import LAFAN1_JOINTS
 from torch import nn
 
-from betweener.bvh import Bvh, format_bvh
 from betweener.cli import main
-from betweener.data import MotionCache
-from betweener.lafan1 import (N_PAST, TRANSITIONS, benchmark, load_caches, markdown_table, train_stats,
-                              window_count, window_starts)
-from betweener.model import ModelConfig, Outputs, SkelBetweener
-from betweener.rotations import quaternion_to_matrix
-from synthetic import LAFAN1_JOINTS
+from betweener.core.rotations import quaternion_to_matrix
+from betweener.data.cache import MotionCache
+from betweener.evaluation.lafan1 import (
+    N_PAST,
+    TRANSITIONS,
+    benchmark,
+    load_caches,
+    markdown_table,
+    train_stats,
+    window_count,
+    window_starts,
+)
+from betweener.formats.bvh import Bvh, format_bvh
+from betweener.models.skel_betweener import ModelConfig, Outputs, SkelBetweener
 
 FPS = 30.0
 SPEED = 1.5                     # m/s of the translating take
@@ -296,8 +304,9 @@ def test_cli_writes_the_table(lafan1, tmp_path, capsys):
 
 
 def test_cli_runs_checkpoints(lafan1, tmp_path, capsys):
-    from betweener.train import TrainConfig, build_model, save_checkpoint
-    from betweener.twostage import TwoStageConfig
+    from betweener.models.registry import architecture, save_checkpoint
+    from betweener.models.twostage import TwoStageConfig
+    from betweener.training.train import TrainConfig
 
     sk = MotionCache(lafan1, "test").skeleton
     torch.manual_seed(0)
@@ -305,7 +314,7 @@ def test_cli_runs_checkpoints(lafan1, tmp_path, capsys):
     for arch, cfg in (("skel-betweener", ModelConfig(width=32, layers=1, heads=2, time_encoding=8)),
                       ("twostage", TwoStageConfig(width=32, layers=1, heads=2))):
         paths.append(tmp_path / f"{arch}.pt")
-        save_checkpoint(paths[-1], build_model(arch, cfg, sk), sk, TrainConfig(arch=arch))
+        save_checkpoint(paths[-1], architecture(arch).build(cfg, sk), sk, TrainConfig(arch=arch))
     args = ["eval", "--protocol", "lafan1", "--data", str(lafan1), "--quiet"]
     assert main(args + [a for p in paths for a in ("--checkpoint", str(p))]) == 0
     rows = [ln.split(" | ")[0] for ln in capsys.readouterr().out.splitlines() if ln.startswith("| ")]

@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 import torch
 
-from betweener.data import MAX_FRAMES
-from betweener.inference import Inbetweener, request_from_motion
-from betweener.longshot import coarse_grid, fine_keys
-from betweener.model import ModelConfig, SkelBetweener
-from betweener.motion import load_motion
-from betweener.request import parse_request
+from betweener.data.windows import MAX_FRAMES
+from betweener.formats.motion import load_motion
+from betweener.models.skel_betweener import ModelConfig, SkelBetweener
+from betweener.rig.inference import Inbetweener, request_from_motion
+from betweener.rig.longshot import coarse_grid, fine_keys
+from betweener.rig.request import parse_request
 
 
 @pytest.fixture(scope="module")
@@ -77,7 +77,7 @@ def test_an_edit_in_one_place_reruns_one_segment(rig, take):
 
 
 def test_coarse_pass_gets_the_root_constraints_at_their_nearest_samples(rig, take):
-    from betweener.longshot import coarse_request
+    from betweener.rig.longshot import coarse_request
 
     n = 150
     req = request_from_motion(take, 0, n, positions=[(40, "Hips"), (41, "Hand_L")])
@@ -90,8 +90,8 @@ def test_coarse_pass_gets_the_root_constraints_at_their_nearest_samples(rig, tak
 
 
 def test_joins_turn_smoothly_and_nothing_else_moves():
-    from betweener.longshot import JOIN, smooth_joins
-    from betweener.rotations import random_quaternion
+    from betweener.core.rotations import random_quaternion
+    from betweener.rig.longshot import JOIN, smooth_joins
 
     t = 40
     g = torch.Generator().manual_seed(0)

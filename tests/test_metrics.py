@@ -2,9 +2,9 @@ import math
 
 import torch
 
-from betweener.constraints import keyframe_masks
-from betweener.metrics import MetricTotals, evaluate
-from betweener.data import yaw_matrix
+from betweener.data.windows import yaw_matrix
+from betweener.evaluation.metrics import MetricTotals, evaluate
+from betweener.models.masks import keyframe_masks
 
 
 def _motion(b=1, t=4, j=2):
@@ -54,7 +54,7 @@ def test_totals_pool_entries_across_batches():
 
 
 def test_foot_skating_counts_horizontal_speed_while_planted():
-    from betweener.metrics import foot_skating
+    from betweener.evaluation.metrics import foot_skating
 
     pos = torch.zeros(1, 4, 3, 3, dtype=torch.float64)
     pos[0, :, 1, 0] = torch.tensor([0.0, 0.01, 0.03, 0.06])   # foot 1 slides 1, 2, 3 cm per frame ...
@@ -68,7 +68,7 @@ def test_foot_skating_counts_horizontal_speed_while_planted():
 
 
 def test_npss_is_zero_for_equal_spectra_and_grows_with_jitter():
-    from betweener.metrics import continuous_quaternions, npss
+    from betweener.evaluation.metrics import continuous_quaternions, npss
 
     t = torch.linspace(0, 1, 32, dtype=torch.float64)
     smooth = torch.stack([torch.sin(2 * math.pi * t), torch.cos(2 * math.pi * t)], dim=-1)[None]  # (1, T, 2)
@@ -87,7 +87,7 @@ def test_npss_is_zero_for_equal_spectra_and_grows_with_jitter():
 
 
 def test_mean_jerk_by_hand():
-    from betweener.metrics import mean_jerk
+    from betweener.evaluation.metrics import mean_jerk
 
     pos = torch.zeros(1, 5, 1, 3, dtype=torch.float64)
     pos[0, :, 0, 0] = torch.tensor([0.0, 0.0, 0.0, 0.01, 0.0], dtype=torch.float64)  # a 1 cm blip at frame 3

@@ -1,6 +1,6 @@
-import shutil
 import json
 import os
+import shutil
 import subprocess
 import sys
 
@@ -8,12 +8,20 @@ import pytest
 import torch
 
 from betweener.cli import main
-from betweener.constraints import keyframe_masks, sample_training_masks
-from betweener.data import MotionCache, WindowSampler, initial_guess
-from betweener.model import (LossWeights, ModelConfig, SkelBetweener, inputs_from_windows, losses,
-                             spatial_neighbours)
-from betweener.rotations import matrix_geodesic_distance, quaternion_to_matrix
-from betweener.train import TrainConfig, load_checkpoint, save_checkpoint
+from betweener.core.rotations import matrix_geodesic_distance, quaternion_to_matrix
+from betweener.data.cache import MotionCache, WindowSampler
+from betweener.models.features import initial_guess
+from betweener.models.masks import keyframe_masks, sample_training_masks
+from betweener.models.registry import architecture, load_checkpoint
+from betweener.models.skel_betweener import (
+    LossWeights,
+    ModelConfig,
+    SkelBetweener,
+    inputs_from_windows,
+    losses,
+    spatial_neighbours,
+)
+from betweener.training.train import TrainConfig
 
 TINY = ModelConfig(width=32, layers=2, heads=2, time_encoding=8, temporal_radius=1)
 
@@ -132,7 +140,8 @@ def test_losses_on_hand_cases(cache):
 
 
 def test_off_motion_training_constraints_move_only_sparse_entries_and_aim_the_handles(cache):
-    from betweener.train import constrained_inputs, off_motion_constraints
+    from betweener.models.skel_betweener import constrained_inputs
+    from betweener.training.train import off_motion_constraints
 
     sk = cache.skeleton
     w, masks = _batch(cache, b=8)
@@ -232,7 +241,7 @@ def test_data_parallel_training_with_two_gloo_processes(tmp_path, sample_cache_w
 
 
 def test_three_part_projection_equals_the_linear_map_of_node_emb():
-    from betweener.model import JointEncoder
+    from betweener.models.skel_betweener import JointEncoder
 
     enc = JointEncoder(TINY, 5)
     x, known = torch.randn(2, 7, 5, 10), (torch.rand(2, 7, 5, 3) < 0.5).float()
@@ -249,7 +258,7 @@ def test_reach_is_the_gap_between_guessed_positions_and_orientations(cache):
     masks = keyframe_masks(2, 12, 21)
     hand = sk.index("Hand_L")
     masks.position[:, 6, hand] = True
-    from betweener.data import initial_guess
+    from betweener.models.features import initial_guess
 
     pos0, rot0, _ = initial_guess(w.positions, w.rotations, w.contacts, masks, sk.feet)
     reach = model._reach(pos0, rot0, w.offsets)
@@ -270,7 +279,7 @@ def test_short_and_long_windows(cache):
 
 
 def test_a_new_selection_criterion_on_resume_starts_from_the_checkpoints_own_figures(tmp_path, sample_cache_with_validation):
-    from betweener.train import selection_score
+    from betweener.training.train import selection_score
 
     cfg = _tiny_config(tmp_path, sample_cache_with_validation, steps=3)
     assert main(["train", "--config", str(cfg), "--quiet"]) == 0
@@ -286,7 +295,7 @@ def test_a_new_selection_criterion_on_resume_starts_from_the_checkpoints_own_fig
 
 
 def test_smoother_is_the_least_acceleration_solve_with_fixed_ends():
-    from betweener.model import dirichlet_smoother
+    from betweener.models.skel_betweener import dirichlet_smoother
 
     for t, strength in ((3, 1.0), (17, 2.0), (30, 16.0)):
         s = dirichlet_smoother(t, strength).double()
@@ -301,11 +310,11 @@ def test_smoother_is_the_least_acceleration_solve_with_fixed_ends():
 
 
 def test_a_checkpoint_from_before_the_new_options_loads_as_it_was_built(cache):
-    from betweener.model import LEGACY, model_config
+    from betweener.models.skel_betweener import LEGACY
 
     old = {"width": 32, "layers": 2, "heads": 2, "ffn_mult": 2, "time_encoding": 8, "temporal_radius": 1,
            "editing": False}
-    cfg = model_config(old)
+    cfg = architecture("skel-betweener").config(old, checkpoint=True)
     assert all(getattr(cfg, k) == v for k, v in LEGACY.items())
     legacy = TrainConfig.from_dict({"model": old, "loss": {"position": 4.0}, "strided": 0.3}, checkpoint=True)
     assert legacy.loss.velocity == 0.0 and legacy.strided == 0.0  # no stride input: no coarse windows
@@ -314,8 +323,8 @@ def test_a_checkpoint_from_before_the_new_options_loads_as_it_was_built(cache):
 def test_new_parts_start_as_the_old_model_did(cache):
     """Warm start (train.load_weights): with the smoother off, pose context and stride input added at
     zero give the old model's output exactly."""
-    from betweener.model import LEGACY
-    from betweener.train import load_weights
+    from betweener.models.registry import load_weights
+    from betweener.models.skel_betweener import LEGACY
 
     torch.manual_seed(0)
     old = SkelBetweener(ModelConfig(**{**TINY.__dict__, **LEGACY}), cache.skeleton.parents, cache.skeleton.feet)
@@ -331,7 +340,7 @@ def test_new_parts_start_as_the_old_model_did(cache):
 
 
 def test_strided_windows_hold_every_sth_frame_and_the_model_takes_them(cache):
-    from betweener.data import sample_frames
+    from betweener.data.windows import sample_frames
 
     sampler = WindowSampler(cache, 3, 10, 12, seed=0, strided=1.0, max_stride=4.0)
     w = sampler.sample()

@@ -2,13 +2,12 @@ import json
 
 import numpy as np
 import pytest
-
-from betweener.bvh import parse_bvh, read_bvh
-from betweener.cli import main
-from betweener.motion import Motion, load_motion, save_motion
-from betweener.rotations import quaternion_geodesic_distance
-
 import torch
+
+from betweener.cli import main
+from betweener.core.rotations import quaternion_geodesic_distance
+from betweener.formats.bvh import parse_bvh, read_bvh
+from betweener.formats.motion import Motion, load_motion, save_motion
 
 
 def _same_motion(a: Motion, b: Motion, atol=1e-6):

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from betweener.inference import DEFAULT_CHECKPOINT, Inbetweener
-from betweener.rig import Rig
+from betweener.models.registry import DEFAULT_CHECKPOINT
+from betweener.rig.inference import Inbetweener
+from betweener.rig.session import Rig
 
 
 def _jerk(p: np.ndarray) -> float:

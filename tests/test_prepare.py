@@ -4,11 +4,11 @@ import tarfile
 
 import numpy as np
 import pytest
+from synthetic import lafan1_like_bvh
 
 from betweener.cli import main
-from betweener.data import MotionCache
-from betweener.prepare import split_by_take_number, split_lafan1
-from synthetic import lafan1_like_bvh
+from betweener.data.cache import MotionCache
+from betweener.data.prepare import split_by_take_number, split_lafan1
 
 
 def test_split_by_take_number():

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-from betweener.request import RequestError
-from betweener.inference import Inbetweener
-from betweener.rig import Pose, Rig, continuous_euler
-from betweener.rotations import euler_to_matrix, matrix_geodesic_distance, quaternion_to_matrix
-from betweener.skeleton import Skeleton
+from betweener.core.rotations import euler_to_matrix, matrix_geodesic_distance, quaternion_to_matrix
+from betweener.core.skeleton import Skeleton
+from betweener.rig.inference import Inbetweener
+from betweener.rig.request import RequestError
+from betweener.rig.session import Pose, Rig, continuous_euler
 
 
 class Counting:
@@ -219,7 +219,7 @@ def test_bvh_take_frames_become_keyframes(model, tmp_path):
 
 
 def test_a_take_on_another_skeleton_is_refused(model, tmp_path):
-    from betweener.motion import Motion, save_motion
+    from betweener.formats.motion import Motion, save_motion
 
     sk = Skeleton.from_hierarchy(["Hips", "Spine"], [-1, 0], np.array([[0, 0, 0], [0, 0.1, 0]]))
     save_motion(Motion(sk, np.tile([1.0, 0, 0, 0], (3, 2, 1)), np.zeros((3, 3)), 30.0), tmp_path / "two.bvh")
@@ -253,7 +253,7 @@ def test_continuous_euler_has_no_jumps(order):
     t = torch.linspace(0, 4 * math.pi, 400, dtype=torch.float64)
     axis = torch.tensor([0.3, 0.8, 0.5], dtype=torch.float64)
     axis = axis / axis.norm()
-    from betweener.rotations import axis_angle_to_matrix
+    from betweener.core.rotations import axis_angle_to_matrix
 
     R = axis_angle_to_matrix(t[:, None] * axis)
     e = continuous_euler(R, order)

@@ -4,13 +4,14 @@ import numpy as np
 import pytest
 import torch
 
-from betweener import runtime
 from betweener.cli import main
-from betweener.inference import Inbetweener, request_from_motion
-from betweener.model import ModelConfig, SkelBetweener
-from betweener.motion import load_motion
-from betweener.skeleton import Skeleton
-from betweener.train import TrainConfig, save_checkpoint
+from betweener.core.skeleton import Skeleton
+from betweener.formats.motion import load_motion
+from betweener.models.registry import save_checkpoint
+from betweener.models.skel_betweener import ModelConfig, SkelBetweener
+from betweener.rig import runtime
+from betweener.rig.inference import Inbetweener, request_from_motion
+from betweener.training.train import TrainConfig
 
 TINY = ModelConfig(width=32, layers=1, heads=2, time_encoding=8)  # exports in about 2 s
 # for the tests of caching, where the skeleton does not matter: fewer joints export faster

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from betweener.rig import Rig
-from betweener.server import MAX_BODY_BYTES, create_app
+from betweener.rig.session import Rig
+from betweener.server.app import MAX_BODY_BYTES, create_app
 
 
 @pytest.fixture
@@ -211,7 +211,7 @@ def test_websocket_errors_name_the_field_and_the_connection_survives(client):
 
 
 def test_the_editor_is_served_at_the_root_and_the_api_still_wins(model, tmp_path, monkeypatch):
-    from betweener import server
+    from betweener.server import app as server
 
     editor = tmp_path / "static"
     (editor / "assets").mkdir(parents=True)
@@ -228,7 +228,7 @@ def test_the_editor_is_served_at_the_root_and_the_api_still_wins(model, tmp_path
 
 
 def test_without_a_build_the_root_says_how_to_build_it(model, tmp_path, monkeypatch):
-    from betweener import server
+    from betweener.server import app as server
 
     monkeypatch.setattr(server, "EDITOR", tmp_path / "missing")
     page = TestClient(create_app(model, tmp_path / "projects")).get("/")
@@ -236,8 +236,8 @@ def test_without_a_build_the_root_says_how_to_build_it(model, tmp_path, monkeypa
 
 
 def test_edit_refuses_to_start_without_the_editor_build(tmp_path, monkeypatch, capsys):
-    from betweener import server
     from betweener.cli import main
+    from betweener.server import app as server
 
     monkeypatch.setattr(server, "EDITOR", tmp_path / "missing")
     assert main(["edit", "--no-browser", "--projects", str(tmp_path / "p")]) == 1
@@ -245,7 +245,7 @@ def test_edit_refuses_to_start_without_the_editor_build(tmp_path, monkeypatch, c
 
 
 def test_at_the_session_limit_the_longest_unused_unconnected_session_makes_room(model, tmp_path, monkeypatch):
-    from betweener import server
+    from betweener.server import app as server
 
     monkeypatch.setattr(server, "MAX_SESSIONS", 3)
     c = TestClient(create_app(model, tmp_path / "projects"))

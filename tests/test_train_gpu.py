@@ -6,9 +6,10 @@ from pathlib import Path
 
 import torch
 
-from betweener.data import MotionCache, pack_cache
-from betweener.model import ModelConfig, SkelBetweener
-from betweener.train import TrainConfig, load_checkpoint, save_checkpoint
+from betweener.data.cache import MotionCache, pack_cache
+from betweener.models.registry import load_checkpoint, save_checkpoint
+from betweener.models.skel_betweener import ModelConfig, SkelBetweener
+from betweener.training.train import TrainConfig
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "train_gpu.py"
 

@@ -1,9 +1,9 @@
 import torch
 
-from betweener.constraints import sample_training_masks
-from betweener.data import MotionCache, WindowSampler
-from betweener.model import inputs_from_windows
-from betweener.twostage import TwoStage, TwoStageConfig, TwoStageLossWeights, twostage_losses
+from betweener.data.cache import MotionCache, WindowSampler
+from betweener.models.masks import sample_training_masks
+from betweener.models.skel_betweener import inputs_from_windows
+from betweener.models.twostage import TwoStage, TwoStageConfig, TwoStageLossWeights, twostage_losses
 
 TINY = TwoStageConfig(width=32, layers=1, heads=2, max_distance=8)
 
@@ -58,7 +58,8 @@ def test_a_few_training_steps_lower_the_twostage_loss(sample_cache):
 
 
 def test_twostage_trains_resumes_and_loads_through_the_common_loop(tmp_path, sample_cache_with_validation):
-    from betweener.train import TrainConfig, load_model, train
+    from betweener.models.registry import load_model
+    from betweener.training.train import TrainConfig, train
 
     cfg = TrainConfig.from_dict({"arch": "twostage", "data": str(sample_cache_with_validation),
                                  "out": str(tmp_path / "run"), "model": {"width": 32, "layers": 1, "heads": 2},

@@ -1,5 +1,7 @@
+"""TODO docstring: __main__"""
+
 import sys
 
-from .cli import main
+from betweener.cli import main
 
 sys.exit(main())

@@ -23,8 +23,8 @@ import time
 
 import torch
 
-from .inference import DEFAULT_BACKEND, Inbetweener
-from .rig import Pose, Rig
+from betweener.rig.inference import DEFAULT_BACKEND, Inbetweener
+from betweener.rig.session import Pose, Rig
 
 SHOTS = (30, 60, 120)
 LONG_SHOT = 240  # frames between the shot's only two keyframes
@@ -70,7 +70,7 @@ def websocket_latency(model: Inbetweener, frames: int, runs: int) -> dict:
     """Round trip of one live edit through the server on loopback (send, wait for its motion)."""
     import uvicorn
 
-    from .server import MAX_WS_MESSAGE_BYTES, create_app
+    from betweener.server.app import MAX_WS_MESSAGE_BYTES, create_app
 
     with tempfile.TemporaryDirectory() as projects:
         with socket.socket() as s:
@@ -110,7 +110,7 @@ async def _round_trips(port: int, frames: int, runs: int) -> dict:
 
 
 def hardware(threads: int) -> str:
-    from .train import cpu_name
+    from betweener.training.train import cpu_name
 
     return f"{cpu_name()}, {os.cpu_count()} cores; torch {torch.__version__}, {threads} intra-op thread(s) per request"
 

@@ -39,8 +39,8 @@ def _unit(value: str) -> str | float:
 
 
 def cmd_convert(args: argparse.Namespace) -> int:
-    from .bvh import read_bvh
-    from .motion import Motion, load_motion, save_motion
+    from betweener.formats.bvh import read_bvh
+    from betweener.formats.motion import Motion, load_motion, save_motion
 
     src, dst = Path(args.input), Path(args.output)
     if src.suffix.lower() == ".bvh":
@@ -55,9 +55,8 @@ def cmd_convert(args: argparse.Namespace) -> int:
 
 
 def cmd_prepare(args: argparse.Namespace) -> int:
-    from .contacts import ContactThresholds
-    from .prepare import (iter_folder_bvh, iter_tar_bvh, prepare, split_by_take_number,
-                          split_lafan1)
+    from betweener.core.contacts import ContactThresholds
+    from betweener.data.prepare import iter_folder_bvh, iter_tar_bvh, prepare, split_by_take_number, split_lafan1
 
     source = Path(args.source)
     if not source.exists():
@@ -91,8 +90,9 @@ def cmd_prepare(args: argparse.Namespace) -> int:
 def cmd_train(args: argparse.Namespace) -> int:
     import json
 
-    from .model import PRESETS
-    from .train import TrainConfig, load_checkpoint, train
+    from betweener.models.registry import load_checkpoint
+    from betweener.models.skel_betweener import PRESETS
+    from betweener.training.train import TrainConfig, train
 
     if args.config is None and args.resume:
         cfg = TrainConfig.from_dict(load_checkpoint(args.resume)["train_config"], checkpoint=True)
@@ -127,7 +127,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_inbetween(args: argparse.Namespace) -> int:
-    from .inference import Inbetweener, run_file
+    from betweener.rig.inference import Inbetweener, run_file
 
     rig = Inbetweener.load(args.checkpoint, args.backend, args.threads, editor=args.editor)
     n = run_file(rig, args.request, args.output, args.bvh)
@@ -139,10 +139,16 @@ def cmd_inbetween(args: argparse.Namespace) -> int:
 def cmd_export_onnx(args: argparse.Namespace) -> int:
     import torch
 
-    from .inference import DEFAULT_CHECKPOINT
-    from .runtime import (CHECK_FRAMES, TOLERANCE, OnnxBetweener, export_onnx, export_metadata, max_differences,
-                          onnx_path)
-    from .train import load_model
+    from betweener.models.registry import DEFAULT_CHECKPOINT, load_model
+    from betweener.rig.runtime import (
+        CHECK_FRAMES,
+        TOLERANCE,
+        OnnxBetweener,
+        export_metadata,
+        export_onnx,
+        max_differences,
+        onnx_path,
+    )
 
     checkpoint = Path(args.checkpoint or DEFAULT_CHECKPOINT)
     model, skeleton, _ = load_model(checkpoint)
@@ -161,8 +167,8 @@ def cmd_export_onnx(args: argparse.Namespace) -> int:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from .inference import Inbetweener
-    from .server import serve
+    from betweener.rig.inference import Inbetweener
+    from betweener.server.app import serve
 
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         print(f"warning: serving on {args.host}: anyone who can reach this machine can use the rig", file=sys.stderr)
@@ -174,8 +180,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
 def cmd_edit(args: argparse.Namespace) -> int:
     import webbrowser
 
-    from .inference import Inbetweener
-    from .server import EDITOR, serve
+    from betweener.rig.inference import Inbetweener
+    from betweener.server.app import EDITOR, serve
 
     if not (EDITOR / "index.html").exists():
         print(f"error: the editor is not built ({EDITOR} is missing): run 'make run', or "
@@ -197,8 +203,8 @@ def cmd_edit(args: argparse.Namespace) -> int:
 def cmd_edit_motion(args: argparse.Namespace) -> int:
     import json
 
-    from .inference import Inbetweener
-    from .rig import Rig
+    from betweener.rig.inference import Inbetweener
+    from betweener.rig.session import Rig
 
     constraints = json.loads(Path(args.constraints).read_text())
     if isinstance(constraints, dict):
@@ -231,7 +237,7 @@ def cmd_edit_motion(args: argparse.Namespace) -> int:
 
 
 def cmd_blender_addon(args: argparse.Namespace) -> int:
-    from .blender import build_addon_zip
+    from betweener.blender import build_addon_zip
 
     out = build_addon_zip(args.output)
     print(f"{out}: install it in Blender 4.2+ with Edit > Preferences > Get Extensions > Install from Disk")
@@ -241,7 +247,7 @@ def cmd_blender_addon(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     import json
 
-    from .bench import run
+    from betweener.bench import run
 
     res = run(args.checkpoint, args.runs, progress=lambda m: print(m, file=sys.stderr))
     if args.json:
@@ -262,13 +268,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     if args.protocol and "lafan1" in args.protocol:  # the standard LAFAN1 benchmark: lafan1.py
-        from .lafan1 import run_cli
+        from betweener.evaluation.lafan1 import run_cli
 
         return run_cli(args)
-    from .data import MotionCache
-    from .evaluate import DEFAULT_PROTOCOLS, evaluate, markdown_table, write_report
-    from .inference import DEFAULT_CHECKPOINT
-    from .train import load_model
+    from betweener.data.cache import MotionCache
+    from betweener.evaluation.evaluate import DEFAULT_PROTOCOLS, evaluate, markdown_table, write_report
+    from betweener.models.registry import DEFAULT_CHECKPOINT, load_model
 
     models = {}
     for path in args.checkpoint or [str(DEFAULT_CHECKPOINT)]:
@@ -282,12 +287,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         write_report(report, args.out)
     if args.results:
-        from .evaluate import splice_tables
+        from betweener.evaluation.evaluate import splice_tables
 
         splice_tables(report, args.results)
         print(f"updated the tables of {args.results}")
     if args.figures:
-        from .figures import write_figures
+        from betweener.evaluation.figures import write_figures
 
         editors = {n: m for n, m in models.items() if getattr(m.cfg, "editing", False)}
         inbetweeners = {n: m for n, m in models.items() if n not in editors}
@@ -301,7 +306,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 def cmd_info(args: argparse.Namespace) -> int:
     import json
 
-    from .inference import Inbetweener
+    from betweener.rig.inference import Inbetweener
 
     info = Inbetweener.load(args.checkpoint).info()
     if args.json:
@@ -314,12 +319,12 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .contacts import ContactThresholds
-    from .inference import BACKENDS, DEFAULT_BACKEND, DEFAULT_THREADS
+    from betweener.core.contacts import ContactThresholds
+    from betweener.rig.inference import BACKENDS, DEFAULT_BACKEND, DEFAULT_THREADS
 
     parser = argparse.ArgumentParser(prog="betweener", description=DESCRIPTION, epilog=EXAMPLES,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    from . import __version__
+    from betweener import __version__
 
     parser.add_argument("--version", action="version", version=f"betweener {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")

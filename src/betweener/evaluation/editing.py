@@ -17,91 +17,11 @@ change the motion around it while the rest keeps the base motion.
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import torch
 
-from .constraints import Masks, sample_training_masks
-from .model import Inputs, LossWeights, Outputs
-from .rotations import matrix_geodesic_distance, matrix_to_quaternion, quaternion_to_matrix
-
-Base = tuple[torch.Tensor, torch.Tensor, torch.Tensor]  # global positions, orientations (quaternions), contacts
-
-
-def sample_edit_masks(batch: int, frames: int, joints: int, feet: tuple[int, ...], p_max: float = 0.1,
-                      generator: torch.Generator | None = None) -> tuple[Masks, Masks]:
-    """Two disjoint constraint sets on the same windows (section 4.1): (A, B).
-
-    B is a training set as for SKEL-Betweener (positions, orientations,
-    contacts; constraints.sample_training_masks); A holds positions only, at
-    a ratio uniform in [0, p_max] per window, on interior entries where B has
-    neither a position nor an orientation. Both carry the keyframes.
-    """
-    b_masks = sample_training_masks(batch, frames, joints, feet, p_max, generator)
-    p = torch.rand(batch, 1, 1, generator=generator) * p_max                         # (B, 1, 1)
-    return position_set(b_masks.keyframes, joints, p, generator, b_masks.position | b_masks.rotation), b_masks
-
-
-def position_set(keyframes: torch.Tensor, joints: int, p, generator: torch.Generator,
-                 exclude: torch.Tensor | None = None) -> Masks:
-    """Keyframes (B, T) plus interior position constraints drawn with probability ``p`` (a float or
-    (B, 1, 1)) per entry, none where ``exclude`` (B, T, J) is set: a set A that makes a base motion."""
-    b, t = keyframes.shape
-    draws = torch.rand(b, t, joints, generator=generator) < p                        # (B, T, J)
-    draws[:, [0, -1]] = False
-    if exclude is not None:
-        draws &= ~exclude
-    full = keyframes[..., None].expand(b, t, joints)
-    return Masks(keyframes, full | draws, full.clone(), full.clone())
-
-
-@torch.no_grad()
-def base_from_model(model, inputs: Inputs) -> Base:
-    """The base motion an inbetweening model makes from ``inputs`` (set A): its FK motion."""
-    out = model(inputs)
-    return (out.fk_positions.float(), matrix_to_quaternion(out.fk_rotations.float()), out.contacts.float())
-
-
-def random_bases(w) -> Base:
-    """The ablation's base motion (Agrawal et al. 2023): another clip of the batch, each window
-    taking the next one's ground truth (windows are canonical, so they start alike)."""
-    return tuple(x.roll(1, dims=0) for x in (w.positions, w.rotations, w.contacts))
-
-
-def truth_bases(w) -> Base:
-    """The ground truth as the base motion (Table 2's SKEL-Betweener* row)."""
-    return w.positions, w.rotations, w.contacts
-
-
-def edit_distance(masks: Masks) -> torch.Tensor:
-    """(B, T) frames from each frame to the nearest frame with a sparse position or orientation
-    constraint (keyframes not counted); a large number where a window has none."""
-    sparse = masks.constrained()
-    edited = (sparse.position | sparse.rotation).any(dim=-1)                          # (B, T)
-    t = edited.shape[1]
-    frames = torch.arange(t, device=edited.device, dtype=torch.float32)
-    apart = (frames[:, None] - frames[None, :]).abs()                                 # (T, T)
-    apart = torch.where(edited[:, None, :], apart, torch.full_like(apart, float(10 * t + 10)))  # (B, T, T)
-    return apart.amin(dim=-1)
-
-
-def preservation_weights(masks: Masks, ramp: float = 5.0) -> torch.Tensor:
-    """w_ME of eq. 14, (B, T): 0 on frames with a sparse constraint, 1 from ``ramp`` frames away."""
-    return (edit_distance(masks) / ramp).clamp(max=1.0)
-
-
-def base_motion_loss(out: Outputs, base: Base, weights: torch.Tensor, loss: LossWeights) -> torch.Tensor:
-    """L_BM (eq. 14): the FK motion's positions (L2) and orientations (geodesic) against the base
-    motion's, each frame weighted by ``weights`` (B, T), at the reconstruction loss's weights."""
-    pos_err = (out.fk_positions - base[0]).norm(dim=-1)                                # (B, T, J)
-    rot_err = matrix_geodesic_distance(out.fk_rotations, quaternion_to_matrix(base[1]))
-    w = weights[..., None]                                                             # (B, T, 1)
-    return (w * (loss.position * pos_err + loss.rotation * rot_err)).mean()
-
-
-def with_base(inputs: Inputs, base: Base) -> Inputs:
-    """The same inputs with a base motion (for an editing model)."""
-    return replace(inputs, base=base)
+from betweener.core.rotations import quaternion_to_matrix
+from betweener.models.base_motion import base_from_model, edit_distance, truth_bases, with_base
+from betweener.models.masks import Masks, position_set
 
 
 def far_frames(masks: Masks, k: int) -> torch.Tensor:
@@ -117,7 +37,6 @@ def preservation(positions: torch.Tensor, base_positions: torch.Tensor, far: tor
     err = (positions.double() - base_positions.double()).norm(dim=-1)                 # (B, T, J)
     mask = far[..., None].expand_as(err)
     return float(err[mask].sum()), int(mask.sum())
-
 
 
 # ---- evaluation (betweener eval with an editing checkpoint) ----------------------------------
@@ -170,10 +89,10 @@ def evaluate_editing(editors: dict, inbetweener, batches: list, skeleton, seed: 
       L2P to the ground truth, foot skating, jerk, and ``preservation``: the mean distance to
       the base motion on frames farther than FAR frames from every edit.
     """
-    from .constraints import PROTOCOLS, keyframe_masks
-    from .metrics import MetricTotals
-    from .model import inputs_from_windows
-    from .train import constrained_inputs
+    from betweener.evaluation.metrics import MetricTotals
+    from betweener.evaluation.protocols import PROTOCOLS
+    from betweener.models.masks import keyframe_masks
+    from betweener.models.skel_betweener import constrained_inputs, inputs_from_windows
 
     g = torch.Generator().manual_seed(seed * 100 + 60)
     feet = skeleton.feet

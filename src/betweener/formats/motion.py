@@ -17,10 +17,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import bvh as bvh_format
-from .contacts import foot_contacts
-from .kinematics import forward_kinematics, local_to_global
-from .rotations import (
+from betweener.core.contacts import foot_contacts
+from betweener.core.kinematics import forward_kinematics, local_to_global
+from betweener.core.rotations import (
     axis_angle_to_quaternion,
     matrix_to_quaternion,
     quaternion_multiply,
@@ -28,7 +27,8 @@ from .rotations import (
     quaternion_to_euler,
     quaternion_to_matrix,
 )
-from .skeleton import Skeleton
+from betweener.core.skeleton import Skeleton
+from betweener.formats import bvh as bvh_format
 
 MOTION_FORMAT = "betweener.motion/1"
 # Position channels of a non-root joint may carry print noise; beyond this

@@ -16,9 +16,9 @@ import numpy as np
 import torch
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from .constraints import Masks, keyframe_masks
-from .rotations import quaternion_normalize, quaternion_to_matrix
-from .skeleton import Skeleton
+from betweener.core.rotations import quaternion_normalize, quaternion_to_matrix
+from betweener.core.skeleton import Skeleton
+from betweener.models.masks import Masks, keyframe_masks
 
 REQUEST_FORMAT = "betweener.request/1"
 MAX_REQUEST_FRAMES = 10_000
@@ -232,7 +232,7 @@ def parse_request(data: Any, skeleton: Skeleton) -> RequestArrays:
 def parse_base_motion(d: Any, skeleton: Skeleton, frames: int):
     """A request's base motion (a betweener.motion/1 object) as a Motion on the model's skeleton,
     with contacts (detected where it has none); ValueError, TypeError or KeyError say what is wrong."""
-    from .motion import Motion
+    from betweener.formats.motion import Motion
 
     if not isinstance(d, dict):
         raise TypeError("expected a betweener.motion/1 object")

@@ -23,11 +23,13 @@ from pathlib import Path
 
 import torch
 
-from .constraints import Masks, keyframe_masks, protocol, sample_eval_constraints
-from .data import MotionCache, WindowSampler, initial_guess
-from .evaluate import slerp_fk, with_exact_constraints
-from .model import Inputs
-from .rotations import matrix_to_quaternion, quaternion_to_matrix
+from betweener.core.rotations import matrix_to_quaternion, quaternion_to_matrix
+from betweener.data.cache import MotionCache, WindowSampler
+from betweener.evaluation.evaluate import slerp_fk, with_exact_constraints
+from betweener.evaluation.protocols import protocol, sample_eval_constraints
+from betweener.models.features import initial_guess
+from betweener.models.masks import Masks, keyframe_masks
+from betweener.models.skel_betweener import Inputs
 
 RATIOS = (("in-distribution", 5), ("ratio-10", 10), ("ratio-15", 15), ("ratio-20", 20))
 
@@ -154,8 +156,8 @@ def plot_editing(editors: dict, inbetweener, cache: MotionCache, png: str | Path
     by ``lift`` (m) at the middle frame: top, the joint's height; bottom, the mean distance of
     all joints to the take per frame. Editing models get the take and the edit; SKEL-Betweener
     gets the edit and the take's first and last frames."""
-    from .editing import truth_bases, with_base
-    from .train import constrained_inputs
+    from betweener.models.base_motion import truth_bases, with_base
+    from betweener.models.skel_betweener import constrained_inputs
 
     plt = _pyplot()
     j = cache.skeleton.index(joint)
@@ -199,7 +201,7 @@ def plot_smoothness(rigs: dict, twostage: dict, cache: MotionCache, png: str | P
     """Jerk (cm/frame^3, mean over joints) and each foot's speed while the mocap's foot is planted
     (cm/frame), frame by frame over one test window with 5% constraints: each rig (the product's
     motion), each TwoStage model and the mocap."""
-    from .evaluate import product_motion
+    from betweener.evaluation.evaluate import product_motion
 
     plt = _pyplot()
     sampler = WindowSampler(cache, batch_size=8, min_frames=frames, max_frames=frames, seed=seed + 3)
@@ -244,8 +246,8 @@ def write_figures(report: dict, models: dict, cache: MotionCache, folder: str | 
     """All the figures into ``folder`` (editing.png with ``editors``); returns their paths."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    from .inference import Inbetweener
-    from .model import SkelBetweener
+    from betweener.models.skel_betweener import SkelBetweener
+    from betweener.rig.inference import Inbetweener
 
     paths = [folder / "constraint_ratio.png", folder / "window_length.png", folder / "trajectories.png",
              folder / "smoothness.png"]

@@ -40,12 +40,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from .request import RequestError, _finite, _nonzero, parse_base_motion, parse_request
-from .inference import Inbetweener
-from .kinematics import forward_kinematics
-from .bvh import parse_bvh
-from .motion import Motion, _atomic_write, save_motion
-from .rotations import matrix_to_euler, quaternion_to_matrix
+from betweener.core.kinematics import forward_kinematics
+from betweener.core.rotations import matrix_to_euler, quaternion_to_matrix
+from betweener.formats.bvh import parse_bvh
+from betweener.formats.motion import Motion, _atomic_write, save_motion
+from betweener.rig.inference import Inbetweener
+from betweener.rig.request import RequestError, _finite, _nonzero, parse_base_motion, parse_request
 
 PROJECT_FORMAT = "betweener.project/1"
 KINDS = ("position", "rotation", "contact")
@@ -614,4 +614,3 @@ def continuous_euler(R: torch.Tensor, order: str) -> np.ndarray:
         options = options + 2 * math.pi * np.round((prev - options) / (2 * math.pi))
         out[t] = options[np.argmin(np.abs(options - prev).sum(axis=1))]
     return out
-

@@ -21,7 +21,6 @@ import json
 import math
 import os
 import shutil
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
@@ -30,19 +29,30 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
-from .constraints import PROTOCOLS, Masks, move_constraints, sample_eval_constraints, sample_training_masks
-from .data import MotionCache, WindowSampler, neutral_pose
-from .editing import (base_from_model, base_motion_loss, position_set, preservation_weights, random_bases,
-                      sample_edit_masks, with_base)
-from .metrics import MetricTotals
-from .model import (PRESETS, Inputs, LossWeights, ModelConfig, SkelBetweener, inputs_from_windows, losses,
-                    model_config)
-from .twostage import TwoStage, TwoStageConfig, TwoStageLossWeights, twostage_losses
-from .rotations import matrix_to_quaternion, quaternion_to_matrix
-from .skeleton import Skeleton
-
-CHECKPOINT_FORMAT = "betweener.checkpoint/1"
-ARCHS = {"skel-betweener": (ModelConfig, LossWeights), "twostage": (TwoStageConfig, TwoStageLossWeights)}
+from betweener.core.rotations import quaternion_to_matrix
+from betweener.data.cache import MotionCache, WindowSampler, neutral_pose
+from betweener.evaluation.metrics import MetricTotals
+from betweener.evaluation.protocols import PROTOCOLS, sample_eval_constraints
+from betweener.models.base_motion import base_from_model, random_bases, with_base
+from betweener.models.masks import Masks, move_constraints, position_set, sample_training_masks
+from betweener.models.registry import (
+    architecture,
+    architecture_of,
+    load_checkpoint,
+    load_model,
+    load_weights,
+    save_checkpoint,
+)
+from betweener.models.skel_betweener import (
+    PRESETS,
+    LossWeights,
+    ModelConfig,
+    SkelBetweener,
+    constrained_inputs,
+    inputs_from_windows,
+)
+from betweener.models.twostage import TwoStageConfig, TwoStageLossWeights
+from betweener.training.editing import base_motion_loss, preservation_weights, sample_edit_masks
 
 
 @dataclass
@@ -93,11 +103,12 @@ class TrainConfig:
     def __post_init__(self):
         if self.base not in ("", "model", "random"):
             raise ValueError(f"base: expected '', 'model' or 'random', got '{self.base}'")
-        if self.base and self.arch != "skel-betweener":
-            raise ValueError("base: only SKEL-Betweener has an editing variant")
-        if self.arch == "skel-betweener" and self.model.editing != bool(self.base):
+        arch = architecture(self.arch)
+        if self.base and not arch.editable:
+            raise ValueError(f"base: {arch.name} has no editing variant")
+        if arch.editable and self.model.editing != bool(self.base):
             self.model = replace(self.model, editing=bool(self.base))
-        if self.arch != "skel-betweener" or not self.model.stride_input:
+        if not arch.takes_stride(self.model):
             self.strided = 0.0  # coarse windows only for a model that is told their stride
 
     @classmethod
@@ -109,20 +120,15 @@ class TrainConfig:
         if unknown:
             raise ValueError(f"unknown training config fields: {', '.join(sorted(unknown))}")
         d = dict(d)
-        arch = d.setdefault("arch", "skel-betweener")
-        if arch not in ARCHS:
-            raise ValueError(f"unknown arch '{arch}'; choose one of {', '.join(ARCHS)}")
-        model_cls, loss_cls = ARCHS[arch]
+        arch = architecture(d.setdefault("arch", "skel-betweener"))
         if isinstance(d.get("model"), str):
             d["model"] = PRESETS[d["model"]]
         elif isinstance(d.get("model"), dict):
-            legacy = checkpoint and arch == "skel-betweener"
-            d["model"] = model_config(d["model"]) if legacy else model_cls(**d["model"])
-        d.setdefault("model", model_cls())
+            d["model"] = arch.config(d["model"], checkpoint)
+        d.setdefault("model", arch.config_type())
         if isinstance(d.get("loss"), dict):
-            legacy = {"velocity": 0.0} if checkpoint and arch == "skel-betweener" else {}
-            d["loss"] = loss_cls(**{**legacy, **d["loss"]})
-        d.setdefault("loss", loss_cls())
+            d["loss"] = arch.loss_weights(d["loss"], checkpoint)
+        d.setdefault("loss", arch.loss_type())
         return cls(**d)
 
     def to_dict(self) -> dict:
@@ -135,104 +141,6 @@ def learning_rate(cfg: TrainConfig, step: int) -> float:
         return cfg.lr * (step + 1) / cfg.warmup_steps
     progress = min(1.0, (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps))
     return cfg.lr * (cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * progress)))
-
-
-# ---- checkpoints -------------------------------------------------------------
-
-def save_checkpoint(path: str | os.PathLike, model: SkelBetweener, skeleton: Skeleton, cfg: TrainConfig,
-                    optimizer=None, step: int = 0, extra: dict | None = None) -> None:
-    """Write a checkpoint atomically (temp file + rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    state = {
-        "format": CHECKPOINT_FORMAT,
-        "model": model.state_dict(),
-        "arch": cfg.arch,
-        "model_config": asdict(model.cfg),
-        "skeleton": skeleton.to_dict(),
-        "train_config": cfg.to_dict(),
-        "step": step,
-        **(extra or {}),
-    }
-    if optimizer is not None:
-        state["optimizer"] = optimizer.state_dict()
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(state, tmp)
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; a checkpoint is meant to be shared
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def load_checkpoint(path: str | os.PathLike) -> dict:
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"no checkpoint at {path}")
-    try:  # weights only: a checkpoint is data; unpickling arbitrary objects would run their code
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:
-        raise ValueError(f"{path}: not a betweener checkpoint (it holds more than tensors and plain values: "
-                         f"{str(e).splitlines()[0][:200]})") from None
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path}: not a betweener checkpoint")
-    return state
-
-
-def build_model(arch: str, config: ModelConfig | TwoStageConfig | dict, skeleton: Skeleton):
-    """A fresh model of an architecture of ARCHS on a skeleton."""
-    model_cls, _ = ARCHS[arch]
-    if isinstance(config, dict):
-        config = model_config(config) if arch == "skel-betweener" else model_cls(**config)
-    return (SkelBetweener if arch == "skel-betweener" else TwoStage)(config, skeleton.parents, skeleton.feet)
-
-
-def load_weights(model, weights: dict) -> list[str]:
-    """Start ``model`` from the weights of another design: every tensor of the same name and shape
-    is copied, an input layer that gained input columns keeps the old ones (the new start at zero),
-    and modules the other design lacks keep their own start (zero where they add to a residual, so
-    the function starts as it was). Returns the names that were not copied whole."""
-    own = model.state_dict()
-    partial = []
-    for name, value in own.items():
-        old = weights.get(name)
-        if old is not None and old.shape == value.shape:
-            value.copy_(old)
-        elif old is not None and old.dim() == 2 and old.shape[0] == value.shape[0] and old.shape[1] < value.shape[1]:
-            value.zero_()
-            value[:, :old.shape[1]] = old
-            partial.append(name)
-        else:
-            partial.append(name)
-    unknown = set(weights) - set(own)
-    if unknown:
-        raise ValueError(f"these weights have no place in the model: {', '.join(sorted(unknown))}")
-    model.load_state_dict(own)
-    return partial
-
-
-def model_outputs(model, inputs: Inputs, arch: str):
-    """What the architecture's losses take: Outputs, or for TwoStage (context motion, Outputs)."""
-    return model(inputs, with_context=True) if arch == "twostage" else model(inputs)
-
-
-def training_losses(outputs, w, masks, feet, arch: str, weights, targets=None) -> dict:
-    """The architecture's own losses (model_outputs) on one batch; outside autocast, in fp32."""
-    if arch == "twostage":
-        return twostage_losses(outputs, w, feet, weights)
-    return losses(outputs, w, masks, feet, weights, targets)
-
-
-def load_model(path: str | os.PathLike) -> tuple[SkelBetweener, Skeleton, dict]:
-    """A trained model in eval mode, its skeleton and the whole checkpoint."""
-    state = load_checkpoint(path)
-    skeleton = Skeleton.from_dict(state["skeleton"])
-    model = build_model(state.get("arch", "skel-betweener"), state["model_config"], skeleton)
-    model.load_state_dict(state["model"])
-    model.eval()
-    return model, skeleton, state
 
 
 # ---- validation --------------------------------------------------------------
@@ -276,16 +184,15 @@ class ValidationSet:
                 ood_pos.to(device), ood_rot.to(device)
             if base is not None:
                 base = tuple(x.to(device) for x in base)
-            arch = "twostage" if isinstance(model, TwoStage) else "skel-betweener"
+            arch = architecture_of(model)
             inputs, inputs_ood = inputs_from_windows(w, masks), constrained_inputs(w, ood_masks, ood_pos, ood_rot)
             if base is not None:
                 inputs, inputs_ood = with_base(inputs, base), with_base(inputs_ood, base)
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
-                outputs = model_outputs(model, inputs, arch)
+                outputs = arch.outputs(model, inputs)
                 out_ood = model(inputs_ood)
-            weights = TwoStageLossWeights() if arch == "twostage" else LossWeights()
-            loss_sum += float(training_losses(outputs, w, masks, model.feet, arch, weights)["total"])
-            out = outputs[1] if arch == "twostage" else outputs
+            loss_sum += float(arch.losses(outputs, w, masks, model.feet, arch.loss_type())["total"])
+            out = arch.motion(outputs)
             true_rot = quaternion_to_matrix(w.rotations)
             ours.add(out.fk_positions, out.fk_rotations, w.positions, true_rot, masks,
                      true_contacts=w.contacts, feet=model.feet)
@@ -306,16 +213,6 @@ class ValidationSet:
         return res
 
 
-def constrained_inputs(w, masks: Masks, positions: torch.Tensor, rotations: torch.Tensor) -> Inputs:
-    """Inputs from windows whose sparse constraints hold ``positions`` (B, T, J, 3) and global
-    ``rotations`` (B, T, J, 3, 3) instead of the truth (keyframes keep the truth)."""
-    sparse = masks.constrained()
-    quats = torch.where(sparse.rotation[..., None], matrix_to_quaternion(rotations), w.rotations)
-    positions = torch.where(sparse.position[..., None], positions, w.positions)
-    return Inputs(positions, quats, w.contacts, w.local_rotations, w.root_positions, w.offsets, masks,
-                  stride=w.strides())
-
-
 def off_motion_constraints(w, masks: Masks, fraction: float,
                            generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
     """Constraint values for training: in a random ``fraction`` of the windows the sparse
@@ -332,7 +229,7 @@ def off_motion_constraints(w, masks: Masks, fraction: float,
 
 def _interpolation(model: SkelBetweener, w, masks):
     """The per-joint interpolation baseline: lerp positions, slerp orientations."""
-    from .data import initial_guess
+    from betweener.models.features import initial_guess
 
     pos, rot, _ = initial_guess(w.positions, w.rotations, w.contacts, masks, model.feet)
     return pos, quaternion_to_matrix(rot)
@@ -371,7 +268,8 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
     sampler = WindowSampler(cache, cfg.batch_size, cfg.min_frames, cfg.max_frames, mirror=cfg.mirror,
                             seed=cfg.seed + 1000 * rank, strided=cfg.strided, max_stride=cfg.max_stride)
     mask_rng = torch.Generator().manual_seed(cfg.seed + 7 + 1000 * rank)
-    model = build_model(cfg.arch, cfg.model, sk).to(device)
+    arch = architecture(cfg.arch)
+    model = arch.build(cfg.model, sk).to(device)
     if cfg.init and not resume:
         fresh = load_weights(model, load_checkpoint(cfg.init)["model"])
         if fresh and rank == 0:
@@ -428,8 +326,8 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
                 base = (base_from_model(base_model, inputs_from_windows(w, masks_a)) if cfg.base == "model"
                         else random_bases(w))
                 inputs = with_base(inputs, base)
-            outputs = model_outputs(net, inputs, cfg.arch)
-        terms = training_losses(outputs, w, masks, sk.feet, cfg.arch, cfg.loss, targets)
+            outputs = arch.outputs(net, inputs)
+        terms = arch.losses(outputs, w, masks, sk.feet, cfg.loss, targets)
         if cfg.base:
             weights = preservation_weights(masks, cfg.preservation_ramp)
             terms["bm"] = base_motion_loss(outputs, base, weights, cfg.loss)

@@ -207,10 +207,6 @@ def _matrix(q: np.ndarray) -> np.ndarray:
                      2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1).reshape(q.shape[:-1] + (3, 3))
 
 
-
-
-
-
 # ---- skeleton helpers --------------------------------------------------------
 
 @functools.lru_cache(maxsize=16)

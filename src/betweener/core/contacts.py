@@ -20,8 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .skeleton import Skeleton
-
+from betweener.core.skeleton import Skeleton
 
 POSE_CONTACT_HEIGHT = 0.065  # m; on the validation frames' labels 97% right, against 91% at 0.1 m
 
@@ -74,4 +73,3 @@ def foot_contacts(global_positions: np.ndarray, skeleton: Skeleton, fps: float,
     planted = low & (speed < thresholds.speed)
     column = {j: k for k, j in enumerate(joints)}
     return np.stack([planted[:, [column[j] for j in g]].any(axis=1) for g in groups], axis=1).astype(np.float64)
-

@@ -38,10 +38,10 @@ from typing import Sequence
 import torch
 from torch import nn
 
-from .data import features, initial_guess
-from .kinematics import forward_kinematics, global_to_local
-from .model import POSITION_SCALE, ROTATION_SCALE, Inputs, Outputs
-from .rotations import matrix_to_rotation_6d, quaternion_to_matrix, rotation_6d_to_matrix
+from betweener.core.kinematics import forward_kinematics, global_to_local
+from betweener.core.rotations import matrix_to_rotation_6d, quaternion_to_matrix, rotation_6d_to_matrix
+from betweener.models.features import features, initial_guess
+from betweener.models.skel_betweener import POSITION_SCALE, ROTATION_SCALE, Inputs, Outputs
 
 KEYFRAME, CONSTRAINED, FREE = 0, 1, 2  # a frame's kind, for the keyframe embedding
 

@@ -41,9 +41,9 @@ from typing import Callable
 
 import torch
 
-from .constraints import Masks
-from .request import RequestArrays
-from .data import MAX_FRAMES, sample_frames
+from betweener.data.windows import MAX_FRAMES, sample_frames
+from betweener.models.masks import Masks
+from betweener.rig.request import RequestArrays
 
 JOIN = 4  # frames on each side of a join between fine segments that are blended
 

@@ -53,10 +53,15 @@ from typing import Sequence
 import torch
 from torch import nn
 
-from .constraints import Masks
-from .data import FEATURES, base_guess, features, initial_guess
-from .kinematics import forward_kinematics, global_positions, global_to_local
-from .rotations import matrix_geodesic_distance, quaternion_to_matrix, rotation_6d_to_matrix
+from betweener.core.kinematics import forward_kinematics, global_positions, global_to_local
+from betweener.core.rotations import (
+    matrix_geodesic_distance,
+    matrix_to_quaternion,
+    quaternion_to_matrix,
+    rotation_6d_to_matrix,
+)
+from betweener.models.features import FEATURES, base_guess, features, initial_guess
+from betweener.models.masks import Masks
 
 
 @dataclass
@@ -98,11 +103,6 @@ ROTATION_SCALE = 0.1
 
 # what a checkpoint written before these options existed was built with
 LEGACY = {"pose_context": False, "smooth_output": 0.0, "stride_input": False}
-
-
-def model_config(d: dict) -> ModelConfig:
-    """A ModelConfig from a checkpoint's dict; options it predates take their LEGACY values."""
-    return ModelConfig(**{**LEGACY, **d})
 
 
 PRESETS = {
@@ -531,3 +531,13 @@ def losses(out: Outputs, w, masks: Masks, feet: Sequence[int], weights: LossWeig
                       + weights.contact * terms["contact"] + weights.foot_velocity * terms["foot_vel"]
                       + weights.smoothness * terms["smooth"] + weights.velocity * terms["vel"])
     return terms
+
+
+def constrained_inputs(w, masks: Masks, positions: torch.Tensor, rotations: torch.Tensor) -> Inputs:
+    """Inputs from windows whose sparse constraints hold ``positions`` (B, T, J, 3) and global
+    ``rotations`` (B, T, J, 3, 3) instead of the truth (keyframes keep the truth)."""
+    sparse = masks.constrained()
+    quats = torch.where(sparse.rotation[..., None], matrix_to_quaternion(rotations), w.rotations)
+    positions = torch.where(sparse.position[..., None], positions, w.positions)
+    return Inputs(positions, quats, w.contacts, w.local_rotations, w.root_positions, w.offsets, masks,
+                  stride=w.strides())

@@ -32,9 +32,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from .constraints import Masks, sample_training_masks
-from .model import Inputs, Outputs, SkelBetweener
-from .rotations import random_quaternion
+from betweener.core.rotations import random_quaternion
+from betweener.models.masks import Masks, sample_training_masks
+from betweener.models.skel_betweener import Inputs, Outputs, SkelBetweener
 
 # graph inputs in the order of Inputs, with the masks spelled out
 INPUT_NAMES = ("positions", "rotations", "contacts", "local_rotations", "root_positions", "offsets",

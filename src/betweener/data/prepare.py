@@ -31,10 +31,10 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 from tqdm import tqdm
 
-from .bvh import parse_bvh
-from .contacts import ContactThresholds, foot_contacts
-from .motion import Motion
-from .skeleton import Skeleton
+from betweener.core.contacts import ContactThresholds, foot_contacts
+from betweener.core.skeleton import Skeleton
+from betweener.formats.bvh import parse_bvh
+from betweener.formats.motion import Motion
 
 CACHE_FORMAT = "betweener.cache/1"
 SPLITS = ("train", "validation", "test")

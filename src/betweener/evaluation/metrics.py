@@ -34,8 +34,8 @@ from dataclasses import dataclass, field
 
 import torch
 
-from .constraints import Masks
-from .rotations import matrix_geodesic_distance, matrix_to_quaternion
+from betweener.core.rotations import matrix_geodesic_distance, matrix_to_quaternion
+from betweener.models.masks import Masks
 
 NAMES = ("l2p", "geor", "constraint_l2p", "constraint_geor", "foot_skating", "npss", "jerk")
 

@@ -40,17 +40,20 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from .constraints import Masks, protocol, sample_eval_constraints
-from .request import RequestArrays
-from .data import MAX_FRAMES, MotionCache, WindowSampler, initial_guess, interpolate_positions, interpolate_rotations
-from .editing import editing_tables, evaluate_editing
-from .contacts import pose_contacts
-from .exact import meet_constraints
-from .footlock import lock_feet
-from .kinematics import forward_kinematics
-from .metrics import MetricTotals, foot_skating, mean_jerk, position_errors
-from .model import Inputs, SkelBetweener
-from .rotations import matrix_to_quaternion, quaternion_to_matrix
+from betweener.core.contacts import pose_contacts
+from betweener.core.exact import meet_constraints
+from betweener.core.footlock import lock_feet
+from betweener.core.kinematics import forward_kinematics
+from betweener.core.rotations import matrix_to_quaternion, quaternion_to_matrix
+from betweener.data.cache import MotionCache, WindowSampler
+from betweener.data.windows import MAX_FRAMES
+from betweener.evaluation.editing import editing_tables, evaluate_editing
+from betweener.evaluation.metrics import MetricTotals, foot_skating, mean_jerk, position_errors
+from betweener.evaluation.protocols import protocol, sample_eval_constraints
+from betweener.models.features import initial_guess, interpolate_positions, interpolate_rotations
+from betweener.models.masks import Masks
+from betweener.models.skel_betweener import Inputs, SkelBetweener
+from betweener.rig.request import RequestArrays
 
 PROTOCOL_SEEDS = ("in-distribution", "ratio-0", "ood", "ratio-10", "ratio-15", "ratio-20")
 LONG_BUCKETS = ((31, 60), (61, 120), (121, 240))
@@ -137,7 +140,7 @@ def evaluate(models: dict[str, SkelBetweener], cache: MotionCache, windows: int 
     (SKEL-Betweener*) are measured apart, in ``report["editing"]`` (editing.evaluate_editing),
     against the first inbetweening model, which also makes their base motions.
     """
-    from .inference import Inbetweener
+    from betweener.rig.inference import Inbetweener
 
     batches = fixed_windows(cache, windows, seed)
     sk = cache.skeleton

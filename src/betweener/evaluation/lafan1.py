@@ -91,16 +91,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
-import numpy as np
 import torch
 from tqdm import tqdm
 
-from .constraints import keyframe_masks
-from .data import MotionCache, facing_turn, yaw_matrix
-from .kinematics import forward_kinematics
-from .metrics import continuous_quaternions, npss
-from .model import Inputs, Outputs
-from .rotations import matrix_to_quaternion, quaternion_apply, quaternion_normalize, quaternion_to_matrix
+from betweener.core.kinematics import forward_kinematics
+from betweener.core.rotations import matrix_to_quaternion, quaternion_apply, quaternion_normalize, quaternion_to_matrix
+from betweener.data.cache import MotionCache
+from betweener.data.windows import facing_turn, yaw_matrix
+from betweener.evaluation.metrics import continuous_quaternions, npss
+from betweener.models.masks import keyframe_masks
+from betweener.models.skel_betweener import Inputs, Outputs
 
 PROTOCOL = "lafan1"
 TRANSITIONS = (5, 15, 30, 45)
@@ -374,7 +374,7 @@ def run_cli(args) -> int:
     """``betweener eval --protocol lafan1``: baselines plus each --checkpoint (no default model)."""
     import sys
 
-    from .train import load_model
+    from betweener.models.registry import load_model
 
     if len(args.protocol) > 1:
         print("error: --protocol lafan1 runs alone (the other protocols use other windows and metrics)",

@@ -34,8 +34,8 @@ from typing import Sequence
 
 import torch
 
-from .kinematics import forward_kinematics
-from .rotations import axis_angle_to_matrix
+from betweener.core.kinematics import forward_kinematics
+from betweener.core.rotations import axis_angle_to_matrix
 
 BLEND = 3          # frames over which a pin fades in before a span and out after it
 MIN_SPAN = 2       # a single planted frame is not pinned: nothing can slide within it

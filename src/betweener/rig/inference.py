@@ -30,26 +30,23 @@ from collections import OrderedDict
 from pathlib import Path
 from typing import Callable
 
-import numpy as np
 import torch
 
-from .constraints import Masks
-from .request import RequestArrays, RequestError, parse_request
-from .data import facing_turn, yaw_matrix
-from .contacts import pose_contacts
-from .exact import falloff, meet_constraints
-from .footlock import lock_feet
-from .kinematics import forward_kinematics
-from .longshot import generate_long, is_long
-from .model import Inputs, Outputs, SkelBetweener
-from .motion import Motion
-from .rotations import matrix_to_quaternion, quaternion_multiply, quaternion_slerp, quaternion_to_matrix
-from .runtime import TracedBetweener, intra_op_threads, load_onnx, session_options
-from .skeleton import Skeleton
+from betweener.core.contacts import pose_contacts
+from betweener.core.exact import falloff, meet_constraints
+from betweener.core.footlock import lock_feet
+from betweener.core.kinematics import forward_kinematics
+from betweener.core.rotations import matrix_to_quaternion, quaternion_multiply, quaternion_slerp, quaternion_to_matrix
+from betweener.core.skeleton import Skeleton
+from betweener.data.windows import facing_turn, yaw_matrix
+from betweener.formats.motion import Motion
+from betweener.models.masks import Masks
+from betweener.models.registry import DEFAULT_CHECKPOINT, DEFAULT_EDITING, load_model
+from betweener.models.skel_betweener import Inputs, Outputs, SkelBetweener
+from betweener.rig.longshot import generate_long, is_long
+from betweener.rig.request import RequestArrays, RequestError, parse_request
+from betweener.rig.runtime import TracedBetweener, intra_op_threads, load_onnx, session_options
 
-DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "models" / "skel-betweener-bn2.pt"
-# SKEL-Betweener* (editing.py): answers the requests that carry a base motion
-DEFAULT_EDITOR = DEFAULT_CHECKPOINT.with_name("skel-betweener-star-bn2.pt")
 BACKENDS = ("torchscript", "onnx", "torch")
 DEFAULT_BACKEND = "torchscript"  # the fastest on a CPU that starts at once: docs/model.md, "Real-time inference"
 CACHED_PASSES = 256  # coarse and fine passes of long shots kept for reuse (a few shots' worth)
@@ -93,8 +90,6 @@ class Inbetweener:
         runs the module eagerly, as an editing model always runs (its graphs
         take no base motion).
         """
-        from .train import load_model
-
         if backend not in BACKENDS:
             raise ValueError(f"unknown backend '{backend}'; choose one of {', '.join(BACKENDS)}")
         path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
@@ -105,7 +100,7 @@ class Inbetweener:
         if getattr(model.cfg, "editing", False):
             return cls(model, skeleton, threads=threads, neutral_pose=pose)
         # the bundled model comes with the bundled editor; another model with the one named
-        editor = Path(editor) if editor else DEFAULT_EDITOR if checkpoint is None and DEFAULT_EDITOR.exists() else None
+        editor = Path(editor) if editor else DEFAULT_EDITING if checkpoint is None and DEFAULT_EDITING.exists() else None
         helper = cls.load(editor, "torch", threads) if editor else None
         if helper is not None and not helper.editing:
             raise ValueError(f"{editor}: not an editing model (train one with 'betweener train --config edit')")
@@ -291,7 +286,7 @@ def _canonical_frame(gpos: torch.Tensor, grot: torch.Tensor, sk: Skeleton) -> tu
 
 def run_file(rig: Inbetweener, src: str | Path, dst: str | Path, bvh: str | Path | None = None) -> int:
     """Answer a .json request (-> .json motion) or a .jsonl batch (-> .jsonl motions); returns the count."""
-    from .motion import save_motion
+    from betweener.formats.motion import save_motion
 
     src, dst = Path(src), Path(dst)
     text = src.read_text()

@@ -20,12 +20,11 @@ Requests (``betweener.request/1``) are parsed into these masks by request.py.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+
 import torch
 
-from .rotations import axis_angle_to_matrix
-
+from betweener.core.rotations import axis_angle_to_matrix
 
 
 @dataclass
@@ -70,55 +69,17 @@ def sample_training_masks(batch: int, frames: int, joints: int, feet: tuple[int,
     return Masks(masks.keyframes, masks.position | draws[0], masks.rotation | draws[1], masks.contact | draws[2])
 
 
-@dataclass(frozen=True)
-class Protocol:
-    """An evaluation constraint protocol (contracts.md)."""
-
-    name: str
-    probability: float
-    position_offset: float = 0.0   # max length of the random move of each position, m
-    rotation_angle: float = 0.0    # max angle of the random turn of each rotation, rad
-
-
-PROTOCOLS = {
-    "in-distribution": Protocol("in-distribution", 0.05),
-    "ood": Protocol("ood", 0.01, position_offset=0.28, rotation_angle=0.5),
-    "ratio-0": Protocol("ratio-0", 0.0),
-    "ratio-10": Protocol("ratio-10", 0.10),
-    "ratio-15": Protocol("ratio-15", 0.15),
-    "ratio-20": Protocol("ratio-20", 0.20),
-}
-
-
-def protocol(name: str) -> Protocol:
-    try:
-        return PROTOCOLS[name]
-    except KeyError:
-        raise ValueError(f"unknown protocol '{name}'; choose one of {', '.join(PROTOCOLS)}") from None
-
-
-def sample_eval_constraints(positions: torch.Tensor, rotations: torch.Tensor, proto: Protocol,
-                            generator: torch.Generator) -> tuple[Masks, torch.Tensor, torch.Tensor]:
-    """Constraints for evaluation windows under a protocol.
-
-    Args:
-        positions: (B, T, J, 3) true global positions; rotations: (B, T, J, 3, 3).
-
-    Returns:
-        masks (keyframes at the ends; interior position and rotation entries
-        each with the protocol's probability, no contacts), and the target
-        positions and rotations: the truth, moved on constrained entries as
-        the protocol says (the truth itself elsewhere).
-    """
-    b, t, j = positions.shape[:3]
-    masks = keyframe_masks(b, t, j, device=positions.device)
-    draws = torch.rand(2, b, t, j, generator=generator) < proto.probability
-    draws[:, :, [0, -1]] = False
-    draws = draws.to(positions.device)
-    masks = Masks(masks.keyframes, masks.position | draws[0], masks.rotation | draws[1], masks.contact)
-    target_pos, target_rot = move_constraints(positions, rotations, draws[0], draws[1], proto.position_offset,
-                                              proto.rotation_angle, generator)
-    return masks, target_pos, target_rot
+def position_set(keyframes: torch.Tensor, joints: int, p, generator: torch.Generator,
+                 exclude: torch.Tensor | None = None) -> Masks:
+    """Keyframes (B, T) plus interior position constraints drawn with probability ``p`` (a float or
+    (B, 1, 1)) per entry, none where ``exclude`` (B, T, J) is set: a set A that makes a base motion."""
+    b, t = keyframes.shape
+    draws = torch.rand(b, t, joints, generator=generator) < p                        # (B, T, J)
+    draws[:, [0, -1]] = False
+    if exclude is not None:
+        draws &= ~exclude
+    full = keyframes[..., None].expand(b, t, joints)
+    return Masks(keyframes, full | draws, full.clone(), full.clone())
 
 
 def move_constraints(positions: torch.Tensor, rotations: torch.Tensor, position_mask: torch.Tensor,

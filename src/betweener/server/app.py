@@ -42,10 +42,10 @@ from fastapi.responses import HTMLResponse, JSONResponse, PlainTextResponse
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from .bvh import format_bvh
-from .request import Quat, RequestError, Vec3
-from .inference import Inbetweener
-from .rig import MAX_SHOT_FRAMES, Rig
+from betweener.formats.bvh import format_bvh
+from betweener.rig.inference import Inbetweener
+from betweener.rig.request import Quat, RequestError, Vec3
+from betweener.rig.session import MAX_SHOT_FRAMES, Rig
 
 MAX_BODY_BYTES = 2 * 1024 * 1024        # a request or project: a 120-frame project is ~200 kB
 MAX_TAKE_BYTES = 32 * 1024 * 1024       # an uploaded BVH take (a 3-minute take is ~10 MB)
