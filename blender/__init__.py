@@ -2,8 +2,13 @@
 
 The add-on talks HTTP/JSON to the server on localhost (client.py); it never
 imports torch or betweener. Units and axes: convert.py. Modules:
-``rig`` (armature, poses, baking), ``operators`` (the server calls),
-``curves`` (viewport curves and dragging), ``panel`` (settings and sidebar).
+``rig`` (armature, poses, baking), ``curves`` (viewport curves),
+``operators`` (the server calls), ``drag`` (the tool that drags curve
+points), ``panel`` (settings and sidebar). Their imports run one way, so
+that each layer loads and reads without the ones above it (layering.py
+checks this line by parsing, without bpy; this module imports them all):
+
+Layers (each imports only those before it): convert, client, rig, curves, operators, drag, panel
 
 Graph edits: a depsgraph handler notices that the rig's action changed and
 schedules :func:`check_graph_edits`, which waits until no transform runs and
@@ -16,7 +21,7 @@ from __future__ import annotations
 import bpy
 from bpy.app.handlers import persistent
 
-from . import client, curves, operators, panel, rig
+from . import client, curves, drag, operators, panel, rig
 
 
 GRAPH_SETTLE_S = 0.25  # how long after a key edit to look for moved keys (a graph drag sends many)
@@ -77,7 +82,7 @@ def _on_keys_restored(*args) -> None:
 
 _RESTORE_HANDLERS = (bpy.app.handlers.undo_post, bpy.app.handlers.redo_post, bpy.app.handlers.load_post)
 
-_classes = (*panel.classes, *operators.classes, curves.BETWEENER_OT_drag_points)
+_classes = (*panel.classes, *operators.classes, drag.BETWEENER_OT_drag_points)
 
 
 def register() -> None:

@@ -34,6 +34,7 @@ from tqdm import tqdm
 from betweener.core.contacts import ContactThresholds, foot_contacts
 from betweener.core.skeleton import Skeleton
 from betweener.formats.bvh import parse_bvh
+from betweener.formats.files import atomic_write
 from betweener.formats.motion import Motion
 
 CACHE_FORMAT = "betweener.cache/1"
@@ -157,9 +158,7 @@ def prepare(
         index["splits"][split] = {"takes": len(group), "frames": int(sum(len(t.root_positions) for t in group))}
         index["takes"] += [{"name": t.name, "split": split, "frames": len(t.root_positions)} for t in group]
         _write_split(out / f"{split}.npz", group, skeleton)
-    tmp = out / "index.json.tmp"
-    tmp.write_text(json.dumps(index, indent=1))
-    os.replace(tmp, out / "index.json")
+    atomic_write(out / "index.json", json.dumps(index, indent=1))
     return index
 
 
@@ -194,6 +193,4 @@ def _write_split(path: Path, takes: list[Take], skeleton: Skeleton) -> None:
         take_offsets=np.stack([t.skeleton.offsets for t in takes]).astype(np.float32) if takes else np.zeros((0, j, 3), np.float32),
         take_names=np.array([t.name for t in takes]),
     )
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
+    atomic_write(path, lambda f: np.savez(f, **arrays))

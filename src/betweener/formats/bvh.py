@@ -17,11 +17,12 @@ from __future__ import annotations
 import math
 import os
 import re
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from betweener.formats.files import atomic_write
 
 __all__ = [
     "BvhError",
@@ -642,26 +643,5 @@ def format_bvh(bvh: Bvh, unit: str | float = "cm", precision: int = 6) -> str:
 
 
 def write_bvh(bvh: Bvh, path: str | os.PathLike, unit: str | float = "cm", precision: int = 6) -> Path:
-    """Write ``bvh`` to ``path`` atomically (temp file in the same folder + os.replace)."""
-    text = format_bvh(bvh, unit=unit, precision=precision)
-    path = Path(path)
-    folder = path.parent
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        try:
-            mode = os.stat(path).st_mode & 0o777
-        except FileNotFoundError:
-            mode = 0o644
-        os.chmod(tmp, mode)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return path
+    """Write ``bvh`` to ``path`` atomically (formats.files)."""
+    return atomic_write(path, format_bvh(bvh, unit=unit, precision=precision))

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,6 +28,7 @@ from betweener.core.rotations import (
 )
 from betweener.core.skeleton import Skeleton
 from betweener.formats import bvh as bvh_format
+from betweener.formats.files import atomic_write
 
 MOTION_FORMAT = "betweener.motion/1"
 # Position channels of a non-root joint may carry print noise; beyond this
@@ -164,7 +164,7 @@ class Motion:
         )
         if self.contacts is not None:
             arrays["contacts"] = self.contacts
-        _atomic_write(path, lambda f: np.savez(f, **arrays))
+        atomic_write(path, lambda f: np.savez(f, **arrays))
 
     @classmethod
     def from_npz(cls, path: str | os.PathLike) -> "Motion":
@@ -238,19 +238,6 @@ def channel_rotations(angles: np.ndarray, axes: str) -> np.ndarray:
     return q.numpy()
 
 
-def _atomic_write(path: str | os.PathLike, write) -> None:
-    """Write through a temporary file in the same folder, then rename over ``path``."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def load_motion(path: str | os.PathLike, unit: str | float = "cm") -> Motion:
     """Read a motion from .bvh (in ``unit``), .npz or .json (betweener.motion/1)."""
     path = Path(path)
@@ -274,6 +261,6 @@ def save_motion(motion: Motion, path: str | os.PathLike, unit: str | float = "cm
         motion.to_npz(path)
     elif suffix == ".json":
         text = json.dumps(motion.to_json_dict())
-        _atomic_write(path, lambda f: f.write(text.encode()))
+        atomic_write(path, text)
     else:
         raise ValueError(f"{path}: unknown motion format '{suffix}' (expected .bvh, .npz or .json)")

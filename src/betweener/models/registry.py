@@ -11,7 +11,6 @@ registry instead of telling architectures apart by name. A checkpoint
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import asdict
 from pathlib import Path
 from typing import Protocol
@@ -20,6 +19,7 @@ import torch
 from torch import nn
 
 from betweener.core.skeleton import Skeleton
+from betweener.formats.files import atomic_path
 from betweener.models.skel_betweener import LEGACY, Inputs, LossWeights, ModelConfig, Outputs, SkelBetweener, losses
 from betweener.models.twostage import TwoStage, TwoStageConfig, TwoStageLossWeights, twostage_losses
 
@@ -141,15 +141,8 @@ def save_checkpoint(path: str | os.PathLike, model: nn.Module, skeleton: Skeleto
     }
     if optimizer is not None:
         state["optimizer"] = optimizer.state_dict()
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         torch.save(state, tmp)
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; a checkpoint is meant to be shared
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def load_checkpoint(path: str | os.PathLike) -> dict:

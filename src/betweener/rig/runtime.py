@@ -33,6 +33,7 @@ import torch
 from torch import nn
 
 from betweener.core.rotations import random_quaternion
+from betweener.formats.files import atomic_path
 from betweener.models.masks import Masks, sample_training_masks
 from betweener.models.skel_betweener import Inputs, Outputs, SkelBetweener
 
@@ -161,24 +162,16 @@ def export_onnx(model: SkelBetweener, path: str | os.PathLike, metadata: dict[st
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        with _tracing():
-            # the TorchScript-based exporter, several times faster than the torch.export one
-            # (docs/model.md); tracing records the shape arithmetic, so the frame axis
-            # stays dynamic (checked by tests and by `betweener export-onnx`)
-            torch.onnx.export(TensorForward(model).eval(), _example(model), tmp, dynamo=False, opset_version=OPSET,
-                              input_names=list(INPUT_NAMES), output_names=list(OUTPUT_NAMES),
-                              dynamic_axes=_dynamic_axes())
+    with atomic_path(path) as tmp, _tracing():
+        # the TorchScript-based exporter, several times faster than the torch.export one
+        # (docs/model.md); tracing records the shape arithmetic, so the frame axis
+        # stays dynamic (checked by tests and by `betweener export-onnx`)
+        torch.onnx.export(TensorForward(model).eval(), _example(model), tmp, dynamo=False, opset_version=OPSET,
+                          input_names=list(INPUT_NAMES), output_names=list(OUTPUT_NAMES),
+                          dynamic_axes=_dynamic_axes())
         graph = onnx.load(tmp)
         onnx.helper.set_model_props(graph, {"format": GRAPH_FORMAT, **(metadata or {})})
         onnx.save(graph, tmp)
-        os.chmod(tmp, 0o644)  # mkstemp makes it private
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path
 
 

@@ -43,7 +43,8 @@ import torch
 from betweener.core.kinematics import forward_kinematics
 from betweener.core.rotations import matrix_to_euler, quaternion_to_matrix
 from betweener.formats.bvh import parse_bvh
-from betweener.formats.motion import Motion, _atomic_write, save_motion
+from betweener.formats.files import atomic_write
+from betweener.formats.motion import Motion, save_motion
 from betweener.rig.inference import Inbetweener
 from betweener.rig.request import RequestError, _finite, _nonzero, parse_base_motion, parse_request
 
@@ -429,7 +430,7 @@ class Rig:
     def save(self, path: str | Path) -> None:
         """Write the project atomically: a crash mid-write leaves the previous file as it was."""
         text = json.dumps(self.to_project(), indent=1)
-        _atomic_write(path, lambda f: f.write(text.encode()))
+        atomic_write(path, text)
 
     @classmethod
     def from_project(cls, model: Inbetweener, project: Any) -> "Rig":

@@ -33,6 +33,7 @@ from betweener.core.rotations import quaternion_to_matrix
 from betweener.data.cache import MotionCache, WindowSampler, neutral_pose
 from betweener.evaluation.metrics import MetricTotals
 from betweener.evaluation.protocols import PROTOCOLS, sample_eval_constraints
+from betweener.formats.files import atomic_write
 from betweener.models.base_motion import base_from_model, random_bases, with_base
 from betweener.models.masks import Masks, move_constraints, position_set, sample_training_masks
 from betweener.models.registry import (
@@ -361,8 +362,7 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
                      "metrics": last, "neutral_pose": pose}
             save_checkpoint(out / "last.pt", model, sk, cfg, opt, step, extra)
             if improved:
-                shutil.copyfile(out / "last.pt", out / ".best.tmp")
-                os.replace(out / ".best.tmp", out / "best.pt")
+                atomic_write(out / "best.pt", (out / "last.pt").read_bytes())
                 if release:
                     save_checkpoint(release, model, sk, cfg, opt, step, extra)
                     base = Path(release).with_suffix("")
