@@ -1,4 +1,4 @@
-"""TODO docstring: __main__"""
+"""``python -m betweener``: the command line (cli.py)."""
 
 import sys
 

@@ -318,17 +318,7 @@ def cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from betweener.core.contacts import ContactThresholds
-    from betweener.rig.inference import BACKENDS, DEFAULT_BACKEND, DEFAULT_THREADS
-
-    parser = argparse.ArgumentParser(prog="betweener", description=DESCRIPTION, epilog=EXAMPLES,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    from betweener import __version__
-
-    parser.add_argument("--version", action="version", version=f"betweener {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-
+def _add_convert(sub) -> None:
     p = sub.add_parser("convert", help="convert a motion between BVH, NPZ and betweener.motion/1 JSON",
                        formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
 Convert a motion file; the formats follow the file endings.
@@ -348,6 +338,10 @@ detected from foot speed and height (docs/data.md).""")
     p.add_argument("--out-unit", default=None, help="unit of the BVH written (default: --unit)")
     p.add_argument("--order", default="ZXY", help="Euler channel order of the BVH written (default: ZXY)")
     p.set_defaults(func=cmd_convert)
+
+
+def _add_prepare(sub) -> None:
+    from betweener.core.contacts import ContactThresholds
 
     contact = ContactThresholds()
     p = sub.add_parser("prepare", help="prepare a motion dataset into a training cache",
@@ -371,6 +365,8 @@ cache folder: index.json plus train.npz, validation.npz and test.npz.
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_prepare)
 
+
+def _add_train(sub) -> None:
     p = sub.add_parser("train", help="train SKEL-Betweener on a prepared cache (resumable)",
                        formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
 Train SKEL-Betweener. --config is a preset (cpu, paper, twostage: the
@@ -403,6 +399,10 @@ Runs data-parallel with PyTorch's own launcher:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)
 
+
+def _add_inbetween(sub) -> None:
+    from betweener.rig.inference import BACKENDS, DEFAULT_BACKEND, DEFAULT_THREADS
+
     p = sub.add_parser("inbetween", help="generate the motion for betweener.request/1 requests",
                        formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
 Answer betweener.request/1 requests (contracts.md) with betweener.motion/1
@@ -421,6 +421,10 @@ request is refused with the field and the reason; nothing is written then.""")
                    help=f"intra-op threads of the model (default {DEFAULT_THREADS}; more are far slower "
                         "while other work holds the cores)")
     p.set_defaults(func=cmd_inbetween)
+
+
+def _add_edit_motion(sub) -> None:
+    from betweener.rig.inference import DEFAULT_THREADS
 
     p = sub.add_parser("edit-motion", help="edit a BVH take with constraints, keeping the rest of it (SKEL-Betweener*)",
                        formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
@@ -447,6 +451,8 @@ a request's base_motion (betweener inbetween).""")
     p.add_argument("--threads", type=int, default=DEFAULT_THREADS, help=f"intra-op threads (default {DEFAULT_THREADS})")
     p.set_defaults(func=cmd_edit_motion)
 
+
+def _add_eval(sub) -> None:
     p = sub.add_parser("eval", help="measure models against interpolation on fixed windows",
                        formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
 Run the evaluation protocols of contracts.md on fixed windows of a prepared
@@ -494,6 +500,8 @@ bundled: run 'betweener prepare lafan1 --source DIR --out data/lafan1'.
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_eval)
 
+
+def _add_export_onnx(sub) -> None:
     p = sub.add_parser("export-onnx", help="export a model to ONNX for real-time inference, and check it",
                        formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
 Export a checkpoint's model (the whole forward pass, from the request's
@@ -513,6 +521,8 @@ with the checkpoint's SHA-256, so a stale graph is exported again, never run.
     p.add_argument("-o", "--output", default=None, help="ONNX file to write (default: beside the checkpoint)")
     p.set_defaults(func=cmd_export_onnx)
 
+
+def _add_serve(sub) -> None:
     p = sub.add_parser("serve", help="run the rig's local server (REST + WebSocket)",
                        formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
 Serve the neural motion rig on this machine: POST /api/inbetween (a
@@ -531,6 +541,8 @@ at /docs and described by /openapi.json.
     p.add_argument("--editor", default=None, help="editing model for requests with a base motion (default: the bundled one with the bundled model)")
     p.set_defaults(func=cmd_serve)
 
+
+def _add_edit(sub) -> None:
     p = sub.add_parser("edit", help="open the editor (the server with the bundled model, in your browser)",
                        formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
 Start the rig's server with the model and open the web editor in the
@@ -549,6 +561,8 @@ regenerated while you drag. Projects are saved in --projects.
     p.add_argument("--no-browser", action="store_true", help="do not open a browser, print the address")
     p.set_defaults(func=cmd_edit)
 
+
+def _add_bench(sub) -> None:
     p = sub.add_parser("bench", help="the rig's regenerate latency and the WebSocket round trip",
                        formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
 Time one drag step (move a position constraint, regenerate the shot) on
@@ -563,15 +577,31 @@ WebSocket on loopback. With --json it prints one object:
     p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
     p.set_defaults(func=cmd_bench)
 
+
+def _add_blender_addon(sub) -> None:
     p = sub.add_parser("blender-addon", help="build the Blender add-on's installable zip")
     p.add_argument("-o", "--output", default="betweener-blender.zip", help="the zip to write (default betweener-blender.zip)")
     p.set_defaults(func=cmd_blender_addon)
 
+
+def _add_info(sub) -> None:
     p = sub.add_parser("info", help="the bundled model's skeleton and config")
     p.add_argument("--json", action="store_true",
                    help='print {"joints", "parents", "offsets" (m), "fps", "feet", "config"} as JSON')
     p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
     p.set_defaults(func=cmd_info)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from betweener import __version__
+
+    parser = argparse.ArgumentParser(prog="betweener", description=DESCRIPTION, epilog=EXAMPLES,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"betweener {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for add in (_add_convert, _add_prepare, _add_train, _add_inbetween, _add_edit_motion, _add_eval, _add_export_onnx,
+                _add_serve, _add_edit, _add_bench, _add_blender_addon, _add_info):
+        add(sub)
     return parser
 
 

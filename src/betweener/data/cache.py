@@ -1,4 +1,13 @@
-"""TODO docstring: data.cache"""
+"""A prepared cache in memory, and random training windows from it.
+
+A cache (``betweener.cache/1``, written by prepare.py) is one folder:
+``index.json`` (skeleton, fps, takes and splits) and one NPZ per split with
+every take's local rotations, root positions and foot contacts end to end.
+:class:`MotionCache` holds a split as tensors, with global positions and
+orientations computed once; :class:`WindowSampler` draws canonical windows
+from it (windows.py). :func:`pack_cache` writes a compact copy for a GPU
+machine (smallest-three quaternions in 16 bits).
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Training windows from a prepared cache, the model's features, and the initial guess.
+"""Windows of motion: batches of equal length, canonical, optionally mirrored.
 
 A window is T consecutive frames of one take (T drawn from 10 to 30, one T
 per batch so a batch stacks), or, for coarse-to-fine generation of long
@@ -8,12 +8,6 @@ to the origin of the ground plane (its height is kept) and the whole window
 is turned about Y so that the character faces +Z at the first frame. Facing
 is ``cross(left_hip - right_hip, up)``, from the joints under the root that
 lead to the feet.
-
-Features follow the paper (section 3.1): per node (t, j) the global position
-(3), the global orientation in 6D (6) and the contact label (1, feet only;
-0 elsewhere). The initial guess interpolates each joint's known values over
-time: lerp of positions, slerp of orientations, and contact 0.5 where
-unknown on a foot.
 """
 
 from __future__ import annotations

@@ -1,18 +1,10 @@
-"""SKEL-Betweener* (section 4): motion editing that keeps a base motion.
+"""Evaluating SKEL-Betweener* (section 4, Table 2 of the editing evaluation).
 
 The editing model is SKEL-Betweener with its node states initialised from a
-*base motion* instead of the interpolated guess (model.ModelConfig.editing).
-Training pairs come from a ground-truth window and two disjoint constraint
-sets (section 4.1, Fig. 5): the released inbetweening model, given set A
-and the keyframes, makes the base motion; the editing model, given the base
-motion and set B, must reach set B and the ground truth. The paper's
-ablation takes a random clip as the base motion instead (``random_bases``).
-
-The loss is L_ME = L_SB + w_BM * L_BM (eq. 14): L_BM measures the edited
-motion against the base motion, frame by frame, with the weight w_ME of
-``preservation_weights``: 0 on a frame with a constraint of set B, rising
-linearly to 1 at ``ramp`` frames from the nearest one, so a constraint may
-change the motion around it while the rest keeps the base motion.
+*base motion* instead of the interpolated guess (models/base_motion.py).
+Edits are drags of sparse positions away from a base motion; what is
+measured is how well they are met and how much of the base motion the frames
+far from every edit keep (:func:`preservation`).
 """
 
 from __future__ import annotations

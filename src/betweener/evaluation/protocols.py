@@ -1,4 +1,10 @@
-"""TODO docstring: evaluation.protocols"""
+"""The evaluation's constraint protocols (contracts.md).
+
+``in-distribution`` (5% positions and rotations), ``ood`` (1%, positions
+moved by up to 0.28 m and rotations turned by up to 0.5 rad, errors measured
+against the moved values) and the sweep ``ratio-0``, ``ratio-10``,
+``ratio-15``, ``ratio-20`` (percent).
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,9 @@
-"""TODO docstring: models.base_motion"""
+"""Base motions of SKEL-Betweener* (section 4): what an editing model starts from.
+
+A base motion is a window's global positions, orientations and contacts:
+the released model's answer to a constraint set A (section 4.1), another
+clip (the paper's ablation), or the truth (Table 2's row).
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,12 @@
-"""TODO docstring: models.features"""
+"""The model's node features and the initial guess.
+
+Features follow the paper (section 3.1): per node (t, j) the global position
+(3), the global orientation in 6D (6) and the contact label (1, feet only;
+0 elsewhere). The initial guess interpolates each joint's known values over
+time: lerp of positions, slerp of orientations, and contact 0.5 where
+unknown on a foot. An editing model starts from a base motion instead
+(:func:`base_guess`).
+"""
 
 from __future__ import annotations
 

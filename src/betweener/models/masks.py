@@ -1,21 +1,16 @@
-"""Constraints: which (frame, joint) values are given, for training, evaluation and requests.
+"""Constraint masks: which (frame, joint) values are given.
 
 A constraint set is a :class:`Masks`: keyframes (whole poses, always the
 first and last frame) plus sparse joint-level entries for global positions,
 global orientations and foot contacts. Keyframe frames are set in every
 mask on every joint.
 
-- Training (:func:`sample_training_masks`): each window draws p uniformly in
-  [0, p_max] (p_max = 10%, the paper's section 5); every interior (frame,
-  joint) entry is then a position constraint with probability p, and,
-  independently, a rotation constraint and (feet only) a contact constraint.
-- Evaluation (:func:`sample_eval_constraints`): the protocols of
-  contracts.md: ``in-distribution`` (5% positions and rotations), ``ood``
-  (1%, positions moved by up to 0.28 m and rotations turned by up to 0.5 rad,
-  errors measured against the moved values) and the sweep ``ratio-0``,
-  ``ratio-10``, ``ratio-15``, ``ratio-20`` (percent).
-
-Requests (``betweener.request/1``) are parsed into these masks by request.py.
+Training (:func:`sample_training_masks`) draws p uniformly in [0, p_max]
+per window (p_max = 10%, the paper's section 5); every interior (frame,
+joint) entry is then a position constraint with probability p, and,
+independently, a rotation constraint and (feet only) a contact constraint.
+The evaluation's protocols are in evaluation/protocols.py; requests
+(``betweener.request/1``) become masks in rig/request.py.
 """
 
 from __future__ import annotations

@@ -1,4 +1,12 @@
-"""TODO docstring: training.editing"""
+"""Training pairs and the base-motion loss of SKEL-Betweener* (section 4.1, eq. 14).
+
+Each window gets two disjoint constraint sets: A makes the base motion, B
+edits it. The loss is L_ME = L_SB + w_BM * L_BM: L_BM measures the edited
+motion against the base motion, frame by frame, with the weight w_ME of
+:func:`preservation_weights`: 0 on a frame with a constraint of set B,
+rising linearly to 1 at ``ramp`` frames from the nearest one, so a
+constraint may change the motion around it while the rest keeps the base.
+"""
 
 from __future__ import annotations
 

@@ -265,120 +265,142 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
         (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
 
     cache = MotionCache(cfg.data, "train")
-    sk = cache.skeleton
-    sampler = WindowSampler(cache, cfg.batch_size, cfg.min_frames, cfg.max_frames, mirror=cfg.mirror,
-                            seed=cfg.seed + 1000 * rank, strided=cfg.strided, max_stride=cfg.max_stride)
-    mask_rng = torch.Generator().manual_seed(cfg.seed + 7 + 1000 * rank)
-    arch = architecture(cfg.arch)
-    model = arch.build(cfg.model, sk).to(device)
-    if cfg.init and not resume:
-        fresh = load_weights(model, load_checkpoint(cfg.init)["model"])
-        if fresh and rank == 0:
-            print(f"from {cfg.init}; new or widened: {', '.join(fresh)}")
-    base_model = load_model(cfg.base_model)[0].to(device) if cfg.base else None
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    step, best, seen, wall = 0, math.inf, 0, 0.0
+    run = _Run(cfg, rank, world, device, cache, start_from_init=not resume)
     if resume:
-        state = load_checkpoint(resume)
-        model.load_state_dict(state["model"])
-        if "optimizer" in state:
-            opt.load_state_dict(state["optimizer"])
-        step = state["step"]
-        metrics = state.get("metrics") or {}
-        best = state.get("best_val_l2p", math.inf)  # the best selection score so far
-        if state["train_config"].get("select_ood_weight", 0.0) != cfg.select_ood_weight and metrics:
-            best = selection_score(cfg, metrics)  # a new criterion: the resumed checkpoint sets the bar
-        seen, wall = state.get("windows_seen", 0), state.get("train_seconds", 0.0)
-        ranks = state.get("rng", {})
-        if str(rank) in ranks:
-            sampler.load_state_dict(ranks[str(rank)]["sampler"])
-            mask_rng.set_state(ranks[str(rank)]["masks"])
-            torch.set_rng_state(ranks[str(rank)]["torch"])
-    net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+        run.resume(load_checkpoint(resume))
+    net = torch.nn.parallel.DistributedDataParallel(run.model) if world > 1 else run.model
     val = ValidationSet.build(MotionCache(cfg.data, "validation"), cfg.eval_windows, cfg.min_frames,
-                              cfg.max_frames, base_model=base_model) if rank == 0 else None
+                              cfg.max_frames, base_model=run.base_model) if rank == 0 else None
     pose = None
     if rank == 0:  # shipped in every checkpoint: the rig starts a new shot from it
         rotations, root = neutral_pose(cache)
         pose = {"rotations": rotations.tolist(), "root_position": root.tolist()}
-    bf16 = cfg.bf16 and device.type == "cpu" and native_bf16()
-    end = cfg.steps if max_steps is None else min(cfg.steps, step + max_steps)
+    end = cfg.steps if max_steps is None else min(cfg.steps, run.step + max_steps)
     started = time.perf_counter()
-    bar = tqdm(total=end, initial=step, desc="train", unit="step", disable=not progress or rank != 0)
-    log_path = out / "log.csv"
+    bar = tqdm(total=end, initial=run.step, desc="train", unit="step", disable=not progress or rank != 0)
     if resume and rank == 0:
-        _continue_log(log_path, Path(resume), step)
+        _continue_log(out / "log.csv", Path(resume), run.step)
     last = {}
     loss_sum, loss_steps = 0.0, 0  # the mean training loss since the last validation
-    while step < end:
-        for group in opt.param_groups:
-            group["lr"] = learning_rate(cfg, step)
-        w = sampler.sample().to(device)
-        b, t, j = w.shape
-        if cfg.base:  # a training pair (editing.py): set A makes the base motion, set B edits it
-            masks_a, masks = sample_edit_masks(b, t, j, sk.feet, cfg.max_constraint_ratio, mask_rng)
-            masks_a, masks = masks_a.to(device), masks.to(device)
-        else:
-            masks = sample_training_masks(b, t, j, sk.feet, cfg.max_constraint_ratio, mask_rng).to(device)
-        targets = off_motion_constraints(w, masks, cfg.ood_fraction, mask_rng)
-        inputs = constrained_inputs(w, masks, *targets)
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
-            if cfg.base:
-                base = (base_from_model(base_model, inputs_from_windows(w, masks_a)) if cfg.base == "model"
-                        else random_bases(w))
-                inputs = with_base(inputs, base)
-            outputs = arch.outputs(net, inputs)
-        terms = arch.losses(outputs, w, masks, sk.feet, cfg.loss, targets)
-        if cfg.base:
-            weights = preservation_weights(masks, cfg.preservation_ramp)
-            terms["bm"] = base_motion_loss(outputs, base, weights, cfg.loss)
-            terms["total"] = terms["total"] + cfg.base_motion_weight * terms["bm"]
-        opt.zero_grad(set_to_none=True)
-        terms["total"].backward()
-        grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-        opt.step()
-        step += 1
-        seen += b * world
+    while run.step < end:
+        terms, grad_norm = run.train_step(net)
         loss = float(terms["total"].detach())
         loss_sum, loss_steps = loss_sum + loss, loss_steps + 1
         bar.update()
         bar.set_postfix(loss=f"{loss:.4f}")
         timed_out = max_minutes is not None and time.perf_counter() - started > 60 * max_minutes
-        if rank == 0 and (step % cfg.eval_every == 0 or step == end or timed_out):
-            elapsed = wall + time.perf_counter() - started
-            last = {"step": step, "windows_seen": seen, "train_seconds": round(elapsed, 1),
-                    "lr": learning_rate(cfg, step), "loss": loss_sum / loss_steps, "grad_norm": float(grad_norm),
+        if rank == 0 and (run.step % cfg.eval_every == 0 or run.step == end or timed_out):
+            elapsed = run.wall + time.perf_counter() - started
+            last = {"step": run.step, "windows_seen": run.seen, "train_seconds": round(elapsed, 1),
+                    "lr": learning_rate(cfg, run.step), "loss": loss_sum / loss_steps, "grad_norm": float(grad_norm),
                     **{f"loss_{k}": float(v.detach()) for k, v in terms.items() if k != "total"}}
-            last.update(val.evaluate(model, bf16))
+            last.update(val.evaluate(run.model, run.bf16))
             loss_sum, loss_steps = 0.0, 0
-            score = selection_score(cfg, last)
-            improved = score < best
-            best = min(best, score)
-            _append_csv(log_path, last)
-            plot_training_curve(log_path, out / "training_curve.png")
-            rng = {str(rank): {"sampler": sampler.state_dict(), "masks": mask_rng.get_state(),
-                               "torch": torch.get_rng_state()}}
-            extra = {"best_val_l2p": best, "windows_seen": seen, "train_seconds": elapsed, "rng": rng,
-                     "metrics": last, "neutral_pose": pose}
-            save_checkpoint(out / "last.pt", model, sk, cfg, opt, step, extra)
-            if improved:
-                atomic_write(out / "best.pt", (out / "last.pt").read_bytes())
-                if release:
-                    save_checkpoint(release, model, sk, cfg, opt, step, extra)
-                    base = Path(release).with_suffix("")
-                    shutil.copyfile(log_path, f"{base}.log.csv")
-                    shutil.copyfile(out / "training_curve.png", f"{base}.curve.png")
-            bar.write(f"step {step}: val L2P {last['val_l2p']:.4f} m ({last['val_l2p_ratio']:.3f} x interpolation), "
-                      f"GeoR {last['val_geor']:.4f}, constraint L2P {last['val_constraint_l2p']:.4f}, "
-                      f"OOD {last['val_ood_constraint_l2p']:.4f}"
+            improved = run.record(last, elapsed, pose, release)
+            bar.write(f"step {run.step}: val L2P {last['val_l2p']:.4f} m ({last['val_l2p_ratio']:.3f} x "
+                      f"interpolation), GeoR {last['val_geor']:.4f}, constraint L2P "
+                      f"{last['val_constraint_l2p']:.4f}, OOD {last['val_ood_constraint_l2p']:.4f}"
                       + (" *" if improved else ""))
         if timed_out:
             break
     bar.close()
-    wall += time.perf_counter() - started
     if world > 1:
         dist.barrier()
     return last
+
+
+class _Run:
+    """One process's training state: model, optimizer, data and mask streams, and progress."""
+
+    def __init__(self, cfg: TrainConfig, rank: int, world: int, device: torch.device, cache: MotionCache,
+                 start_from_init: bool = True):
+        self.cfg, self.rank, self.world, self.device = cfg, rank, world, device
+        self.skeleton = cache.skeleton
+        self.sampler = WindowSampler(cache, cfg.batch_size, cfg.min_frames, cfg.max_frames, mirror=cfg.mirror,
+                                     seed=cfg.seed + 1000 * rank, strided=cfg.strided, max_stride=cfg.max_stride)
+        self.mask_rng = torch.Generator().manual_seed(cfg.seed + 7 + 1000 * rank)
+        self.arch = architecture(cfg.arch)
+        self.model = self.arch.build(cfg.model, self.skeleton).to(device)
+        if cfg.init and start_from_init:  # a fresh run from another run's weights
+            fresh = load_weights(self.model, load_checkpoint(cfg.init)["model"])
+            if fresh and rank == 0:
+                print(f"from {cfg.init}; new or widened: {', '.join(fresh)}")
+        self.base_model = load_model(cfg.base_model)[0].to(device) if cfg.base else None
+        self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        self.bf16 = cfg.bf16 and device.type == "cpu" and native_bf16()
+        self.step, self.best, self.seen, self.wall = 0, math.inf, 0, 0.0
+
+    def resume(self, state: dict) -> None:
+        """Continue exactly where a checkpoint stopped: weights, optimizer, progress and RNG streams."""
+        self.model.load_state_dict(state["model"])
+        if "optimizer" in state:
+            self.opt.load_state_dict(state["optimizer"])
+        self.step = state["step"]
+        metrics = state.get("metrics") or {}
+        self.best = state.get("best_val_l2p", math.inf)  # the best selection score so far
+        if state["train_config"].get("select_ood_weight", 0.0) != self.cfg.select_ood_weight and metrics:
+            self.best = selection_score(self.cfg, metrics)  # a new criterion: the resumed checkpoint sets the bar
+        self.seen, self.wall = state.get("windows_seen", 0), state.get("train_seconds", 0.0)
+        streams = state.get("rng", {}).get(str(self.rank))
+        if streams:
+            self.sampler.load_state_dict(streams["sampler"])
+            self.mask_rng.set_state(streams["masks"])
+            torch.set_rng_state(streams["torch"])
+
+    def train_step(self, net: torch.nn.Module) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """One optimizer step on a fresh batch; returns the loss terms and the gradient norm."""
+        cfg, feet = self.cfg, self.skeleton.feet
+        for group in self.opt.param_groups:
+            group["lr"] = learning_rate(cfg, self.step)
+        w = self.sampler.sample().to(self.device)
+        b, t, j = w.shape
+        if cfg.base:  # a training pair (editing.py): set A makes the base motion, set B edits it
+            masks_a, masks = sample_edit_masks(b, t, j, feet, cfg.max_constraint_ratio, self.mask_rng)
+            masks_a, masks = masks_a.to(self.device), masks.to(self.device)
+        else:
+            masks = sample_training_masks(b, t, j, feet, cfg.max_constraint_ratio, self.mask_rng).to(self.device)
+        targets = off_motion_constraints(w, masks, cfg.ood_fraction, self.mask_rng)
+        inputs = constrained_inputs(w, masks, *targets)
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+            if cfg.base:
+                base = (base_from_model(self.base_model, inputs_from_windows(w, masks_a)) if cfg.base == "model"
+                        else random_bases(w))
+                inputs = with_base(inputs, base)
+            outputs = self.arch.outputs(net, inputs)
+        terms = self.arch.losses(outputs, w, masks, feet, cfg.loss, targets)
+        if cfg.base:
+            weights = preservation_weights(masks, cfg.preservation_ramp)
+            terms["bm"] = base_motion_loss(outputs, base, weights, cfg.loss)
+            terms["total"] = terms["total"] + cfg.base_motion_weight * terms["bm"]
+        self.opt.zero_grad(set_to_none=True)
+        terms["total"].backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip)
+        self.opt.step()
+        self.step += 1
+        self.seen += b * self.world
+        return terms, grad_norm
+
+    def record(self, metrics: dict, elapsed: float, pose: dict | None, release: str | None) -> bool:
+        """Log a validation, write last.pt, and best.pt (and the release) when it improved."""
+        out = Path(self.cfg.out)
+        score = selection_score(self.cfg, metrics)
+        improved = score < self.best
+        self.best = min(self.best, score)
+        _append_csv(out / "log.csv", metrics)
+        plot_training_curve(out / "log.csv", out / "training_curve.png")
+        rng = {str(self.rank): {"sampler": self.sampler.state_dict(), "masks": self.mask_rng.get_state(),
+                                "torch": torch.get_rng_state()}}
+        extra = {"best_val_l2p": self.best, "windows_seen": self.seen, "train_seconds": elapsed, "rng": rng,
+                 "metrics": metrics, "neutral_pose": pose}
+        save_checkpoint(out / "last.pt", self.model, self.skeleton, self.cfg, self.opt, self.step, extra)
+        if improved:
+            atomic_write(out / "best.pt", (out / "last.pt").read_bytes())
+            if release:
+                save_checkpoint(release, self.model, self.skeleton, self.cfg, self.opt, self.step, extra)
+                stem = Path(release).with_suffix("")
+                shutil.copyfile(out / "log.csv", f"{stem}.log.csv")
+                shutil.copyfile(out / "training_curve.png", f"{stem}.curve.png")
+        return improved
 
 
 def selection_score(cfg: TrainConfig, metrics: dict) -> float:
