@@ -142,3 +142,31 @@ def test_layer_rule_catches_an_upward_import(tmp_path):
     graph = _graph(pkg, "betweener")
     assert "betweener.rig.b" in graph["betweener.core.a"]
     assert "rig" not in LAYERS["core"]
+
+
+def _run_installed(tmp_path, args, **env):
+    """Run ``python -m betweener ARGS`` from a copy of the package alone, as a wheel installs it:
+    no repository around it (so no models/ or blender/ beside it)."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    site = tmp_path / "site-packages"
+    if not site.exists():
+        shutil.copytree(PACKAGE, site / "betweener", ignore=shutil.ignore_patterns("__pycache__"))
+    environ = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "BETWEENER_MODELS")}
+    return subprocess.run([sys.executable, "-m", "betweener", *args], cwd=tmp_path, capture_output=True, text=True,
+                          env={**environ, "PYTHONPATH": str(site), **env}, timeout=300)
+
+
+def test_the_installed_package_finds_the_bundled_model_by_path_or_folder(tmp_path):
+    """Issue 18: installed without a checkout, the package says where the bundled model is
+    looked for, and finds it through BETWEENER_MODELS or --checkpoint."""
+    missing = _run_installed(tmp_path, ["info"])
+    assert missing.returncode == 1 and "BETWEENER_MODELS" in missing.stderr
+    assert len(missing.stderr.strip().splitlines()) == 1
+    by_folder = _run_installed(tmp_path, ["info", "--json"], BETWEENER_MODELS=str(ROOT / "models"))
+    assert by_folder.returncode == 0, by_folder.stderr
+    by_path = _run_installed(tmp_path, ["info", "--checkpoint", str(ROOT / "models" / "skel-betweener-bn2.pt")])
+    assert by_path.returncode == 0 and "21 joints" in by_path.stdout

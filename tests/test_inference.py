@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -132,3 +133,24 @@ def test_radius_is_validated(checkpoint, motion):
     req["constraints"] = [{"frame": 5, "joint": "Hand_L", "position": [0, 1, 0], "radius": -1}]
     with pytest.raises(RequestError, match="radius"):
         rig(req)
+
+
+MODELS = Path(__file__).resolve().parents[1] / "models"
+
+
+@pytest.mark.parametrize("checkpoint", sorted(p.name for p in MODELS.glob("*.pt")))
+def test_every_committed_checkpoint_answers_inbetween(tmp_path, checkpoint, walk):
+    """Issue 18: `betweener inbetween --checkpoint` works for every checkpoint under models/; an
+    editing model (SKEL-Betweener*) is given the take itself as its base motion."""
+    path = MODELS / checkpoint
+    take = load_motion(walk)
+    request = request_from_motion(take, 10, 30, positions=[(15, "Hand_L")])
+    if Inbetweener.load(path, backend="torch").editing:
+        window = slice(10, 40)
+        base = Motion(take.skeleton, take.local_rotations[window], take.root_positions[window], take.fps)
+        request["base_motion"] = base.to_json_dict()
+    (tmp_path / "r.json").write_text(json.dumps(request))
+    assert main(["inbetween", str(tmp_path / "r.json"), "-o", str(tmp_path / "m.json"), "--checkpoint", str(path),
+                 "--backend", "torch"]) == 0
+    out = json.loads((tmp_path / "m.json").read_text())
+    assert len(out["root_positions"]) == 30 and np.isfinite(np.asarray(out["positions"])).all()

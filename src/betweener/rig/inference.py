@@ -94,7 +94,10 @@ class Inbetweener:
             raise ValueError(f"unknown backend '{backend}'; choose one of {', '.join(BACKENDS)}")
         path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
         if not path.exists():
-            raise FileNotFoundError(f"no model at {path}; train one with 'betweener train' or pass --checkpoint")
+            where = ("; the bundled models ship in the repository's models/ folder: set BETWEENER_MODELS to such "
+                     "a folder" if checkpoint is None else "")
+            raise FileNotFoundError(f"no model at {path}{where}; train one with 'betweener train' or pass "
+                                    "--checkpoint")
         model, skeleton, state = load_model(path)
         pose = state.get("neutral_pose")
         if getattr(model.cfg, "editing", False):
