@@ -5,6 +5,8 @@ from __future__ import annotations
 import os
 import pickle
 import re
+import time
+import tracemalloc
 from pathlib import Path
 
 import numpy as np
@@ -393,6 +395,9 @@ ERROR_CASES = {
     "offset four numbers": (replace_line(SMALL, 8, "\t\tOFFSET 0 10 0 0"), 8, "OFFSET needs 3 numbers, got 4"),
     "offset non-numeric": (replace_line(SMALL, 8, "\t\tOFFSET 0 ten 0"), 8, "non-numeric OFFSET value 'ten'"),
     "offset nan": (replace_line(SMALL, 8, "\t\tOFFSET 0 nan 0"), 8, "non-finite OFFSET value 'nan'"),
+    "offset inf": (replace_line(SMALL, 8, "\t\tOFFSET 0 10 -inf"), 8, "non-finite OFFSET value '-inf'"),
+    "offset overflow": (replace_line(SMALL, 8, "\t\tOFFSET 1e999 10 0"), 8, "non-finite OFFSET value '1e999'"),
+    "end site offset nan": (replace_line(SMALL, 20, "\t\t\t\t\tOFFSET 0 NaN 0"), 20, "non-finite OFFSET value 'NaN'"),
     "no offset": (replace_line(SMALL, 8, ""), 6, "has no OFFSET"),
     "second offset": (replace_line(SMALL, 9, "\t\tOFFSET 0 0 0"), 9, "second OFFSET"),
     "channels count mismatch": (
@@ -421,6 +426,14 @@ ERROR_CASES = {
     "frame time negative": (with_motion("0", [], "-0.1"), 36, "Frame Time must be positive"),
     "frame time text": (with_motion("0", [], "fast"), 36, "non-numeric Frame Time 'fast'"),
     "frame time inf": (with_motion("0", [], "inf"), 36, "non-finite"),
+    "frame time nan": (with_motion("0", [], "nan"), 36, "non-finite Frame Time 'nan'"),
+    # 1e-320 s is positive and finite, but 1 / 1e-320 is inf: refused by the fps bound
+    "frame time denormal": (with_motion("0", [], "1e-320"), 36, "Frame Time '1e-320' is too small"),
+    "frame time over max fps": (with_motion("0", [], "0.00005"), 36, "over 10000 frames per second"),
+    "frames too many digits": (with_motion("9" * 5000, []), SMALL_FRAMES_LINE, "Frames is too large (5000 digits)"),
+    "channels count too many digits": (
+        replace_line(SMALL, 9, "\t\tCHANNELS " + "3" * 5000 + " Xrotation"), 9, "CHANNELS count is too large"
+    ),
     "truncated motion": (
         with_motion("3", [frame(18), frame(18)]),
         SMALL_FIRST_FRAME + 1,
@@ -467,6 +480,11 @@ ERROR_CASES = {
     "underscore": (with_motion("1", ["1_0" + " 1" * 17]), SMALL_FIRST_FRAME, "non-numeric value '1_0'"),
     "nan value": (with_motion("2", [frame(18), "nan" + " 1" * 17]), SMALL_FIRST_FRAME + 1, "non-finite value 'nan'"),
     "inf value": (with_motion("1", [frame(17) + " -inf"]), SMALL_FIRST_FRAME, "non-finite value '-inf'"),
+    "infinity value": (
+        with_motion("2", [frame(18), "1 Infinity" + " 1" * 16]),
+        SMALL_FIRST_FRAME + 1,
+        "non-finite value 'Infinity'",
+    ),
     "overflow value": (with_motion("1", [frame(17) + " 1e999"]), SMALL_FIRST_FRAME, "non-finite"),
 }
 
@@ -503,6 +521,111 @@ def test_read_bvh_error_names_path(tmp_path):
     bad_utf8.write_bytes(SMALL.replace("JOINT Leg", "JOINT L\xe9g").encode("latin-1"))
     with pytest.raises(BvhError, match=re.escape(f"{bad_utf8}:25: ")):
         read_bvh(bad_utf8)
+
+
+def test_unit_conversion_overflow_names_the_line():
+    # finite in the file, infinite in meters: refused like a non-finite value
+    text = SMALL.replace("OFFSET 0 10 0", "OFFSET 0 1e300 0")
+    with pytest.raises(BvhError, match=r"^<string>:8: OFFSET 0 1e300 0 overflows when converted to meters$"):
+        parse_bvh(text, unit=1e10)
+    text = SMALL.replace("-1 -2 -3 -10", "-1 -2e300 -3 -10")
+    line = SMALL_FIRST_FRAME + 1
+    with pytest.raises(BvhError, match=rf"^<string>:{line}: frame 2: position value '-2e300' overflows"):
+        parse_bvh(text, unit=1e10)
+    # rotations are not converted, so a large angle stays what the file says
+    text = SMALL.replace("1 2 3 10 20 30", "1 2 3 1e300 20 30")
+    assert parse_bvh(text, unit=1e10).motion[0, 3] == 1e300
+
+
+def test_frame_time_bounds():
+    b = parse_bvh(with_motion("0", [], "0.0001"))  # exactly 10,000 fps is still accepted
+    assert b.fps == pytest.approx(10_000)
+    b.frame_time = 1e-5  # the writer refuses what the reader would
+    with pytest.raises(ValueError, match="fps"):
+        format_bvh(b)
+
+
+def test_declared_frames_never_size_an_allocation():
+    text = with_motion(str(10**12), [frame(18), frame(18)])
+    tracemalloc.start()
+    try:
+        err = error_of(text)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert err.line == SMALL_FIRST_FRAME + 1
+    assert "'Frames: 1000000000000' (line 35) expected 1000000000000 frames, found 2" in str(err)
+    assert peak < 10 * 2**20, peak  # 10**12 frames of 18 float64 would be 144 TB
+
+
+def wide_bvh(joints: int, frames: int = 2) -> str:
+    """A root with ``joints - 1`` children, each with 3 rotation channels and an End Site."""
+    lines = ["HIERARCHY", "ROOT root", "{", "\tOFFSET 0 0 0", "\tCHANNELS 6 " + " ".join(SIX)]
+    for j in range(1, joints):
+        lines += [f"\tJOINT j{j}", "\t{", f"\t\tOFFSET {j} 0 0", "\t\tCHANNELS 3 Zrotation Xrotation Yrotation"]
+        lines += ["\t\tEnd Site", "\t\t{", "\t\t\tOFFSET 0 1 0", "\t\t}", "\t}"]
+    lines += ["}", "MOTION", f"Frames: {frames}", "Frame Time: 0.0333333"]
+    row = " ".join(str(k % 360) for k in range(6 + 3 * (joints - 1)))
+    return "\n".join(lines + [row] * frames) + "\n"
+
+
+def test_many_joints_read_in_linear_time():
+    joints = 20_000
+    text = wide_bvh(joints)
+    start = time.perf_counter()
+    b = parse_bvh(text, unit="m")
+    # every per-joint accessor, as Motion.from_bvh uses them: O(1) each, not a walk over all joints
+    for j, name in enumerate(b.names):
+        assert b.joint_index(name) == j
+        assert b.rotations_deg(j).shape == (2, 3)
+        assert b.positions(j) is None or j == 0
+    elapsed = time.perf_counter() - start
+    assert b.num_joints == joints and b.num_channels == 6 + 3 * (joints - 1)
+    assert b.parents.tolist() == [-1] + [0] * (joints - 1)
+    assert len(b.end_sites) == joints - 1 and b.offsets[-1].tolist() == [joints - 1, 0, 0]
+    last = b.num_channels - 1
+    assert b.channel_index(joints - 1, "Yrotation") == last and b.motion[1, last] == last % 360
+    # about 2 s on a loaded 2-core machine; quadratic code took minutes
+    assert elapsed < 20, elapsed
+
+
+def chain_bvh_lines(depth: int) -> list[str]:
+    """A chain of ``depth`` nested joints (one channel on the root), unindented to stay small."""
+    lines = ["HIERARCHY", "ROOT j0 {", "OFFSET 0 0 0", "CHANNELS 1 Zrotation"]
+    for j in range(1, depth):
+        lines += [f"JOINT j{j} {{", "OFFSET 0 1 0"]
+    return lines + ["End Site {", "OFFSET 0 1 0", "}" * (depth + 1), "MOTION", "Frames: 1", "Frame Time: 0.5", "7"]
+
+
+def test_deep_nesting_is_not_recursive():
+    depth = 100_000  # far beyond Python's recursion limit
+    b = parse_bvh("\n".join(chain_bvh_lines(depth)), unit="m")
+    assert b.num_joints == depth
+    np.testing.assert_array_equal(b.parents, np.arange(-1, depth - 1))
+    assert list(b.end_sites) == [depth - 1] and b.motion.tolist() == [[7.0]]
+    # an unclosed block deep down is still reported, naming the innermost one
+    depth = 5_000
+    lines = chain_bvh_lines(depth)[: 2 + 2 * depth]
+    err = error_of("\n".join(lines))
+    assert err.line == len(lines)
+    assert f"missing '}}' for JOINT 'j{depth - 1}' opened at line {len(lines) - 1}" in str(err)
+
+
+def test_channel_layout_follows_a_new_channels_list():
+    b = parse_bvh(SMALL)
+    assert b.channel_index("Head", "Yrotation") == 17
+    b.channels = [SIX, (), b.channels[2], b.channels[3], ()]
+    assert b.num_channels == 15 and b.channel_slices[3] == slice(12, 15)
+    assert b.channel_index("Head", "Yrotation") == 14
+    b.names = ["Hips", "Spine", "Slider", "Neck", "Leg"]
+    assert b.joint_index("Neck") == 3
+    with pytest.raises(KeyError):
+        b.joint_index("Head")
+    # the caches stay out of vars(), so a Bvh still copies field by field
+    assert sorted(vars(b)) == sorted(["names", "parents", "offsets", "channels", "end_sites", "frame_time", "motion"])
+    assert Bvh(**vars(b)).channel_slices == b.channel_slices
+    again = pickle.loads(pickle.dumps(b))
+    assert again.channel_slices == b.channel_slices and again.joint_index("Neck") == 3
 
 
 # --------------------------------------------------------------------- writing

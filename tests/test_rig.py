@@ -305,3 +305,48 @@ def test_an_area_of_influence_is_kept_by_drags_and_dropped_with_its_constraint(m
         rig.set_radius(13, "Hand_L", "position", 2)
     rig.set_radius(12, "Hand_L", "position", None)
     assert "radius" not in rig.constraints()[0]
+
+
+@pytest.mark.parametrize("constraint, message", [
+    ({"frame": 5, "joint": "Head", "rotation": [0, 0, 0, 0]}, "rotation: quaternion must not be zero"),
+    ({"frame": 5, "joint": "Head", "position": [0, 1]}, "position: expected 3 numbers [x, y, z], got 2"),
+    ({"frame": 5, "joint": "Head", "position": [0, math.inf, 0]}, "position: must be finite numbers"),
+    ({"frame": 99, "joint": "Head", "position": [0, 1, 0]}, "frame: 99 is outside 0..29"),
+    ({"frame": 5, "joint": "Tail", "position": [0, 1, 0]}, "joint: unknown joint 'Tail'"),
+    ({"frame": 5, "joint": "Head", "contact": True}, "contact: 'Head' is not a foot"),
+])
+def test_requests_projects_and_edits_share_one_validator(model, constraint, message):
+    rig = Rig.new(model)
+    request, project = rig.window_request(0, 29), rig.to_project()
+    request["constraints"] = project["constraints"] = [constraint]
+    kind = next(k for k in ("position", "rotation", "contact") if k in constraint)
+    calls = [(lambda: model(request), "constraints[0]."),
+             (lambda: Rig.from_project(model, project), "constraints[0]."),
+             (lambda: rig.add_constraints([constraint]), "constraints[0]."),
+             (lambda: rig.set_constraint(constraint["frame"], constraint["joint"], kind, constraint[kind]), "")]
+    for call, where in calls:
+        with pytest.raises(RequestError) as e:
+            call()
+        assert where + message in str(e.value)
+    assert rig.constraints() == [] and not rig.can_undo
+
+
+def test_adding_constraints_is_one_step_validated_first_and_may_free_keyframes(model):
+    rig = Rig.new(model, frames=30)
+    rig.set_keyframe(15, rig.pose(0))
+    before = rig.to_project()
+    constraints = [{"frame": 5, "joint": "Head", "position": [0.0, 1.6, 0.2]},
+                   {"frame": 15, "joint": "Hand_L", "position": [0.3, 1.1, 0.5], "contact": None, "radius": 3}]
+    with pytest.raises(RequestError, match=r"constraints\[1\]\.frame: frame 15 is a keyframe"):
+        rig.add_constraints(constraints)
+    assert rig.to_project() == before  # nothing half-applied
+    rig.add_constraints(constraints, free_keyframes=True)
+    assert rig.keyframe_frames() == [0, 29]
+    assert rig.constraints() == [{"frame": 5, "joint": "Head", "position": [0.0, 1.6, 0.2]},
+                                 {"frame": 15, "joint": "Hand_L", "position": [0.3, 1.1, 0.5], "radius": 3}]
+    rig.undo()
+    assert rig.to_project() == before
+    with pytest.raises(RequestError, match=r"constraints\[0\]\.frame: frame 29 is a keyframe"):
+        rig.add_constraints([{**constraints[0], "frame": 29}], free_keyframes=True)  # the ends stay keyframes
+    with pytest.raises(RequestError, match=r"constraints\[0\]\.colour"):
+        rig.add_constraints([{**constraints[0], "colour": "red"}])

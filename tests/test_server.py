@@ -245,9 +245,9 @@ def test_edit_refuses_to_start_without_the_editor_build(tmp_path, monkeypatch, c
 
 
 def test_at_the_session_limit_the_longest_unused_unconnected_session_makes_room(model, tmp_path, monkeypatch):
-    from betweener.server import app as server
+    from betweener.server import sessions
 
-    monkeypatch.setattr(server, "MAX_SESSIONS", 3)
+    monkeypatch.setattr(sessions, "MAX_SESSIONS", 3)
     c = TestClient(create_app(model, tmp_path / "projects"))
     a, b, d = (c.post("/api/sessions", json={"frames": 10}).json()["id"] for _ in range(3))
     c.get(f"/api/sessions/{a}")                              # a is used again: b is now the oldest
@@ -258,3 +258,67 @@ def test_at_the_session_limit_the_longest_unused_unconnected_session_makes_room(
         with c.websocket_connect(f"/api/sessions/{a}/live"), c.websocket_connect(f"/api/sessions/{e}/live"):
             full = c.post("/api/sessions", json={"frames": 10})
             assert full.status_code == 429 and "at most 3" in full.json()["detail"]
+
+
+def _every_edit(rotations: dict) -> list[tuple[str, dict]]:
+    """A valid sequence of edits (op name, fields) that uses every operation of the table."""
+    return [
+        ("set_constraint", {"frame": 12, "joint": "Hand_L", "position": [0.3, 1.1, 0.6], "drag": "d1"}),
+        ("set_constraint", {"frame": 12, "joint": "Hand_L", "position": [0.3, 1.2, 0.6], "drag": "d1"}),
+        ("set_radius", {"frame": 12, "joint": "Hand_L", "kind": "position", "radius": 4}),
+        ("set_constraint", {"frame": 9, "joint": "Foot_L", "contact": True}),
+        ("remove_constraint", {"frame": 9, "joint": "Foot_L", "kind": "contact"}),
+        ("set_keyframe", {"frame": 15, "root_position": [0.0, 0.9, 0.5], "rotations": rotations}),
+        ("keyframe_from_take", {"frame": 20, "take": "walk", "take_frame": 6}),
+        ("remove_keyframe", {"frame": 15}),
+        ("undo", {}),
+        ("redo", {}),
+        ("set_frames", {"frames": 36}),
+        ("edit_take", {"take": "walk"}),
+        ("set_constraint", {"frame": 10, "joint": "Head", "rotation": [0.98, 0.0, 0.17, 0.0]}),
+        ("stop_editing", {}),
+    ]
+
+
+def _rest(client, sid: str, name: str, fields: dict):
+    """An edit sent to its REST route, made from the op table: path fields in the path, the rest as the body."""
+    from betweener.server.ops import OPS
+
+    op = OPS[name]
+    body = {k: v for k, v in fields.items() if k not in op.path_fields}
+    return client.request(op.method, f"/api/sessions/{sid}" + op.path.format(**fields),
+                          json=body if op.body is not None else None)
+
+
+def test_rest_and_websocket_dispatch_through_the_same_op_table(editing_model, model, tmp_path):
+    from betweener.server.live import LIVE_EDITS
+    from betweener.server.ops import OPS
+
+    assert set(LIVE_EDITS) == set(OPS) | {"regenerate"}  # every op is a WebSocket edit
+    Rig.new(model, frames=40).export_bvh(tmp_path / "t.bvh")
+    with TestClient(create_app(editing_model, tmp_path / "projects")) as client:
+        a, b = (_session(client)[0] for _ in range(2))  # a is edited over REST, b over the WebSocket
+        for sid in (a, b):
+            client.post(f"/api/sessions/{sid}/takes", params={"name": "walk"}, content=(tmp_path / "t.bvh").read_bytes())
+        rotations = client.get(f"/api/sessions/{a}").json()["project"]["keyframes"][0]["rotations"]
+        edits = _every_edit(rotations)
+        assert {name for name, _ in edits} == set(OPS), "every op of the table is exercised"
+        routes = {(m, r.path) for r in client.app.routes for m in getattr(r, "methods", ())}
+        with client.websocket_connect(f"/api/sessions/{b}/live") as ws:
+            for seq, (name, fields) in enumerate(edits):
+                assert (OPS[name].method, "/api/sessions/{sid}" + OPS[name].path) in routes, name
+                r = _rest(client, a, name, fields)
+                assert r.status_code == 200, (name, r.text)
+                ws.send_text(json.dumps({"edit": {"seq": seq, "op": name, **fields}}))
+                reply = ws.receive_json()
+                assert reply["seq"] == seq and "error" not in reply, (name, reply)
+                by_rest, by_ws = r.json(), client.get(f"/api/sessions/{b}").json()
+                assert {**by_rest, "id": None} == {**by_ws, "id": None}, name  # the same state either way
+                assert (reply["can_undo"], reply["can_redo"]) == (by_ws["can_undo"], by_ws["can_redo"])
+            # the same refusal either way: a constraint on an unknown joint changes nothing
+            bad = {"frame": 3, "joint": "Tail", "position": [0.0, 1.0, 0.0]}
+            assert _rest(client, a, "set_constraint", bad).json() == {"detail": "joint: unknown joint 'Tail'"}
+            ws.send_text(json.dumps({"edit": {"seq": 99, "op": "set_constraint", **bad}}))
+            assert ws.receive_json() == {"seq": 99, "error": "joint: unknown joint 'Tail'"}
+        np.testing.assert_array_equal(client.get(f"/api/sessions/{a}/motion").json()["rotations"],
+                                      client.get(f"/api/sessions/{b}/motion").json()["rotations"])

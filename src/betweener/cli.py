@@ -204,32 +204,21 @@ def cmd_edit_motion(args: argparse.Namespace) -> int:
     import json
 
     from betweener.rig.inference import Inbetweener
+    from betweener.rig.request import Constraint, RequestError, validated
     from betweener.rig.session import Rig
 
-    constraints = json.loads(Path(args.constraints).read_text())
-    if isinstance(constraints, dict):
-        constraints = constraints.get("constraints")
-    if not isinstance(constraints, list) or not all(isinstance(c, dict) for c in constraints):
-        raise ValueError(f"{args.constraints}: expected a list of constraint objects (betweener.request/1's "
-                         "'constraints'), or an object with one under \"constraints\"")
+    data = json.loads(Path(args.constraints).read_text())
+    try:  # betweener.request/1's constraint objects: a list, or an object (a request) with one under "constraints"
+        constraints = validated(list[Constraint], data.get("constraints") if isinstance(data, dict) else data,
+                                "constraints")
+    except RequestError as e:
+        raise RequestError(f"{args.constraints}: {e}") from None
     rig = Rig.new(Inbetweener.load(args.checkpoint, threads=args.threads, editor=args.editor), 2)
     rig.exact = not args.no_exact
     name = rig.import_take(Path(args.input).read_text(), Path(args.input).stem[:64] or "take", unit=args.unit)
     rig.edit_take(name)
-    for i, c in enumerate(constraints):
-        kinds = [k for k in ("position", "rotation", "contact") if k in c]
-        unknown = set(c) - {"frame", "joint", "radius", *kinds}
-        if not kinds or unknown or "frame" not in c or "joint" not in c:
-            raise ValueError(f"constraints[{i}]: expected frame, joint, and position, rotation or contact"
-                             + (f" (unknown: {', '.join(sorted(unknown))})" if unknown else ""))
-        frame = c["frame"]
-        # the take's poses are keyed every few frames; a constraint there frees its frame
-        if kinds != ["contact"] and frame in rig.shot.keyframes and 0 < frame < rig.frames - 1:
-            rig.remove_keyframe(frame)
-        for kind in kinds:
-            rig.set_constraint(frame, c["joint"], kind, c[kind])
-            if c.get("radius") is not None:
-                rig.set_radius(frame, c["joint"], kind, c["radius"])
+    # the take's poses are keyed every few frames; a position or rotation constraint there frees its frame
+    rig.add_constraints(constraints, free_keyframes=True)
     rig.export_bvh(args.output, unit=args.out_unit or args.unit)
     print(f"{args.input} -> {args.output}: {rig.frames} frames, {len(constraints)} constraint"
           f"{'s' if len(constraints) != 1 else ''} met{' exactly' if rig.exact else ''}, the rest of the take kept")

@@ -4,10 +4,11 @@ import { initCurveJoints } from './curve-joints';
 import { GraphEditor } from './graph';
 import { initKeyframes } from './keyframes';
 import { initMenubar } from './menubar';
+import { togglePlay } from './playback';
 import { SESSION_KEY, fail, openSession, redo, setFrame, undo } from './session';
 import { signals } from './signals';
 import { state, type Vec3 } from './state';
-import { initTimeline, togglePlay } from './timeline';
+import { initTimeline } from './timeline';
 import { Viewport } from './viewport';
 
 /** Hands and feet first: the joints an animator blocks a motion with. */
@@ -20,6 +21,42 @@ function defaultCurveJoints(joints: string[]): string[] {
 function isTyping(target: EventTarget | null): boolean {
   return (target instanceof HTMLInputElement && target.type !== 'checkbox') || target instanceof HTMLSelectElement
     || target instanceof HTMLTextAreaElement;
+}
+
+/** Read-only views for browser tests (`window.__betweener`); nothing here changes the editor. */
+function exposeTestHooks(viewport: Viewport, graph: GraphEditor): void {
+  Object.defineProperty(window, '__betweener', {
+    value: Object.freeze({
+      state,
+      get sessionId() {
+        return state.session?.id ?? null;
+      },
+      get motion() {
+        return state.motion;
+      },
+      get stats() {
+        return { ...state.stats };
+      },
+      /** True when every edit sent has been answered. */
+      get idle() {
+        return state.stats.pending === 0;
+      },
+      /** The last frame's draw calls and triangles, and the shader programs and geometries alive. */
+      get renderInfo() {
+        const { render, memory, programs } = viewport.renderer.info;
+        return { calls: render.calls, triangles: render.triangles, programs: programs?.length ?? 0, geometries: memory.geometries };
+      },
+      get gizmo() {
+        return viewport.posing.gizmoState();
+      },
+      sphereScreen: (joint: string, frame: number) => viewport.spherePage(joint, frame),
+      worldToScreen: (p: Vec3) => viewport.worldToPage(p),
+      graphPointScreen: (channel: number, frame: number) => graph.pointPage(channel, frame),
+      get graphLastDrop() {
+        return graph.lastDrop;
+      },
+    }),
+  });
 }
 
 async function main(): Promise<void> {
@@ -69,7 +106,7 @@ async function main(): Promise<void> {
     } else if (ctrl) {
       return;
     } else if (e.key === 'Tab') {
-      if (viewport.cycle()) e.preventDefault();
+      if (viewport.picking.cycle()) e.preventDefault();
     } else if (e.key === ' ') {
       e.preventDefault();
       togglePlay();
@@ -88,39 +125,7 @@ async function main(): Promise<void> {
   const resumed = kept ? await api.getSession(kept).catch(() => null) : null;
   await openSession(resumed ?? (project ? await api.openProject(project) : await api.newSession(30)));
 
-  // read-only views for browser tests; nothing here changes the editor
-  Object.defineProperty(window, '__betweener', {
-    value: Object.freeze({
-      state,
-      get sessionId() {
-        return state.session?.id ?? null;
-      },
-      get motion() {
-        return state.motion;
-      },
-      get stats() {
-        return { ...state.stats };
-      },
-      /** True when every edit sent has been answered. */
-      get idle() {
-        return state.stats.pending === 0;
-      },
-      /** The last frame's draw calls and triangles, and the shader programs and geometries alive. */
-      get renderInfo() {
-        const { render, memory, programs } = viewport.renderer.info;
-        return { calls: render.calls, triangles: render.triangles, programs: programs?.length ?? 0, geometries: memory.geometries };
-      },
-      get gizmo() {
-        return viewport.gizmoState();
-      },
-      sphereScreen: (joint: string, frame: number) => viewport.spherePage(joint, frame),
-      worldToScreen: (p: Vec3) => viewport.worldToPage(p),
-      graphPointScreen: (channel: number, frame: number) => graph.pointPage(channel, frame),
-      get graphLastDrop() {
-        return graph.lastDrop;
-      },
-    }),
-  });
+  exposeTestHooks(viewport, graph);
   document.body.dataset.ready = 'true';
   signals.status.dispatch({ text: `session ${state.session?.id} · ${info.joints.length} joints · ${info.fps} fps` });
 }

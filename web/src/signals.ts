@@ -25,5 +25,8 @@ export const signals = {
   /** A local, not yet answered pose or curve point is being shown during a drag. */
   previewChanged: new Signal(),
   playingChanged: new Signal(),
+  /** Once per display frame, before the viewport draws (requestAnimationFrame's time, ms): the
+   * playback clock sets the frame here, so the frame it sets is the one drawn. */
+  animationFrame: new Signal<number>(),
   status: new Signal<{ text: string; error?: boolean }>(),
 };

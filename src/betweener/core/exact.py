@@ -71,11 +71,30 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import Sequence
+import threading
+from collections import OrderedDict
+from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 import torch
 from threadpoolctl import ThreadpoolController
+
+from betweener.core.kinematics_np import (
+    EYE,
+    ancestry,
+    axis_angle_to_matrix,
+    dot,
+    forward_kinematics,
+    global_to_local,
+    local_to_global,
+    matrix_to_axis_angle,
+    matrix_to_quaternion,
+    norm,
+    quaternion_to_matrix,
+    skew,
+    transpose,
+)
 
 __all__ = [
     "constraint_errors",
@@ -110,9 +129,15 @@ MAX_STEP = 0.5                  # rad: the largest joint turn of one Gauss-Newto
 ITERATIONS = 20                 # at most this many steps ...
 POSITION_TOLERANCE = 1e-7       # ... they stop once every constraint is met to this (m) ...
 ROTATION_TOLERANCE = 1e-7       # ... and this (rad)
+# the kernel bands kept for reuse, all together (one is 8 (2 w + 1) T bytes: 350 KB for 4,000 frames and
+# the default radius of 6)
+KERNEL_CACHE_BYTES = 32 * 2 ** 20
+# rows of the system solved together, at least: the system is block-tridiagonal over blocks of frames
+# (those of a block reach no farther than the next block), solved block by block
+BLOCK_ROWS = 192
 
 
-# ---- small rotation helpers (NumPy, float64) --------------------------------
+# ---- torch <-> NumPy ---------------------------------------------------------
 
 def _np(x) -> np.ndarray:
     return x.detach().cpu().numpy().astype(np.float64, copy=False) if isinstance(x, torch.Tensor) else np.asarray(x, np.float64)
@@ -122,116 +147,7 @@ def _tensor(x: np.ndarray, like: torch.Tensor) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(x)).to(dtype=like.dtype, device=like.device)
 
 
-def _T(m: np.ndarray) -> np.ndarray:
-    return np.swapaxes(m, -1, -2)
-
-
-def _mv(m: np.ndarray, v: np.ndarray) -> np.ndarray:
-    return (m @ v[..., None])[..., 0]
-
-
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return (a * b).sum(-1)
-
-
-def _norm(v: np.ndarray) -> np.ndarray:
-    return np.sqrt((v * v).sum(-1))
-
-
-_EYE = np.eye(3)
-_EYE.flags.writeable = False
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    """(..., 3) -> (..., 3, 3) with skew(v) @ u == cross(v, u)."""
-    out = np.zeros(v.shape + (3,))
-    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
-    return out
-
-
-def _exp(v: np.ndarray) -> np.ndarray:
-    """Axis-angle (..., 3) -> rotation matrices (..., 3, 3) (Rodrigues; Taylor series near 0)."""
-    t2 = (v * v).sum(-1)[..., None, None]
-    t = np.sqrt(t2)
-    small = t < 1e-4
-    safe = np.where(small, 1.0, t)
-    a = np.where(small, 1 - t2 / 6, np.sin(safe) / safe)
-    b = np.where(small, 0.5 - t2 / 24, (1 - np.cos(safe)) / (safe * safe))
-    k = _skew(v)
-    return _EYE + a * k + b * (k @ k)
-
-
-def _quat(R: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) -> unit quaternions (..., 4) (w, x, y, z), w >= 0 (Shepperd)."""
-    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
-    cand = np.stack([
-        np.stack([1 + m00 + m11 + m22, R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1),
-        np.stack([R[..., 2, 1] - R[..., 1, 2], 1 + m00 - m11 - m22, R[..., 1, 0] + R[..., 0, 1], R[..., 0, 2] + R[..., 2, 0]], -1),
-        np.stack([R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] + R[..., 0, 1], 1 - m00 + m11 - m22, R[..., 2, 1] + R[..., 1, 2]], -1),
-        np.stack([R[..., 1, 0] - R[..., 0, 1], R[..., 0, 2] + R[..., 2, 0], R[..., 2, 1] + R[..., 1, 2], 1 - m00 - m11 + m22], -1),
-    ], -2)                                                                  # (..., 4, 4): row k is 4 q_k q
-    k = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1).argmax(-1)
-    q = np.take_along_axis(cand, k[..., None, None], -2)[..., 0, :]
-    q = q / _norm(q)[..., None]
-    return np.where(q[..., :1] < 0, -q, q)
-
-
-def _log(R: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) -> axis-angle (..., 3), angle in [0, pi].
-
-    From the skew part and the trace (cheap, exact near 0); through the
-    quaternion when some angle is near pi.
-    """
-    v = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
-    s2 = _norm(v)                                   # 2 sin(angle)
-    c2 = R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1   # 2 cos(angle)
-    if (c2 > -1.9).all():                           # every angle below ~2.69 rad
-        angle = np.arctan2(s2, c2)
-        scale = np.where(s2 < 1e-12, 0.5, angle / np.maximum(s2, 1e-300))
-        return v * scale[..., None]
-    q = _quat(R)
-    s = _norm(q[..., 1:])
-    angle = 2 * np.arctan2(s, q[..., 0])
-    scale = np.where(s < 1e-12, 2 / np.maximum(q[..., 0], 1e-12), angle / np.maximum(s, 1e-300))
-    return q[..., 1:] * scale[..., None]
-
-
-def _matrix(q: np.ndarray) -> np.ndarray:
-    """Quaternions (..., 4) (normalised first) -> rotation matrices (..., 3, 3)."""
-    q = q / _norm(q)[..., None]
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-                     2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-                     2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1).reshape(q.shape[:-1] + (3, 3))
-
-
 # ---- skeleton helpers --------------------------------------------------------
-
-@functools.lru_cache(maxsize=16)
-def _levels(parents: tuple[int, ...]) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
-    """Joints grouped by depth, root excluded: ((joints, their parents), ...)."""
-    depth = []
-    for p in parents:
-        depth.append(0 if p < 0 else depth[p] + 1)
-    out = []
-    for d in range(1, max(depth) + 1):
-        js = np.array([j for j in range(len(parents)) if depth[j] == d])
-        out.append((js, np.array([parents[j] for j in js])))
-    return tuple(out)
-
-
-@functools.lru_cache(maxsize=16)
-def _ancestry(parents: tuple[int, ...]) -> np.ndarray:
-    """(J, J) bool: entry (j, a) is True when a is j or one of j's ancestors."""
-    anc = np.zeros((len(parents), len(parents)), dtype=bool)
-    for j, p in enumerate(parents):
-        if p >= 0:
-            anc[j] = anc[p]
-        anc[j, j] = True
-    return anc
-
 
 def limb_chains(parents: Sequence[int]) -> dict[int, tuple[int, int]]:
     """The joints whose position constraints two-bone IK meets: {end joint: (grandparent, parent)}.
@@ -248,32 +164,6 @@ def limb_chains(parents: Sequence[int]) -> dict[int, tuple[int, int]]:
             counts[p] += 1
     return {j: (parents[p], p) for j, p in enumerate(parents)
             if p >= 0 and parents[p] >= 0 and counts[p] == 1 and counts[parents[p]] == 1}
-
-
-def _fk(L: np.ndarray, x: np.ndarray, offsets: np.ndarray, parents: tuple[int, ...]):
-    """Forward kinematics one depth level at a time: (..., J, 3, 3), (..., 3) -> globals, positions."""
-    G = L.copy()
-    P = np.empty(L.shape[:-1])
-    P[..., 0, :] = x
-    for js, ps in _levels(parents):
-        gp = G[..., ps, :, :]
-        G[..., js, :, :] = gp @ L[..., js, :, :]
-        P[..., js, :] = P[..., ps, :] + _mv(gp, offsets[js])
-    return G, P
-
-
-def _globals(L: np.ndarray, parents: tuple[int, ...]) -> np.ndarray:
-    G = L.copy()
-    for js, ps in _levels(parents):
-        G[..., js, :, :] = G[..., ps, :, :] @ L[..., js, :, :]
-    return G
-
-
-def _locals(G: np.ndarray, parents: tuple[int, ...]) -> np.ndarray:
-    L = G.copy()
-    for js, ps in _levels(parents):
-        L[..., js, :, :] = _T(G[..., ps, :, :]) @ G[..., js, :, :]
-    return L
 
 
 # ---- temporal falloff --------------------------------------------------------
@@ -315,32 +205,156 @@ def falloff(frames: Sequence[int], length: int, radius, stops: Sequence[int] = (
     return torch.from_numpy(_falloff(frames, length, radius, stops))
 
 
+# ---- the smooth kernel --------------------------------------------------------
+
+class _BytesCache:
+    """Least recently used read-only arrays, at most ``limit`` bytes in all (thread-safe)."""
+
+    def __init__(self, limit: int):
+        self.limit = limit
+        self._items: OrderedDict[tuple, np.ndarray] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, key: tuple, make) -> np.ndarray:
+        with self._lock:
+            if key in self._items:
+                self._items.move_to_end(key)
+                return self._items[key]
+        value = make()
+        value.flags.writeable = False
+        with self._lock:
+            self._items[key] = value
+            total = sum(v.nbytes for v in self._items.values())
+            while total > self.limit:                                        # the oldest first, maybe this one
+                total -= self._items.popitem(last=False)[1].nbytes
+        return value
+
+    def clear(self) -> None:
+        with self._lock:
+            self._items.clear()
+
+
+_KERNELS = _BytesCache(KERNEL_CACHE_BYTES)
+
+
+def _banded_system(length: int, free: np.ndarray) -> np.ndarray:
+    """(n, 4): entry (i, k) is entry (i, i + k) of D3' D3 + ALPHA I over the ``free`` (n,) frames
+    (D3 the third difference over ``length`` frames; 0 past the last): the matrix is symmetric, 3
+    entries on each side of the diagonal."""
+    c = (-1.0, 3.0, -3.0, 1.0)                                              # a row of D3
+    i = np.arange(length)
+    full = np.zeros((length, 4))                                            # over all frames
+    for k in range(4):
+        for s in range(4 - k):                                              # D3's row i - s holds frames i, i + k
+            full[(i >= s) & (i - s <= length - 4), k] += c[s] * c[s + k]
+    full[:, 0] += ALPHA
+    n = len(free)
+    out = np.zeros((n, 4))
+    for k in range(4):
+        gap = free[k:] - free[:n - k]                                       # frames between free neighbours
+        out[:n - k, k] = np.where(gap <= 3, full[free[:n - k], np.minimum(gap, 3)], 0.0)
+    return out
+
+
+def _inverse_band(q: np.ndarray, width: int) -> np.ndarray:
+    """(n, width + 1): entry (i, k) is entry (i, i + k) of the inverse of the symmetric positive
+    definite (n, n) matrix with band ``q`` (n, 4) (``_banded_system``), 0 past the last; width >= 3.
+
+    L D L' factorisation, then the inverse's band from the last row up (Takahashi's recurrence:
+    Z = D^-1 L^-1 + (I - L') Z, whose band needs only the band), so time and memory are linear in n.
+    Python floats: the rows are a few numbers each, where NumPy's per-call overhead dominates."""
+    n = len(q)
+    d = [1.0] * 3 + [0.0] * n                                               # 3 leading pads
+    l1, l2, l3 = [0.0] * (n + 3), [0.0] * (n + 3), [0.0] * (n + 3)          # l_k[i + 3]: L[i + k, i]
+    for i, (q0, q1, q2, q3) in enumerate(q.tolist()):
+        a = i + 3
+        x1, x2, x3 = l1[a - 1], l2[a - 2], l3[a - 3]                        # row i of L left of the diagonal
+        d1, d2, d3 = d[a - 1], d[a - 2], d[a - 3]
+        d[a] = di = q0 - x1 * x1 * d1 - x2 * x2 * d2 - x3 * x3 * d3
+        l1[a] = (q1 - l2[a - 1] * x1 * d1 - l3[a - 2] * x2 * d2) / di
+        l2[a] = (q2 - l3[a - 1] * x1 * d1) / di
+        l3[a] = q3 / di
+    z = [[0.0] * (width + 1) for _ in range(n + 3)]                         # padded: 0 past the last row
+    for i in range(n - 1, -1, -1):
+        a = i + 3
+        k1, k2, k3 = l1[a], l2[a], l3[a]
+        r1, r2, r3, row = z[i + 1], z[i + 2], z[i + 3], z[i]
+        # Z[i, i + j] = -sum_k L[i + k, i] Z[i + k, i + j], Z[i + k, i + j] from row i + k or, below
+        # its diagonal, row i + j
+        row[1] = -(k1 * r1[0] + k2 * r1[1] + k3 * r1[2])
+        row[2] = -(k1 * r1[1] + k2 * r2[0] + k3 * r2[1])
+        for j in range(3, width + 1):
+            row[j] = -(k1 * r1[j - 1] + k2 * r2[j - 2] + k3 * r3[j - 3])
+        row[0] = 1.0 / d[a] - (k1 * row[1] + k2 * row[2] + k3 * row[3])
+    return np.array(z[:n]).reshape(n, width + 1)
+
+
+def _kernel_band(length: int, keys: tuple[int, ...], width: int) -> np.ndarray:
+    """(T, 2 width + 1): entry (f, width + d) is K[f + d, f] / K[f, f], K the inverse of
+    D3' D3 + ALPHA I over the frames that are not keyframes (0 at keyframes and off the window):
+    row f is the least-jerk correction of unit size at f, out to ``width`` frames on each side.
+    Cached (``KERNEL_CACHE_BYTES``)."""
+
+    def make() -> np.ndarray:
+        free = np.setdiff1d(np.arange(length), keys)
+        z = _inverse_band(_banded_system(length, free), max(width, 3))
+        where = np.full(length, -1)
+        where[free] = np.arange(len(free))
+        out = np.zeros((length, 2 * width + 1))
+        for d in range(-width, width + 1):
+            t = free + d
+            i = np.where((t >= 0) & (t < length), where[np.clip(t, 0, length - 1)], -1)
+            ok = i >= 0
+            p = np.arange(len(free))[ok]
+            out[free[ok], width + d] = z[np.minimum(p, i[ok]), np.abs(i[ok] - p)] / z[p, 0]
+        return out
+
+    return _KERNELS.get((length, keys, width), make)
+
+
+class _Columns(NamedTuple):
+    """The correction of each constrained frame over the window (module docstring), banded: column
+    i is ``values[i, width + d]`` at frame ``frames[i] + d`` and 0 farther than ``width`` frames."""
+    frames: np.ndarray      # (F,) the constrained frames, ascending
+    width: int
+    values: np.ndarray      # (F, 2 width + 1)
+
+    def at(self, rows: np.ndarray, of: np.ndarray) -> np.ndarray:
+        """(len(rows), len(of)): column ``of[b]`` at frame ``frames[rows[a]]`` (indices into frames)."""
+        d = self.frames[rows][:, None] - self.frames[of][None, :]
+        w = self.width
+        return np.where(np.abs(d) <= w, self.values[of[None, :], np.clip(d, -w, w) + w], 0.0)
+
+    def spread(self, per_frame: np.ndarray, length: int) -> np.ndarray:
+        """(T, D): the sum of each column times its row of ``per_frame`` (F, D)."""
+        out = np.zeros((length, per_frame.shape[1]))
+        for d in range(-self.width, self.width + 1):
+            t = self.frames + d
+            ok = (t >= 0) & (t < length)
+            out[t[ok]] += self.values[ok, self.width + d, None] * per_frame[ok]
+        return out
+
+    def reach(self) -> np.ndarray:
+        """The frames where some column is above 0, ascending."""
+        t = self.frames[:, None] + np.arange(-self.width, self.width + 1)[None, :]
+        return np.unique(t[self.values > 0])
+
+
+def _columns(frames: np.ndarray, length: int, keys: Sequence[int], spans: np.ndarray) -> _Columns:
+    """The kernel column of each constrained frame (F,), 1 at its frame and 0 from ``spans`` (F,)
+    frames away (see the module docstring)."""
+    width = int(max(0, min(length - 1, math.ceil(float(spans.max())) - 1)))  # the falloff is 0 from spans away
+    d = np.arange(-width, width + 1, dtype=np.float64)[None, :]
+    r = spans[:, None].astype(np.float64)
+    fall = np.where(np.abs(d) < r, 0.5 * (1 + np.cos(math.pi * d / np.maximum(r, 1e-300))), 0.0)
+    return _Columns(frames, width, _kernel_band(length, tuple(keys), width)[frames] * fall)
+
+
 # ---- the window solve --------------------------------------------------------
 
 @functools.cache
 def _threadpools() -> ThreadpoolController:
     return ThreadpoolController()
-
-
-@functools.lru_cache(maxsize=64)
-def _smooth_kernel(length: int, keys: tuple[int, ...]) -> np.ndarray:
-    """(T, T): the inverse of D3' D3 + ALPHA I over the frames that are not keyframes (zero rows and
-    columns at keyframes); column f is the least-jerk correction of unit size at f."""
-    free = np.setdiff1d(np.arange(length), keys)
-    d3 = np.diff(np.eye(length), 3, axis=0)
-    q = d3.T @ d3 + ALPHA * np.eye(length)
-    k = np.zeros((length, length))
-    k[np.ix_(free, free)] = np.linalg.inv(q[np.ix_(free, free)])
-    k.flags.writeable = False
-    return k
-
-
-def _columns(frames: np.ndarray, length: int, keys: Sequence[int], spans: np.ndarray) -> np.ndarray:
-    """(F, T): the correction of each constrained frame over the window, 1 at its frame and 0 from
-    ``spans`` (F,) frames away (see the module docstring)."""
-    k = _smooth_kernel(length, tuple(keys))[:, frames].T                     # (F, T)
-    k = k / k[np.arange(len(frames)), frames][:, None]
-    return k * _falloff(frames, length, spans)
 
 
 @functools.lru_cache(maxsize=16)
@@ -355,14 +369,83 @@ def _path_child(parents: tuple[int, ...]) -> np.ndarray:
     return out
 
 
-def _solve_window(L, x, offsets, parents, frames, pt, pm, rt, rm, columns, softness) -> None:
-    """Gauss-Newton on the whole window (module docstring); L (T, J, 3, 3) and x (T, 3) change in place.
+def _blocks(row_frame: np.ndarray, columns: _Columns) -> list[np.ndarray]:
+    """The rows (R,) of the system (``row_frame``: index of each row's frame) in blocks: frame order,
+    each frame's rows in one block, at least BLOCK_ROWS rows a block, and every block but the last
+    spanning ``columns.width`` frames or more, so that no row of block i reaches one of block i + 2
+    (block-tridiagonal)."""
+    order = np.argsort(row_frame, kind="stable")
+    f = columns.frames[row_frame[order]]
+    out, start = [], 0
+    for end in [*(np.nonzero(np.diff(f))[0] + 1).tolist(), len(f)]:
+        if end - start >= BLOCK_ROWS and f[end - 1] - f[start] >= columns.width:
+            out.append(order[start:end])
+            start = end
+    if start < len(f):
+        out.append(order[start:])
+    return out
 
-    frames (F,): the constrained frames; pt (F, J, 3), pm (F, J), rt (F, J, 3, 3), rm (F, J) their
-    constraints; columns (F, T) the kernel columns; softness (F, J): diagonal added to each
-    position row (0: hard)."""
+
+class _System:
+    """The Gauss-Newton system ``((J W) J') * couple + diag(diag)`` of one step (module docstring),
+    block-tridiagonal over ``_blocks``; ``couple`` [a, b]: the kernel column of row b's frame at row
+    a's frame, kept per block (diagonal, above, below), never the whole (R, R)."""
+
+    def __init__(self, row_frame: np.ndarray, columns: _Columns):
+        self.blocks = _blocks(row_frame, columns)
+        rows = [row_frame[b] for b in self.blocks]
+        self.couple = [(columns.at(r, r), columns.at(r, rows[i + 1]) if i + 1 < len(rows) else None,
+                        columns.at(r, rows[i - 1]) if i else None) for i, r in enumerate(rows)]
+
+    def solve(self, weighted: np.ndarray, jac: np.ndarray, diag: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+        """Block LU without pivoting between blocks (within a block, LAPACK's): the system is close to
+        a symmetric positive definite one times a positive diagonal (the kernel's columns scaled to 1
+        at their frames)."""
+        blocks, m = self.blocks, len(self.blocks)
+        ahead, first = [None] * m, [None] * m       # A_i^-1 U_i and A_i^-1 y_i, A_i and y_i after elimination
+        for i, rows in enumerate(blocks):
+            a = (weighted[rows] @ jac[rows].T) * self.couple[i][0]
+            a[np.arange(len(rows)), np.arange(len(rows))] += diag[rows]
+            y = rhs[rows]
+            if i:
+                below = (weighted[rows] @ jac[blocks[i - 1]].T) * self.couple[i][2]
+                a -= below @ ahead[i - 1]
+                y = y - below @ first[i - 1]
+            if i + 1 < m:
+                above = (weighted[rows] @ jac[blocks[i + 1]].T) * self.couple[i][1]
+                both = np.linalg.solve(a, np.concatenate([above, y[:, None]], 1))
+                ahead[i], first[i] = both[:, :-1], both[:, -1]
+            else:
+                first[i] = np.linalg.solve(a, y)
+        lam = np.empty(len(rhs))
+        x = first[-1]
+        lam[blocks[-1]] = x
+        for i in range(m - 2, -1, -1):
+            x = first[i] - ahead[i] @ x
+            lam[blocks[i]] = x
+        return lam
+
+
+class _Rows(NamedTuple):
+    """The unknowns and the constraint rows of a window solve (``_rows``)."""
+    pf: np.ndarray          # (cp,) position rows: frame (index into frames) ...
+    pj: np.ndarray          # (cp,) ... and joint
+    rf: np.ndarray          # (cr,) rotation rows likewise
+    rj: np.ndarray
+    dofs: np.ndarray        # (nd,) the joints turned
+    need: np.ndarray        # (J,) bool: dofs as a mask
+    stiff: np.ndarray       # (D,) D = 3 nd + 3: each degree of freedom's stiffness
+    jac: np.ndarray         # (R, D) R = 3 cp + 3 cr: the Jacobian, rotation rows and root shift filled in
+    above: np.ndarray       # (cp, nd) bool: the dof turns the position row's joint
+    child: np.ndarray       # (cp, nd) the dof's child on the way down to the row's joint
+    row_frame: np.ndarray   # (R,) each row's frame (index into frames)
+
+
+def _rows(parents: tuple[int, ...], pm: np.ndarray, rm: np.ndarray) -> _Rows:
+    """The unknowns and rows of the constraints pm, rm (F, J): joints turned (every ancestor of a
+    position-constrained joint, and each rotation-constrained joint) and the root's shift."""
     nj = len(parents)
-    strict = _ancestry(parents) & ~np.eye(nj, dtype=bool)                   # (J, J): [j, a] a above j
+    strict = ancestry(parents) & ~np.eye(nj, dtype=bool)                   # (J, J): [j, a] a above j
     pf, pj = np.nonzero(pm)                                                  # position rows (frame, joint)
     rf, rj = np.nonzero(rm)
     need = strict[pj].any(0)
@@ -375,26 +458,35 @@ def _solve_window(L, x, offsets, parents, frames, pt, pm, rt, rm, columns, softn
     stiff[3 * nd:] = ROOT_STIFFNESS
     if nd and dofs[0] == 0:
         stiff[:3] = ROOT_ROTATION_STIFFNESS
-    row_frame = np.concatenate([np.repeat(pf, 3), np.repeat(rf, 3)])          # (R,)
-    n = len(row_frame)
-    couple = columns[:, frames][row_frame][:, row_frame].T                   # (R, R): [a, b] k_b at a's frame
-    diag = np.full(n, DAMPING)
-    diag[:3 * cp] += np.repeat(softness[pf, pj], 3)
-    jac = np.zeros((n, 3 * nd + 3))
-    jac[:3 * cp, 3 * nd:] = np.tile(_EYE, (cp, 1))
+    jac = np.zeros((3 * cp + 3 * cr, 3 * nd + 3))
+    jac[:3 * cp, 3 * nd:] = np.tile(EYE, (cp, 1))
     rot_cols = (3 * col[rj][:, None] + np.arange(3)).reshape(-1)
     jac[3 * cp + np.arange(3 * cr), rot_cols] = ROTATION_ROW_SCALE
-    above = strict[pj][:, dofs]                                              # (cp, nd)
-    child = _path_child(parents)[pj][:, dofs]                                # (cp, nd)
-    changed = np.nonzero(need | need[np.maximum(parents, 0)])[0]             # turned, or a turned joint's child
-    reach = np.nonzero((columns > 0).any(0))[0]
-    spread = columns[:, reach].T                                             # (n_reach, F)
+    row_frame = np.concatenate([np.repeat(pf, 3), np.repeat(rf, 3)])
+    return _Rows(pf, pj, rf, rj, dofs, need, stiff, jac, strict[pj][:, dofs], _path_child(parents)[pj][:, dofs],
+                 row_frame)
+
+
+def _solve_window(L, x, offsets, parents, frames, pt, pm, rt, rm, columns: _Columns, softness) -> None:
+    """Gauss-Newton on the whole window (module docstring); L (T, J, 3, 3) and x (T, 3) change in place.
+
+    frames (F,): the constrained frames; pt (F, J, 3), pm (F, J), rt (F, J, 3, 3), rm (F, J) their
+    constraints; columns their kernel columns; softness (F, J): diagonal added to each position
+    row (0: hard)."""
+    rows = _rows(parents, pm, rm)
+    pf, pj, rf, rj, dofs, jac = rows.pf, rows.pj, rows.rf, rows.rj, rows.dofs, rows.jac
+    nd, cp = len(dofs), len(pf)
+    system = _System(rows.row_frame, columns)
+    diag = np.full(len(rows.row_frame), DAMPING)
+    diag[:3 * cp] += np.repeat(softness[pf, pj], 3)
+    changed = np.nonzero(rows.need | rows.need[np.maximum(parents, 0)])[0]   # turned, or a turned joint's child
+    reach = columns.reach()
     hard = softness[pf, pj] == 0                                             # (cp,): soft rows only shape the correction
-    shared = np.bincount(row_frame, minlength=len(frames))[pf] > 3           # (cp,) more than one row in its frame
+    shared = np.bincount(rows.row_frame, minlength=len(frames))[pf] > 3      # (cp,) more than one row in its frame
     for step in range(ITERATIONS):
-        G, P = _fk(L[frames], x[frames], offsets, parents)
+        G, P = forward_kinematics(L[frames], x[frames], offsets, parents)
         e_pos = pt[pf, pj] - P[pf, pj]                                       # (cp, 3)
-        e_rot = _log(rt[rf, rj] @ _T(G[rf, rj]))                             # (cr, 3)
+        e_rot = matrix_to_axis_angle(rt[rf, rj] @ transpose(G[rf, rj]))     # (cr, 3)
         if step == 1 and not hard.all():
             # soft rows have had their say: they hold where the first step balanced them, or each
             # later step would give way a little more, as many times as the hard rows take to converge
@@ -403,43 +495,42 @@ def _solve_window(L, x, offsets, parents, frames, pt, pm, rt, rm, columns, softn
             e_pos[~hard] = 0.0
             diag[:3 * cp] = DAMPING
             hard[:] = True
-        if (_norm(e_pos[hard]) < POSITION_TOLERANCE).all() and (_norm(e_rot) < ROTATION_TOLERANCE).all():
+        if (norm(e_pos[hard]) < POSITION_TOLERANCE).all() and (norm(e_rot) < ROTATION_TOLERANCE).all():
             break
         if step == STALL_STEP:
             # constraints that share a frame and are still far off contradict each other (a chest
             # turned one way, the head and a shoulder on it moved another): they are met in the
             # least-squares sense, or their ever larger steps would stall every other frame's solve
-            stuck = hard & shared & (_norm(e_pos) > STALL_DISTANCE)
+            stuck = hard & shared & (norm(e_pos) > STALL_DISTANCE)
             give = np.isin(pf, pf[stuck]) & hard
             hard = hard & ~give
             diag[:3 * cp] += np.repeat(np.where(give, GIVE, 0.0), 3)
         # a turn w of dof a moves joint j by w x (bone of a towards j)
-        bone = (P[pf[:, None], child] - P[pf[:, None], dofs[None]]) * above[..., None]   # (cp, nd, 3)
-        jac[:3 * cp, :3 * nd] = (-_skew(bone)).transpose(0, 2, 1, 3).reshape(3 * cp, 3 * nd)
-        weighted = jac / stiff                                               # (R, D)
-        system = (weighted @ jac.T) * couple
-        system[np.arange(n), np.arange(n)] += diag
-        lam = np.linalg.solve(system, np.concatenate([e_pos.reshape(-1), ROTATION_ROW_SCALE * e_rot.reshape(-1)]))
+        bone = (P[pf[:, None], rows.child] - P[pf[:, None], dofs[None]]) * rows.above[..., None]   # (cp, nd, 3)
+        jac[:3 * cp, :3 * nd] = (-skew(bone)).transpose(0, 2, 1, 3).reshape(3 * cp, 3 * nd)
+        weighted = jac / rows.stiff                                          # (R, D)
+        lam = system.solve(weighted, jac, diag, np.concatenate([e_pos.reshape(-1),
+                                                                 ROTATION_ROW_SCALE * e_rot.reshape(-1)]))
         per_frame = np.zeros((len(frames), 3 * nd + 3))
-        np.add.at(per_frame, row_frame, weighted * lam[:, None])
-        delta = spread @ per_frame                                           # (n_reach, D)
+        np.add.at(per_frame, rows.row_frame, weighted * lam[:, None])
+        delta = columns.spread(per_frame, len(L))[reach]                     # (n_reach, D)
         turn = delta[:, :3 * nd].reshape(-1, nd, 3)
-        scale = min(1.0, MAX_STEP / max(float(_norm(turn).max(initial=0.0)), 1e-300))
-        G = _globals(L[reach], parents)
-        G[:, dofs] = _exp(turn * scale) @ G[:, dofs]
-        L[np.ix_(reach, changed)] = _locals(G, parents)[:, changed]          # the others keep their bits
+        scale = min(1.0, MAX_STEP / max(float(norm(turn).max(initial=0.0)), 1e-300))
+        G = local_to_global(L[reach], parents)
+        G[:, dofs] = axis_angle_to_matrix(turn * scale) @ G[:, dofs]
+        L[np.ix_(reach, changed)] = global_to_local(G, parents)[:, changed]  # the others keep their bits
         x[reach] += delta[:, 3 * nd:] * scale
     # rotation constraints exactly, by each joint's own local rotation (parents first)
     for j in np.unique(rj):
-        G = _globals(L[frames], parents)
-        gp = G[:, parents[j]] if parents[j] >= 0 else _EYE
-        L[frames, j] = np.where(rm[:, j, None, None], _T(gp) @ rt[:, j], L[frames, j])
+        G = local_to_global(L[frames], parents)
+        gp = G[:, parents[j]] if parents[j] >= 0 else EYE
+        L[frames, j] = np.where(rm[:, j, None, None], transpose(gp) @ rt[:, j], L[frames, j])
 
 
 @functools.lru_cache(maxsize=16)
 def _bones_between(parents: tuple[int, ...]) -> np.ndarray:
     """(J, J, J) bool: entry (i, k, b) is True when the bone from b's parent to b lies on the way from i to k."""
-    anc = _ancestry(parents)
+    anc = ancestry(parents)
     on = anc[:, None, :] ^ anc[None, :, :]                                   # below the common ancestor on one side
     on[..., 0] = False
     return on
@@ -453,7 +544,7 @@ def _reachable(pt: np.ndarray, pm: np.ndarray, offsets: np.ndarray, parents: tup
     each by half the excess, in a few sweeps over the pairs. For one pair that is the least total
     error any pose can have; the exact solve then meets the moved targets."""
     out = pt
-    lengths = _norm(offsets)                                                 # (J,) the bone to each joint's parent
+    lengths = norm(offsets)                                                 # (J,) the bone to each joint's parent
     between = _bones_between(parents)
     for f in np.nonzero(pm.sum(1) > 1)[0]:
         joints = np.nonzero(pm[f])[0]
@@ -467,7 +558,7 @@ def _reachable(pt: np.ndarray, pm: np.ndarray, offsets: np.ndarray, parents: tup
             worst = 0.0
             for i, k, near, far in pairs:
                 d = out[f, k] - out[f, i]
-                n = float(_norm(d))
+                n = float(norm(d))
                 excess = n - min(max(n, near), far)
                 if abs(excess) > 1e-12:
                     out = out.copy() if out is pt else out
@@ -488,12 +579,12 @@ def _plant_rows(L0, x0, offsets, parents, planted, pm, rm, pt, near, whole, keys
     t, nj = planted.shape
     targets, mask, soft = np.zeros((t, nj, 3)), np.zeros((t, nj), bool), np.zeros((t, nj))
     chains = limb_chains(parents)
-    below = _ancestry(parents)                     # (J, J): [k, j] true when j is k or an ancestor of k
+    below = ancestry(parents)                     # (J, J): [k, j] true when j is k or an ancestor of k
     p0 = None
     for end in np.nonzero(planted.any(0))[0]:
         if end not in chains:
             continue
-        p0 = _fk(L0, x0, offsets, parents)[1] if p0 is None else p0
+        p0 = forward_kinematics(L0, x0, offsets, parents)[1] if p0 is None else p0
         held = ((pm | rm) & below[:, chains[end][0]][None]).any(1)          # (T,) the limb carries a constraint
         run = np.cumsum(np.diff(planted[:, end].astype(int), prepend=0) == 1) * planted[:, end]   # (T,) 0: not planted
         for r in np.unique(run[run > 0]):
@@ -546,31 +637,22 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
     if radius <= 0:
         raise ValueError(f"radius: must be positive, got {radius}")
     parents = tuple(int(p) for p in parents)
-    q_in = _np(local_rotations)
+    q_in, off = _np(local_rotations), _np(offsets)
     t, nj = q_in.shape[:2]
-    pm = np.zeros((t, nj), bool) if position_mask is None else _np(position_mask).astype(bool)
-    rm = np.zeros((t, nj), bool) if rotation_mask is None else _np(rotation_mask).astype(bool)
-    pt = np.zeros((t, nj, 3)) if position_targets is None else _np(position_targets)
-    if rotation_targets is None:
-        rt = np.broadcast_to(_EYE, (t, nj, 3, 3))
-    else:
-        rt = _np(rotation_targets)
-        rt = _matrix(rt) if rt.shape[-1] == 4 else rt
-    pt = _reachable(pt, pm, _np(offsets), parents)
+    pt, pm, rt, rm = _targets(t, nj, position_targets, position_mask, rotation_targets, rotation_mask)
+    pt = _reachable(pt, pm, off, parents)
     constrained = (pm | rm).any(-1)
     keys = sorted({int(k) % t for k in keyframes})
     if any(constrained[k] for k in keys):
         raise ValueError("keyframes: a keyframe frame carries a constraint; a keyframe is met already")
     if not constrained.any():
         return local_rotations.clone(), root_positions.clone()
-    off = _np(offsets)
-    L0 = _matrix(q_in)
+    L0 = quaternion_to_matrix(q_in)
     x0 = _np(root_positions)
     # the falloff is 0 from r frames away, so a limit of n frames is a radius of n + 1
     span = np.minimum(float(radius), (np.inf if limits is None else _np(limits)) + 1) * np.ones(t)   # (T,)
-    user = np.nonzero(constrained)[0]
     # how far the constraints' corrections reach: a planted foot's row spreads no farther
-    room = (span[user, None] - np.abs(np.arange(t)[None, :] - user[:, None])).max(0)   # (T,)
+    room = _room(constrained, span)
     room[keys] = 0
     soft = np.zeros((t, nj))
     if planted is not None:
@@ -584,20 +666,45 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
     spans = np.where(constrained[frames], span[frames], np.where(room[frames] > 0, room[frames], span[frames]))
     columns = _columns(frames, t, keys, spans)
     L, x = L0.copy(), x0.copy()
-    # the systems are a few hundred rows: BLAS threads only wait on each other (a 200-row solve took
-    # 38 ms with them while training ran on the other cores, 0.7 ms on one thread)
+    # the system's blocks are a few hundred rows: BLAS threads only wait on each other (a 200-row
+    # solve took 38 ms with them while training ran on the other cores, 0.7 ms on one thread)
     with _threadpools().limit(limits=1, user_api="blas"):
         _solve_window(L, x, off, parents, frames, pt[frames], pm[frames], rt[frames], rm[frames], columns,
                       soft[frames])
-    idx = np.nonzero((columns > 0).any(0))[0]
+    idx = columns.reach()
     q = q_in.copy()
-    new_q = _quat(L[idx])
-    new_q = np.where(_dot(new_q, q_in[idx])[..., None] < 0, -new_q, new_q)    # the input's hemisphere
+    new_q = matrix_to_quaternion(L[idx])
+    new_q = np.where(dot(new_q, q_in[idx])[..., None] < 0, -new_q, new_q)    # the input's hemisphere
     moved = (L[idx] != L0[idx]).any((-1, -2))[..., None]                       # others keep their bits
     q[idx] = np.where(moved, new_q, q_in[idx])
     x_out = x0.copy()
     x_out[idx] = x[idx]
     return _tensor(q, local_rotations), _tensor(x_out, root_positions)
+
+
+def _targets(t: int, nj: int, position_targets, position_mask, rotation_targets,
+             rotation_mask) -> tuple[np.ndarray, ...]:
+    """meet_constraints' constraints as float64 arrays: position targets (T, J, 3) and mask (T, J),
+    rotation targets as matrices (T, J, 3, 3) and mask (T, J); absent ones empty."""
+    pm = np.zeros((t, nj), bool) if position_mask is None else _np(position_mask).astype(bool)
+    rm = np.zeros((t, nj), bool) if rotation_mask is None else _np(rotation_mask).astype(bool)
+    pt = np.zeros((t, nj, 3)) if position_targets is None else _np(position_targets)
+    if rotation_targets is None:
+        rt = np.broadcast_to(EYE, (t, nj, 3, 3))
+    else:
+        rt = _np(rotation_targets)
+        rt = quaternion_to_matrix(rt) if rt.shape[-1] == 4 else rt
+    return pt, pm, rt, rm
+
+
+def _room(constrained: np.ndarray, span: np.ndarray) -> np.ndarray:
+    """(T,): the most any constrained frame u's span (T,) has left at frame t, ``max_u span[u] - |t - u|``
+    (one pass each way, not (U, T))."""
+    i = np.arange(len(span), dtype=np.float64)
+    s = np.where(constrained, span, -np.inf)
+    before = np.maximum.accumulate(s + i) - i                              # from frames u <= t
+    after = np.maximum.accumulate((s - i)[::-1])[::-1] + i                 # from frames u >= t
+    return np.maximum(before, after)
 
 
 def constraint_errors(local_rotations: torch.Tensor, root_positions: torch.Tensor, offsets: torch.Tensor,
@@ -614,12 +721,12 @@ def constraint_errors(local_rotations: torch.Tensor, root_positions: torch.Tenso
         masked entry in row-major order of the masks.
     """
     L = _np(local_rotations)
-    L = _matrix(L) if L.shape[-1] == 4 else L
-    G, P = _fk(L, _np(root_positions), _np(offsets), tuple(int(p) for p in parents))
-    pos = np.zeros(0) if position_mask is None else _norm((P - _np(position_targets))[_np(position_mask).astype(bool)])
+    L = quaternion_to_matrix(L) if L.shape[-1] == 4 else L
+    G, P = forward_kinematics(L, _np(root_positions), _np(offsets), tuple(int(p) for p in parents))
+    pos = np.zeros(0) if position_mask is None else norm((P - _np(position_targets))[_np(position_mask).astype(bool)])
     if rotation_mask is None:
         return torch.from_numpy(pos), torch.zeros(0, dtype=torch.float64)
     rt = _np(rotation_targets)
-    rt = _matrix(rt) if rt.shape[-1] == 4 else rt
-    rel = (rt @ _T(G))[_np(rotation_mask).astype(bool)]
-    return torch.from_numpy(pos), torch.from_numpy(_norm(_log(rel)))
+    rt = quaternion_to_matrix(rt) if rt.shape[-1] == 4 else rt
+    rel = (rt @ transpose(G))[_np(rotation_mask).astype(bool)]
+    return torch.from_numpy(pos), torch.from_numpy(norm(matrix_to_axis_angle(rel)))

@@ -84,14 +84,14 @@ def window_request(w, b: int, masks: Masks, target_pos: torch.Tensor, target_rot
         radius=torch.full((1, t, j, 3), math.inf, dtype=torch.float64), exact=exact, base_motion=None)
 
 
-def product_motion(rig, w, masks: Masks, target_pos: torch.Tensor, target_rot: torch.Tensor,
+def product_motion(inbetweener, w, masks: Masks, target_pos: torch.Tensor, target_rot: torch.Tensor,
                    exact: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
     """The rig's motion for every window of a batch, as ``betweener inbetween`` returns it:
     global positions (B, T, J, 3) and orientations (B, T, J, 3, 3)."""
-    sk = rig.skeleton
+    sk = inbetweener.skeleton
     local, root = [], []
     for b in range(w.shape[0]):
-        m = rig.run(window_request(w, b, masks, target_pos, target_rot, exact))
+        m = inbetweener.run(window_request(w, b, masks, target_pos, target_rot, exact))
         local.append(torch.from_numpy(m.local_rotations))
         root.append(torch.from_numpy(m.root_positions))
     rot, pos = forward_kinematics(quaternion_to_matrix(torch.stack(local)), torch.stack(root),
@@ -148,7 +148,7 @@ def evaluate(models: dict[str, SkelBetweener], cache: MotionCache, windows: int 
     models = {n: m for n, m in models.items() if n not in editors}
     if editors and not models:
         raise ValueError("an editing model is measured against an inbetweening model: pass one too")
-    rigs = {n: Inbetweener(m, sk) for n, m in models.items() if isinstance(m, SkelBetweener)}
+    inbetweeners = {n: Inbetweener(m, sk) for n, m in models.items() if isinstance(m, SkelBetweener)}
     results, per_joint, by_length = {}, {}, {}
     truth = _truth(batches, sk)
     for name in protocols:
@@ -156,7 +156,7 @@ def evaluate(models: dict[str, SkelBetweener], cache: MotionCache, windows: int 
         with_exact = exact and name in EXACT_PROTOCOLS
         methods = [*BASELINES]
         for m in models:
-            methods += [m, f"{m} (network)"] if m in rigs else [m]
+            methods += [m, f"{m} (network)"] if m in inbetweeners else [m]
             methods += [f"{m} + exact"] if with_exact else []
         g = torch.Generator().manual_seed(seed * 100 + PROTOCOL_SEEDS.index(name))
         totals = {m: MetricTotals() for m in methods}
@@ -166,7 +166,7 @@ def evaluate(models: dict[str, SkelBetweener], cache: MotionCache, windows: int 
         for w in tqdm(batches, desc=f"eval {name}", disable=not progress):
             true_rot = quaternion_to_matrix(w.rotations)
             masks, target_pos, target_rot = sample_eval_constraints(w.positions, true_rot, proto, g)
-            predictions = _predictions(models, rigs, sk, w, masks, target_pos, target_rot, with_exact)
+            predictions = _predictions(models, inbetweeners, sk, w, masks, target_pos, target_rot, with_exact)
             unknown = (~masks.position).double()                                        # (B, T, J)
             joint_counts += unknown.sum(dim=(0, 1))
             frames = w.shape[1]
@@ -190,7 +190,7 @@ def evaluate(models: dict[str, SkelBetweener], cache: MotionCache, windows: int 
     if editors:
         report["editing"] = evaluate_editing(editors, next(iter(models.values())), batches, sk, seed)
     if long_windows:
-        report["long"] = evaluate_long(models, rigs, cache, long_windows, seed, progress)
+        report["long"] = evaluate_long(models, inbetweeners, cache, long_windows, seed, progress)
     return report
 
 
@@ -204,7 +204,7 @@ def _truth(batches: list, sk) -> dict[str, list[float]]:
     return truth
 
 
-def _predictions(models: dict, rigs: dict, sk, w, masks: Masks, target_pos, target_rot, with_exact: bool) -> dict:
+def _predictions(models: dict, inbetweeners: dict, sk, w, masks: Masks, target_pos, target_rot, with_exact: bool) -> dict:
     """{method: (global positions (B, T, J, 3), orientations (B, T, J, 3, 3))} on one batch."""
     target_q = torch.where(masks.rotation[..., None], matrix_to_quaternion(target_rot), w.rotations)
     pos0, rot0, _ = initial_guess(target_pos, target_q, w.contacts, masks, sk.feet)
@@ -212,14 +212,14 @@ def _predictions(models: dict, rigs: dict, sk, w, masks: Masks, target_pos, targ
     predictions = {"interpolation": (pos0, quaternion_to_matrix(rot0)), "slerp-fk": slerp_fk(w, masks, parents)}
     inputs = Inputs(target_pos, target_q, w.contacts, w.local_rotations, w.root_positions, w.offsets, masks)
     for m_name, model in models.items():
-        rig = rigs.get(m_name)
-        if rig is not None and w.shape[1] > MAX_FRAMES:  # coarse to fine: window by window
-            predictions[m_name] = product_motion(rig, w, masks, target_pos, target_rot)
-        elif rig is not None:
+        inbetweener = inbetweeners.get(m_name)
+        if inbetweener is not None and w.shape[1] > MAX_FRAMES:  # coarse to fine: window by window
+            predictions[m_name] = product_motion(inbetweener, w, masks, target_pos, target_rot)
+        elif inbetweener is not None:
             out = model(inputs)
             predictions[f"{m_name} (network)"] = (out.fk_positions, out.fk_rotations)
             # what inbetween returns, batched: keyframe contacts from the pose alone, then planted feet held
-            key_contacts = pose_contacts(w.positions, rig.skeleton)
+            key_contacts = pose_contacts(w.positions, inbetweener.skeleton)
             given = torch.where(masks.keyframes[..., None], key_contacts, w.contacts)
             out = model(replace(inputs, contacts=given))
             locked, lowered = lock_feet(out.local_rotations.double(), out.root_positions.double(), w.offsets.double(),
@@ -240,7 +240,7 @@ def _predictions(models: dict, rigs: dict, sk, w, masks: Masks, target_pos, targ
 
 
 @torch.no_grad()
-def evaluate_long(models: dict, rigs: dict, cache: MotionCache, windows: int, seed: int,
+def evaluate_long(models: dict, inbetweeners: dict, cache: MotionCache, windows: int, seed: int,
                   progress: bool = True) -> dict:
     """{"a-b": {"windows", "truth", "results": {protocol: {method: metrics}}}} on LONG_BUCKETS."""
     sk = cache.skeleton
@@ -255,7 +255,7 @@ def evaluate_long(models: dict, rigs: dict, cache: MotionCache, windows: int, se
             for w in tqdm(batches, desc=f"eval {lo}-{hi} frames, {name}", disable=not progress):
                 true_rot = quaternion_to_matrix(w.rotations)
                 masks, target_pos, target_rot = sample_eval_constraints(w.positions, true_rot, protocol(name), g)
-                predictions = _predictions(models, rigs, sk, w, masks, target_pos, target_rot, False)
+                predictions = _predictions(models, inbetweeners, sk, w, masks, target_pos, target_rot, False)
                 for m_name, (pos, rot) in predictions.items():
                     totals.setdefault(m_name, MetricTotals()).add(pos, rot, w.positions, true_rot, masks, target_pos,
                                                                   target_rot, true_contacts=w.contacts, feet=sk.feet)

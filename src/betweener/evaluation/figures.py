@@ -196,7 +196,7 @@ def plot_editing(editors: dict, inbetweener, cache: MotionCache, png: str | Path
 
 
 @torch.no_grad()
-def plot_smoothness(rigs: dict, twostage: dict, cache: MotionCache, png: str | Path, seed: int = 0,
+def plot_smoothness(inbetweeners: dict, twostage: dict, cache: MotionCache, png: str | Path, seed: int = 0,
                     frames: int = 30) -> None:
     """Jerk (cm/frame^3, mean over joints) and each foot's speed while the mocap's foot is planted
     (cm/frame), frame by frame over one test window with 5% constraints: each rig (the product's
@@ -213,8 +213,8 @@ def plot_smoothness(rigs: dict, twostage: dict, cache: MotionCache, png: str | P
     masks, target_pos, target_rot = sample_eval_constraints(w.positions, true_rot, protocol("in-distribution"),
                                                             torch.Generator().manual_seed(seed))
     motions = {"mocap": w.positions.double()}
-    for name, rig in rigs.items():
-        motions[name] = product_motion(rig, w, masks, target_pos, target_rot)[0]
+    for name, inbetweener in inbetweeners.items():
+        motions[name] = product_motion(inbetweener, w, masks, target_pos, target_rot)[0]
     target_q = torch.where(masks.rotation[..., None], matrix_to_quaternion(target_rot), w.rotations)
     for name, model in twostage.items():
         motions[name] = model(Inputs(target_pos, target_q, w.contacts, w.local_rotations, w.root_positions,
@@ -254,8 +254,8 @@ def write_figures(report: dict, models: dict, cache: MotionCache, folder: str | 
     plot_constraint_ratio(report, paths[0])
     plot_window_length(report, paths[1])
     plot_trajectories(models, cache, paths[2], seed=seed, exact=exact)
-    rigs = {n: Inbetweener(m, cache.skeleton) for n, m in models.items() if isinstance(m, SkelBetweener)}
-    plot_smoothness(rigs, {n: m for n, m in models.items() if n not in rigs}, cache, paths[3], seed=seed)
+    inbetweeners = {n: Inbetweener(m, cache.skeleton) for n, m in models.items() if isinstance(m, SkelBetweener)}
+    plot_smoothness(inbetweeners, {n: m for n, m in models.items() if n not in inbetweeners}, cache, paths[3], seed=seed)
     if editors:
         paths.append(folder / "editing.png")
         plot_editing(editors, next(iter(models.values())), cache, paths[-1], seed=seed)

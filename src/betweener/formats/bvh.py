@@ -6,19 +6,31 @@ Euler angles stay in degrees, exactly as in the file.  Lengths (offsets, End
 Sites and position channels) are converted to meters on reading and back to
 the file unit on writing.
 
-The MOTION block goes through numpy's C text reader in one call (the whole
-block at once); only when that fast path does not accept the block cleanly
-does a strict line-by-line scan run, which raises a :class:`BvhError` naming
-the offending line.
+Reading is one pass over the lines, in time linear in the file's size: the
+open blocks are an explicit stack (any nesting depth, no recursion), and
+arrays are sized by the values present, never by the ``Frames:`` header
+alone.  The MOTION block goes through numpy's C text reader in one call (the
+whole block at once); only when that fast path does not accept the block
+cleanly does a strict line-by-line scan run, which raises a
+:class:`BvhError` naming the offending line.
+
+Every malformed input is a :class:`BvhError` naming the 1-based line (CRLF
+and a lone CR end lines too).  Besides the syntax, it refuses numbers that
+are not finite (nan, inf, or overflowing once converted to meters), a Frame
+Time that is not positive or gives more than 10,000 frames per second, and a
+``Frames:`` count that disagrees with the frame lines present.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import re
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -90,7 +102,15 @@ def unit_scale(unit: str | float) -> float:
 
 @dataclass(eq=False)
 class Bvh:
-    """A BVH file as raw arrays (meters for lengths, degrees for rotations)."""
+    """A BVH file as raw arrays (meters for lengths, degrees for rotations).
+
+    The per-joint accessors look columns up in a layout computed once per
+    ``channels`` list, so visiting every joint stays linear in the joint count;
+    give ``channels`` a new list rather than editing its items in place.
+    """
+
+    # slots keep the caches out of vars(), so Bvh(**vars(b)) still copies a Bvh
+    __slots__ = ("__dict__", "__weakref__", "_lookup", "_starts")
 
     names: list[str]
     parents: np.ndarray  # (J,) int64, parents[i] < i, root -1
@@ -99,6 +119,23 @@ class Bvh:
     end_sites: dict[int, np.ndarray] = field(default_factory=dict)
     frame_time: float = 1.0 / 30.0
     motion: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (T, C)
+
+    def __post_init__(self) -> None:
+        self._starts: tuple[list, list[int]] | None = None  # (the channels list, its column starts)
+        self._lookup: dict[str, int] = {}  # joint name -> index
+
+    def _column_starts(self) -> list[int]:
+        """Per joint its first column of ``motion``, then the column count."""
+        cached = self._starts
+        # holding the list itself (not its id) means a new list can never pass for it
+        if cached is None or cached[0] is not self.channels or len(cached[1]) != len(self.channels) + 1:
+            cached = (self.channels, list(itertools.accumulate(map(len, self.channels), initial=0)))
+            self._starts = cached
+        return cached[1]
+
+    def _columns(self, j: int) -> slice:
+        starts = self._column_starts()
+        return slice(starts[j], starts[j + 1])
 
     @property
     def num_joints(self) -> int:
@@ -110,7 +147,7 @@ class Bvh:
 
     @property
     def num_channels(self) -> int:
-        return sum(len(c) for c in self.channels)
+        return self._column_starts()[-1]
 
     @property
     def fps(self) -> float:
@@ -119,21 +156,27 @@ class Bvh:
     @property
     def channel_slices(self) -> list[slice]:
         """Per joint, the columns of ``motion`` holding its channels."""
-        out, start = [], 0
-        for ch in self.channels:
-            out.append(slice(start, start + len(ch)))
-            start += len(ch)
-        return out
+        return [slice(a, b) for a, b in itertools.pairwise(self._column_starts())]
 
     def joint_index(self, joint: int | str) -> int:
         if isinstance(joint, str):
-            try:
-                return self.names.index(joint)
-            except ValueError:
-                raise KeyError(f"no joint named {joint!r}") from None
+            return self._name_index(joint)
         j = int(joint)
         if not 0 <= j < len(self.names):
             raise IndexError(f"joint index {j} out of range for {len(self.names)} joints")
+        return j
+
+    def _name_index(self, name: str) -> int:
+        j = self._lookup.get(name)
+        # a stale table (names edited since) is rebuilt; a verified hit is O(1)
+        if j is None or j >= len(self.names) or self.names[j] != name:
+            lookup: dict[str, int] = {}
+            for i, n in enumerate(self.names):
+                lookup.setdefault(n, i)  # the first of equal names, as list.index
+            self._lookup = lookup
+            j = lookup.get(name)
+            if j is None:
+                raise KeyError(f"no joint named {name!r}")
         return j
 
     def channel_index(self, joint: int | str, channel: str) -> int:
@@ -143,7 +186,7 @@ class Bvh:
             k = self.channels[j].index(channel)
         except ValueError:
             raise KeyError(f"joint {self.names[j]!r} has no {channel!r} channel") from None
-        return self.channel_slices[j].start + k
+        return self._columns(j).start + k
 
     def rotation_order(self, joint: int | str) -> str:
         """Axis letters of the joint's rotation channels in file order, e.g. "ZXY"."""
@@ -156,7 +199,7 @@ class Bvh:
     def rotations_deg(self, joint: int | str) -> np.ndarray:
         """(T, k) rotation channel values in degrees, in channel (file) order."""
         j = self.joint_index(joint)
-        sl = self.channel_slices[j]
+        sl = self._columns(j)
         cols = [sl.start + k for k, c in enumerate(self.channels[j]) if c in _ROTATION_CHANNELS]
         if not cols:
             raise ValueError(f"joint {self.names[j]!r} has no rotation channels")
@@ -169,7 +212,7 @@ class Bvh:
         joint's OFFSET component.
         """
         j = self.joint_index(joint)
-        sl = self.channel_slices[j]
+        sl = self._columns(j)
         chans = self.channels[j]
         if not any(c in _POSITION_CHANNELS for c in chans):
             return None
@@ -189,6 +232,11 @@ class Bvh:
 
 
 # ------------------------------------------------------------------------ parsing
+
+# A faster rate is a corrupt header, not a capture (and 1e-320 s would even make fps inf).
+_MAX_FPS = 10_000.0
+# A longer count describes no real file (and int() refuses strings of 4,300+ digits).
+_MAX_DIGITS = 18
 
 _NUM_RE = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?\Z", re.ASCII)
 _FRAMES_RE = re.compile(r"frames\s*:\s*(.*?)\s*\Z", re.IGNORECASE)
@@ -212,15 +260,50 @@ def _number(tok: str, src: str, line: int, what: str = "value") -> float:
     raise BvhError(f"non-numeric {what} {tok!r}", src, line)
 
 
-class _Node:
-    __slots__ = ("kind", "index", "line", "name", "offset", "channels")
+def _count(tok: str, src: str, line: int, what: str) -> int:
+    """Strict non-negative integer: ASCII digits only, at most _MAX_DIGITS significant ones."""
+    if not (tok.isascii() and tok.isdigit()):
+        raise BvhError(f"{what} must be a non-negative integer, got {tok!r}", src, line)
+    if len(tok.lstrip("0")) > _MAX_DIGITS:
+        raise BvhError(f"{what} is too large ({len(tok)} digits)", src, line)
+    return int(tok)
 
-    def __init__(self, kind: str, index: int, line: int, name: str):
+
+def _frame_time(val: str, src: str, line: int) -> float:
+    """Seconds per frame: finite, positive and giving at most _MAX_FPS frames per second."""
+    if not val:
+        raise BvhError("Frame Time has no value", src, line)
+    ft = _number(val, src, line, "Frame Time")
+    if not ft > 0.0:
+        raise BvhError(f"Frame Time must be positive, got {val!r}", src, line)
+    if ft < 1.0 / _MAX_FPS:
+        raise BvhError(f"Frame Time {val!r} is too small: over {_MAX_FPS:g} frames per second", src, line)
+    return ft
+
+
+def _channel_names(listed: list[str], src: str, line: int) -> tuple[str, ...]:
+    """Canonical channel names (the file's spelling is case-insensitive), each at most once."""
+    chans: list[str] = []
+    for c in listed:
+        canon = _CHANNEL_LOOKUP.get(c.lower())
+        if canon is None:
+            raise BvhError(f"unknown channel name {c!r} (valid: {' '.join(CHANNEL_NAMES)})", src, line)
+        if canon in chans:
+            raise BvhError(f"channel {canon!r} listed twice", src, line)
+        chans.append(canon)
+    return tuple(chans)
+
+
+class _Node:
+    __slots__ = ("kind", "index", "line", "name", "parent", "offset", "channels")
+
+    def __init__(self, kind: str, index: int, line: int, name: str, parent: int):
         self.kind = kind  # "ROOT", "JOINT" or "End Site"
         self.index = index  # joint index (the owner's for an End Site)
         self.line = line
-        self.name = name
-        self.offset: np.ndarray | None = None
+        self.name = name  # the owner's name for an End Site
+        self.parent = parent
+        self.offset: tuple[float, ...] | None = None  # meters
         self.channels: tuple[str, ...] | None = None
 
 
@@ -234,6 +317,268 @@ def _unbalanced(node: _Node, where: str) -> str:
     return f"unbalanced braces: missing '}}' for {_describe(node)} opened at line {node.line} ({where})"
 
 
+class _Hierarchy:
+    """The HIERARCHY section read so far: the joints in file order and the open blocks.
+
+    The open blocks are an explicit stack, not recursion, so any nesting depth
+    reads in one pass; every line costs time proportional to its own length.
+    """
+
+    def __init__(self, src: str, scale: float):
+        self.src = src
+        self.scale = scale
+        self.joints: list[_Node] = []
+        self.name_lines: dict[str, int] = {}  # where each joint name was defined
+        self.end_sites: dict[int, _Node] = {}  # by owner joint index
+        self.stack: list[_Node] = []  # open blocks, innermost last
+        self.pending: _Node | None = None  # ROOT/JOINT/End Site seen, waiting for "{"
+        self.root_done = False
+
+    def error(self, reason: str, line: int) -> BvhError:
+        return BvhError(reason, self.src, line)
+
+    def feed(self, toks: list[str], line: str, lineno: int) -> bool:
+        """Take one non-blank line; True when it is the MOTION line that ends the section."""
+        if self.pending is not None:
+            self.open_pending(toks, line, lineno)
+            return False
+        kw = toks[0].upper()
+        if kw == "MOTION" and len(toks) == 1:
+            self.check_complete(lineno)
+            return True
+        self.handlers.get(kw, _Hierarchy.other)(self, toks, line, lineno)
+        return False
+
+    def open_pending(self, toks: list[str], line: str, lineno: int) -> None:
+        if toks != ["{"]:
+            raise self.error(f"expected '{{' after {_describe(self.pending)}, got {line.strip()!r}", lineno)
+        self.stack.append(self.pending)
+        self.pending = None
+
+    def open(self, node: _Node, braced: bool) -> None:
+        """Open ``node``'s block now if its "{" ended its line, else expect "{" next."""
+        if braced:
+            self.stack.append(node)
+        else:
+            self.pending = node
+
+    def innermost(self, what: str, lineno: int) -> _Node:
+        if not self.stack:
+            raise self.error(f"{what} outside of a joint block", lineno)
+        return self.stack[-1]
+
+    def joint(self, toks: list[str], line: str, lineno: int) -> None:
+        """ROOT or JOINT: a new joint, child of the innermost open joint."""
+        kw = toks[0].upper()
+        name = line.strip()[len(toks[0]) :].strip()  # names may contain spaces
+        braced = name.endswith("{")
+        if braced:
+            name = name[:-1].rstrip()
+        if not name:
+            raise self.error(f"{kw} without a name", lineno)
+        parent = self.parent_of(kw, name, lineno)
+        if name in self.name_lines:
+            first = self.name_lines[name]
+            raise self.error(f"duplicate joint name {name!r} (first defined at line {first})", lineno)
+        self.name_lines[name] = lineno
+        node = _Node(kw, len(self.joints), lineno, name, parent)
+        self.joints.append(node)
+        self.open(node, braced)
+
+    def parent_of(self, kw: str, name: str, lineno: int) -> int:
+        if kw == "ROOT":
+            if self.root_done or self.stack:
+                raise self.error(f"second ROOT {name!r}: only one ROOT is supported", lineno)
+            return -1
+        if not self.stack:
+            raise self.error(f"JOINT {name!r} outside of any joint block", lineno)
+        if self.stack[-1].kind == "End Site":
+            raise self.error(f"JOINT {name!r} inside an End Site block", lineno)
+        return self.stack[-1].index
+
+    def end_site(self, toks: list[str], line: str, lineno: int) -> None:
+        """An End Site ("End Site" or "EndSite", any case): the tip of the innermost open joint."""
+        kw = toks[0].upper()
+        if kw == "END" and (len(toks) < 2 or toks[1].upper() != "SITE"):
+            raise self.error(f"unexpected {toks[0]!r}", lineno)
+        extra = toks[1:] if kw == "ENDSITE" else toks[2:]
+        if extra not in ([], ["{"]):
+            raise self.error(f"unexpected text after End Site: {' '.join(extra)!r}", lineno)
+        if not self.stack or self.stack[-1].kind == "End Site":
+            raise self.error("End Site outside of a joint block", lineno)
+        owner = self.stack[-1]
+        if owner.index in self.end_sites:
+            raise self.error(f"second End Site in {_describe(owner)}", lineno)
+        node = _Node("End Site", owner.index, lineno, owner.name, owner.index)
+        self.end_sites[owner.index] = node
+        self.open(node, bool(extra))
+
+    def offset(self, toks: list[str], line: str, lineno: int) -> None:
+        node = self.innermost("OFFSET", lineno)
+        if node.offset is not None:
+            raise self.error(f"second OFFSET in {_describe(node)}", lineno)
+        if len(toks) != 4:
+            raise self.error(f"OFFSET needs 3 numbers, got {len(toks) - 1}", lineno)
+        meters = tuple(_number(t, self.src, lineno, "OFFSET value") * self.scale for t in toks[1:])
+        # finite in the file, but a unit scale above 1 can still overflow it
+        if not all(map(math.isfinite, meters)):
+            raise self.error(f"OFFSET {' '.join(toks[1:])} overflows when converted to meters", lineno)
+        node.offset = meters
+
+    def channels(self, toks: list[str], line: str, lineno: int) -> None:
+        node = self.innermost("CHANNELS", lineno)
+        if node.kind == "End Site":
+            raise self.error("CHANNELS inside an End Site block", lineno)
+        if node.channels is not None:
+            raise self.error(f"second CHANNELS in {_describe(node)}", lineno)
+        count = _count(toks[1] if len(toks) > 1 else "nothing", self.src, lineno, "CHANNELS count")
+        listed = toks[2:]
+        if count != len(listed):
+            raise self.error(f"CHANNELS declares {count} channels but lists {len(listed)}", lineno)
+        node.channels = _channel_names(listed, self.src, lineno)
+
+    def close(self, toks: list[str], line: str, lineno: int) -> None:
+        """One or more "}" (nothing else) closing as many blocks."""
+        if "".join(toks).strip("}"):
+            raise self.error(f"unexpected text {line.strip()!r}", lineno)
+        for _ in range(line.count("}")):
+            if not self.stack:
+                raise self.error("unbalanced braces: unmatched '}'", lineno)
+            self.finish(self.stack.pop())
+
+    def finish(self, node: _Node) -> None:
+        """Check a closed block; its errors name the line that opened it."""
+        if node.offset is None:
+            raise self.error(f"{_describe(node)} has no OFFSET", node.line)
+        if node.kind == "End Site":
+            return
+        if node.channels is None:
+            if node.kind == "ROOT":
+                raise self.error(f"ROOT {node.name!r} has no CHANNELS", node.line)
+            node.channels = ()
+        if node.kind == "ROOT":
+            self.root_done = True
+
+    def other(self, toks: list[str], line: str, lineno: int) -> None:
+        """A line not starting with a keyword: closing braces, else an error."""
+        if toks[0].startswith("}"):
+            self.close(toks, line, lineno)
+        elif toks[0] == "{":
+            raise self.error("unexpected '{' (no ROOT, JOINT or End Site before it)", lineno)
+        else:
+            raise self.error(f"unexpected {toks[0]!r}", lineno)
+
+    # upper-cased first token -> handler; anything else goes to other()
+    handlers: ClassVar[dict[str, Callable[..., None]]] = {
+        "ROOT": joint,
+        "JOINT": joint,
+        "END": end_site,
+        "ENDSITE": end_site,
+        "OFFSET": offset,
+        "CHANNELS": channels,
+        "}": close,
+    }
+
+    def check_complete(self, lineno: int) -> None:
+        """At MOTION: every block closed and a ROOT read."""
+        if self.stack:
+            raise self.error(_unbalanced(self.stack[-1], "MOTION reached"), lineno)
+        if not self.joints:
+            raise self.error("no ROOT joint before MOTION", lineno)
+
+    def unfinished(self, last_line: int) -> BvhError:
+        """Why the file ended without a MOTION line."""
+        if self.pending is not None:
+            return self.error(f"expected '{{' after {_describe(self.pending)}, reached end of file", last_line)
+        if self.stack:
+            return self.error(_unbalanced(self.stack[-1], "end of file"), last_line)
+        if not self.joints:
+            return self.error("no ROOT joint (and no MOTION section)", last_line)
+        return self.error("missing MOTION section", last_line)
+
+    def num_channels(self) -> int:
+        return sum(len(node.channels) for node in self.joints)  # type: ignore[arg-type]
+
+    def bvh(self, frame_time: float, motion: np.ndarray) -> Bvh:
+        joints = self.joints
+        return Bvh(
+            names=[node.name for node in joints],
+            parents=np.array([node.parent for node in joints], dtype=np.int64),
+            offsets=np.array([node.offset for node in joints], dtype=np.float64).reshape(-1, 3),
+            channels=[node.channels for node in joints],  # type: ignore[misc]
+            end_sites={j: np.array(node.offset, dtype=np.float64) for j, node in self.end_sites.items()},
+            frame_time=frame_time,
+            motion=motion,
+        )
+
+
+def _split_lines(text: str) -> list[str]:
+    """The text's lines, without a byte order mark; "\\r\\n" and "\\r" end lines too."""
+    text = text.removeprefix("\ufeff")
+    if "\r" in text:
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
+    return text.split("\n")
+
+
+def _last_line(lines: list[str]) -> int:
+    """Number of the last line (a final "\\n" does not start a new line)."""
+    return len(lines) - 1 if len(lines) > 1 and lines[-1] == "" else len(lines)
+
+
+def _skip_hierarchy_keyword(lines: list[str], src: str) -> int:
+    """Index of the line after "HIERARCHY", which must be the first non-blank line."""
+    for i, line in enumerate(lines):
+        toks = line.split()
+        if not toks:
+            continue
+        if toks[0].upper() == "HIERARCHY" and len(toks) == 1:
+            return i + 1
+        raise BvhError(f"missing HIERARCHY: expected 'HIERARCHY', got {line.strip()!r}", src, i + 1)
+    raise BvhError("empty file", src, 1)
+
+
+def _read_hierarchy(lines: list[str], start: int, tree: _Hierarchy) -> int:
+    """Feed ``lines[start:]`` to ``tree`` up to MOTION; the index of the line after it."""
+    for i in range(start, len(lines)):
+        toks = lines[i].split()
+        if toks and tree.feed(toks, lines[i], i + 1):
+            return i + 1
+    raise tree.unfinished(_last_line(lines))
+
+
+def _read_frame_header(lines: list[str], start: int, src: str) -> tuple[int, int, float, int]:
+    """The "Frames:" and "Frame Time:" lines after MOTION (either order, blank lines allowed).
+
+    ``lines[start - 1]`` is the MOTION line.  Returns the frame count, its line
+    number, the frame time and the index of the first line after the header.
+    """
+    nframes, frames_line, frame_time = -1, 0, 0.0
+    i = start
+    while nframes < 0 or frame_time <= 0.0:
+        missing = "Frames:" if nframes < 0 else "Frame Time:"
+        if i >= len(lines):
+            end = max(_last_line(lines), start)
+            raise BvhError(f"missing '{missing}' line after MOTION (end of file)", src, end)
+        line = lines[i].strip()
+        i += 1  # now the line's number
+        if not line:
+            continue
+        m = _FRAMES_RE.match(line)
+        if m:
+            if nframes >= 0:
+                raise BvhError("second 'Frames:' line", src, i)
+            nframes, frames_line = _count(m.group(1), src, i, "Frames"), i
+            continue
+        m = _FRAME_TIME_RE.match(line)
+        if m:
+            if frame_time > 0.0:
+                raise BvhError("second 'Frame Time:' line", src, i)
+            frame_time = _frame_time(m.group(1), src, i)
+            continue
+        raise BvhError(f"expected '{missing}' line, got {line!r}", src, i)
+    return nframes, frames_line, frame_time, i
+
+
 def parse_bvh(text: str, source: str = "<string>", unit: str | float = "cm") -> Bvh:
     """Parse BVH text.  ``unit`` is the unit of the file's lengths (see :func:`unit_scale`).
 
@@ -241,223 +586,13 @@ def parse_bvh(text: str, source: str = "<string>", unit: str | float = "cm") -> 
     """
     scale = unit_scale(unit)
     src = str(source)
-    if text.startswith("\ufeff"):
-        text = text[1:]
-    if "\r" in text:
-        text = text.replace("\r\n", "\n").replace("\r", "\n")
-    lines = text.split("\n")
-    nlines = len(lines)
-    # number of the last line of the file (a final "\n" does not start a new line)
-    last_line = nlines - 1 if nlines > 1 and lines[-1] == "" else nlines
-
-    names: list[str] = []
-    name_lines: dict[str, int] = {}
-    parents: list[int] = []
-    nodes: list[_Node] = []
-    end_sites: dict[int, np.ndarray] = {}
-    stack: list[_Node] = []
-    pending: _Node | None = None  # ROOT/JOINT/End Site seen, waiting for "{"
-    root_done = False
-    seen_hierarchy = False
-    motion_line = 0
-
-    i = 0
-    while i < nlines:
-        line = lines[i]
-        i += 1
-        toks = line.split()
-        if not toks:
-            continue
-        lineno = i
-        kw = toks[0]
-        ukw = kw.upper()
-        if not seen_hierarchy:
-            if ukw == "HIERARCHY" and len(toks) == 1:
-                seen_hierarchy = True
-                continue
-            raise BvhError(f"missing HIERARCHY: expected 'HIERARCHY', got {line.strip()!r}", src, lineno)
-
-        if pending is not None:
-            if toks == ["{"]:
-                stack.append(pending)
-                pending = None
-                continue
-            raise BvhError(f"expected '{{' after {_describe(pending)}, got {line.strip()!r}", src, lineno)
-
-        if ukw in ("ROOT", "JOINT"):
-            rest = line.strip()[len(kw):].strip()
-            opened = rest.endswith("{")
-            if opened:
-                rest = rest[:-1].rstrip()
-            if not rest:
-                raise BvhError(f"{ukw} without a name", src, lineno)
-            if ukw == "ROOT":
-                if root_done or stack:
-                    raise BvhError(f"second ROOT {rest!r}: only one ROOT is supported", src, lineno)
-                parent = -1
-            else:
-                if not stack:
-                    raise BvhError(f"JOINT {rest!r} outside of any joint block", src, lineno)
-                if stack[-1].kind == "End Site":
-                    raise BvhError(f"JOINT {rest!r} inside an End Site block", src, lineno)
-                parent = stack[-1].index
-            if rest in name_lines:
-                raise BvhError(
-                    f"duplicate joint name {rest!r} (first defined at line {name_lines[rest]})", src, lineno
-                )
-            name_lines[rest] = lineno
-            node = _Node(ukw, len(names), lineno, rest)
-            names.append(rest)
-            parents.append(parent)
-            nodes.append(node)
-            if opened:
-                stack.append(node)
-            else:
-                pending = node
-        elif ukw == "ENDSITE" or (ukw == "END" and len(toks) >= 2 and toks[1].upper() == "SITE"):
-            extra = toks[1:] if ukw == "ENDSITE" else toks[2:]
-            if extra not in ([], ["{"]):
-                raise BvhError(f"unexpected text after End Site: {' '.join(extra)!r}", src, lineno)
-            if not stack or stack[-1].kind == "End Site":
-                raise BvhError("End Site outside of a joint block", src, lineno)
-            owner = stack[-1]
-            if owner.index in end_sites:
-                raise BvhError(f"second End Site in {_describe(owner)}", src, lineno)
-            node = _Node("End Site", owner.index, lineno, owner.name)
-            end_sites[owner.index] = np.zeros(3)  # replaced by the OFFSET when the block closes
-            if extra:
-                stack.append(node)
-            else:
-                pending = node
-        elif kw == "{":
-            raise BvhError("unexpected '{' (no ROOT, JOINT or End Site before it)", src, lineno)
-        elif kw.startswith("}"):
-            if any(c != "}" for c in "".join(toks)):
-                raise BvhError(f"unexpected text {line.strip()!r}", src, lineno)
-            for _ in range(line.count("}")):
-                if not stack:
-                    raise BvhError("unbalanced braces: unmatched '}'", src, lineno)
-                node = stack.pop()
-                if node.offset is None:
-                    raise BvhError(f"{_describe(node)} has no OFFSET", src, node.line)
-                if node.kind == "End Site":
-                    end_sites[node.index] = node.offset
-                    continue
-                if node.channels is None:
-                    if node.kind == "ROOT":
-                        raise BvhError(f"ROOT {node.name!r} has no CHANNELS", src, node.line)
-                    node.channels = ()
-                if node.kind == "ROOT":
-                    root_done = True
-        elif ukw == "OFFSET":
-            if not stack:
-                raise BvhError("OFFSET outside of a joint block", src, lineno)
-            node = stack[-1]
-            if node.offset is not None:
-                raise BvhError(f"second OFFSET in {_describe(node)}", src, lineno)
-            if len(toks) != 4:
-                raise BvhError(f"OFFSET needs 3 numbers, got {len(toks) - 1}", src, lineno)
-            node.offset = np.array([_number(t, src, lineno, "OFFSET value") for t in toks[1:]]) * scale
-        elif ukw == "CHANNELS":
-            if not stack:
-                raise BvhError("CHANNELS outside of a joint block", src, lineno)
-            node = stack[-1]
-            if node.kind == "End Site":
-                raise BvhError("CHANNELS inside an End Site block", src, lineno)
-            if node.channels is not None:
-                raise BvhError(f"second CHANNELS in {_describe(node)}", src, lineno)
-            if len(toks) < 2 or not (toks[1].isascii() and toks[1].isdigit()):
-                got = toks[1] if len(toks) > 1 else "nothing"
-                raise BvhError(f"CHANNELS count must be a non-negative integer, got {got!r}", src, lineno)
-            count = int(toks[1])
-            listed = toks[2:]
-            if count != len(listed):
-                raise BvhError(f"CHANNELS declares {count} channels but lists {len(listed)}", src, lineno)
-            chans: list[str] = []
-            for c in listed:
-                canon = _CHANNEL_LOOKUP.get(c.lower())
-                if canon is None:
-                    raise BvhError(
-                        f"unknown channel name {c!r} (valid: {' '.join(CHANNEL_NAMES)})", src, lineno
-                    )
-                if canon in chans:
-                    raise BvhError(f"channel {canon!r} listed twice", src, lineno)
-                chans.append(canon)
-            node.channels = tuple(chans)
-        elif ukw == "MOTION" and len(toks) == 1:
-            if stack:
-                raise BvhError(_unbalanced(stack[-1], "MOTION reached"), src, lineno)
-            if not names:
-                raise BvhError("no ROOT joint before MOTION", src, lineno)
-            motion_line = lineno
-            break
-        else:
-            raise BvhError(f"unexpected {kw!r}", src, lineno)
-
-    if not motion_line:
-        if not seen_hierarchy:
-            raise BvhError("empty file", src, 1)
-        if pending is not None:
-            raise BvhError(f"expected '{{' after {_describe(pending)}, reached end of file", src, last_line)
-        if stack:
-            raise BvhError(_unbalanced(stack[-1], "end of file"), src, last_line)
-        if not names:
-            raise BvhError("no ROOT joint (and no MOTION section)", src, last_line)
-        raise BvhError("missing MOTION section", src, last_line)
-
-    # --- "Frames:" and "Frame Time:" (either order, blank lines allowed)
-    nframes = -1
-    frames_line = 0
-    frame_time = 0.0
-    while nframes < 0 or frame_time <= 0.0:
-        missing = "Frames:" if nframes < 0 else "Frame Time:"
-        if i >= nlines:
-            raise BvhError(f"missing '{missing}' line after MOTION (end of file)", src, max(last_line, motion_line))
-        line = lines[i].strip()
-        i += 1
-        if not line:
-            continue
-        m = _FRAMES_RE.match(line)
-        if m:
-            if nframes >= 0:
-                raise BvhError("second 'Frames:' line", src, i)
-            val = m.group(1)
-            if not (val.isascii() and val.isdigit()):
-                raise BvhError(f"Frames must be a non-negative integer, got {val!r}", src, i)
-            nframes = int(val)
-            frames_line = i
-            continue
-        m = _FRAME_TIME_RE.match(line)
-        if m:
-            if frame_time > 0.0:
-                raise BvhError("second 'Frame Time:' line", src, i)
-            val = m.group(1)
-            if not val:
-                raise BvhError("Frame Time has no value", src, i)
-            ft = _number(val, src, i, "Frame Time")
-            if not ft > 0.0:
-                raise BvhError(f"Frame Time must be positive, got {val!r}", src, i)
-            frame_time = ft
-            continue
-        raise BvhError(f"expected '{missing}' line, got {line!r}", src, i)
-
-    channels: list[tuple[str, ...]] = [node.channels for node in nodes]  # type: ignore[misc]
-    nch = sum(len(c) for c in channels)
-    motion = _parse_motion(lines, i, last_line, nframes, nch, src, frames_line)
-
-    bvh = Bvh(
-        names=names,
-        parents=np.array(parents, dtype=np.int64),
-        offsets=np.array([node.offset for node in nodes], dtype=np.float64).reshape(-1, 3),
-        channels=channels,
-        end_sites=end_sites,
-        frame_time=frame_time,
-        motion=motion,
-    )
-    if scale != 1.0 and motion.size:
-        pos_cols = bvh.position_columns()
-        if pos_cols.any():
-            motion[:, pos_cols] *= scale
+    lines = _split_lines(text)
+    tree = _Hierarchy(src, scale)
+    after_motion = _read_hierarchy(lines, _skip_hierarchy_keyword(lines, src), tree)
+    nframes, frames_line, frame_time, first = _read_frame_header(lines, after_motion, src)
+    motion = _parse_motion(lines, first, _last_line(lines), nframes, tree.num_channels(), src, frames_line)
+    bvh = tree.bvh(frame_time, motion)
+    _scale_positions(bvh, scale, lines, first, src)
     return bvh
 
 
@@ -485,7 +620,8 @@ def _parse_motion(
     and rejects rows whose column count changes).  Anything it does not accept
     cleanly -- a conversion error, a column change, a shape other than
     (nframes, nch), nan/inf -- sends us to the line-by-line scan, which raises
-    a BvhError naming the offending line.
+    a BvhError naming the offending line.  Either way the array is sized by
+    the values present, never by the declared ``nframes``.
     """
     block = lines[start:]
     if nframes > 0 and any(s and not s.isspace() for s in block):
@@ -532,6 +668,25 @@ def _scan_motion(
     return np.array(rows, dtype=np.float64).reshape(nframes, nch)
 
 
+def _scale_positions(bvh: Bvh, scale: float, lines: list[str], first: int, src: str) -> None:
+    """Convert the position channels to meters in place, refusing values that overflow."""
+    if scale == 1.0 or not bvh.motion.size:
+        return
+    cols = bvh.position_columns()
+    if not cols.any():
+        return
+    with np.errstate(over="ignore"):  # finite in the file, but a unit scale above 1 can overflow them
+        meters = bvh.motion[:, cols] * scale
+    bvh.motion[:, cols] = meters
+    bad = np.argwhere(~np.isfinite(meters))
+    if len(bad):
+        row, k = bad[0]
+        frame_lines = (i + 1 for i in range(first, len(lines)) if lines[i].split())
+        line = next(itertools.islice(frame_lines, int(row), None))
+        tok = lines[line - 1].split()[np.flatnonzero(cols)[k]]
+        raise BvhError(f"frame {row + 1}: position value {tok!r} overflows when converted to meters", src, line)
+
+
 # ------------------------------------------------------------------------ writing
 
 
@@ -571,8 +726,8 @@ def _check(bvh: Bvh) -> None:
     if motion.ndim != 2 or (motion.shape[1] != C and motion.shape[0] > 0):
         raise ValueError(f"motion has shape {motion.shape}, expected (T, {C})")
     ft = float(bvh.frame_time)
-    if not (math.isfinite(ft) and ft > 0):
-        raise ValueError(f"frame_time must be positive, got {bvh.frame_time!r}")
+    if not (math.isfinite(ft) and ft >= 1.0 / _MAX_FPS):  # what parse_bvh reads back
+        raise ValueError(f"frame_time must be positive, at most {_MAX_FPS:g} fps, got {bvh.frame_time!r}")
     if not (np.isfinite(motion).all() and np.isfinite(bvh.offsets).all()):
         raise ValueError("motion and offsets must be finite")
 

@@ -1,5 +1,21 @@
 """Requests: ``betweener.request/1`` (contracts.md), validated so that every error names its field.
 
+This module is the one place where keyframes and constraints are validated, for every
+way in: a request (:func:`parse_request`), a project (session.Rig.from_project), a rig's
+edits (session.Rig's methods), the CLI's ``edit-motion`` and the server's bodies.
+
+- **Types** (pydantic, strict): :data:`Vec3`, :data:`Quat`, :data:`Kind`, :data:`JointName`,
+  :data:`Radius`, :data:`ShotFrames`, and the models :class:`KeyPose`, :class:`Keyframe`,
+  :class:`ConstraintValues`, :class:`Constraint` built from them. They check what a value
+  is on its own (shape, finite, non-zero, a whole number, no unknown field).
+- **Checks against a shot** (:func:`frame_errors`, :func:`joint_errors`,
+  :func:`rotations_errors`, :func:`constraint_errors`, :func:`shot_errors`): what depends on
+  the skeleton and the shot's length (a joint that exists, a frame inside the shot, a
+  contact on a foot, no position on a keyframe frame). Each returns one-line messages
+  ``field: reason``, the field prefixed with where it is (``constraints[3].frame``).
+- :func:`validated` validates a value as one of the types and raises :class:`RequestError`
+  with those messages.
+
 :func:`parse_request` turns a request object into :class:`RequestArrays`:
 tensors on the model's skeleton with the constraints as constraints.Masks.
 Nothing is half-applied: a request with any error raises
@@ -9,12 +25,25 @@ Nothing is half-applied: a request with any error raises
 from __future__ import annotations
 
 import math
+from collections.abc import Container
 from dataclasses import dataclass
-from typing import Annotated, Any
+from functools import cache
+from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
 import torch
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    TypeAdapter,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+from pydantic_core import PydanticCustomError
 
 from betweener.core.rotations import quaternion_normalize, quaternion_to_matrix
 from betweener.core.skeleton import Skeleton
@@ -22,59 +51,110 @@ from betweener.models.masks import Masks, keyframe_masks
 
 REQUEST_FORMAT = "betweener.request/1"
 MAX_REQUEST_FRAMES = 10_000
+MAX_SHOT_FRAMES = 1000   # an authoring session's shot (session.Rig)
 MAX_CONSTRAINTS = 100_000
+MAX_NAME = 64            # joint, take and drag names
+KINDS = ("position", "rotation", "contact")
 
 
 class RequestError(ValueError):
     """A request that cannot be carried out; the message names the field."""
 
 
+# ---- types -------------------------------------------------------------------
+
+def _numbers(n: int, layout: str):
+    def check(v: Any) -> Any:
+        v = list(v) if isinstance(v, tuple) else v  # a Python caller's tuple is a JSON list
+        if isinstance(v, list) and len(v) != n:
+            raise PydanticCustomError("vector_length", "expected {n} numbers {layout}, got {got}",
+                                      {"n": n, "layout": layout, "got": len(v)})
+        return v
+    return BeforeValidator(check)
+
+
 def _finite(v: list[float]) -> list[float]:
     if not all(math.isfinite(x) for x in v):
-        raise ValueError("must be finite numbers")
+        raise PydanticCustomError("finite", "must be finite numbers")
     return v
 
 
 def _nonzero(q: list[float]) -> list[float]:
     if math.sqrt(sum(x * x for x in q)) < 1e-8:
-        raise ValueError("quaternion must not be zero")
+        raise PydanticCustomError("zero_quaternion", "quaternion must not be zero")
     return q
 
 
-Vec3 = Annotated[list[float], Field(min_length=3, max_length=3), AfterValidator(_finite)]
-Quat = Annotated[list[float], Field(min_length=4, max_length=4), AfterValidator(_finite), AfterValidator(_nonzero)]
+Vec3 = Annotated[list[float], _numbers(3, "[x, y, z]"), AfterValidator(_finite)]
+Quat = Annotated[list[float], _numbers(4, "[w, x, y, z]"), AfterValidator(_finite), AfterValidator(_nonzero)]
+Kind = Literal["position", "rotation", "contact"]
+JointName = Annotated[str, Field(max_length=MAX_NAME)]
+Name = Annotated[str, Field(max_length=MAX_NAME)]  # a take's name, a drag's id
+# area of influence: frames farther than this from a constraint's frame are not changed by it (None: no limit)
+Radius = Annotated[int, Field(ge=0, le=MAX_REQUEST_FRAMES)] | None
+ShotFrames = Annotated[int, Field(ge=2, le=MAX_SHOT_FRAMES)]
+Fps = Annotated[float, Field(gt=0, le=1000)]
 
 
-class _Strict(BaseModel):
+class StrictModel(BaseModel):
     # strict: a string is not a number and 1 is not true; unknown fields are typos
     model_config = ConfigDict(extra="forbid", strict=True)
 
 
-class Keyframe(_Strict):
-    frame: int
+class KeyPose(StrictModel):
+    """A full pose: local rotations by joint name and the root's global position."""
+
     root_position: Vec3
-    rotations: dict[str, Quat]
+    rotations: dict[JointName, Quat]
 
 
-class Constraint(_Strict):
+class Keyframe(KeyPose):
     frame: int
-    joint: str
+
+
+class ConstraintValues(StrictModel):
+    """Constraints on one (frame, joint): a global position, a global rotation, a contact."""
+
+    one_kind: ClassVar[bool] = False  # True: exactly one of the three (an edit sets one constraint)
+    frame: int
+    joint: JointName
     position: Vec3 | None = None
     rotation: Quat | None = None
     contact: bool | None = None
-    # area of influence: frames farther than this from ``frame`` are not changed by this constraint
-    radius: int | None = Field(None, ge=0, le=MAX_REQUEST_FRAMES)
+
+    @model_validator(mode="after")
+    def _some_kind(self):
+        n = len(self.given())
+        if n == 0 or (n > 1 and self.one_kind):
+            raise PydanticCustomError("constraint_kinds", "give {which} of position, rotation, contact",
+                                      {"which": "exactly one" if self.one_kind else "at least one"})
+        return self
+
+    def given(self) -> list[tuple[str, Any]]:
+        """(kind, value) of each constraint given, in the order of KINDS."""
+        return [(k, getattr(self, k)) for k in KINDS if getattr(self, k) is not None]
 
 
-class Options(_Strict):
+class Constraint(ConstraintValues):
+    """A request's (and a project's) constraint object."""
+
+    radius: Radius = None
+
+
+class Options(StrictModel):
     exact: bool = False
 
 
-class Request(_Strict):
-    format: str
+class ShotContent(StrictModel):
+    """What a request and a project both hold: the length, the keyframes and the constraints."""
+
     frames: int = Field(ge=2, le=MAX_REQUEST_FRAMES)
     keyframes: list[Keyframe] = Field(min_length=2)
     constraints: list[Constraint] = Field(default_factory=list, max_length=MAX_CONSTRAINTS)
+
+
+class Request(ShotContent):
+    format: str
     base_motion: dict[str, Any] | None = None
     options: Options = Field(default_factory=Options)
 
@@ -85,6 +165,111 @@ class Request(_Strict):
             raise ValueError(f"expected '{REQUEST_FORMAT}'")
         return v
 
+
+@cache
+def _adapter(kind: Any) -> TypeAdapter:
+    if isinstance(kind, type) and issubclass(kind, BaseModel):
+        return TypeAdapter(kind)  # a model has its own (strict) config
+    return TypeAdapter(kind, config=ConfigDict(strict=True))
+
+
+def _loc(loc: tuple) -> str:
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out
+
+
+def error_lines(e: ValidationError, name: str = "", model: bool = True) -> list[str]:
+    """One ``field: reason`` line for each of (the first ten of) a ValidationError's errors: a
+    model's errors name its fields, any other value's are put under ``name``."""
+    lines = []
+    for err in e.errors()[:10]:
+        loc = tuple(err["loc"]) if model and err["loc"] else (name, *err["loc"])
+        lines.append(f"{_loc(loc) or name or 'value'}: {err['msg']}")
+    return lines
+
+
+def validated(kind: Any, value: Any, name: str = ""):
+    """``value`` validated as ``kind`` (one of this module's types or models, or a list of them);
+    RequestError with one ``field: reason`` per error, the fields under ``name`` unless ``kind``
+    is a model (whose fields name themselves)."""
+    try:
+        return _adapter(kind).validate_python(value)
+    except ValidationError as e:
+        model = isinstance(kind, type) and issubclass(kind, BaseModel)
+        raise RequestError("; ".join(error_lines(e, name, model))) from None
+
+
+def raise_errors(errors: list[str], prefix: str = "") -> None:
+    """RequestError listing ``errors`` (up to 20) after ``prefix``, if there are any."""
+    if errors:
+        raise RequestError(prefix + "; ".join(errors[:20]))
+
+
+# ---- checks against a skeleton and a shot ------------------------------------------
+
+def _at(where: str, name: str) -> str:
+    return f"{where}.{name}" if where else name
+
+
+def frame_errors(frame: int, frames: int, where: str = "") -> list[str]:
+    return [] if 0 <= frame < frames else [f"{_at(where, 'frame')}: {frame} is outside 0..{frames - 1}"]
+
+
+def joint_errors(joint: str, skeleton: Skeleton, where: str = "") -> list[str]:
+    return [] if joint in skeleton.joints else [f"{_at(where, 'joint')}: unknown joint '{joint}'"]
+
+
+def rotations_errors(rotations: dict, skeleton: Skeleton, where: str = "") -> list[str]:
+    """A pose's rotations must name every joint of the skeleton, and no other."""
+    unknown = sorted(set(rotations) - set(skeleton.joints))
+    missing = [n for n in skeleton.joints if n not in rotations]
+    return ([f"{_at(where, 'rotations')}: unknown joints {', '.join(unknown)}"] if unknown else []) + \
+           ([f"{_at(where, 'rotations')}: missing joints {', '.join(missing)}"] if missing else [])
+
+
+def constraint_errors(c: ConstraintValues, skeleton: Skeleton, frames: int, keyframes: Container[int],
+                      where: str = "") -> list[str]:
+    """A constraint on a shot of ``frames`` frames whose keyframes are ``keyframes``: its frame inside
+    the shot, and not a keyframe's unless it only gives a contact; a known joint; a contact on a foot."""
+    errors = frame_errors(c.frame, frames, where)
+    if not errors and c.frame in keyframes and (c.position is not None or c.rotation is not None):
+        errors.append(f"{_at(where, 'frame')}: frame {c.frame} is a keyframe, whose whole pose is already given "
+                      "(only a contact may be added there)")
+    if c.joint not in skeleton.joints:
+        return errors + joint_errors(c.joint, skeleton, where)
+    if c.contact is not None and skeleton.index(c.joint) not in skeleton.feet:
+        feet = ", ".join(skeleton.joints[f] for f in skeleton.feet) or "none"
+        errors.append(f"{_at(where, 'contact')}: '{c.joint}' is not a foot (feet: {feet})")
+    return errors
+
+
+def shot_errors(shot: ShotContent, skeleton: Skeleton) -> list[str]:
+    """Everything wrong with a shot's keyframes and constraints on ``skeleton``."""
+    t, errors, key_of = shot.frames, [], {}
+    for k, key in enumerate(shot.keyframes):
+        where = f"keyframes[{k}]"
+        errors += frame_errors(key.frame, t, where)
+        if key.frame in key_of:
+            errors.append(f"{where}.frame: frame {key.frame} already has a keyframe (keyframes[{key_of[key.frame]}])")
+        key_of[key.frame] = k
+        errors += rotations_errors(key.rotations, skeleton, where)
+    for end in (0, t - 1):
+        if end not in key_of:
+            errors.append(f"keyframes: frame {end} must have a keyframe (the first and last frame are required)")
+    seen = set()
+    for i, con in enumerate(shot.constraints):
+        where = f"constraints[{i}]"
+        errors += constraint_errors(con, skeleton, t, key_of, where)
+        for kind, _ in con.given():
+            if (con.frame, con.joint, kind) in seen:
+                errors.append(f"{where}.{kind}: a {kind} constraint on {con.joint} at frame {con.frame} is already given")
+            seen.add((con.frame, con.joint, kind))
+    return errors
+
+
+# ---- requests ------------------------------------------------------------------
 
 @dataclass
 class RequestArrays:
@@ -126,13 +311,6 @@ class RequestArrays:
         return Masks(m.keyframes, m.position & free[..., 0], m.rotation & free[..., 1], m.contact & free[..., 2])
 
 
-def _loc(loc: tuple) -> str:
-    out = ""
-    for part in loc:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out or "request"
-
-
 def parse_request(data: Any, skeleton: Skeleton) -> RequestArrays:
     """Validate a ``betweener.request/1`` object against a skeleton.
 
@@ -143,59 +321,23 @@ def parse_request(data: Any, skeleton: Skeleton) -> RequestArrays:
     if not isinstance(data, dict):
         raise RequestError(f"request: expected a JSON object, got {type(data).__name__}")
     try:
-        req = Request.model_validate(data)
-    except ValidationError as e:
-        lines = [f"{_loc(err['loc'])}: {err['msg']}" for err in e.errors()[:10]]
-        raise RequestError("invalid request: " + "; ".join(lines)) from None
-    t, j = req.frames, skeleton.num_joints
-    errors = []
-    seen_frames = {}
-    for k, key in enumerate(req.keyframes):
-        where = f"keyframes[{k}]"
-        if not 0 <= key.frame < t:
-            errors.append(f"{where}.frame: {key.frame} is outside 0..{t - 1}")
-        if key.frame in seen_frames:
-            errors.append(f"{where}.frame: frame {key.frame} already has a keyframe (keyframes[{seen_frames[key.frame]}])")
-        seen_frames[key.frame] = k
-        unknown = sorted(set(key.rotations) - set(skeleton.joints))
-        missing = [n for n in skeleton.joints if n not in key.rotations]
-        if unknown:
-            errors.append(f"{where}.rotations: unknown joints {', '.join(unknown)}")
-        if missing:
-            errors.append(f"{where}.rotations: missing joints {', '.join(missing)}")
-    for end in (0, t - 1):
-        if end not in seen_frames:
-            errors.append(f"keyframes: frame {end} must have a keyframe (the first and last frame are required)")
-    seen = set()
-    for c_i, con in enumerate(req.constraints):
-        where = f"constraints[{c_i}]"
-        if not 0 <= con.frame < t:
-            errors.append(f"{where}.frame: {con.frame} is outside 0..{t - 1}")
-        elif con.frame in seen_frames and (con.position is not None or con.rotation is not None):
-            errors.append(f"{where}.frame: frame {con.frame} is a keyframe, whose whole pose is already given "
-                          "(only a contact may be added there)")
-        if con.joint not in skeleton.joints:
-            errors.append(f"{where}.joint: unknown joint '{con.joint}'")
-            continue
-        kinds = [k for k in ("position", "rotation", "contact") if getattr(con, k) is not None]
-        if not kinds:
-            errors.append(f"{where}: give at least one of position, rotation, contact")
-        if con.contact is not None and skeleton.index(con.joint) not in skeleton.feet:
-            feet = ", ".join(skeleton.joints[f] for f in skeleton.feet) or "none"
-            errors.append(f"{where}.contact: '{con.joint}' is not a foot (feet: {feet})")
-        for kind in kinds:
-            if (con.frame, con.joint, kind) in seen:
-                errors.append(f"{where}.{kind}: a {kind} constraint on {con.joint} at frame {con.frame} is already given")
-            seen.add((con.frame, con.joint, kind))
+        req = validated(Request, data, "request")
+    except RequestError as e:
+        raise RequestError(f"invalid request: {e}") from None
+    errors = shot_errors(req, skeleton)
     base = None
     if req.base_motion is not None:
         try:
-            base = parse_base_motion(req.base_motion, skeleton, t)
+            base = parse_base_motion(req.base_motion, skeleton, req.frames)
         except (ValueError, TypeError, KeyError) as e:
             errors.append(f"base_motion: {e}")
-    if errors:
-        raise RequestError("invalid request: " + "; ".join(errors[:20]))
+    raise_errors(errors, "invalid request: ")
+    return _request_arrays(req, skeleton, base)
 
+
+def _request_arrays(req: Request, skeleton: Skeleton, base) -> RequestArrays:
+    """A validated request's tensors."""
+    t, j = req.frames, skeleton.num_joints
     keys = sorted(req.keyframes, key=lambda k: k.frame)
     key_rot = torch.tensor([[key.rotations[n] for n in skeleton.joints] for key in keys], dtype=torch.float64)
     key_root = torch.tensor([key.root_position for key in keys], dtype=torch.float64)

@@ -26,6 +26,10 @@ frame, as quaternions and as continuous Euler angles for a graph editor.
 Projects (``betweener.project/1``) are JSON files written atomically (a
 temporary file in the same folder, then a rename), so a crash leaves the
 previous file intact.
+
+Every keyframe and constraint an edit or a project gives is validated by
+request.py (its types and its checks against the shot), as a request's are;
+an invalid one raises :class:`RequestError` naming the field and changes nothing.
 """
 
 from __future__ import annotations
@@ -46,11 +50,30 @@ from betweener.formats.bvh import parse_bvh
 from betweener.formats.files import atomic_write
 from betweener.formats.motion import Motion, save_motion
 from betweener.rig.inference import Inbetweener
-from betweener.rig.request import RequestError, _finite, _nonzero, parse_base_motion, parse_request
+from betweener.rig.request import (
+    KINDS,
+    MAX_SHOT_FRAMES,
+    Constraint,
+    ConstraintValues,
+    Fps,
+    KeyPose,
+    Kind,
+    Radius,
+    RequestError,
+    ShotContent,
+    ShotFrames,
+    constraint_errors,
+    frame_errors,
+    joint_errors,
+    parse_base_motion,
+    parse_request,
+    raise_errors,
+    rotations_errors,
+    shot_errors,
+    validated,
+)
 
 PROJECT_FORMAT = "betweener.project/1"
-KINDS = ("position", "rotation", "contact")
-MAX_SHOT_FRAMES = 1000
 CACHED_WINDOWS = 64  # results kept for reuse: every window of a long shot, and a few undo steps back
 KEY_EVERY = 29      # editing a take: a keyframe every so many frames, windows of 30 frames as in training
 
@@ -171,14 +194,14 @@ class History:
 # ---- the rig -----------------------------------------------------------------
 
 class Rig:
-    """An authoring session over one shot, on one model (an :class:`Inbetweener`)."""
+    """An authoring session over one shot, answered by one :class:`Inbetweener`."""
 
-    def __init__(self, model: Inbetweener, shot: Shot):
-        self.model = model
+    def __init__(self, inbetweener: Inbetweener, shot: Shot):
+        self.inbetweener = inbetweener
         # meet every constraint exactly (the post-pass of exact.py): what an animator who drags
         # a hand onto a point expects; False shows the network's own answer
         self.exact = True
-        self.skeleton = model.skeleton
+        self.skeleton = inbetweener.skeleton
         self.shot = shot
         self.history = History()
         self.takes: dict[str, Motion] = {}
@@ -186,21 +209,21 @@ class Rig:
         _check_shot(self)
 
     @classmethod
-    def new(cls, model: Inbetweener, frames: int = 30, distance: float = 1.0) -> "Rig":
+    def new(cls, inbetweener: Inbetweener, frames: int = 30, distance: float = 1.0) -> "Rig":
         """A shot of ``frames`` frames from the model's neutral pose (the training data's
         average, facing +Z) to the same pose ``distance`` m ahead; a model without one
         (an untrained test model) uses the skeleton's rest pose with its toes on the ground."""
-        _check_frames(frames)
-        sk = model.skeleton
-        if model.neutral_pose is not None:
-            rotations = tuple(tuple(map(float, q)) for q in model.neutral_pose["rotations"])
-            _, height, _ = map(float, model.neutral_pose["root_position"])
+        validated(ShotFrames, frames, "frames")
+        sk = inbetweener.skeleton
+        if inbetweener.neutral_pose is not None:
+            rotations = tuple(tuple(map(float, q)) for q in inbetweener.neutral_pose["rotations"])
+            _, height, _ = map(float, inbetweener.neutral_pose["root_position"])
         else:
             rotations = tuple((1.0, 0.0, 0.0, 0.0) for _ in sk.joints)
             height = _standing_height(sk)
         first = Pose(rotations, (0.0, height, 0.0))
         last = Pose(rotations, (0.0, height, float(distance)))
-        return cls(model, Shot(frames, model.fps, {0: first, frames - 1: last}))
+        return cls(inbetweener, Shot(frames, inbetweener.fps, {0: first, frames - 1: last}))
 
     # ---- reading -------------------------------------------------------------
 
@@ -222,13 +245,27 @@ class Rig:
         (with ``radius`` where the constraint has an area of influence)."""
         return [self._constraint_json(key, key[0]) for key in sorted(self.shot.constraints)]
 
+    @property
+    def can_undo(self) -> bool:
+        return bool(self.history.undos)
+
+    @property
+    def can_redo(self) -> bool:
+        return bool(self.history.redos)
+
+    @property
+    def can_edit(self) -> bool:
+        """Whether editing mode (:meth:`edit_take`) is available: an editing model is loaded."""
+        return self.inbetweener.editor is not None or self.inbetweener.editing
+
     # ---- editing (every method is one undoable command) ------------------------
 
     def set_keyframe(self, frame: int, pose: Pose | dict, drag: str | None = None) -> None:
         """Set (or replace) the keyframe at ``frame``; position and rotation constraints there are
         removed in the same step, since a keyframe gives the whole pose. ``pose`` is a Pose or a
-        request keyframe object (``root_position``, ``rotations`` by joint name)."""
-        self._check_frame(frame)
+        request keyframe object (``root_position``, ``rotations`` by joint name; a ``frame`` in it is
+        ignored) or a request.KeyPose."""
+        raise_errors(frame_errors(validated(int, frame, "frame"), self.frames))
         pose = pose if isinstance(pose, Pose) else self._pose_from_json(pose)
         changes = {("keyframe", frame): pose}
         for key in self.shot.constraints:
@@ -255,17 +292,37 @@ class Rig:
     def set_constraint(self, frame: int, joint: str, kind: str, value, drag: str | None = None) -> None:
         """Set a ``kind`` constraint (position [x, y, z], rotation [w, x, y, z] global, contact bool);
         one that is already there keeps its area of influence."""
-        key = self._check_constraint(frame, joint, kind, value)
-        value = bool(value) if kind == "contact" else tuple(float(v) for v in value)
-        self._run(f"set {kind} constraint", {("constraint", key): value}, drag)
+        kind = validated(Kind, kind, "kind")
+        c = validated(ConstraintValues, {"frame": frame, "joint": joint, kind: value}, "constraint")
+        raise_errors(constraint_errors(c, self.skeleton, self.frames, self.shot.keyframes))
+        self._run(f"set {kind} constraint", {("constraint", (frame, joint, kind)): _stored(getattr(c, kind))}, drag)
+
+    def add_constraints(self, constraints: Any, free_keyframes: bool = False) -> None:
+        """Set request constraint objects (request.Constraint: several kinds each, a ``radius``) in
+        one undoable step, all validated first (a RequestError names ``constraints[i]``'s field).
+        With ``free_keyframes``, a position or rotation constraint on a keyframe frame between
+        the first and the last removes that keyframe (as editing a take, whose poses are keyed
+        every KEY_EVERY frames, needs)."""
+        constraints = validated(list[Constraint], constraints, "constraints")
+        ends = (0, self.frames - 1)
+        keys = set(ends) if free_keyframes else set(self.shot.keyframes)
+        raise_errors([e for i, c in enumerate(constraints)
+                      for e in constraint_errors(c, self.skeleton, self.frames, keys, f"constraints[{i}]")])
+        changes: dict = {}
+        for c in constraints:
+            if c.frame not in keys and c.frame in self.shot.keyframes and (c.position, c.rotation) != (None, None):
+                changes[("keyframe", c.frame)] = _MISSING
+            for kind, value in c.given():
+                changes[("constraint", (c.frame, c.joint, kind))] = _stored(value)
+                if c.radius is not None:
+                    changes[("radius", (c.frame, c.joint, kind))] = c.radius
+        self._run("set constraints", changes)
 
     def set_radius(self, frame: int, joint: str, kind: str, radius: int | None) -> None:
         """Give a constraint an area of influence: frames farther than ``radius`` from ``frame`` keep
         the motion they would have without it; None lets it act on the whole window again."""
         key = self._existing(frame, joint, kind)
-        if radius is not None and (not isinstance(radius, int) or isinstance(radius, bool)
-                                   or not 0 <= radius <= MAX_SHOT_FRAMES):
-            raise RequestError(f"radius: expected a whole number of frames in 0..{MAX_SHOT_FRAMES} or null, got {radius!r}")
+        radius = validated(Radius, radius, "radius")
         self._run("set area of influence", {("radius", key): radius})
 
     def remove_constraint(self, frame: int, joint: str, kind: str) -> None:
@@ -276,7 +333,7 @@ class Rig:
         """Editing mode: the shot becomes the imported take ``take`` (its length, its poses every
         KEY_EVERY frames and at the last as keyframes, no constraints) and the take is the base
         motion that the editing model keeps while meeting new constraints. One undoable step."""
-        if self.model.editor is None and not self.model.editing:
+        if not self.can_edit:
             raise RequestError("editing: no editing model (SKEL-Betweener*) is loaded")
         if take not in self.takes:
             raise RequestError(f"take: unknown take '{take}' (imported: {', '.join(self.takes) or 'none'})")
@@ -308,7 +365,7 @@ class Rig:
     def set_frames(self, frames: int) -> None:
         """Change the shot's length: the last keyframe moves to the new last frame; keyframes and
         constraints beyond it are removed (all in one undoable step)."""
-        _check_frames(frames)
+        validated(ShotFrames, frames, "frames")
         if self.shot.base is not None:
             raise RequestError(f"frames: the shot is the take '{self.editing}' being edited, whose length is "
                                "its own; stop editing first")
@@ -374,7 +431,7 @@ class Rig:
         if key in self._windows:
             self._windows.move_to_end(key)
             return self._windows[key]
-        m = self.model.run(parse_request(request, self.skeleton))
+        m = self.inbetweener.run(parse_request(request, self.skeleton))
         self._windows[key] = m
         while len(self._windows) > CACHED_WINDOWS:
             self._windows.popitem(last=False)
@@ -433,69 +490,51 @@ class Rig:
         atomic_write(path, text)
 
     @classmethod
-    def from_project(cls, model: Inbetweener, project: Any) -> "Rig":
-        """A rig from a ``betweener.project/1`` object; RequestError names what is wrong."""
+    def from_project(cls, inbetweener: Inbetweener, project: Any) -> "Rig":
+        """A rig from a ``betweener.project/1`` object; RequestError names what is wrong. Its keyframes
+        and constraints are validated as a request's are (request.shot_errors)."""
         if not isinstance(project, dict) or project.get("format") != PROJECT_FORMAT:
             raise RequestError(f"format: expected '{PROJECT_FORMAT}'")
-        sk = model.skeleton
+        sk = inbetweener.skeleton
         skeleton = project.get("skeleton") or {}
         if skeleton.get("joints") != list(sk.joints) or skeleton.get("parents") != list(sk.parents):
             raise RequestError("skeleton: the project was made on another skeleton than this model's")
-        frames, fps = project.get("frames"), project.get("fps")
-        if not isinstance(fps, (int, float)) or isinstance(fps, bool) or not 0 < fps <= 1000:
-            raise RequestError("fps: expected a number in (0, 1000]")
-        if not isinstance(frames, int) or isinstance(frames, bool):
-            raise RequestError("frames: expected an integer")
-        _check_frames(frames)
-        request = {"format": "betweener.request/1", "frames": frames,
-                   "keyframes": project.get("keyframes"), "constraints": project.get("constraints", [])}
+        fps = validated(Fps, project.get("fps"), "fps")
+        frames = validated(ShotFrames, project.get("frames"), "frames")
+        content = {"frames": frames, "keyframes": project.get("keyframes"), "constraints": project.get("constraints", [])}
         try:
-            r = parse_request(request, sk)
+            shot = validated(ShotContent, content, "project")
         except RequestError as e:
-            raise RequestError(str(e).replace("invalid request", "invalid project")) from None
-        keyframes = {f: Pose(tuple(map(tuple, r.keyframe_rotations[k].tolist())), tuple(r.keyframe_roots[k].tolist()))
-                     for k, f in enumerate(r.keyframe_frames)}
+            raise RequestError(f"invalid project: {e}") from None
+        raise_errors(shot_errors(shot, sk), "invalid project: ")
+        keyframes = {k.frame: Pose(tuple(_unit(k.rotations[n]) for n in sk.joints), tuple(k.root_position))
+                     for k in shot.keyframes}
         constraints, radii = {}, {}
-        for c in project.get("constraints", []):
-            for kind in KINDS:
-                if kind in c:
-                    constraints[(c["frame"], c["joint"], kind)] = c[kind] if kind == "contact" else tuple(c[kind])
-                    if c.get("radius") is not None:
-                        radii[(c["frame"], c["joint"], kind)] = c["radius"]
-        base = None
-        if project.get("base_motion") is not None:
-            b = project["base_motion"]
-            try:
-                name = b["take"] if isinstance(b, dict) and isinstance(b.get("take"), str) else None
-                if name is None:
-                    raise ValueError("expected {\"take\": name, \"motion\": betweener.motion/1}")
-                base = (name, parse_base_motion(b.get("motion"), sk, frames))
-            except (ValueError, TypeError, KeyError) as e:
-                raise RequestError(f"base_motion: {e}") from None
-        rig = cls(model, Shot(frames, float(fps), keyframes, constraints, radii, base))
+        for c in shot.constraints:
+            for kind, value in c.given():
+                constraints[(c.frame, c.joint, kind)] = _stored(value)
+                if c.radius is not None:
+                    radii[(c.frame, c.joint, kind)] = c.radius
+        base = _project_base(project.get("base_motion"), sk, frames)
+        rig = cls(inbetweener, Shot(frames, float(fps), keyframes, constraints, radii, base))
         if base is not None:
             rig.takes[base[0]] = base[1]
         return rig
 
     @classmethod
-    def load(cls, model: Inbetweener, path: str | Path) -> "Rig":
+    def load(cls, inbetweener: Inbetweener, path: str | Path) -> "Rig":
         path = Path(path)
         try:
             project = json.loads(path.read_text())
         except json.JSONDecodeError as e:
             raise RequestError(f"{path.name}: not JSON ({e})") from None
-        return cls.from_project(model, project)
+        return cls.from_project(inbetweener, project)
 
     # ---- checks and conversions ---------------------------------------------------
 
     def _joint(self, joint: str) -> int:
-        if joint not in self.skeleton.joints:
-            raise RequestError(f"joint: unknown joint '{joint}'")
+        raise_errors(joint_errors(joint, self.skeleton))
         return self.skeleton.index(joint)
-
-    def _check_frame(self, frame: int) -> None:
-        if not isinstance(frame, int) or isinstance(frame, bool) or not 0 <= frame < self.frames:
-            raise RequestError(f"frame: {frame!r} is outside 0..{self.frames - 1}")
 
     def _existing(self, frame: int, joint: str, kind: str) -> ConstraintKey:
         key = (frame, joint, kind)
@@ -514,41 +553,12 @@ class Rig:
             c["radius"] = self.shot.radii[key]
         return c
 
-    def _check_constraint(self, frame: int, joint: str, kind: str, value) -> ConstraintKey:
-        self._check_frame(frame)
-        j = self._joint(joint)
-        if kind not in KINDS:
-            raise RequestError(f"kind: expected one of {', '.join(KINDS)}, got {kind!r}")
-        if kind == "contact":
-            if j not in self.skeleton.feet:
-                feet = ", ".join(self.skeleton.joints[f] for f in self.skeleton.feet) or "none"
-                raise RequestError(f"joint: '{joint}' is not a foot (feet: {feet})")
-            if not isinstance(value, bool):
-                raise RequestError("contact: expected true or false")
-        else:
-            if frame in self.shot.keyframes:
-                raise RequestError(f"frame: {frame} is a keyframe, whose whole pose is already given "
-                                   "(only a contact may be added there)")
-            _check_vector(kind, value, 3 if kind == "position" else 4)
-        return (frame, joint, kind)
-
-    def _pose_from_json(self, key: Any) -> Pose:
-        sk = self.skeleton
-        if not isinstance(key, dict) or set(key) - {"frame", "root_position", "rotations"}:
-            raise RequestError("pose: expected {\"root_position\": [x, y, z], \"rotations\": {joint: [w, x, y, z]}}")
-        _check_vector("root_position", key.get("root_position"), 3)
-        rotations = key.get("rotations")
-        if not isinstance(rotations, dict):
-            raise RequestError("rotations: expected an object of joint name -> [w, x, y, z]")
-        missing = [n for n in sk.joints if n not in rotations]
-        unknown = sorted(set(rotations) - set(sk.joints))
-        if missing or unknown:
-            raise RequestError("rotations: " + "; ".join(
-                ([f"missing joints {', '.join(missing)}"] if missing else [])
-                + ([f"unknown joints {', '.join(unknown)}"] if unknown else [])))
-        for n in sk.joints:
-            _check_vector(f"rotations.{n}", rotations[n], 4)
-        return Pose(tuple(_unit(rotations[n]) for n in sk.joints), tuple(float(v) for v in key["root_position"]))
+    def _pose_from_json(self, pose: Any) -> Pose:
+        if isinstance(pose, dict):
+            pose = {k: v for k, v in pose.items() if k != "frame"}
+        pose = validated(KeyPose, pose, "pose")
+        raise_errors(rotations_errors(pose.rotations, self.skeleton))
+        return Pose(tuple(_unit(pose.rotations[n]) for n in self.skeleton.joints), tuple(pose.root_position))
 
     def _keyframe_json(self, frame: int, as_frame: int) -> dict:
         pose = self.shot.keyframes[frame]
@@ -556,26 +566,9 @@ class Rig:
                 "rotations": {n: list(q) for n, q in zip(self.skeleton.joints, pose.rotations)}}
 
 
-def _check_frames(frames: int) -> None:
-    if not isinstance(frames, int) or isinstance(frames, bool) or not 2 <= frames <= MAX_SHOT_FRAMES:
-        raise RequestError(f"frames: expected an integer in 2..{MAX_SHOT_FRAMES}, got {frames!r}")
-
-
-def _check_vector(name: str, v: Any, n: int) -> None:
-    if (not isinstance(v, (list, tuple)) or len(v) != n
-            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)):
-        raise RequestError(f"{name}: expected {n} numbers")
-    try:  # the request format's own checks
-        _finite(list(v))
-        if n == 4:
-            _nonzero(list(v))
-    except ValueError as e:
-        raise RequestError(f"{name}: {e}") from None
-
-
 def _check_shot(rig: Rig) -> None:
     shot = rig.shot
-    _check_frames(shot.frames)
+    validated(ShotFrames, shot.frames, "frames")
     if 0 not in shot.keyframes or shot.frames - 1 not in shot.keyframes:
         raise RequestError("keyframes: the first and the last frame must have a keyframe")
 
@@ -586,8 +579,26 @@ def _unit(q) -> tuple[float, ...]:
     return tuple(float(x) for x in q) if abs(n - 1) < 1e-6 else tuple(float(x) / n for x in q)
 
 
+def _stored(value) -> bool | tuple[float, ...]:
+    """A constraint's value as the shot keeps it: a contact's bool, a position's or rotation's tuple."""
+    return value if isinstance(value, bool) else tuple(float(v) for v in value)
+
+
 def _to_json(v):
     return v if isinstance(v, bool) else list(v)
+
+
+def _project_base(b: Any, skeleton, frames: int) -> tuple[str, Motion] | None:
+    """A project's ``base_motion`` ({"take": name, "motion": betweener.motion/1}) as (name, the take)."""
+    if b is None:
+        return None
+    try:
+        name = b["take"] if isinstance(b, dict) and isinstance(b.get("take"), str) else None
+        if name is None:
+            raise ValueError("expected {\"take\": name, \"motion\": betweener.motion/1}")
+        return name, parse_base_motion(b.get("motion"), skeleton, frames)
+    except (ValueError, TypeError, KeyError) as e:
+        raise RequestError(f"base_motion: {e}") from None
 
 
 def _standing_height(sk) -> float:
