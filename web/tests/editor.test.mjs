@@ -206,7 +206,7 @@ test('a vertical drag in the graph editor makes a rotation constraint (server Eu
   // the page's Euler -> quaternion agrees with the server's (rotations.euler_to_quaternion)
   const check = execFileSync(PYTHON, ['-c', `
 import json, sys, torch
-from betweener.rotations import euler_to_quaternion, quaternion_to_euler
+from betweener.core.rotations import euler_to_quaternion, quaternion_to_euler
 d = json.loads(sys.argv[1])
 q = euler_to_quaternion(torch.tensor(d['euler'], dtype=torch.float64), d['order'])
 c = torch.tensor(d['constraint'], dtype=torch.float64)
@@ -414,7 +414,7 @@ test('export BVH downloads a file the project reads back', async () => {
   const [download] = await Promise.all([page.waitForEvent('download'), page.click('[data-testid=export-bvh]')]);
   const file = join(work, 'shot.bvh');
   await download.saveAs(file);
-  const out = execFileSync(PYTHON, ['-c', 'import sys; from betweener.bvh import read_bvh; b = read_bvh(sys.argv[1]); print(b.num_frames, b.num_joints)', file], { encoding: 'utf8' });
+  const out = execFileSync(PYTHON, ['-c', 'import sys; from betweener.formats.bvh import read_bvh; b = read_bvh(sys.argv[1]); print(b.num_frames, b.num_joints)', file], { encoding: 'utf8' });
   const [framesRead] = out.trim().split(' ').map(Number);
   assert.equal(framesRead, (await session()).project.frames);
 });
