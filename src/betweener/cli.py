@@ -129,8 +129,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_inbetween(args: argparse.Namespace) -> int:
     from betweener.rig.inference import Inbetweener, run_file
 
-    rig = Inbetweener.load(args.checkpoint, args.backend, args.threads, editor=args.editor)
-    n = run_file(rig, args.request, args.output, args.bvh)
+    inbetweener = Inbetweener.load(args.checkpoint, args.backend, args.threads, editor=args.editor)
+    n = run_file(inbetweener, args.request, args.output, args.bvh)
     print(f"{args.request} -> {args.output}: {n} motion{'s' if n != 1 else ''}"
           + (f", {args.bvh}" if args.bvh else ""))
     return 0

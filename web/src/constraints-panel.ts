@@ -34,52 +34,75 @@ function radiusInput(c: Constraint, kind: ConstraintKind): HTMLInputElement {
   return input;
 }
 
-/** Every constraint of the shot, with its area of influence and a delete button; the feet's contacts at the current frame. */
-export function initConstraintsPanel(): void {
-  const list = document.getElementById('constraint-list')!;
-  const count = document.getElementById('constraint-count')!;
-  const contacts = document.getElementById('contacts')!;
+function deleteButton(c: Constraint, kind: ConstraintKind): HTMLButtonElement {
+  const remove = document.createElement('button');
+  remove.textContent = '×';
+  remove.title = 'Delete this constraint';
+  remove.dataset.testid = 'constraint-delete';
+  remove.addEventListener('click', (e) => {
+    e.stopPropagation();
+    edit({ op: 'remove_constraint', frame: c.frame, joint: c.joint, kind });
+  });
+  return remove;
+}
 
-  const renderList = () => {
-    const all = [...(state.session?.project.constraints ?? [])].sort((a, b) => a.frame - b.frame || a.joint.localeCompare(b.joint));
-    count.textContent = all.length ? `(${all.length})` : '';
-    if (!all.length) {
-      const li = document.createElement('li');
-      li.className = 'empty';
-      li.textContent = 'None yet: drag a curve sphere or a graph-editor point.';
-      list.replaceChildren(li);
-      return;
-    }
-    list.replaceChildren(...all.map((c) => {
-      const kind = kindOf(c);
-      const li = document.createElement('li');
-      li.dataset.testid = 'constraint';
-      li.dataset.frame = String(c.frame);
-      li.dataset.joint = c.joint;
-      li.dataset.kind = kind;
-      li.classList.toggle('here', c.frame === state.frame);
-      li.innerHTML = `<span class="frame">${c.frame}</span><span class="kind"></span><span class="what"></span>`;
-      li.querySelector('.kind')!.textContent = kind;
-      const what = li.querySelector('.what') as HTMLElement;
-      what.textContent = `${c.joint}  ${describe(c)}`;
-      what.title = what.textContent;
-      li.append(radiusInput(c, kind));
-      const remove = document.createElement('button');
-      remove.textContent = '×';
-      remove.title = 'Delete this constraint';
-      remove.dataset.testid = 'constraint-delete';
-      remove.addEventListener('click', (e) => {
-        e.stopPropagation();
-        edit({ op: 'remove_constraint', frame: c.frame, joint: c.joint, kind });
-      });
-      li.append(remove);
-      li.addEventListener('click', () => setFrame(c.frame));
-      return li;
-    }));
-  };
+/** A row of the list; clicking it goes to the constraint's frame. */
+function constraintItem(c: Constraint): HTMLLIElement {
+  const kind = kindOf(c);
+  const li = document.createElement('li');
+  li.dataset.testid = 'constraint';
+  li.dataset.frame = String(c.frame);
+  li.dataset.joint = c.joint;
+  li.dataset.kind = kind;
+  li.classList.toggle('here', c.frame === state.frame);
+  li.innerHTML = `<span class="frame">${c.frame}</span><span class="kind"></span><span class="what"></span>`;
+  li.querySelector('.kind')!.textContent = kind;
+  const what = li.querySelector('.what') as HTMLElement;
+  what.textContent = `${c.joint}  ${describe(c)}`;
+  what.title = what.textContent;
+  li.append(radiusInput(c, kind), deleteButton(c, kind));
+  li.addEventListener('click', () => setFrame(c.frame));
+  return li;
+}
 
+function renderList(list: HTMLElement, count: HTMLElement): void {
+  const all = [...(state.session?.project.constraints ?? [])].sort((a, b) => a.frame - b.frame || a.joint.localeCompare(b.joint));
+  count.textContent = all.length ? `(${all.length})` : '';
+  if (!all.length) {
+    const li = document.createElement('li');
+    li.className = 'empty';
+    li.textContent = 'None yet: drag a curve sphere or a graph-editor point.';
+    list.replaceChildren(li);
+    return;
+  }
+  list.replaceChildren(...all.map(constraintItem));
+}
+
+/** A foot's contact at the current frame: auto (the generated one, shown), planted or free. */
+function contactRow(foot: string, given: Constraint | undefined, generated: number | undefined): HTMLDivElement {
+  const row = document.createElement('div');
+  row.className = 'row';
+  const label = document.createElement('label');
+  label.textContent = foot;
+  const select = document.createElement('select');
+  select.dataset.testid = `contact-${foot}`;
+  select.append(
+    new Option(`auto${generated === undefined ? '' : ` (${generated > 0.5 ? 'planted' : 'free'})`}`, 'auto'),
+    new Option('planted', 'true'),
+    new Option('free', 'false'),
+  );
+  select.value = given ? String(given.contact) : 'auto';
+  select.addEventListener('change', () => {
+    if (select.value === 'auto') edit({ op: 'remove_constraint', frame: state.frame, joint: foot, kind: 'contact' });
+    else edit({ op: 'set_constraint', frame: state.frame, joint: foot, contact: select.value === 'true' });
+  });
+  row.append(label, select);
+  return row;
+}
+
+function contactsRenderer(contacts: HTMLElement): () => void {
   let contactsShown = '';
-  const renderContacts = () => {
+  return () => {
     const feet = state.info?.feet ?? [];
     const constraints = state.session?.project.constraints ?? [];
     const generated = state.motion?.contacts[state.frame] ?? [];
@@ -90,37 +113,29 @@ export function initConstraintsPanel(): void {
     contactsShown = shown;
     contacts.replaceChildren(...feet.map((foot, i) => {
       const given = constraints.find((c) => c.frame === state.frame && c.joint === foot && c.contact !== undefined);
-      const row = document.createElement('div');
-      row.className = 'row';
-      const label = document.createElement('label');
-      label.textContent = foot;
-      const select = document.createElement('select');
-      select.dataset.testid = `contact-${foot}`;
-      const p = generated[i];
-      select.append(
-        new Option(`auto${p === undefined ? '' : ` (${p > 0.5 ? 'planted' : 'free'})`}`, 'auto'),
-        new Option('planted', 'true'),
-        new Option('free', 'false'),
-      );
-      select.value = given ? String(given.contact) : 'auto';
-      select.addEventListener('change', () => {
-        if (select.value === 'auto') edit({ op: 'remove_constraint', frame: state.frame, joint: foot, kind: 'contact' });
-        else edit({ op: 'set_constraint', frame: state.frame, joint: foot, contact: select.value === 'true' });
-      });
-      row.append(label, select);
-      return row;
+      return contactRow(foot, given, generated[i]);
     }));
   };
+}
 
+function historyRenderer(): () => void {
   const undo = document.querySelector('[data-testid=undo]') as HTMLButtonElement;
   const redo = document.querySelector('[data-testid=redo]') as HTMLButtonElement;
-  const renderHistory = () => {
+  return () => {
     undo.disabled = !state.session?.can_undo;
     redo.disabled = !state.session?.can_redo;
   };
+}
+
+/** Every constraint of the shot, with its area of influence and a delete button; the feet's contacts at the current frame. */
+export function initConstraintsPanel(): void {
+  const list = document.getElementById('constraint-list')!;
+  const count = document.getElementById('constraint-count')!;
+  const renderContacts = contactsRenderer(document.getElementById('contacts')!);
+  const renderHistory = historyRenderer();
 
   signals.projectChanged.add(() => {
-    renderList();
+    renderList(list, count);
     renderContacts();
     renderHistory();
   });

@@ -2,11 +2,20 @@ import { fromQuaternion } from './api';
 import { cloneKeyframe, eulerToQuaternion, keyframePose } from './kinematics';
 import { edit, endPreview, newDragId, select, setFrame } from './session';
 import { signals } from './signals';
-import { frames, jointIndex, keyframeAt, state, type Vec3, type WireQuat } from './state';
+import { frames, jointIndex, keyframeAt, state, type Curve, type Vec3, type WireQuat } from './state';
 
 const AXIS_COLOURS: Record<string, string> = { X: '#ff5c6c', Y: '#5fd35f', Z: '#4aa3ff' };
 const M = { left: 46, right: 12, top: 10, bottom: 18 };
 const DEG = 180 / Math.PI;
+
+/** Frame and value to canvas pixels and back, and the canvas's size in CSS pixels. */
+interface Geometry {
+  w: number;
+  h: number;
+  x(frame: number): number;
+  y(value: number): number;
+  value(y: number): number;
+}
 
 interface GraphDrag {
   channel: number;
@@ -80,7 +89,7 @@ export class GraphEditor {
   }
 
   /** Frame and value to canvas pixels and back, for what the curves are now (drawn or not yet). */
-  private geometry() {
+  private geometry(): Geometry {
     this.fitRange();
     const w = this.canvas.clientWidth;
     const h = this.canvas.clientHeight;
@@ -109,6 +118,26 @@ export class GraphEditor {
   }
 
   private draw(): void {
+    this.clear();
+    const curve = this.curve();
+    const n = frames();
+    if (!curve || n < 2) {
+      this.drawPrompt();
+      return;
+    }
+    const g = this.geometry();
+    const order = curve.euler_order.toUpperCase();
+    this.showLegend(order);
+    this.ctx.font = '10px system-ui, sans-serif';
+    this.ctx.lineWidth = 1;
+    this.drawAxes(g, n);
+    this.drawMarkers(g, curve.keyframes);
+    this.drawCurves(g, n, curve, order);
+    this.drawLabel(g, order);
+  }
+
+  /** Sizes the backing store to the element at the screen's pixel ratio, then clears it. */
+  private clear(): void {
     const { canvas, ctx } = this;
     const dpr = window.devicePixelRatio || 1;
     const { clientWidth: w, clientHeight: h } = canvas;
@@ -118,22 +147,24 @@ export class GraphEditor {
     }
     ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
     ctx.clearRect(0, 0, w, h);
-    const curve = this.curve();
-    const n = frames();
-    if (!curve || n < 2) {
-      ctx.fillStyle = '#8b929c';
-      ctx.font = '12px system-ui, sans-serif';
-      ctx.fillText('Select a joint (click it in the viewport, or pick it above) to see its rotation curves.', M.left, 30);
-      this.legend.textContent = '';
-      return;
-    }
-    const g = this.geometry();
-    const order = curve.euler_order.toUpperCase();
+  }
+
+  private drawPrompt(): void {
+    const { ctx } = this;
+    ctx.fillStyle = '#8b929c';
+    ctx.font = '12px system-ui, sans-serif';
+    ctx.fillText('Select a joint (click it in the viewport, or pick it above) to see its rotation curves.', M.left, 30);
+    this.legend.textContent = '';
+  }
+
+  private showLegend(order: string): void {
     const legend = [...order].map((a) => `<span style="color:${AXIS_COLOURS[a]}">${a}</span>`).join('') + `<span class="hint">${order} (deg)</span>`;
     if (this.legend.innerHTML !== legend) this.legend.innerHTML = legend;
+  }
 
-    ctx.font = '10px system-ui, sans-serif';
-    ctx.lineWidth = 1;
+  /** Degree grid lines with their labels, and frame numbers along the bottom. */
+  private drawAxes(g: Geometry, n: number): void {
+    const { ctx } = this;
     const [lo, hi] = this.range;
     const stepDeg = [5, 10, 15, 30, 45, 90, 180].find((s) => ((hi - lo) * DEG) / s <= 8) ?? 360;
     ctx.textAlign = 'right';
@@ -142,72 +173,93 @@ export class GraphEditor {
       ctx.strokeStyle = d === 0 ? '#4a5059' : '#2c3036';
       ctx.beginPath();
       ctx.moveTo(M.left, y);
-      ctx.lineTo(w - M.right, y);
+      ctx.lineTo(g.w - M.right, y);
       ctx.stroke();
       ctx.fillStyle = '#8b929c';
       ctx.fillText(`${d}°`, M.left - 4, y + 3);
     }
     ctx.textAlign = 'center';
-    const fstep = [1, 2, 5, 10, 20, 50, 100].find((s) => n / s <= (w - M.left) / 30) ?? 200;
-    for (let f = 0; f < n; f += fstep) ctx.fillText(String(f), g.x(f), h - 5);
-    for (const k of curve.keyframes) {
+    const fstep = [1, 2, 5, 10, 20, 50, 100].find((s) => n / s <= (g.w - M.left) / 30) ?? 200;
+    for (let f = 0; f < n; f += fstep) ctx.fillText(String(f), g.x(f), g.h - 5);
+  }
+
+  /** Bands at the keyframes and a line at the current frame. */
+  private drawMarkers(g: Geometry, keyframes: number[]): void {
+    const { ctx } = this;
+    for (const k of keyframes) {
       ctx.fillStyle = 'rgba(255, 209, 102, 0.08)';
-      ctx.fillRect(g.x(k) - 4, M.top, 8, h - M.top - M.bottom);
+      ctx.fillRect(g.x(k) - 4, M.top, 8, g.h - M.top - M.bottom);
     }
     ctx.strokeStyle = '#4aa3ff';
     ctx.beginPath();
     ctx.moveTo(g.x(state.frame), M.top);
-    ctx.lineTo(g.x(state.frame), h - M.bottom);
+    ctx.lineTo(g.x(state.frame), g.h - M.bottom);
     ctx.stroke();
+  }
 
+  private drawCurves(g: Geometry, n: number, curve: Curve, order: string): void {
     const constrained = new Set(curve.constrained.rotation);
     const keyed = new Set(curve.keyframes);
     for (let c = 0; c < 3; c++) {
       const colour = AXIS_COLOURS[order[c]] ?? '#ccc';
-      ctx.strokeStyle = colour;
-      ctx.lineWidth = 1.5;
+      this.drawLine(g, n, c, colour);
+      this.drawPoints(g, n, c, colour, keyed, constrained);
+    }
+  }
+
+  private drawLine(g: Geometry, n: number, channel: number, colour: string): void {
+    const { ctx } = this;
+    ctx.strokeStyle = colour;
+    ctx.lineWidth = 1.5;
+    ctx.beginPath();
+    for (let f = 0; f < n; f++) {
+      const e = this.eulerAt(f);
+      if (!e) continue;
+      if (f === 0) ctx.moveTo(g.x(f), g.y(e[channel]));
+      else ctx.lineTo(g.x(f), g.y(e[channel]));
+    }
+    ctx.stroke();
+  }
+
+  /** One channel's points: keyframes and constraints coloured, a ring on constraints, the held, hovered and current one larger. */
+  private drawPoints(g: Geometry, n: number, channel: number, colour: string, keyed: Set<number>, constrained: Set<number>): void {
+    const { ctx } = this;
+    ctx.lineWidth = 1;
+    for (let f = 0; f < n; f++) {
+      const e = this.eulerAt(f);
+      if (!e) continue;
+      const x = g.x(f);
+      const y = g.y(e[channel]);
+      const held = this.drag && this.drag.frame === f && this.drag.channel === channel;
+      const big = held || (this.hover && this.hover.frame === f && this.hover.channel === channel);
+      ctx.fillStyle = keyed.has(f) ? '#ffd166' : constrained.has(f) || held ? '#f472b6' : colour;
       ctx.beginPath();
-      for (let f = 0; f < n; f++) {
-        const e = this.eulerAt(f);
-        if (!e) continue;
-        if (f === 0) ctx.moveTo(g.x(f), g.y(e[c]));
-        else ctx.lineTo(g.x(f), g.y(e[c]));
-      }
-      ctx.stroke();
-      ctx.lineWidth = 1;
-      for (let f = 0; f < n; f++) {
-        const e = this.eulerAt(f);
-        if (!e) continue;
-        const x = g.x(f);
-        const y = g.y(e[c]);
-        const held = this.drag && this.drag.frame === f && this.drag.channel === c;
-        const big = held || (this.hover && this.hover.frame === f && this.hover.channel === c);
-        ctx.fillStyle = keyed.has(f) ? '#ffd166' : constrained.has(f) || held ? '#f472b6' : colour;
+      ctx.arc(x, y, big ? 5 : f === state.frame ? 4 : 2.6, 0, Math.PI * 2);
+      ctx.fill();
+      if (constrained.has(f)) {
+        ctx.strokeStyle = '#f472b6';
         ctx.beginPath();
-        ctx.arc(x, y, big ? 5 : f === state.frame ? 4 : 2.6, 0, Math.PI * 2);
-        ctx.fill();
-        if (constrained.has(f)) {
-          ctx.strokeStyle = '#f472b6';
-          ctx.beginPath();
-          ctx.arc(x, y, 6, 0, Math.PI * 2);
-          ctx.stroke();
-        }
+        ctx.arc(x, y, 6, 0, Math.PI * 2);
+        ctx.stroke();
       }
     }
+  }
+
+  /** The value of the point being dragged, or else hovered, beside it. */
+  private drawLabel(g: Geometry, order: string): void {
+    const { ctx } = this;
     const label = this.drag ?? this.hover;
-    if (label) {
-      const e = this.eulerAt(label.frame);
-      if (e) {
-        const text = `${order[label.channel]} ${(e[label.channel] * DEG).toFixed(1)}° · frame ${label.frame}`;
-        const x = Math.min(g.x(label.frame) + 8, w - ctx.measureText(text).width - 14);
-        const y = Math.max(g.y(e[label.channel]) - 10, 20);
-        ctx.textAlign = 'left';
-        ctx.fillStyle = 'rgba(20,22,26,.9)';
-        ctx.fillRect(x - 4, y - 11, ctx.measureText(text).width + 8, 15);
-        ctx.fillStyle = '#fff';
-        ctx.fillText(text, x, y);
-      }
-    }
+    if (!label) return;
+    const e = this.eulerAt(label.frame);
+    if (!e) return;
+    const text = `${order[label.channel]} ${(e[label.channel] * DEG).toFixed(1)}° · frame ${label.frame}`;
+    const x = Math.min(g.x(label.frame) + 8, g.w - ctx.measureText(text).width - 14);
+    const y = Math.max(g.y(e[label.channel]) - 10, 20);
+    ctx.textAlign = 'left';
+    ctx.fillStyle = 'rgba(20,22,26,.9)';
+    ctx.fillRect(x - 4, y - 11, ctx.measureText(text).width + 8, 15);
+    ctx.fillStyle = '#fff';
+    ctx.fillText(text, x, y);
   }
 
   /** The point under (x, y) in canvas pixels, if any. */

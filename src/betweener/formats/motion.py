@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,8 +30,13 @@ from betweener.core.rotations import (
 from betweener.core.skeleton import Skeleton
 from betweener.formats import bvh as bvh_format
 from betweener.formats.files import atomic_write
+from betweener.formats.jsontext import parse_json
 
 MOTION_FORMAT = "betweener.motion/1"
+MAX_FRAMES = 200_000       # a motion file: almost two hours at 30 fps
+MAX_JOINTS = 1_000
+MAX_ARRAY_BYTES = 1 << 30  # all arrays of an NPZ, as its headers declare them, before any is read
+MAX_FPS = 10_000.0
 # Position channels of a non-root joint may carry print noise; beyond this
 # (meters) they really animate, and fixed offsets would change the motion.
 _OFFSET_TOLERANCE = 1e-3
@@ -66,8 +72,16 @@ class Motion:
             self.contacts = np.asarray(self.contacts, dtype=np.float64)
             if self.contacts.shape != (t, len(self.skeleton.feet)):
                 raise ValueError(f"contacts: expected ({t}, {len(self.skeleton.feet)}), got {self.contacts.shape}")
-        if not self.fps > 0:
-            raise ValueError(f"fps: must be positive, got {self.fps}")
+        if not 0 < self.fps <= MAX_FPS:
+            raise ValueError(f"fps: must be in (0, {MAX_FPS:g}], got {self.fps}")
+        if t > MAX_FRAMES:
+            raise ValueError(f"frames: at most {MAX_FRAMES}, got {t}")
+        for name in ("local_rotations", "root_positions", "contacts"):
+            value = getattr(self, name)
+            if value is not None and not np.isfinite(value).all():
+                raise ValueError(f"{name}: holds a number that is not finite")
+        if not np.isfinite(self.skeleton.offsets).all():
+            raise ValueError("offsets: hold a number that is not finite")
 
     @property
     def num_frames(self) -> int:
@@ -168,16 +182,23 @@ class Motion:
 
     @classmethod
     def from_npz(cls, path: str | os.PathLike) -> "Motion":
+        """Read a motion NPZ (to_npz); its arrays' sizes are checked from their headers first."""
+        _check_npz_sizes(path)
         with np.load(path, allow_pickle=False) as z:
             missing = {"local_rotations", "root_positions", "parents", "joints", "offsets", "fps"} - set(z.files)
             if missing:
                 raise ValueError(f"{path}: not a betweener motion file, missing {', '.join(sorted(missing))}")
-            skeleton = Skeleton.from_hierarchy([str(n) for n in z["joints"]], z["parents"].tolist(), z["offsets"])
+            joints = _names(z["joints"].tolist(), "joints")
+            skeleton = Skeleton.from_hierarchy(joints, _integers(z["parents"].tolist(), "parents", len(joints)),
+                                               z["offsets"])
             if "feet" in z.files:
-                skeleton = Skeleton(skeleton.joints, skeleton.parents, skeleton.offsets,
-                                    tuple(z["feet"].tolist()), skeleton.mirror)
+                feet = _integers(z["feet"].tolist(), "feet", None)
+                skeleton = Skeleton(skeleton.joints, skeleton.parents, skeleton.offsets, tuple(feet), skeleton.mirror)
             contacts = z["contacts"] if "contacts" in z.files else None
-            return cls(skeleton, z["local_rotations"], z["root_positions"], float(z["fps"]), contacts)
+            fps = z["fps"]
+            if fps.shape != () or fps.dtype.kind not in "fiu":
+                raise ValueError(f"fps: expected one number, got an array of shape {fps.shape}")
+            return cls(skeleton, z["local_rotations"], z["root_positions"], float(fps), contacts)
 
     # ---- betweener.motion/1 --------------------------------------------------
 
@@ -203,26 +224,91 @@ class Motion:
 
     @classmethod
     def from_json_dict(cls, d: dict, skeleton: Skeleton | None = None) -> "Motion":
-        """Read a ``betweener.motion/1`` object.
+        """Read a ``betweener.motion/1`` object; a wrong field is a ValueError naming it.
 
         The format carries no offsets: they come from ``skeleton`` when given,
         otherwise they are recovered from the first frame's positions.
         """
+        if not isinstance(d, dict):
+            raise ValueError(f"motion: expected a {MOTION_FORMAT} object, got {type(d).__name__}")
         if d.get("format") != MOTION_FORMAT:
-            raise ValueError(f"format: expected '{MOTION_FORMAT}', got {d.get('format')!r}")
-        rot = quaternion_normalize(torch.tensor(d["rotations"], dtype=torch.float64))
-        root = np.asarray(d["root_positions"], dtype=np.float64)
-        parents = [int(p) for p in d["parents"]]
+            raise ValueError(f"format: expected '{MOTION_FORMAT}', got {str(d.get('format'))[:64]!r}")
+        joints = _names(d.get("joints"), "joints")
+        parents = _integers(d.get("parents"), "parents", len(joints))
+        frames = len(d["rotations"]) if isinstance(d.get("rotations"), list) else -1
+        rot = _array(d.get("rotations"), "rotations", (frames, len(joints), 4))
+        root = _array(d.get("root_positions"), "root_positions", (frames, 3))
         if skeleton is None:
-            pos = torch.tensor(d["positions"], dtype=torch.float64)[0]
-            grot = local_to_global(quaternion_to_matrix(rot[0]), parents)
+            pos = torch.from_numpy(_array(d.get("positions"), "positions", (frames, len(joints), 3))[0])
+            skeleton = Skeleton.from_hierarchy(joints, parents, np.zeros((len(joints), 3)))  # checks the tree
+            grot = local_to_global(quaternion_to_matrix(quaternion_normalize(torch.from_numpy(rot[0]))), parents)
             offsets = np.zeros((len(parents), 3))
             for j, p in enumerate(parents):
                 if p >= 0:
                     offsets[j] = (grot[p].T @ (pos[j] - pos[p])).numpy()
-            skeleton = Skeleton.from_hierarchy(d["joints"], parents, offsets)
-        contacts = np.asarray(d["contacts"], dtype=np.float64) if d.get("contacts") else None
-        return cls(skeleton, rot.numpy(), root, float(d["fps"]), contacts)
+            skeleton = Skeleton.from_hierarchy(joints, parents, offsets)
+        contacts = d.get("contacts")
+        contacts = _array(contacts, "contacts", (frames, len(skeleton.feet))) if contacts else None
+        fps = d.get("fps")
+        if isinstance(fps, bool) or not isinstance(fps, (int, float)):
+            raise ValueError(f"fps: expected a number, got {type(fps).__name__}")
+        norms = np.linalg.norm(rot, axis=-1, keepdims=True)
+        if not (norms > 1e-6).all():
+            raise ValueError("rotations: a quaternion of length zero")
+        return cls(skeleton, rot / norms, root, float(fps), contacts)
+
+
+def _names(value, field: str) -> list[str]:
+    if not isinstance(value, list) or not value or not all(isinstance(n, str) and 0 < len(n) <= 256 for n in value):
+        raise ValueError(f"{field}: expected a list of 1 to {MAX_JOINTS} joint names")
+    if len(value) > MAX_JOINTS:
+        raise ValueError(f"{field}: at most {MAX_JOINTS} joints, got {len(value)}")
+    return value
+
+
+def _integers(value, field: str, count: int | None) -> list[int]:
+    if not isinstance(value, list) or not all(isinstance(i, int) and not isinstance(i, bool) for i in value):
+        raise ValueError(f"{field}: expected a list of integers")
+    if count is not None and len(value) != count:
+        raise ValueError(f"{field}: expected {count} entries, got {len(value)}")
+    return value
+
+
+def _array(value, field: str, shape: tuple[int, ...]) -> np.ndarray:
+    """``value`` as a float64 array of ``shape`` (-1: any length up to MAX_FRAMES), or a ValueError."""
+    if not isinstance(value, list):
+        raise ValueError(f"{field}: expected an array of shape {shape}")
+    if not 0 < len(value) <= MAX_FRAMES:
+        raise ValueError(f"{field}: expected 1 to {MAX_FRAMES} frames, got {len(value)}")
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (ValueError, TypeError):
+        raise ValueError(f"{field}: expected an array of numbers of shape {shape}") from None
+    if array.ndim != len(shape) or any(n not in (-1, m) for n, m in zip(shape, array.shape)):
+        raise ValueError(f"{field}: expected shape {shape}, got {array.shape}")
+    if not np.isfinite(array).all():
+        raise ValueError(f"{field}: holds a number that is not finite")
+    return array
+
+
+def _check_npz_sizes(path: str | os.PathLike) -> None:
+    """Refuse an NPZ whose arrays would not fit the limits, from their headers alone: a small
+    compressed file can declare gigabytes."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            total = 0
+            for info in z.infolist():
+                with z.open(info) as f:
+                    read_header = (np.lib.format.read_array_header_1_0 if np.lib.format.read_magic(f) == (1, 0)
+                                   else np.lib.format.read_array_header_2_0)
+                    shape, _, dtype = read_header(f)
+                total += int(np.prod(shape, dtype=np.float64)) * dtype.itemsize
+                if total > MAX_ARRAY_BYTES:
+                    raise ValueError(f"{path}: its arrays would take more than {MAX_ARRAY_BYTES >> 20} MB")
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as e:
+        if isinstance(e, ValueError) and str(e).startswith(str(path)):
+            raise
+        raise ValueError(f"{path}: not an NPZ file ({str(e).splitlines()[0][:120] if str(e) else 'unreadable'})") from None
 
 
 def channel_rotations(angles: np.ndarray, axes: str) -> np.ndarray:
@@ -239,16 +325,23 @@ def channel_rotations(angles: np.ndarray, axes: str) -> np.ndarray:
 
 
 def load_motion(path: str | os.PathLike, unit: str | float = "cm") -> Motion:
-    """Read a motion from .bvh (in ``unit``), .npz or .json (betweener.motion/1)."""
+    """Read a motion from .bvh (in ``unit``), .npz or .json (betweener.motion/1); a file that is
+    not a valid motion is a one-line ValueError naming it."""
     path = Path(path)
     suffix = path.suffix.lower()
-    if suffix == ".bvh":
-        return Motion.from_bvh(bvh_format.read_bvh(path, unit=unit), source=str(path))
-    if suffix == ".npz":
-        return Motion.from_npz(path)
-    if suffix == ".json":
-        return Motion.from_json_dict(json.loads(path.read_text()))
-    raise ValueError(f"{path}: unknown motion format '{suffix}' (expected .bvh, .npz or .json)")
+    if suffix not in (".bvh", ".npz", ".json"):
+        raise ValueError(f"{path}: unknown motion format '{suffix}' (expected .bvh, .npz or .json)")
+    try:
+        if suffix == ".bvh":
+            return Motion.from_bvh(bvh_format.read_bvh(path, unit=unit), source=str(path))
+        if suffix == ".npz":
+            return Motion.from_npz(path)
+        return Motion.from_json_dict(parse_json(path.read_bytes(), str(path)))
+    except FileNotFoundError:
+        raise
+    except (ValueError, TypeError, KeyError, IndexError) as e:  # the readers check fields; this is their net
+        message = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise ValueError(message if message.startswith(str(path)) else f"{path}: {message}") from None
 
 
 def save_motion(motion: Motion, path: str | os.PathLike, unit: str | float = "cm", order: str = "ZXY") -> None:

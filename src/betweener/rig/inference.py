@@ -39,6 +39,8 @@ from betweener.core.kinematics import forward_kinematics
 from betweener.core.rotations import matrix_to_quaternion, quaternion_multiply, quaternion_slerp, quaternion_to_matrix
 from betweener.core.skeleton import Skeleton
 from betweener.data.windows import facing_turn, yaw_matrix
+from betweener.formats.files import atomic_write
+from betweener.formats.jsontext import parse_json
 from betweener.formats.motion import Motion
 from betweener.models.masks import Masks
 from betweener.models.registry import DEFAULT_CHECKPOINT, DEFAULT_EDITING, load_model
@@ -287,7 +289,7 @@ def _canonical_frame(gpos: torch.Tensor, grot: torch.Tensor, sk: Skeleton) -> tu
     return yaw_matrix(yaw).to(gpos.dtype), origin
 
 
-def run_file(rig: Inbetweener, src: str | Path, dst: str | Path, bvh: str | Path | None = None) -> int:
+def run_file(inbetweener: Inbetweener, src: str | Path, dst: str | Path, bvh: str | Path | None = None) -> int:
     """Answer a .json request (-> .json motion) or a .jsonl batch (-> .jsonl motions); returns the count."""
     from betweener.formats.motion import save_motion
 
@@ -299,21 +301,18 @@ def run_file(rig: Inbetweener, src: str | Path, dst: str | Path, bvh: str | Path
     for i, line in enumerate(lines, start=1):
         where = f"{src}:{i}" if batch else str(src)
         try:
-            request = json.loads(line)
-        except json.JSONDecodeError as e:
-            raise RequestError(f"{where}: not JSON ({e})") from None
+            request = parse_json(line, where)
+        except ValueError as e:
+            raise RequestError(str(e)) from None
         try:
-            results.append(rig(request))
+            results.append(inbetweener(request))
         except RequestError as e:
             raise RequestError(f"{where}: {e}") from None
-    out = "\n".join(json.dumps(r) for r in results) + "\n" if batch else json.dumps(results[0])
-    tmp = dst.with_name(f".{dst.name}.tmp")
-    tmp.write_text(out)
-    tmp.replace(dst)
+    atomic_write(dst, "\n".join(json.dumps(r) for r in results) + "\n" if batch else json.dumps(results[0]))
     if bvh is not None:
         if batch and len(results) > 1:
             raise RequestError("--bvh takes a single request, not a batch")
-        save_motion(Motion.from_json_dict(results[0], rig.skeleton), bvh)
+        save_motion(Motion.from_json_dict(results[0], inbetweener.skeleton), bvh)
     return len(results)
 
 

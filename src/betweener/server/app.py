@@ -46,7 +46,7 @@ from betweener.server.sessions import Sessions
 
 MAX_BODY_BYTES = 2 * 1024 * 1024        # a request or project: a 120-frame project is ~200 kB
 MAX_TAKE_BYTES = 32 * 1024 * 1024       # an uploaded BVH take (a 3-minute take is ~10 MB)
-EDITOR = Path(__file__).parent / "static"  # the web editor's build (web/, vite build)
+EDITOR = Path(__file__).resolve().parents[1] / "static"  # the web editor's build (web/, vite build)
 SESSION = "/api/sessions/{sid}"
 
 
