@@ -1,4 +1,4 @@
-"""SKEL-Betweener* (editing.py): paired data, the base-motion start, its loss and training."""
+"""SKEL-Betweener* (models/base_motion.py, training/editing.py): paired data, the base-motion start, its loss and training."""
 
 import json
 

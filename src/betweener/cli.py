@@ -101,7 +101,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     elif args.config == "paper":
         cfg = TrainConfig(model=PRESETS["paper"], out="runs/paper")
     elif args.config in ("edit", "edit-random"):
-        # SKEL-Betweener* (editing.py), fine-tuned from the released inbetweening model, whose
+        # SKEL-Betweener* (training/editing.py), fine-tuned from the released inbetweening model, whose
         # motions from a disjoint constraint set are the base motions ("edit-random": the ablation)
         random = args.config == "edit-random"
         cfg = TrainConfig(base="random" if random else "model", init="models/skel-betweener-bn2.pt",
@@ -361,9 +361,9 @@ def _add_train(sub) -> None:
 Train SKEL-Betweener. --config is a preset (cpu, paper, twostage: the
 adapted TwoStage baseline of the evaluation, twostage.py; edit: the motion
 editing model SKEL-Betweener*, fine-tuned from the released model, whose
-motions are its base motions, editing.py; edit-random: its ablation with
+motions are its base motions, training/editing.py; edit-random: its ablation with
 random clips as base motions) or a JSON file of TrainConfig fields
-(src/betweener/train.py); --resume continues a checkpoint
+(src/betweener/training/train.py); --resume continues a checkpoint
 exactly (model, optimizer, schedule, RNG, data position) with its own config.
 Every --eval-every steps the fixed validation windows are measured and
 OUT/last.pt, OUT/log.csv and OUT/training_curve.png are written; OUT/best.pt
@@ -419,7 +419,7 @@ def _add_edit_motion(sub) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
 Edit an existing motion: the take's poses every 29 frames (and at its last
 frame) are kept as keyframes, the take is the base motion of the editing
-model SKEL-Betweener* (editing.py), and the constraints are met while the
+model SKEL-Betweener* (models/base_motion.py), and the constraints are met while the
 rest of the take keeps its detail. CONSTRAINTS is a JSON list of
 betweener.request/1 constraint objects, frames counted from the take's
 first frame, e.g.

@@ -79,7 +79,7 @@ class ModelConfig:
     ffn_mult: int = 2           # hidden width of the feed-forward network, in units of h
     time_encoding: int = 16     # channels of the sinusoidal frame encoding inside Node_emb
     temporal_radius: int = 2    # attend to the same joint at t-r .. t+r (paper: 1)
-    # SKEL-Betweener* (section 4, editing.py): node states start from a base motion
+    # SKEL-Betweener* (section 4, models/base_motion.py): node states start from a base motion
     # (Inputs.base) instead of the interpolated guess; the architecture is the same
     editing: bool = False
     # beyond the paper (module docstring); a checkpoint without these fields had none of them

@@ -7,7 +7,7 @@ windows are), runs the model, turns the motion back, and writes the
 requested keyframes back bit for bit.
 
 A request with a ``base_motion`` goes to the editing model (SKEL-Betweener*,
-editing.py), whose node states start from that motion: the bundled one, or
+models/base_motion.py), whose node states start from that motion: the bundled one, or
 the one loaded with ``editor=``.
 
 A window longer than the network's training windows (30 frames) is made

@@ -2,7 +2,7 @@
 
 One process or many (``torchrun --nproc_per_node=N``, PyTorch DDP on gloo for
 CPU or nccl for CUDA). Each step draws a batch of canonical windows (10-30
-frames) with random constraints (constraints.py), runs the model under
+frames) with random constraints (models/masks.py), runs the model under
 bfloat16 autocast where the hardware has it, and takes an AdamW step with
 gradient clipping on a warm-up + cosine schedule. Every ``eval_every`` steps
 rank 0 measures the fixed validation windows (in-distribution protocol,
@@ -89,7 +89,7 @@ class TrainConfig:
     bf16: bool = True
     seed: int = 0
     threads: int = 0  # 0: all cores (divided among local processes)
-    # SKEL-Betweener* (editing.py): "" trains inbetweening; "model" gives each window the base
+    # SKEL-Betweener* (training/editing.py): "" trains inbetweening; "model" gives each window the base
     # motion that ``base_model`` makes from a disjoint constraint set (section 4.1); "random" gives
     # it another clip, the paper's ablation
     base: str = ""
@@ -354,7 +354,7 @@ class _Run:
             group["lr"] = learning_rate(cfg, self.step)
         w = self.sampler.sample().to(self.device)
         b, t, j = w.shape
-        if cfg.base:  # a training pair (editing.py): set A makes the base motion, set B edits it
+        if cfg.base:  # a training pair (training/editing.py): set A makes the base motion, set B edits it
             masks_a, masks = sample_edit_masks(b, t, j, feet, cfg.max_constraint_ratio, self.mask_rng)
             masks_a, masks = masks_a.to(self.device), masks.to(self.device)
         else:
