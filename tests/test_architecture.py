@@ -170,3 +170,18 @@ def test_the_installed_package_finds_the_bundled_model_by_path_or_folder(tmp_pat
     assert by_folder.returncode == 0, by_folder.stderr
     by_path = _run_installed(tmp_path, ["info", "--checkpoint", str(ROOT / "models" / "skel-betweener-bn2.pt")])
     assert by_path.returncode == 0 and "21 joints" in by_path.stdout
+
+
+MAX_FUNCTION_LINES = 80
+
+
+def test_no_function_is_longer_than_80_lines():
+    long = []
+    for folder in (PACKAGE, ADDON, ROOT / "scripts", ROOT / "benchmarks"):
+        for path in folder.rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    lines = node.end_lineno - node.lineno + 1
+                    if lines > MAX_FUNCTION_LINES:
+                        long.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name} ({lines} lines)")
+    assert not long, "split these:\n" + "\n".join(long)
