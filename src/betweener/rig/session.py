@@ -18,7 +18,7 @@ under its request, so an edit regenerates only the windows it touches.
 In **editing mode** (:meth:`Rig.edit_take`) the shot is an imported take:
 its poses every ``KEY_EVERY`` frames become keyframes and the take is the
 *base motion* of every window, so the editing model (SKEL-Betweener*,
-editing.py) meets the constraints while the rest keeps the take's detail.
+models/base_motion.py) meets the constraints while the rest keeps the take's detail.
 The *neural motion curves* (:meth:`Rig.curve`) are the generated trajectory
 of a joint: its global positions per frame and its global orientation per
 frame, as quaternions and as continuous Euler angles for a graph editor.

@@ -1,0 +1,44 @@
+"""The projects folder: projects are only ever files ``<name>.json`` directly inside it.
+
+A client sends a name of letters, digits, ``_`` and ``-``, never a path, and the
+resolved file is checked to lie in the folder.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from fastapi import HTTPException
+
+NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")  # a project's name, and an uploaded take's
+
+
+def check_name(name: str, what: str = "name") -> str:
+    if not NAME.fullmatch(name):
+        raise HTTPException(status_code=400, detail=f"{what}: 1-64 letters, digits, '_' or '-' "
+                                                    "(it names a file in the projects folder, not a path)")
+    return name
+
+
+class ProjectFolder:
+    def __init__(self, folder: str | Path):
+        self.folder = Path(folder).resolve()
+        self.folder.mkdir(parents=True, exist_ok=True)
+
+    def path(self, name: str) -> Path:
+        """The file of project ``name`` (400 for a name that is not one)."""
+        path = (self.folder / f"{check_name(name)}.json").resolve()
+        if path.parent != self.folder:  # belt and braces: the pattern already rules out separators
+            raise HTTPException(status_code=400, detail="name: outside the projects folder")
+        return path
+
+    def existing(self, name: str) -> Path:
+        """The file of project ``name``, which must exist (404)."""
+        path = self.path(name)
+        if not path.exists():
+            raise HTTPException(status_code=404, detail=f"project: no project '{name}'")
+        return path
+
+    def names(self) -> list[str]:
+        return sorted(p.stem for p in self.folder.glob("*.json") if NAME.fullmatch(p.stem))
