@@ -23,7 +23,7 @@ from bpy_extras.object_utils import world_to_camera_view
 from mathutils import Quaternion, Vector
 
 URL, ZIP, REPORT = os.environ["BETWEENER_URL"], os.environ["BETWEENER_ZIP"], os.environ["BETWEENER_REPORT"]
-MODE = os.environ.get("BETWEENER_SCENARIO", "full")  # or "no-editor": a server without an editing model
+MODE = os.environ.get("BETWEENER_SCENARIO", "full")  # or "no-editing-model": a server without one
 FIRST, LAST = 1, 30
 report: dict = {}
 
@@ -67,7 +67,7 @@ def new_scene():
     return scene
 
 
-def without_editor():
+def without_editing_model():
     """The editing-mode toggle on a server that has no editing model: refused with the reason."""
     scene = new_scene()
     bpy.ops.betweener.setup(mode="CREATE")
@@ -83,8 +83,8 @@ def without_editor():
 
 def main():
     addon = install()
-    if MODE == "no-editor":
-        return without_editor()
+    if MODE == "no-editing-model":
+        return without_editing_model()
     scene = new_scene()
     props = scene.betweener
 

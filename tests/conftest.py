@@ -70,4 +70,4 @@ def editing_model(model):
     sk = model.skeleton
     net = SkelBetweener(ModelConfig(width=32, layers=2, heads=2, time_encoding=8, editing=True), sk.parents, sk.feet)
     torch.nn.init.normal_(net.decoder.net[-1].weight, std=0.05)
-    return Inbetweener(model.model, sk, editor=Inbetweener(net, sk), neutral_pose=model.neutral_pose)
+    return Inbetweener(model.model, sk, editing_model=Inbetweener(net, sk), neutral_pose=model.neutral_pose)

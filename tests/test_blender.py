@@ -158,7 +158,7 @@ def test_addon_in_headless_blender(blender_python, server, tmp_path):
 
 def test_editing_mode_degrades_without_an_editing_model(blender_python, server_without_editor, tmp_path):
     url, _ = server_without_editor
-    e = _run_scenario(blender_python, url, tmp_path, "no-editor")["editing"]
+    e = _run_scenario(blender_python, url, tmp_path, "no-editing-model")["editing"]
     assert e["can_edit"] is False and e["poll"] is False
     assert "no editing model" in e["error"]  # the operator refuses with the reason, the rig still works
     assert e["keys"] == 87 * 30

@@ -155,7 +155,7 @@ def test_a_request_with_a_base_motion_goes_to_the_editing_model(editing_model, m
     with pytest.raises(RequestError, match="base_motion: no editing model"):
         model(req)
     with pytest.raises(RequestError, match="base_motion: this is an editing model"):
-        editing_model.editor({k: v for k, v in req.items() if k != "base_motion"})
+        editing_model.editing_model({k: v for k, v in req.items() if k != "base_motion"})
 
 
 @pytest.mark.parametrize("change, field", [
@@ -228,7 +228,7 @@ def test_edit_motion_round_trips_a_sample_take(model, samples, tmp_path):
     inbetweener, editor = _zero_editor(tmp_path, model)
     out = tmp_path / "edited.bvh"
     assert main(["edit-motion", str(take), "--constraints", str(constraints), "-o", str(out),
-                 "--checkpoint", str(inbetweener), "--editor", str(editor)]) == 0
+                 "--checkpoint", str(inbetweener), "--editing-model", str(editor)]) == 0
     edited = load_motion(out)
     assert edited.num_frames == original.num_frames
     _, epos = edited.global_transforms()
@@ -238,5 +238,5 @@ def test_edit_motion_round_trips_a_sample_take(model, samples, tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps([{"frame": 40, "joint": "Hand_L"}]))
     assert main(["edit-motion", str(take), "--constraints", str(bad), "-o", str(tmp_path / "x.bvh"),
-                 "--checkpoint", str(inbetweener), "--editor", str(editor)]) == 1
+                 "--checkpoint", str(inbetweener), "--editing-model", str(editor)]) == 1
     assert not (tmp_path / "x.bvh").exists()

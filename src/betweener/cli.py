@@ -129,7 +129,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_inbetween(args: argparse.Namespace) -> int:
     from betweener.rig.inference import Inbetweener, run_file
 
-    inbetweener = Inbetweener.load(args.checkpoint, args.backend, args.threads, editor=args.editor)
+    inbetweener = Inbetweener.load(args.checkpoint, args.backend, args.threads, editing_model=args.editing_model)
     n = run_file(inbetweener, args.request, args.output, args.bvh)
     print(f"{args.request} -> {args.output}: {n} motion{'s' if n != 1 else ''}"
           + (f", {args.bvh}" if args.bvh else ""))
@@ -173,7 +173,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         print(f"warning: serving on {args.host}: anyone who can reach this machine can use the rig", file=sys.stderr)
     print(f"betweener: serving on http://{args.host}:{args.port} (API docs at /docs), projects in {args.projects}")
-    serve(Inbetweener.load(args.checkpoint, editor=args.editor), args.projects, args.host, args.port)
+    serve(Inbetweener.load(args.checkpoint, editing_model=args.editing_model), args.projects, args.host, args.port)
     return 0
 
 
@@ -187,7 +187,7 @@ def cmd_edit(args: argparse.Namespace) -> int:
         print(f"error: the editor is not built ({EDITOR} is missing): run 'make run', or "
               "'npm ci && npm run build' in web/", file=sys.stderr)
         return 1
-    model = Inbetweener.load(args.checkpoint, editor=args.editor)
+    model = Inbetweener.load(args.checkpoint, editing_model=args.editing_model)
 
     def ready(url: str) -> None:
         print(f"betweener: the editor is at {url} (Ctrl+C stops it), projects in {args.projects}", flush=True)
@@ -213,7 +213,7 @@ def cmd_edit_motion(args: argparse.Namespace) -> int:
                                 "constraints")
     except RequestError as e:
         raise RequestError(f"{args.constraints}: {e}") from None
-    rig = Rig.new(Inbetweener.load(args.checkpoint, threads=args.threads, editor=args.editor), 2)
+    rig = Rig.new(Inbetweener.load(args.checkpoint, threads=args.threads, editing_model=args.editing_model), 2)
     rig.exact = not args.no_exact
     name = rig.import_take(Path(args.input).read_text(), Path(args.input).stem[:64] or "take", unit=args.unit)
     rig.edit_take(name)
@@ -283,10 +283,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if args.figures:
         from betweener.evaluation.figures import write_figures
 
-        editors = {n: m for n, m in models.items() if getattr(m.cfg, "editing", False)}
-        inbetweeners = {n: m for n, m in models.items() if n not in editors}
-        for path in write_figures(report, inbetweeners, cache, args.figures, args.seed, exact=args.exact,
-                                  editors=editors):
+        editing_models = {n: m for n, m in models.items() if getattr(m.cfg, "editing", False)}
+        inbetweening_models = {n: m for n, m in models.items() if n not in editing_models}
+        for path in write_figures(report, inbetweening_models, cache, args.figures, args.seed, exact=args.exact,
+                                  editing_models=editing_models):
             print(f"wrote {path}")
     print(markdown_table(report))
     return 0
@@ -402,7 +402,7 @@ request is refused with the field and the reason; nothing is written then.""")
     p.add_argument("-o", "--output", required=True, help="motion .json (or .jsonl for a batch)")
     p.add_argument("--bvh", default=None, help="also write the motion as BVH (single request)")
     p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
-    p.add_argument("--editor", default=None, help="editing model for requests with a base motion (default: the bundled one with the bundled model)")
+    p.add_argument("--editing-model", default=None, help="editing model for requests with a base motion (default: the bundled one with the bundled model)")
     p.add_argument("--backend", choices=BACKENDS, default=DEFAULT_BACKEND,
                    help=f"what runs the model (default {DEFAULT_BACKEND}, the fastest on a CPU; docs/model.md); "
                         "onnx exports the checkpoint beside it on first use (see export-onnx)")
@@ -436,7 +436,7 @@ a request's base_motion (betweener inbetween).""")
     p.add_argument("--out-unit", default=None, help="unit of the BVH written (default: --unit)")
     p.add_argument("--no-exact", action="store_true", help="the network's answer, without the exact post-pass")
     p.add_argument("--checkpoint", default=None, help="inbetweening model (default: the bundled model)")
-    p.add_argument("--editor", default=None, help="editing model (default: the bundled SKEL-Betweener*)")
+    p.add_argument("--editing-model", default=None, help="editing model (default: the bundled SKEL-Betweener*)")
     p.add_argument("--threads", type=int, default=DEFAULT_THREADS, help=f"intra-op threads (default {DEFAULT_THREADS})")
     p.set_defaults(func=cmd_edit_motion)
 
@@ -527,7 +527,7 @@ at /docs and described by /openapi.json.
     p.add_argument("--port", type=int, default=8000)
     p.add_argument("--projects", default="projects", help="folder of the projects (default ./projects)")
     p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
-    p.add_argument("--editor", default=None, help="editing model for requests with a base motion (default: the bundled one with the bundled model)")
+    p.add_argument("--editing-model", default=None, help="editing model for requests with a base motion (default: the bundled one with the bundled model)")
     p.set_defaults(func=cmd_serve)
 
 
@@ -546,7 +546,7 @@ regenerated while you drag. Projects are saved in --projects.
     p.add_argument("--port", type=int, default=8000)
     p.add_argument("--projects", default="projects", help="folder of the projects (default ./projects)")
     p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
-    p.add_argument("--editor", default=None, help="editing model for requests with a base motion (default: the bundled one with the bundled model)")
+    p.add_argument("--editing-model", default=None, help="editing model for requests with a base motion (default: the bundled one with the bundled model)")
     p.add_argument("--no-browser", action="store_true", help="do not open a browser, print the address")
     p.set_defaults(func=cmd_edit)
 

@@ -66,7 +66,7 @@ def drag(positions: torch.Tensor, edits: torch.Tensor, max_offset: float, genera
 
 
 @torch.no_grad()
-def evaluate_editing(editors: dict, inbetweener, batches: list, skeleton, seed: int) -> dict:
+def evaluate_editing(editing_models: dict, inbetweener, batches: list, skeleton, seed: int) -> dict:
     """Table 2's SKEL-Betweener* row and the editing benchmark, on the evaluation's windows.
 
     - ``table2``: each editing model given the ground truth as its base motion and the keyframes
@@ -88,16 +88,16 @@ def evaluate_editing(editors: dict, inbetweener, batches: list, skeleton, seed: 
 
     g = torch.Generator().manual_seed(seed * 100 + 60)
     feet = skeleton.feet
-    table2 = {n: MetricTotals() for n in editors}
+    table2 = {n: MetricTotals() for n in editing_models}
     kinds = ("truth", "moved", "take")
-    methods = ["base motion", *editors, "SKEL-Betweener (A + B)", "SKEL-Betweener (B)"]
+    methods = ["base motion", *editing_models, "SKEL-Betweener (A + B)", "SKEL-Betweener (B)"]
     totals = {k: {m: MetricTotals() for m in methods} for k in kinds}
     kept = {k: {m: [0.0, 0] for m in methods} for k in kinds}
     for w in batches:
         b, t, j = w.shape
         true_rot = quaternion_to_matrix(w.rotations)
         keys = keyframe_masks(b, t, j)
-        for name, model in editors.items():
+        for name, model in editing_models.items():
             out = model(with_base(inputs_from_windows(w, keys), truth_bases(w)))
             table2[name].add(out.fk_positions, out.fk_rotations, w.positions, true_rot, keys)
         masks_a = position_set(keys.keyframes, j, BASE_RATIO, g)
@@ -109,7 +109,7 @@ def evaluate_editing(editors: dict, inbetweener, batches: list, skeleton, seed: 
         for kind, target, base in (("truth", w.positions, made), ("moved", moved, made),
                                    ("take", moved, truth_bases(w))):
             preds = {"base motion": (base[0], quaternion_to_matrix(base[1]))}
-            for name, model in editors.items():
+            for name, model in editing_models.items():
                 out = model(with_base(constrained_inputs(w, masks_b, target, true_rot), base))
                 preds[name] = (out.fk_positions, out.fk_rotations)
             for name, masks in (("SKEL-Betweener (A + B)", union), ("SKEL-Betweener (B)", masks_b)):

@@ -144,9 +144,9 @@ def evaluate(models: dict[str, SkelBetweener], cache: MotionCache, windows: int 
 
     batches = fixed_windows(cache, windows, seed)
     sk = cache.skeleton
-    editors = {n: m for n, m in models.items() if getattr(m.cfg, "editing", False)}
-    models = {n: m for n, m in models.items() if n not in editors}
-    if editors and not models:
+    editing_models = {n: m for n, m in models.items() if getattr(m.cfg, "editing", False)}
+    models = {n: m for n, m in models.items() if n not in editing_models}
+    if editing_models and not models:
         raise ValueError("an editing model is measured against an inbetweening model: pass one too")
     inbetweeners = {n: Inbetweener(m, sk) for n, m in models.items() if isinstance(m, SkelBetweener)}
     results, per_joint, by_length = {}, {}, {}
@@ -187,8 +187,8 @@ def evaluate(models: dict[str, SkelBetweener], cache: MotionCache, windows: int 
               "truth": {k: total / max(1, count) for k, (total, count) in truth.items()}}
     if models:
         report["stability"] = stability_errors(models, batches, sk, seed, exact)
-    if editors:
-        report["editing"] = evaluate_editing(editors, next(iter(models.values())), batches, sk, seed)
+    if editing_models:
+        report["editing"] = evaluate_editing(editing_models, next(iter(models.values())), batches, sk, seed)
     if long_windows:
         report["long"] = evaluate_long(models, inbetweeners, cache, long_windows, seed, progress)
     return report

@@ -150,7 +150,7 @@ def plot_trajectories(models: dict, cache: MotionCache, png: str | Path, joint: 
     plt.close(fig)
 
 
-def plot_editing(editors: dict, inbetweener, cache: MotionCache, png: str | Path, joint: str = "Hand_L",
+def plot_editing(editing_models: dict, inbetweener, cache: MotionCache, png: str | Path, joint: str = "Hand_L",
                  windows: int = 3, seed: int = 0, lift=(0.0, 0.15, 0.1)) -> None:
     """Takes (30-frame test windows, their ground truth as base motion) edited by moving ``joint``
     by ``lift`` (m) at the middle frame: top, the joint's height; bottom, the mean distance of
@@ -173,7 +173,7 @@ def plot_editing(editors: dict, inbetweener, cache: MotionCache, png: str | Path
     true_rot = quaternion_to_matrix(w.rotations)
     inputs = constrained_inputs(w, masks, target, true_rot)
     with torch.no_grad():
-        paths = {name: m(with_base(inputs, truth_bases(w))).fk_positions for name, m in editors.items()}
+        paths = {name: m(with_base(inputs, truth_bases(w))).fk_positions for name, m in editing_models.items()}
         paths["SKEL-Betweener (the edit alone)"] = inbetweener(inputs).fk_positions
     fig, axes = plt.subplots(2, windows, figsize=(4.6 * windows, 7), squeeze=False)
     frames = range(t)
@@ -242,8 +242,8 @@ def plot_smoothness(inbetweeners: dict, twostage: dict, cache: MotionCache, png:
 
 
 def write_figures(report: dict, models: dict, cache: MotionCache, folder: str | Path, seed: int = 0,
-                  exact: bool = False, editors: dict | None = None) -> list[Path]:
-    """All the figures into ``folder`` (editing.png with ``editors``); returns their paths."""
+                  exact: bool = False, editing_models: dict | None = None) -> list[Path]:
+    """All the figures into ``folder`` (editing.png with ``editing_models``); returns their paths."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     from betweener.models.skel_betweener import SkelBetweener
@@ -256,7 +256,7 @@ def write_figures(report: dict, models: dict, cache: MotionCache, folder: str | 
     plot_trajectories(models, cache, paths[2], seed=seed, exact=exact)
     inbetweeners = {n: Inbetweener(m, cache.skeleton) for n, m in models.items() if isinstance(m, SkelBetweener)}
     plot_smoothness(inbetweeners, {n: m for n, m in models.items() if n not in inbetweeners}, cache, paths[3], seed=seed)
-    if editors:
+    if editing_models:
         paths.append(folder / "editing.png")
-        plot_editing(editors, next(iter(models.values())), cache, paths[-1], seed=seed)
+        plot_editing(editing_models, next(iter(models.values())), cache, paths[-1], seed=seed)
     return paths

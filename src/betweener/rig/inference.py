@@ -8,7 +8,7 @@ requested keyframes back bit for bit.
 
 A request with a ``base_motion`` goes to the editing model (SKEL-Betweener*,
 models/base_motion.py), whose node states start from that motion: the bundled one, or
-the one loaded with ``editor=``.
+the one loaded with ``editing_model=``.
 
 A window longer than the network's training windows (30 frames) is made
 coarse to fine (longshot.py) by a model that takes a stride. Planted feet
@@ -66,7 +66,7 @@ class Inbetweener:
 
     def __init__(self, model: SkelBetweener, skeleton: Skeleton, fps: float = 30.0,
                  forward: Callable[[Inputs], Outputs] | None = None, threads: int = DEFAULT_THREADS,
-                 neutral_pose: dict | None = None, editor: "Inbetweener | None" = None, lock_feet: bool = True):
+                 neutral_pose: dict | None = None, editing_model: "Inbetweener | None" = None, lock_feet: bool = True):
         self.model, self.skeleton, self.fps = model.eval(), skeleton, fps
         self.lock_feet = lock_feet  # planted feet held on their spans' pins (footlock.py)
         # the passes of long shots (longshot.py) by their request: an edit reruns only its segment
@@ -75,16 +75,16 @@ class Inbetweener:
         self.forward, self.threads = forward or self.model, threads
         # {"rotations": (J, 4) local, "root_position": (3,)}: the training data's average pose
         self.neutral_pose = neutral_pose
-        self.editor = editor  # answers requests with a base motion (None: they are refused)
-        if editor is not None and not editor.skeleton.same_topology(skeleton):
+        self.editing_model = editing_model  # answers requests with a base motion (None: they are refused)
+        if editing_model is not None and not editing_model.skeleton.same_topology(skeleton):
             raise ValueError("the editing model was trained on another skeleton than the model's")
 
     @classmethod
     def load(cls, checkpoint: str | Path | None = None, backend: str = DEFAULT_BACKEND,
-             threads: int = DEFAULT_THREADS, editor: str | Path | None = None) -> "Inbetweener":
+             threads: int = DEFAULT_THREADS, editing_model: str | Path | None = None) -> "Inbetweener":
         """The model of ``checkpoint`` (default: the bundled one) on a backend of BACKENDS,
-        with the editing model of ``editor`` (default: with the bundled model, the bundled
-        editor where it exists).
+        with the editing model of ``editing_model`` (default: with the bundled model, the bundled
+        editing model where it exists).
 
         ``torchscript`` traces the model on load (about a second); ``onnx`` runs
         the export kept beside the checkpoint, exporting it first when it is
@@ -104,19 +104,19 @@ class Inbetweener:
         pose = state.get("neutral_pose")
         if getattr(model.cfg, "editing", False):
             return cls(model, skeleton, threads=threads, neutral_pose=pose)
-        # the bundled model comes with the bundled editor; another model with the one named
-        editor = Path(editor) if editor else DEFAULT_EDITING if checkpoint is None and DEFAULT_EDITING.exists() else None
-        helper = cls.load(editor, "torch", threads) if editor else None
+        # the bundled model comes with the bundled editing_model; another model with the one named
+        editing_model = Path(editing_model) if editing_model else DEFAULT_EDITING if checkpoint is None and DEFAULT_EDITING.exists() else None
+        helper = cls.load(editing_model, "torch", threads) if editing_model else None
         if helper is not None and not helper.editing:
-            raise ValueError(f"{editor}: not an editing model (train one with 'betweener train --config edit')")
+            raise ValueError(f"{editing_model}: not an editing model (train one with 'betweener train --config edit')")
         if backend == "torchscript":
             with intra_op_threads(threads):  # its warm-up runs too
                 return cls(model, skeleton, forward=TracedBetweener(model), threads=threads, neutral_pose=pose,
-                           editor=helper)
+                           editing_model=helper)
         if backend == "onnx":
             return cls(model, skeleton, forward=load_onnx(path, model, session_options(threads)), threads=threads,
-                       neutral_pose=pose, editor=helper)
-        return cls(model, skeleton, threads=threads, neutral_pose=pose, editor=helper)
+                       neutral_pose=pose, editing_model=helper)
+        return cls(model, skeleton, threads=threads, neutral_pose=pose, editing_model=helper)
 
     @property
     def editing(self) -> bool:
@@ -154,10 +154,10 @@ class Inbetweener:
         A request with a base motion is answered by the editing model.
         """
         if r.base_motion is not None and not self.editing:
-            if self.editor is None:
+            if self.editing_model is None:
                 raise RequestError("base_motion: no editing model (SKEL-Betweener*) is loaded; train one with "
-                                   "'betweener train --config edit' and pass it as the editor")
-            return self.editor.run(r)
+                                   "'betweener train --config edit' and pass it as the editing_model")
+            return self.editing_model.run(r)
         if r.base_motion is None and self.editing:
             raise RequestError("base_motion: this is an editing model (SKEL-Betweener*); a request needs one")
         sk = self.skeleton

@@ -256,7 +256,7 @@ class Rig:
     @property
     def can_edit(self) -> bool:
         """Whether editing mode (:meth:`edit_take`) is available: an editing model is loaded."""
-        return self.inbetweener.editor is not None or self.inbetweener.editing
+        return self.inbetweener.editing_model is not None or self.inbetweener.editing
 
     # ---- editing (every method is one undoable command) ------------------------
 
