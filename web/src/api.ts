@@ -10,10 +10,37 @@ export function fromQuaternion(q: Quaternion): WireQuat {
   return [q.w, q.x, q.y, q.z];
 }
 
-class ApiError extends Error {}
+/** A refusal by the server: `detail` is its message (`field: reason` lines joined by '; '). */
+export class ApiError extends Error {
+  constructor(readonly status: number, readonly detail: string, readonly request: string) {
+    super(detail);
+  }
+}
+
+const TOKEN_KEY = 'betweener.token';
+let token: string | null = null;
+
+/**
+ * The server's per-launch token, which every API call carries (docs/rig.md, Security): given in the
+ * address the server printed (`?token=`), kept for this tab in sessionStorage (a reload still has
+ * it) and taken out of the address bar, so that it is not in the history or a copied link.
+ */
+export function apiToken(): string {
+  if (token === null) {
+    const url = new URL(location.href);
+    const given = url.searchParams.get('token');
+    if (given) {
+      sessionStorage.setItem(TOKEN_KEY, given);
+      url.searchParams.delete('token');
+      history.replaceState(history.state, '', url.pathname + url.search + url.hash);
+    }
+    token = given || sessionStorage.getItem(TOKEN_KEY) || '';
+  }
+  return token;
+}
 
 async function call<T>(method: string, path: string, body?: unknown, raw = false): Promise<T> {
-  const init: RequestInit = { method, headers: {} };
+  const init: RequestInit = { method, headers: { Authorization: `Bearer ${apiToken()}` } };
   if (body !== undefined) {
     init.body = raw ? (body as string) : JSON.stringify(body);
     (init.headers as Record<string, string>)['Content-Type'] = raw ? 'text/plain' : 'application/json';
@@ -27,7 +54,7 @@ async function call<T>(method: string, path: string, body?: unknown, raw = false
     } catch {
       // not JSON: the status line says enough
     }
-    throw new ApiError(`${method} ${path}: ${detail}`);
+    throw new ApiError(response.status, detail, `${method} ${path}`);
   }
   return (await response.json()) as T;
 }
@@ -48,10 +75,11 @@ export const api = {
     call<SessionState>('POST', `${session(id)}/keyframes/${frame}/from-take`, { take, take_frame: takeFrame }),
   editTake: (id: string, take: string) => call<SessionState>('POST', `${session(id)}/editing`, { take }),
   stopEditing: (id: string) => call<SessionState>('DELETE', `${session(id)}/editing`),
+  undo: (id: string) => call<SessionState>('POST', `${session(id)}/undo`),
   setFrames: (id: string, frames: number) => call<SessionState>('PUT', `${session(id)}/frames`, { frames }),
   importTake: (id: string, name: string, bvh: string) =>
     call<SessionState>('POST', `${session(id)}/takes?name=${encodeURIComponent(name)}`, bvh, true),
-  exportBvhUrl: (id: string) => `${session(id)}/export.bvh`,
+  exportBvhUrl: (id: string) => `${session(id)}/export.bvh?token=${encodeURIComponent(apiToken())}`,
   projects: () => call<{ projects: string[] }>('GET', '/api/projects'),
   saveProject: (name: string, id: string) =>
     call<{ saved: string }>('PUT', `/api/projects/${encodeURIComponent(name)}`, { session: id }),
@@ -96,7 +124,8 @@ export class Live {
 
   private open(): void {
     const scheme = location.protocol === 'https:' ? 'wss' : 'ws';
-    const socket = new WebSocket(`${scheme}://${location.host}${session(this.sessionId)}/live`);
+    const live = `${session(this.sessionId)}/live?token=${encodeURIComponent(apiToken())}`;
+    const socket = new WebSocket(`${scheme}://${location.host}${live}`);
     this.socket = socket;
     socket.onopen = () => {
       for (const text of this.queue) socket.send(text);

@@ -1,14 +1,16 @@
 import { api } from './api';
-import { edit, restEdit } from './session';
+import { copyPose, insertKey, pastePose, poseFromTake } from './blocking';
+import { restEdit } from './session';
 import { signals } from './signals';
-import { frames, keyframeAt, state, type Vec3, type WireQuat } from './state';
+import { frames, keyframeAt, state } from './state';
 
-/** Keys at the current frame: add one from the generated pose, remove one, or take a pose from an
- * imported take; and editing mode, where the shot is a take that constraints edit. */
+/** Keys at the current frame: add one from the pose shown, remove one, copy and paste poses, or take a
+ * pose from an imported take; and editing mode, where the shot is a take that constraints edit. */
 export function initKeyframes(): void {
   const add = document.querySelector('[data-testid=key-add]') as HTMLButtonElement;
   const remove = document.querySelector('[data-testid=key-remove]') as HTMLButtonElement;
   const fromTake = document.querySelector('[data-testid=key-from-take]') as HTMLButtonElement;
+  const keepRoot = document.querySelector('[data-testid=keep-take-root]') as HTMLInputElement;
   const takes = document.getElementById('take-list') as HTMLSelectElement;
   const takeFrame = document.getElementById('take-frame') as HTMLInputElement;
   const info = document.getElementById('selection-info')!;
@@ -17,34 +19,24 @@ export function initKeyframes(): void {
   const editingInfo = document.getElementById('editing-info')!;
   const editTitle = editTake.title;
 
-  add.addEventListener('click', () => {
-    const m = state.motion;
-    if (!m || !state.info) return;
-    const f = state.frame;
-    const rotations: Record<string, WireQuat> = {};
-    m.joints.forEach((name, j) => {
-      rotations[name] = [...m.rotations[f][j]] as WireQuat;
-    });
-    edit({ op: 'set_keyframe', frame: f, root_position: [...m.root_positions[f]] as Vec3, rotations });
-  });
+  add.addEventListener('click', insertKey);
+  document.querySelector('[data-testid=pose-copy]')!.addEventListener('click', copyPose);
+  document.querySelector('[data-testid=pose-paste]')!.addEventListener('click', pastePose);
   remove.addEventListener('click', () => {
     const f = state.frame;
-    restEdit((id) => api.removeKeyframe(id, f), `keyframe ${f} removed`);
+    restEdit((id) => api.removeKeyframe(id, f), `remove keyframe ${f}`, `keyframe ${f} removed`);
   });
   fromTake.addEventListener('click', () => {
-    const take = takes.value;
-    const f = state.frame;
-    const tf = Math.round(Number(takeFrame.value));
-    if (!take) return;
-    restEdit((id) => api.keyframeFromTake(id, f, take, tf), `frame ${f}: pose from ${take} frame ${tf}`);
+    if (takes.value) poseFromTake(takes.value, Math.round(Number(takeFrame.value)), keepRoot.checked);
   });
   takes.addEventListener('change', () => update());
-  editTake.addEventListener('click', () => {
+  editTake.addEventListener('click', async () => {
     const take = takes.value;
     if (!take) return;
-    restEdit((id) => api.editTake(id, take), `editing '${take}': drag its curves, the rest of the take is kept`);
+    const done = `editing '${take}': drag its curves, the rest of the take is kept`;
+    if (await restEdit((id) => api.editTake(id, take), `edit the take '${take}'`, done)) signals.frameRequested.dispatch('shot');
   });
-  stopEditing.addEventListener('click', () => restEdit((id) => api.stopEditing(id), 'editing mode left'));
+  stopEditing.addEventListener('click', () => restEdit((id) => api.stopEditing(id), 'leave editing mode', 'editing mode left'));
 
   const update = () => {
     const f = state.frame;

@@ -40,6 +40,11 @@ export function cloneKeyframe(key: Keyframe): Keyframe {
   return { frame: key.frame, root_position: [...key.root_position] as Vec3, rotations };
 }
 
+/** The turn about the vertical (Y) of an orientation: the twist of its swing-twist decomposition (radians). */
+export function headingOf(q: Quaternion): number {
+  return 2 * Math.atan2(q.y, q.w);
+}
+
 const AXES: Record<string, Vector3> = { X: new Vector3(1, 0, 0), Y: new Vector3(0, 1, 0), Z: new Vector3(0, 0, 1) };
 
 /**

@@ -1,5 +1,6 @@
 import { api } from './api';
 import { motionToGlb } from './gltf';
+import { AUTOSAVE, markSaved, mayDiscard, save, saveAsAsked, unsaved } from './saving';
 import { fail, openSession, redo, report, restEdit, undo } from './session';
 import { signals } from './signals';
 import { state } from './state';
@@ -17,45 +18,62 @@ function download(blob: Blob, name: string): void {
 
 const byTestId = <T extends HTMLElement>(id: string) => document.querySelector(`[data-testid=${id}]`) as T;
 
-/** New shot, projects (save / open), BVH takes in, BVH and GLB out, undo and redo. */
-export function initMenubar(): void {
+/** New, Open, Save and Save As; the project's name and whether it has unsaved changes. */
+function initProjects(): void {
   const name = byTestId<HTMLInputElement>('project-name');
   const list = byTestId<HTMLSelectElement>('project-list');
-  const exportBvh = byTestId<HTMLAnchorElement>('export-bvh');
-  const status = document.getElementById('status')!;
+  const mark = byTestId('unsaved');
 
+  // the autosave is offered back on start, not listed among the user's projects
   const refreshProjects = async (select?: string) => {
-    const { projects } = await api.projects();
+    const projects = (await api.projects()).projects.filter((p) => p !== AUTOSAVE);
     list.replaceChildren(...(projects.length ? projects.map((p) => new Option(p, p)) : [new Option('no projects', '')]));
     if (select && projects.includes(select)) list.value = select;
   };
+  const showUnsaved = () => {
+    const on = unsaved();
+    mark.hidden = !on;
+    const title = `${on ? '• ' : ''}${state.projectName ?? 'new shot'} — Betweener`;
+    if (document.title !== title) document.title = title;
+  };
 
-  byTestId('new-shot').addEventListener('click', () => {
-    api.newSession(30).then(openSession).then(() => report('new shot: rest pose to rest pose, 30 frames'), fail);
-  });
-  byTestId('save-project').addEventListener('click', async () => {
-    const project = name.value.trim();
-    if (!state.session || !project) return report('name the project first', true);
+  byTestId('new-shot').addEventListener('click', async () => {
+    if (!(await mayDiscard())) return;
     try {
-      await api.saveProject(project, state.session.id);
-      await refreshProjects(project);
-      report(`saved project '${project}'`);
+      await openSession(await api.newSession(30));
+      markSaved(null);
+      report('new shot: rest pose to rest pose, 30 frames');
     } catch (e) {
-      fail(e);
+      fail(e, 'start a new shot');
     }
   });
+  byTestId('save-project').addEventListener('click', () => save(name.value.trim()));
+  byTestId('save-project-as').addEventListener('click', () => saveAsAsked());
   byTestId('load-project').addEventListener('click', async () => {
     const project = list.value;
-    if (!project) return;
+    if (!project || !(await mayDiscard())) return;
     try {
       await openSession(await api.openProject(project));
-      name.value = project;
+      markSaved(project);
       report(`opened project '${project}'`);
     } catch (e) {
-      fail(e);
+      fail(e, `open the project '${project}'`);
     }
   });
-  list.addEventListener('focus', () => refreshProjects(list.value).catch(fail));
+  list.addEventListener('focus', () => refreshProjects(list.value).catch((e) => fail(e, 'list the projects')));
+  signals.savedChanged.add(() => {
+    name.value = state.projectName ?? '';
+    refreshProjects(state.projectName ?? undefined).catch((e) => fail(e, 'list the projects'));
+  });
+  for (const s of [signals.savedChanged, signals.projectChanged, signals.motionChanged]) s.add(showUnsaved);
+  refreshProjects().catch((e) => fail(e, 'list the projects'));
+}
+
+/** Projects (initProjects), BVH takes in, BVH and GLB out, undo and redo, the status line. */
+export function initMenubar(): void {
+  const exportBvh = byTestId<HTMLAnchorElement>('export-bvh');
+  const status = document.getElementById('status')!;
+  initProjects();
 
   byTestId<HTMLInputElement>('import-bvh').addEventListener('change', async (e) => {
     const input = e.target as HTMLInputElement;
@@ -64,7 +82,7 @@ export function initMenubar(): void {
     if (!file) return;
     const take = file.name.replace(/\.bvh$/i, '').replace(/[^A-Za-z0-9_-]/g, '_').replace(/^[^A-Za-z0-9]+/, '').slice(0, 64) || 'take';
     const text = await file.text();
-    await restEdit((id) => api.importTake(id, take, text), `imported take '${take}': pick its frame under Keyframe`);
+    await restEdit((id) => api.importTake(id, take, text), `import the take '${take}'`, `imported take '${take}': pick its frame under Keyframe`);
   });
 
   signals.sessionOpened.add(() => {
@@ -74,10 +92,10 @@ export function initMenubar(): void {
     if (!state.info || !state.motion) return;
     try {
       const glb = await motionToGlb(state.info, state.motion);
-      download(new Blob([glb], { type: 'model/gltf-binary' }), `${name.value.trim() || 'shot'}.glb`);
+      download(new Blob([glb], { type: 'model/gltf-binary' }), `${state.projectName ?? 'shot'}.glb`);
       report(`exported GLB (${(glb.byteLength / 1024).toFixed(0)} kB)`);
     } catch (e) {
-      fail(e);
+      fail(e, 'export the GLB');
     }
   });
   byTestId('undo').addEventListener('click', undo);
@@ -88,5 +106,4 @@ export function initMenubar(): void {
     status.title = text;
     status.classList.toggle('error', !!error);
   });
-  refreshProjects().catch(fail);
 }

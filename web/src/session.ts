@@ -1,4 +1,5 @@
-import { api, Live, type LiveEdit, type LiveReply } from './api';
+import { ApiError, api, Live, type LiveEdit, type LiveReply } from './api';
+import { plainError } from './messages';
 import { signals } from './signals';
 import { MAX_CURVES, frames, state, type SessionState } from './state';
 
@@ -6,13 +7,31 @@ let live: Live | null = null;
 let clearPreviewAt = 0;
 let refreshTimer = 0;
 let dragCounter = 0;
+/** When the last live edit went out (performance.now()): autosave waits for a quiet moment. */
+let lastEditAt = 0;
+/** What each unanswered live edit was doing, in words, for an error answered to it. */
+const editActions = new Map<number, string>();
+
+const ACTIONS: Record<LiveEdit['op'], string> = {
+  set_constraint: 'set the constraint',
+  remove_constraint: 'remove the constraint',
+  set_radius: "set the constraint's area of influence",
+  set_keyframe: 'set the keyframe',
+  undo: 'undo',
+  redo: 'redo',
+  regenerate: 'regenerate the motion',
+};
 
 export function report(text: string, error = false): void {
   signals.status.dispatch({ text, error });
 }
 
-export function fail(e: unknown): void {
-  report(e instanceof Error ? e.message : String(e), true);
+/** Show an error in plain words: what could not be done (`action`, e.g. 'save the project') and why. */
+export function fail(e: unknown, action = 'do that'): void {
+  // the request and the server's own words go to the console, for whoever debugs it
+  if (e instanceof ApiError) console.warn(`${e.request}: ${e.status} ${e.detail}`);
+  else console.warn(e);
+  report(plainError(action, e), true);
 }
 
 export function newDragId(): string {
@@ -33,8 +52,10 @@ function applySession(s: SessionState): void {
 }
 
 function onReply(reply: LiveReply, final: boolean): void {
+  const action = reply.seq !== null ? editActions.get(reply.seq) : undefined;
+  if (reply.seq !== null) for (const seq of editActions.keys()) if (seq <= reply.seq) editActions.delete(seq);
   if (reply.error) {
-    report(reply.error, true);
+    report(plainError(action ?? 'apply the edit', reply.error), true);
     if (final) finishPreview();
     return;
   }
@@ -68,14 +89,15 @@ function scheduleRefresh(): void {
     if (!id || (live && live.pending > 0)) return;
     api.getSession(id).then((s) => {
       if (state.session?.id === s.id && !(live && live.pending > 0)) applySession(s);
-    }, fail);
+    }, (e) => fail(e, 'read the shot back from the server'));
   }, 30);
 }
 
 /** Send one live edit at once; the newest reply wins (see Live). */
 export function edit(e: LiveEdit): void {
   if (!live) return;
-  live.send(e, curveRequest());
+  editActions.set(live.send(e, curveRequest()), ACTIONS[e.op]);
+  if (e.op !== 'regenerate') lastEditAt = performance.now();
   state.stats.editsSent++;
   state.stats.pending = live.pending;
 }
@@ -92,6 +114,23 @@ export function undo(): void {
 
 export function redo(): void {
   if (state.session?.can_redo || (live && live.pending > 0)) edit({ op: 'redo' });
+}
+
+/** Milliseconds since the last live edit that changed something went out. */
+export function sinceLastEdit(): number {
+  return performance.now() - lastEditAt;
+}
+
+/** Whether edits are still on their way (sent, not yet answered). */
+export function editsPending(): boolean {
+  return !!live && live.pending > 0;
+}
+
+/** Until every live edit sent is answered and the project it made is fetched (at most `timeout` ms). */
+export async function whenIdle(timeout = 10_000): Promise<void> {
+  const until = performance.now() + timeout;
+  while (editsPending() && performance.now() < until) await new Promise((done) => setTimeout(done, 50));
+  if (state.session) applySession(await api.getSession(state.session.id));
 }
 
 export function regenerate(): void {
@@ -146,7 +185,7 @@ export async function openSession(s: SessionState): Promise<void> {
   state.preview = {};
   state.frame = 0;
   live = new Live(s.id, onReply, (reason) => {
-    if (state.session?.id === s.id) report(`live channel: ${reason}`, true);
+    if (state.session?.id === s.id) report(`Lost the live connection to the server (${reason}); the next edit reconnects.`, true);
   });
   await refreshAll(s);
   signals.sessionOpened.dispatch();
@@ -154,14 +193,17 @@ export async function openSession(s: SessionState): Promise<void> {
   if (previous && previous !== s.id) api.closeSession(previous).catch(() => undefined);
 }
 
-/** A REST edit whose answer is the new session state; the motion follows from REST too. */
-export async function restEdit(run: (id: string) => Promise<SessionState>, done?: string): Promise<void> {
+/** A REST edit whose answer is the new session state; the motion follows from REST too. `action` says
+ * in words what it does, for the error message; true when it went through. */
+export async function restEdit(run: (id: string) => Promise<SessionState>, action: string, done?: string): Promise<boolean> {
   const id = state.session?.id;
-  if (!id) return;
+  if (!id) return false;
   try {
     await refreshAll(await run(id));
     if (done) report(done);
+    return true;
   } catch (e) {
-    fail(e);
+    fail(e, action);
+    return false;
   }
 }

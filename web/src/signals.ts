@@ -29,4 +29,9 @@ export const signals = {
    * playback clock sets the frame here, so the frame it sets is the one drawn. */
   animationFrame: new Signal<number>(),
   status: new Signal<{ text: string; error?: boolean }>(),
+  /** Aim the camera at the selected joint (the pose if none), the pose shown, or the whole shot. */
+  frameRequested: new Signal<'selection' | 'pose' | 'shot'>(),
+  followChanged: new Signal(),
+  /** The project's name or its saved state changed (saved, opened, recovered). */
+  savedChanged: new Signal(),
 };

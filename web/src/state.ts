@@ -99,6 +99,14 @@ export const state = {
   curves: {} as Record<string, Curve>,
   curveJoints: [] as string[],
   selectedJoint: null as string | null,
+  /** The name the shot was opened or last saved under (null: never); Save writes there without asking. */
+  projectName: null as string | null,
+  /** The project as it was opened or last saved (its JSON text), to tell unsaved changes; null: never saved. */
+  savedProject: null as string | null,
+  /** The pose copied with Ctrl+C, pasted as a keyframe with Ctrl+V. */
+  clipboard: null as Keyframe | null,
+  /** The camera keeps the root in view as the frame changes (playback, scrubbing). */
+  follow: false,
   frame: 0,
   playing: false,
   loop: true,

@@ -1,6 +1,6 @@
 import { api } from './api';
 import { initPlayback, togglePlay } from './playback';
-import { edit, endPreview, fail, newDragId, report, restEdit, setFrame } from './session';
+import { edit, endPreview, newDragId, report, restEdit, setFrame } from './session';
 import { signals } from './signals';
 import { frames, state } from './state';
 
@@ -178,7 +178,9 @@ export function initTimeline(): void {
       length.value = String(frames());
       return;
     }
-    restEdit((id) => api.setFrames(id, n), `shot length: ${n} frames`).catch(fail);
+    restEdit((id) => api.setFrames(id, n), `make the shot ${n} frames long`, `shot length: ${n} frames`).then((done) => {
+      if (!done) length.value = String(frames());
+    });
   });
 
   new ResizeObserver(() => drawTrack(track)).observe(track);

@@ -3,6 +3,7 @@ import {
 } from 'three';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 import { CurvesView } from './curves';
+import { Framing } from './framing';
 import { keyframePose } from './kinematics';
 import { Picking } from './picking';
 import { Posing } from './posing';
@@ -36,6 +37,7 @@ export class Viewport {
   readonly curves = new CurvesView();
   readonly picking: Picking;
   readonly posing: Posing;
+  readonly framing: Framing;
   private body: SkeletonView | null = null;
   private ghosts: [SkeletonView, SkeletonView] | null = null;
   private dirty = true;
@@ -45,7 +47,6 @@ export class Viewport {
   private lastDraw = 0;
   private frameTime = 16;
   private refineTimer = 0;
-  private framed = false;
 
   constructor(private readonly container: HTMLElement, tooltip: HTMLElement) {
     this.renderer = new WebGLRenderer({ antialias: !softwareWebGl(), powerPreference: 'high-performance' });
@@ -73,18 +74,15 @@ export class Viewport {
     this.controls.addEventListener('change', () => this.invalidate());
     this.picking = new Picking(this, tooltip, () => this.posing.pressed);
     this.posing = new Posing(this, this.picking);
+    this.framing = new Framing(this);
 
     new ResizeObserver(() => this.resize()).observe(container);
     this.resize();
 
     const redraw = () => this.invalidate();
     signals.sessionOpened.add(() => this.rebuild());
-    signals.motionChanged.add(() => {
-      if (!this.framed) this.frameMotion();
-      this.invalidate();
-    });
-    for (const s of [signals.projectChanged, signals.frameChanged, signals.selectionChanged, signals.curveJointsChanged,
-      signals.previewChanged, signals.playingChanged]) s.add(redraw);
+    for (const s of [signals.motionChanged, signals.projectChanged, signals.frameChanged, signals.selectionChanged,
+      signals.curveJointsChanged, signals.previewChanged, signals.playingChanged]) s.add(redraw);
     requestAnimationFrame((t) => this.loop(t));
   }
 
@@ -100,26 +98,7 @@ export class Viewport {
       this.ghosts = [new SkeletonView(info, 0x4a7dff, 0.22), new SkeletonView(info, 0xff4a5a, 0.22)];
       this.scene.add(this.body.group, this.ghosts[0].group, this.ghosts[1].group);
     }
-    this.framed = false;
     this.invalidate();
-  }
-
-  /** Aim the camera at the whole shot once per session. */
-  private frameMotion(): void {
-    const m = state.motion;
-    if (!m || !m.positions.length) return;
-    const min = new Vector3(Infinity, Infinity, Infinity);
-    const max = new Vector3(-Infinity, -Infinity, -Infinity);
-    for (const pose of m.positions) for (const p of pose) {
-      min.min(new Vector3(...p));
-      max.max(new Vector3(...p));
-    }
-    const centre = min.clone().add(max).multiplyScalar(0.5);
-    const size = Math.max(max.clone().sub(min).length(), 1);
-    this.controls.target.copy(centre);
-    this.camera.position.copy(centre).add(new Vector3(0.75, 0.45, 0.9).normalize().multiplyScalar(size * 1.35));
-    this.controls.update();
-    this.framed = true;
   }
 
   private resize(): void {

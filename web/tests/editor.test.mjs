@@ -79,6 +79,68 @@ async function dragSphere(joint, frame, offset, steps = 15, ms = 600) {
   return { start, goal };
 }
 
+/** The viewport's box on the page, and whether a page point lies in it. */
+const viewportBox = () => page.locator('[data-testid=viewport]').boundingBox();
+const inBox = (p, box) => !!p && p.x >= box.x && p.x <= box.x + box.width && p.y >= box.y && p.y <= box.y + box.height;
+
+/** The page position of the root (or joint `j`) at the current frame, as drawn. */
+const jointScreen = (j = null) => page.evaluate((joint) => {
+  const b = window.__betweener;
+  const m = b.motion;
+  const index = joint === null ? m.parents.indexOf(-1) : m.joints.indexOf(joint);
+  return b.worldToScreen(m.positions[b.state.frame][index]);
+}, j);
+
+/** Pan the camera (right-drag) until the character is out of view. */
+async function panAway() {
+  const box = await viewportBox();
+  for (let i = 0; i < 2 && inBox(await jointScreen(), box); i++) {
+    await page.mouse.move(box.x + box.width * 0.1, box.y + box.height * 0.6);
+    await page.mouse.down({ button: 'right' });
+    await page.mouse.move(box.x + box.width * 0.95, box.y + box.height * 0.6, { steps: 8 });
+    await page.mouse.up({ button: 'right' });
+  }
+  assert.ok(!inBox(await jointScreen(), box), 'panned: the root is out of view');
+}
+
+/** To frame `f` with the keyboard (Shift+Left: the first frame, then Right steps). */
+async function goToFrame(f) {
+  // a click off any field first: keys typed into one are not the editor's
+  await page.click('[data-testid=frame-counter]');
+  await page.keyboard.press('Shift+ArrowLeft');
+  for (let i = 0; i < f; i++) await page.keyboard.press('ArrowRight');
+  assert.equal(await page.evaluate(() => window.__betweener.state.frame), f);
+}
+
+/** The dialog's question once it is up. */
+async function dialogText() {
+  await page.locator('[data-testid=dialog]').waitFor({ state: 'visible' });
+  return page.locator('[data-testid=dialog-text]').textContent();
+}
+
+/** As a new tab would start: without this tab's session to resume (and what it was saved as). */
+const forgetTabSession = () => page.evaluate(() => {
+  sessionStorage.removeItem('betweener.session');
+  sessionStorage.removeItem('betweener.project');
+});
+
+/** A project file as the server keeps it (null when there is none). */
+async function projectFile(name) {
+  const response = await fetch(`${URL}/api/projects/${name}`);
+  return response.ok ? response.json() : null;
+}
+
+/** A change to the shot: a contact mark on a foot at `frame`. */
+async function markContact(frame, foot = 'Foot_L', value = 'true') {
+  await goToFrame(frame);
+  await page.selectOption(`[data-testid=contact-${foot}]`, value);
+  await settle();
+}
+
+/** Turn about the vertical of a (w, x, y, z) quaternion, as the editor measures heading. */
+const heading = (q) => 2 * Math.atan2(q[2], q[0]);
+const angleGap = (a, b) => Math.abs(Math.atan2(Math.sin(a - b), Math.cos(a - b)));
+
 function findConstraint(project, frame, joint, kind) {
   return project.constraints.find((c) => c.frame === frame && c.joint === joint && c[kind] !== undefined);
 }
@@ -112,6 +174,20 @@ test('the editor loads without console errors', async () => {
   assert.equal(await page.locator('[data-testid=fps]').textContent(), '30 fps');
   assert.ok((await page.locator('[data-testid=curve-joints] label.on').count()) >= 1);
   assert.deepEqual(errors, []);
+});
+
+test('a first-run hint over the viewport says what to drag; dismissed, it stays away', async () => {
+  const hint = page.locator('[data-testid=first-run-hint]');
+  await hint.waitFor({ state: 'visible' });
+  assert.match(await hint.textContent(), /Drag a coloured sphere.*regenerates/s);
+  const box = await hint.boundingBox();
+  assert.ok(inBox({ x: box.x, y: box.y }, await viewportBox()), 'it lies over the viewport');
+  await page.click('[data-testid=first-run-dismiss]');
+  assert.equal(await hint.count(), 0, 'dismissed');
+  const id = await sessionId();
+  await page.reload();
+  await page.waitForFunction((sid) => window.__betweener?.sessionId === sid && window.__betweener.idle, id);
+  assert.equal(await page.locator('[data-testid=first-run-hint]').count(), 0, 'and not shown again after a reload');
 });
 
 test('dragging a hand curve sphere makes a position constraint the motion meets', async () => {
@@ -226,7 +302,7 @@ print(json.dumps({'dot': abs(float((q * c).sum()))}))
 });
 
 test('on a keyframe, dragging the hand poses the arm by IK in one undo step', async () => {
-  await page.keyboard.press('Home');
+  await page.keyboard.press('Shift+ArrowLeft');
   const before = (await session()).project.keyframes.find((k) => k.frame === 0);
   const { start, goal } = await dragSphere(HAND, 0, [0.0, 0.08, 0.05], 10, 400);
   const s = await session();
@@ -245,7 +321,7 @@ test('on a keyframe, dragging the hand poses the arm by IK in one undo step', as
 });
 
 test('on a keyframe, a joint turned with the rotate gizmo keeps the orientation shown, in one undo step', async () => {
-  await page.keyboard.press('Home');
+  await page.keyboard.press('Shift+ArrowLeft');
   const joint = 'LowerArm_R';
   const motion = await page.evaluate(() => window.__betweener.motion);
   const at = await page.evaluate((p) => window.__betweener.worldToScreen(p), motion.positions[0][jointIndex(motion, joint)]);
@@ -280,7 +356,7 @@ test('on a keyframe, a joint turned with the rotate gizmo keeps the orientation 
 });
 
 test('on a keyframe, Move root (W) drags the root with the gizmo', async () => {
-  await page.keyboard.press('Home');
+  await page.keyboard.press('Shift+ArrowLeft');
   await page.keyboard.press('w');
   await sharp();
   const before = (await session()).project.keyframes.find((k) => k.frame === 0);
@@ -299,7 +375,7 @@ test('on a keyframe, Move root (W) drags the root with the gizmo', async () => {
 });
 
 test('contact toggles and the delete buttons of the constraint list', async () => {
-  await page.keyboard.press('Home');
+  await page.keyboard.press('Shift+ArrowLeft');
   for (let i = 0; i < 5; i++) await page.keyboard.press('ArrowRight');
   const count = (await session()).project.constraints.length;
   await page.selectOption('[data-testid=contact-Foot_L]', 'true');
@@ -315,7 +391,7 @@ test('contact toggles and the delete buttons of the constraint list', async () =
 });
 
 test('an area of influence typed into the constraint list', async () => {
-  await page.keyboard.press('Home');
+  await page.keyboard.press('Shift+ArrowLeft');
   for (let i = 0; i < 7; i++) await page.keyboard.press('ArrowRight');
   await page.selectOption('[data-testid=contact-Foot_R]', 'false');
   await settle();
@@ -476,7 +552,7 @@ test('the view updates at 20 Hz or more during a several-second drag', async () 
 });
 
 test('timeline: play, loop, scrub and shot length', async () => {
-  await page.keyboard.press('Home');
+  await page.keyboard.press('Shift+ArrowLeft');
   await page.click('[data-testid=play]');
   await page.waitForFunction(() => window.__betweener.state.frame >= 3, null, { timeout: 10_000 });
   await page.click('[data-testid=play]');
@@ -501,10 +577,12 @@ test('editing mode: the shot becomes the take, a drag edits it, undo leaves it',
   const take = Object.keys(before.takes)[0];
   assert.ok(before.can_edit, 'the server has an editing model (SKEL-Betweener*)');
   await page.selectOption('[data-testid=take-list]', take);
+  await panAway();
   await page.click('[data-testid=edit-take]');
   await page.waitForFunction((t) => window.__betweener.state.session.editing === t
     && window.__betweener.motion.positions.length === window.__betweener.state.session.project.frames, take);
   await settle();
+  assert.ok(inBox(await jointScreen(), await viewportBox()), 'the edited take is framed: its root is in view');
   const s = await session();
   assert.equal(s.editing, take);
   assert.equal(s.project.frames, before.takes[take], 'the shot is as long as the take');
@@ -512,7 +590,7 @@ test('editing mode: the shot becomes the take, a drag edits it, undo leaves it',
   assert.match(await page.locator('[data-testid=editing-info]').textContent(), /Editing take/);
   assert.equal(await page.locator('[data-testid=stop-editing]').isEnabled(), true);
   const frame = 12;
-  await page.keyboard.press('Home');
+  await page.keyboard.press('Shift+ArrowLeft');
   for (let i = 0; i < frame; i++) await page.keyboard.press('ArrowRight');
   await settle();
   const { start } = await dragSphere(HAND, frame, [0.0, 0.08, 0.05]);
@@ -537,6 +615,281 @@ test('editing mode: the shot becomes the take, a drag edits it, undo leaves it',
   assert.equal(back.project.frames, before.project.frames, 'undo gives the shot back');
   assert.deepEqual(back.project.constraints, before.project.constraints);
   assert.equal(await page.locator('[data-testid=editing-info]').isHidden(), true);
+});
+
+test('F frames the selected joint (the pose with none), Home the whole shot over all its frames', async () => {
+  const box = await viewportBox();
+  await panAway();
+  await page.keyboard.press('Escape');
+  assert.equal(await page.evaluate(() => window.__betweener.state.selectedJoint), null, 'Escape selects nothing');
+  await page.keyboard.press('f');
+  for (const joint of await page.evaluate(() => window.__betweener.motion.joints)) {
+    assert.ok(inBox(await jointScreen(joint), box), `F with nothing selected: ${joint} is in view`);
+  }
+  await panAway();
+  await page.selectOption('[data-testid=graph-joint]', HAND);
+  await page.keyboard.press('f');
+  const hand = await jointScreen(HAND);
+  const centre = { x: box.x + box.width / 2, y: box.y + box.height / 2 };
+  assert.ok(Math.abs(hand.x - centre.x) < box.width * 0.2 && Math.abs(hand.y - centre.y) < box.height * 0.25,
+    `F frames the selected ${HAND} (at ${hand.x.toFixed(0)}, ${hand.y.toFixed(0)}; the view's centre ${centre.x}, ${centre.y})`);
+  await panAway();
+  await page.keyboard.press('Home');
+  const outside = await page.evaluate(() => {
+    const b = window.__betweener;
+    return b.motion.positions.flatMap((pose, f) => pose.map((p, j) => ({ f, j, at: b.worldToScreen(p) })));
+  }).then((all) => all.filter(({ at }) => !inBox(at, box)));
+  assert.deepEqual(outside, [], 'Home: every joint at every frame is in view');
+});
+
+test('the follow camera (Shift+F) keeps the root in view during playback', async () => {
+  const box = await viewportBox();
+  await goToFrame(0);
+  await page.keyboard.press('Escape');
+  await page.keyboard.press('f');
+  await page.keyboard.press('Shift+F');
+  assert.equal(await page.isChecked('[data-testid=follow-camera]'), true, 'Shift+F turns following on');
+  const start = await jointScreen();
+  const n = (await session()).project.frames;
+  await page.keyboard.press('Space');
+  const seen = [];
+  while (seen.length < 200) {
+    const { frame, root } = await page.evaluate(() => {
+      const b = window.__betweener;
+      return { frame: b.state.frame, root: b.motion.positions[b.state.frame][b.motion.parents.indexOf(-1)] };
+    });
+    seen.push({ frame, root, at: await jointScreen() });
+    if (frame >= n - 3) break;
+    await page.waitForTimeout(30);
+  }
+  await page.keyboard.press('Space');
+  const travelled = Math.max(...seen.map((s) => Math.hypot(s.root[0] - seen[0].root[0], s.root[2] - seen[0].root[2])));
+  assert.ok(travelled > 0.3, `the root travels over the shot (${travelled.toFixed(2)} m)`);
+  for (const s of seen) {
+    assert.ok(inBox(s.at, box), `frame ${s.frame}: the root is in view`);
+    assert.ok(Math.hypot(s.at.x - start.x, s.at.y - start.y) < 60, `frame ${s.frame}: the root stays where it was on screen`);
+  }
+  await page.click('[data-testid=follow-camera]');
+  assert.equal(await page.evaluate(() => window.__betweener.state.follow), false, 'the box turns it off');
+});
+
+test('Ctrl+C on a keyframe copies its pose, Ctrl+V keys it at the current frame in one undo step', async () => {
+  await goToFrame(0);
+  await page.keyboard.press('Control+c');
+  const before = (await session()).project;
+  const source = before.keyframes.find((k) => k.frame === 0);
+  await goToFrame(10);
+  assert.ok(!before.keyframes.some((k) => k.frame === 10), 'frame 10 is generated');
+  await page.keyboard.press('Control+v');
+  await settle();
+  const pasted = (await session()).project.keyframes.find((k) => k.frame === 10);
+  assert.ok(pasted, 'a keyframe at frame 10');
+  assert.ok(distance(pasted.root_position, source.root_position) < 1e-9, 'with the copied root');
+  for (const [joint, q] of Object.entries(source.rotations)) {
+    assert.ok(Math.max(...q.map((v, i) => Math.abs(v - pasted.rotations[joint][i]))) < 1e-9, `and the copied ${joint}`);
+  }
+  await page.keyboard.press('Control+z');
+  await settle();
+  const after = (await session()).project;
+  assert.deepEqual([after.keyframes, after.constraints], [before.keyframes, before.constraints], 'one undo takes it back');
+});
+
+test('I keys the current frame with the pose shown, in one undo step', async () => {
+  await goToFrame(20);
+  const before = (await session()).project;
+  assert.ok(!before.keyframes.some((k) => k.frame === 20));
+  const shown = await page.evaluate(() => window.__betweener.motion);
+  await page.keyboard.press('i');
+  await settle();
+  const key = (await session()).project.keyframes.find((k) => k.frame === 20);
+  assert.ok(key, 'a keyframe at frame 20');
+  assert.ok(distance(key.root_position, shown.root_positions[20]) < 1e-5);
+  shown.joints.forEach((joint, j) => {
+    const q = shown.rotations[20][j];
+    const dot = Math.abs(q.reduce((sum, v, i) => sum + v * key.rotations[joint][i], 0));
+    assert.ok(dot > 0.99999, `${joint} is keyed as shown (|q.q'| = ${dot})`);
+  });
+  const motion = await rest(`/api/sessions/${await sessionId()}/motion`);
+  const moved = Math.max(...motion.positions[20].map((p, j) => distance(p, shown.positions[20][j])));
+  assert.ok(moved < 1e-3, `the pose stays as it was shown (${(moved * 1000).toFixed(3)} mm)`);
+  await page.keyboard.press('Control+z');
+  await settle();
+  const after = (await session()).project;
+  assert.deepEqual([after.keyframes, after.constraints], [before.keyframes, before.constraints], 'one undo takes it back');
+});
+
+test('pose from take stands at the shot\'s root and heading there; the box keeps the take\'s world root', async () => {
+  await importTake();
+  const frame = 15;
+  await goToFrame(frame);
+  const before = (await session()).project;
+  const shown = await page.evaluate(() => window.__betweener.motion);
+  const root = shown.parents.indexOf(-1);
+  const rootName = shown.joints[root];
+  await page.fill('[data-testid=take-frame]', '20');
+  assert.equal(await page.isChecked('[data-testid=keep-take-root]'), false);
+  await panAway();
+  await page.click('[data-testid=key-from-take]');
+  await page.waitForFunction((f) => window.__betweener.state.session.project.keyframes.some((k) => k.frame === f), frame);
+  await settle();
+  const placed = (await session()).project.keyframes.find((k) => k.frame === frame);
+  const here = shown.root_positions[frame];
+  assert.ok(Math.hypot(placed.root_position[0] - here[0], placed.root_position[2] - here[2]) < 1e-6, 'the root stands where the shot\'s did');
+  const turn = angleGap(heading(placed.rotations[rootName]), heading(shown.rotations[frame][root]));
+  assert.ok(turn < 1e-3, `and faces its way (${turn.toFixed(5)} rad apart)`);
+  assert.ok(inBox(await jointScreen(), await viewportBox()), 'the new pose is framed');
+  await page.keyboard.press('Control+z');
+  await settle();
+  const undone = (await session()).project;
+  assert.deepEqual([undone.keyframes, undone.constraints], [before.keyframes, before.constraints], 'one undo takes it back');
+
+  await page.check('[data-testid=keep-take-root]');
+  await page.click('[data-testid=key-from-take]');
+  await page.waitForFunction((f) => window.__betweener.state.session.project.keyframes.some((k) => k.frame === f), frame);
+  await settle();
+  const kept = (await session()).project.keyframes.find((k) => k.frame === frame);
+  assert.ok(Math.abs(kept.root_position[1] - placed.root_position[1]) < 1e-9, 'the same root height either way');
+  for (const joint of Object.keys(kept.rotations)) {
+    if (joint === rootName) continue;
+    assert.ok(Math.max(...kept.rotations[joint].map((v, i) => Math.abs(v - placed.rotations[joint][i]))) < 1e-9, `the same ${joint}`);
+  }
+  const offset = Math.hypot(kept.root_position[0] - here[0], kept.root_position[2] - here[2]);
+  const turned = angleGap(heading(kept.rotations[rootName]), heading(placed.rotations[rootName]));
+  assert.ok(offset > 1e-3 || turned > 1e-3, `the take's own root is elsewhere (${offset.toFixed(3)} m, ${turned.toFixed(3)} rad)`);
+  await page.keyboard.press('Control+z');
+  await settle();
+  await page.uncheck('[data-testid=keep-take-root]');
+});
+
+test('errors read as plain sentences naming the field, not as API requests', async () => {
+  const status = page.locator('[data-testid=status]');
+  const logged = errors.length;
+  await page.fill('[data-testid=project-name]', 'my shot!');
+  await page.click('[data-testid=save-project]');
+  await page.waitForFunction(() => document.querySelector('[data-testid=status]').textContent.startsWith('Could not save'));
+  const saving = await status.textContent();
+  assert.doesNotMatch(saving, /^(GET|POST|PUT|DELETE)\b|\/api\//, saving);
+  assert.match(saving, /^Could not save the project 'my shot!': check the name \(/, saving);
+  const frames = (await session()).project.frames;
+  await page.fill('[data-testid=frames]', '5000');
+  await page.press('[data-testid=frames]', 'Enter');
+  await page.waitForFunction((t) => document.querySelector('[data-testid=status]').textContent !== t, saving);
+  const length = await status.textContent();
+  assert.doesNotMatch(length, /^(GET|POST|PUT|DELETE)\b|\/api\//, length);
+  assert.match(length, /^Could not make the shot 5000 frames long: check the shot length \(/, length);
+  assert.equal(await page.inputValue('[data-testid=frames]'), String(frames), 'the length field shows the shot\'s again');
+  assert.equal((await session()).project.frames, frames);
+  // the browser logs each refused request; those two were asked for
+  const provoked = errors.splice(logged);
+  assert.ok(provoked.every((e) => /Failed to load resource: the server responded with a status of 4\d\d/.test(e)), provoked.join('\n'));
+  await page.fill('[data-testid=project-name]', '');
+});
+
+test('New and Open ask before discarding unsaved changes', async () => {
+  await markContact(3);
+  assert.equal(await page.isVisible('[data-testid=unsaved]'), true, 'the menubar marks unsaved changes');
+  const id = await sessionId();
+  await page.click('[data-testid=new-shot]');
+  assert.match(await dialogText(), /unsaved changes/);
+  await page.click('[data-testid=dialog-cancel]');
+  await page.waitForTimeout(300);
+  assert.equal(await sessionId(), id, 'Cancel keeps the shot');
+  await page.selectOption('[data-testid=project-list]', 'browser-test');
+  await page.click('[data-testid=load-project]');
+  assert.match(await dialogText(), /unsaved changes/);
+  await page.keyboard.press('Escape');
+  await page.waitForTimeout(300);
+  assert.equal(await sessionId(), id, 'Escape keeps it too');
+  assert.ok(findConstraint((await session()).project, 3, 'Foot_L', 'contact'), 'with its change');
+  await panAway();
+  await page.click('[data-testid=load-project]');
+  await dialogText();
+  await page.click('[data-testid=dialog-discard]');
+  await page.waitForFunction((old) => window.__betweener.sessionId !== old && window.__betweener.idle, id);
+  await settle();
+  const opened = (await session()).project;
+  assert.deepEqual(opened.keyframes, (await projectFile('browser-test')).keyframes, 'Discard opens the project');
+  assert.equal(await page.isVisible('[data-testid=unsaved]'), false, 'with nothing unsaved');
+  assert.ok(inBox(await jointScreen(), await viewportBox()), 'the opened project is framed');
+  const openedId = await sessionId();
+  await page.click('[data-testid=new-shot]');
+  await page.waitForFunction((old) => window.__betweener.sessionId !== old && window.__betweener.idle, openedId);
+  assert.equal(await page.isVisible('[data-testid=dialog]'), false, 'a shot without changes is replaced without asking');
+});
+
+test('Save writes over only the project it was opened or saved as; another name asks first; Save As asks for one', async () => {
+  // the list is read again from the server after a save: wait for it
+  const listed = (name) => page.waitForFunction((n) => [...document.querySelectorAll('[data-testid=project-list] option')]
+    .some((o) => o.value === n), name, { timeout: 10_000 });
+  await markContact(4);
+  await page.fill('[data-testid=project-name]', 'trap-a');
+  await page.click('[data-testid=save-project]');
+  await page.waitForFunction(() => !document.querySelector('[data-testid=unsaved]').checkVisibility());
+  await listed('trap-a');
+  assert.equal(await page.isVisible('[data-testid=dialog]'), false, 'a new name saves at once');
+  await markContact(5);
+  await page.click('[data-testid=save-project]');
+  await page.waitForFunction(() => !document.querySelector('[data-testid=unsaved]').checkVisibility());
+  assert.deepEqual((await projectFile('trap-a')).constraints, (await session()).project.constraints, 'its own name: written over without asking');
+
+  const other = await projectFile('browser-test');
+  await markContact(6);
+  await page.fill('[data-testid=project-name]', 'browser-test');
+  await page.click('[data-testid=save-project]');
+  assert.match(await dialogText(), /'browser-test' exists/);
+  await page.click('[data-testid=dialog-cancel]');
+  await page.waitForTimeout(300);
+  assert.deepEqual(await projectFile('browser-test'), other, 'Cancel leaves the other project as it was');
+  await page.click('[data-testid=save-project]');
+  await dialogText();
+  await page.click('[data-testid=dialog-replace]');
+  await page.waitForFunction(() => !document.querySelector('[data-testid=unsaved]').checkVisibility());
+  assert.deepEqual((await projectFile('browser-test')).constraints, (await session()).project.constraints, 'Replace writes it');
+
+  await page.click('[data-testid=save-project-as]');
+  assert.match(await dialogText(), /Save the shot as/);
+  assert.equal(await page.inputValue('[data-testid=dialog-name]'), 'browser-test', 'Save As starts from the current name');
+  await page.fill('[data-testid=dialog-name]', 'trap-b');
+  await page.keyboard.press('Enter');
+  await page.waitForFunction(() => document.querySelector('[data-testid=project-name]').value === 'trap-b');
+  await listed('trap-b');
+  await markContact(7);
+  await page.keyboard.press('Control+s');
+  await page.waitForFunction(() => !document.querySelector('[data-testid=unsaved]').checkVisibility());
+  assert.deepEqual((await projectFile('trap-b')).constraints, (await session()).project.constraints, 'Ctrl+S saves under the project\'s name');
+  assert.equal(await page.isVisible('[data-testid=dialog]'), false);
+});
+
+test('the shot is autosaved a few seconds after a change, and a new start offers it back', async () => {
+  await markContact(8, 'Foot_R');
+  const want = (await session()).project;
+  const deadline = Date.now() + 20_000;
+  let saved = null;
+  while (Date.now() < deadline) {
+    saved = await projectFile('autosave');
+    if (saved && JSON.stringify(saved.constraints) === JSON.stringify(want.constraints)) break;
+    await page.waitForTimeout(250);
+  }
+  assert.deepEqual(saved?.constraints, want.constraints, 'the autosave holds the change');
+  assert.ok(!(await page.$$eval('[data-testid=project-list] option', (o) => o.map((x) => x.value))).includes('autosave'),
+    'and is not listed among the projects');
+  // a start without this tab's session (a new tab, after a crash): the autosave is offered back
+  await forgetTabSession();
+  await page.reload();
+  assert.match(await dialogText(), /trap-b.*autosave kept them/s);
+  await page.click('[data-testid=dialog-recover]');
+  await page.waitForFunction(() => document.body.dataset.ready === 'true' && window.__betweener?.idle);
+  const recovered = (await session()).project;
+  assert.deepEqual([recovered.keyframes, recovered.constraints], [want.keyframes, want.constraints], 'Recover brings the work back');
+  assert.equal(await page.inputValue('[data-testid=project-name]'), 'trap-b');
+  assert.equal(await page.isVisible('[data-testid=unsaved]'), true, 'not saved yet');
+  // once saved, the autosave is older than the save: not offered
+  await page.keyboard.press('Control+s');
+  await page.waitForFunction(() => !document.querySelector('[data-testid=unsaved]').checkVisibility());
+  await forgetTabSession();
+  await page.reload();
+  await page.waitForFunction(() => document.body.dataset.ready === 'true' && window.__betweener?.idle);
+  assert.equal(await page.isVisible('[data-testid=dialog]'), false, 'nothing offered after a save');
 });
 
 test('a reload reopens the same session, its work intact', async () => {
