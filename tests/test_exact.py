@@ -291,3 +291,129 @@ def test_planted_feet_stay_where_they_were_while_the_rest_is_corrected(model, ge
     torch.testing.assert_close(grot2[:, foot], grot0[:, foot], atol=1e-9, rtol=0)  # ... and keeps its turn
     pos_err, _ = exact.constraint_errors(q2, root2, offsets, sk.parents, pt, pm, rt, rm)
     assert pos_err.max() < 1e-6                                                    # the constraints still hold
+
+
+# ---- bounded work: banded kernel, block-tridiagonal system -----------------------------------
+
+def _dense_kernel(length, keys):
+    """The kernel as a whole (T, T) matrix, as the post-pass once kept it: the inverse of
+    D3' D3 + ALPHA I over the frames that are not keyframes, zero rows and columns at keyframes."""
+    free = np.setdiff1d(np.arange(length), keys)
+    d3 = np.diff(np.eye(length), 3, axis=0)
+    q = d3.T @ d3 + exact.ALPHA * np.eye(length)
+    k = np.zeros((length, length))
+    k[np.ix_(free, free)] = np.linalg.inv(q[np.ix_(free, free)])
+    return k
+
+
+@pytest.mark.parametrize("length, keys, width", [(40, (0, 39), 5), (30, (0, 10, 11, 12, 29), 5),
+                                                 (200, (0, 50, 199), 20), (12, (0, 11), 11), (5, (0,), 4),
+                                                 (3, (), 2), (1, (), 0)])
+def test_kernel_band_is_the_band_of_the_whole_kernel(length, keys, width):
+    k = _dense_kernel(length, keys)
+    expected = np.zeros((length, 2 * width + 1))
+    for f in np.setdiff1d(np.arange(length), keys):
+        for d in range(-width, width + 1):
+            if 0 <= f + d < length:
+                expected[f, width + d] = k[f + d, f] / k[f, f]
+    band = exact._kernel_band(length, keys, width)
+    np.testing.assert_allclose(band, expected, atol=1e-12, rtol=0)   # entries in [-1, 1]; they differ by ~1e-14
+    assert not band.flags.writeable
+
+
+def test_the_kernel_cache_is_bounded_by_bytes(monkeypatch):
+    cache = exact._BytesCache(200_000)
+    monkeypatch.setattr(exact, "_KERNELS", cache)
+    first = exact._kernel_band(500, (0, 499), 5)                       # 500 x 11 floats: 44 kB
+    assert exact._kernel_band(500, (0, 499), 5) is first
+    for length in range(501, 510):
+        exact._kernel_band(length, (0, length - 1), 5)
+    assert cache.nbytes <= 200_000 and len(cache) == 4                 # the oldest went first
+    again = exact._kernel_band(500, (0, 499), 5)
+    assert again is not first and np.array_equal(again, first)
+    big = exact._kernel_band(5000, (0, 4999), 5)                        # 440 kB: returned, not kept
+    assert big.shape == (5000, 11) and cache.nbytes <= 200_000
+
+
+def test_room_is_each_frames_largest_span_left():
+    g = np.random.default_rng(2)
+    constrained = g.random(60) < 0.2
+    span = np.where(g.random(60) < 0.3, np.inf, g.integers(1, 8, 60).astype(float))
+    user = np.nonzero(constrained)[0]
+    dense = (span[user, None] - np.abs(np.arange(60)[None, :] - user[:, None])).max(0)
+    np.testing.assert_array_equal(exact._room(constrained, span), dense)
+
+
+def test_the_block_solve_is_the_dense_solve(monkeypatch):
+    """Many blocks (BLOCK_ROWS small): no row of block i reaches one of block i + 2, and block LU
+    gives the dense system's solution."""
+    monkeypatch.setattr(exact, "BLOCK_ROWS", 7)
+    g = np.random.default_rng(1)
+    length = 150
+    frames = np.sort(g.choice(np.arange(1, length - 1), 50, replace=False))
+    spans = np.where(g.random(50) < 0.5, 6.0, g.uniform(1, 6, 50))
+    columns = exact._columns(frames, length, [0, length - 1], spans)
+    row_frame = np.concatenate([np.repeat(np.arange(50), 3), np.repeat(np.sort(g.choice(50, 12)), 3)])
+    system = exact._System(row_frame, columns)
+    b, o = system.bounds, system.order
+    assert len(b) - 1 > 5
+    for i in range(len(b) - 3):
+        assert not columns.at(row_frame[o[b[i]:b[i + 1]]], row_frame[o[b[i + 2]:b[i + 3]]]).any()
+        assert not columns.at(row_frame[o[b[i + 2]:b[i + 3]]], row_frame[o[b[i]:b[i + 1]]]).any()
+    jac = g.normal(size=(len(row_frame), 12))
+    weighted = jac / g.uniform(1, 100, 12)
+    diag = g.uniform(1e-3, 1e-1, len(row_frame))
+    rhs = g.normal(size=len(row_frame))
+    dense = (weighted @ jac.T) * columns.at(row_frame, row_frame) + np.diag(diag)
+    expected = np.linalg.solve(dense, rhs)
+    lam = system.solve(weighted, jac, diag, rhs)
+    assert np.linalg.norm(lam - expected) < 1e-9 * np.linalg.norm(expected)
+
+
+def test_many_blocks_give_the_motion_of_one(monkeypatch, model, generated):
+    """The 40-frame request's 30 rows are one block; cut into blocks of a frame or two, the solve
+    gives the same motion to rounding."""
+    sk = model.skeleton
+    q, root = generated
+    offsets, _, pt, pm, rt, rm = _moved_targets(sk, q, root)
+    args = (q, root, offsets, sk.parents, pt, pm, rt, rm)
+    one = exact.meet_constraints(*args, keyframes=[0, T - 1], radius=RADIUS)
+    monkeypatch.setattr(exact, "BLOCK_ROWS", 3)
+    many = exact.meet_constraints(*args, keyframes=[0, T - 1], radius=RADIUS)
+    torch.testing.assert_close(many[0], one[0], atol=1e-10, rtol=0)
+    torch.testing.assert_close(many[1], one[1], atol=1e-10, rtol=0)
+
+
+def test_a_long_window_with_many_constraints_takes_little_memory(walk_motion):
+    """3,000 frames, a hand held 3.6 cm off over 400 frames and the head moved every 250 frames:
+    every constraint met, far frames untouched, in tens of MB (the whole (T, T) kernel alone was
+    72 MB; the dense system of the 1,230 rows another 12 MB, several times over)."""
+    import tracemalloc
+
+    sk = walk_motion.skeleton
+    t = 3000
+    reps = -(-t // walk_motion.num_frames)
+    q = torch.tensor(np.concatenate([walk_motion.local_rotations] * reps)[:t])
+    root = torch.tensor(np.concatenate([walk_motion.root_positions] * reps)[:t])
+    offsets = torch.tensor(sk.offsets)
+    _, gpos = forward_kinematics(quaternion_to_matrix(q), root, offsets, sk.parents)
+    pm, pt = torch.zeros(t, sk.num_joints, dtype=torch.bool), gpos.clone()
+    hand, head = sk.index("Hand_R"), sk.index("Head")
+    pm[1000:1400, hand] = True
+    pt[1000:1400, hand] += torch.tensor([0.0, 0.03, 0.02], dtype=D)
+    heads = [f for f in range(100, t, 250) if not 990 < f < 1410]
+    pm[heads, head] = True
+    pt[heads, head] += torch.tensor([0.05, 0.0, 0.0], dtype=D)
+    tracemalloc.start()
+    try:
+        q2, root2 = exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, keyframes=[0, t - 1])
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 48 * 2 ** 20, peak / 2 ** 20
+    pos_err, _ = exact.constraint_errors(q2, root2, offsets, sk.parents, pt, pm)
+    assert pos_err.max() < 1e-6
+    near = torch.zeros(t, dtype=torch.bool)
+    for f in pm.any(-1).nonzero()[:, 0].tolist():
+        near[max(0, f - RADIUS + 1):f + RADIUS] = True
+    assert torch.equal(q2[~near], q[~near]) and torch.equal(root2[~near], root[~near])

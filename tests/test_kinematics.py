@@ -123,3 +123,84 @@ def test_global_positions_equal_fk_positions():
     offsets = torch.randn(8, 3, generator=g, dtype=torch.float64)
     grot, gpos = forward_kinematics(local, root, offsets, parents)
     torch.testing.assert_close(global_positions(grot, root, offsets, parents), gpos)
+
+
+# ---- the NumPy twin (kinematics_np.py) against the torch versions, float64 ------------------
+
+def _rotations_and_vectors(seed=0):
+    """Random quaternions (64, 4), not normalised, and axis-angle vectors (64, 3): angles over
+    (0, pi), some tiny (the series branch), some near pi (the quaternion branch), and 0."""
+    g = torch.Generator().manual_seed(seed)
+    q = torch.randn(64, 4, generator=g, dtype=torch.float64) * 3
+    axis = torch.nn.functional.normalize(torch.randn(64, 3, generator=g, dtype=torch.float64), dim=-1)
+    angle = torch.rand(64, 1, generator=g, dtype=torch.float64) * (np.pi - 1e-3)
+    angle[:6, 0] = torch.tensor([0.0, 1e-12, 1e-8, 1e-5, 2e-4, 1e-3], dtype=torch.float64)
+    angle[6:10, 0] = torch.tensor([2.7, 3.0, 3.1, np.pi - 1e-6], dtype=torch.float64)
+    return q, axis * angle
+
+
+def test_numpy_rotation_conversions_match_the_torch_ones():
+    """To rounding (1e-12; they differ by a few 1e-16), in both branches of matrix_to_axis_angle:
+    the trace's (every angle below ~2.69 rad) and the quaternion's (some angle near pi)."""
+    from betweener.core import kinematics_np as knp
+    from betweener.core.rotations import (
+        axis_angle_to_matrix,
+        matrix_to_axis_angle,
+        matrix_to_quaternion,
+        quaternion_standardize,
+    )
+
+    def close(a, b):
+        np.testing.assert_allclose(a, b.numpy() if isinstance(b, torch.Tensor) else b, atol=1e-12, rtol=0)
+
+    q, v = _rotations_and_vectors()
+    R, Rv = quaternion_to_matrix(q), axis_angle_to_matrix(v)
+    close(knp.quaternion_to_matrix(q.numpy()), R)
+    close(knp.matrix_to_quaternion(R.numpy()), matrix_to_quaternion(R))
+    close(knp.axis_angle_to_matrix(v.numpy()), Rv)
+    close(knp.matrix_to_axis_angle(Rv.numpy()[:6]), matrix_to_axis_angle(Rv[:6]))      # near 0: the trace
+    close(knp.matrix_to_axis_angle(Rv.numpy()[10:]), matrix_to_axis_angle(Rv[10:]))    # below 2.69 rad: the trace
+    close(knp.matrix_to_axis_angle(Rv.numpy()), matrix_to_axis_angle(Rv))              # near pi: the quaternion
+    # round trips: quaternion -> matrix -> canonical unit quaternion, axis-angle -> matrix -> axis-angle
+    close(knp.matrix_to_quaternion(knp.quaternion_to_matrix(q.numpy())),
+          quaternion_standardize(torch.nn.functional.normalize(q, dim=-1)))
+    close(knp.matrix_to_axis_angle(knp.axis_angle_to_matrix(v.numpy())), v)
+    close(knp.matrix_to_axis_angle(knp.axis_angle_to_matrix(v.numpy()[10:])), v[10:])
+    assert knp.matrix_to_quaternion(R.numpy()).shape == (64, 4) and knp.quaternion_to_matrix(q.numpy()).shape == (64, 3, 3)
+
+
+def test_numpy_vector_helpers():
+    from betweener.core import kinematics_np as knp
+
+    g = np.random.default_rng(0)
+    u, v, m = g.normal(size=(5, 3)), g.normal(size=(5, 3)), g.normal(size=(5, 3, 3))
+    np.testing.assert_allclose(knp.skew(v) @ u[..., None], np.cross(v, u)[..., None], atol=1e-15)
+    np.testing.assert_allclose(knp.matrix_apply(m, u), np.einsum("nij,nj->ni", m, u), atol=1e-15)
+    np.testing.assert_allclose(knp.dot(u, v), np.einsum("ni,ni->n", u, v), atol=1e-15)
+    np.testing.assert_allclose(knp.norm(u), np.linalg.norm(u, axis=-1), atol=1e-15)
+    np.testing.assert_array_equal(knp.transpose(m), m.transpose(0, 2, 1))
+    np.testing.assert_array_equal(knp.ancestry((-1, 0, 1, 0)), [[1, 0, 0, 0], [1, 1, 0, 0], [1, 1, 1, 0], [1, 0, 0, 1]])
+    levels = knp.depth_levels((-1, 0, 1, 0, 3, 4))
+    assert [(list(js), list(ps)) for js, ps in levels] == [([1, 3], [0, 0]), ([2, 4], [1, 3]), ([5], [4])]
+
+
+def test_numpy_kinematics_match_the_torch_ones():
+    from betweener.core import kinematics_np as knp
+
+    parents, offsets = _random_chain(j=9, seed=3)
+    g = torch.Generator().manual_seed(3)
+    local = quaternion_to_matrix(random_quaternion((4, 5, len(parents)), generator=g, dtype=torch.float64))
+    root = torch.randn(4, 5, 3, generator=g, dtype=torch.float64)
+    grot, gpos = forward_kinematics(local, root, offsets, parents)
+    before = local.numpy().copy()
+    G, P = knp.forward_kinematics(local.numpy(), root.numpy(), offsets.numpy(), tuple(parents))
+    np.testing.assert_allclose(G, grot.numpy(), atol=1e-13, rtol=0)
+    np.testing.assert_allclose(P, gpos.numpy(), atol=1e-13, rtol=0)
+    np.testing.assert_allclose(knp.local_to_global(local.numpy(), tuple(parents)), local_to_global(local, parents).numpy(),
+                               atol=1e-13, rtol=0)
+    np.testing.assert_allclose(knp.global_to_local(grot.numpy(), tuple(parents)), global_to_local(grot, parents).numpy(),
+                               atol=1e-13, rtol=0)
+    # round trip, and the inputs untouched
+    np.testing.assert_allclose(knp.global_to_local(knp.local_to_global(local.numpy(), tuple(parents)), tuple(parents)),
+                               local.numpy(), atol=1e-13, rtol=0)
+    np.testing.assert_array_equal(local.numpy(), before)

@@ -11,9 +11,10 @@ meters, quaternions (w, x, y, z), rotation matrices act on column vectors,
 arrays are ``(..., T, J, C)``, joints are in topological order
 (``parents[i] < i``). The public functions take and return torch tensors
 (float64 recommended; the result has the input's dtype and device) and never
-modify their inputs. Inside they run on float64 NumPy arrays: the arrays are
-tiny (tens of frames, ~20 joints), where NumPy's per-call overhead is several
-times below torch's, and the whole post-pass has to fit in a few
+modify their inputs. Inside they run on float64 NumPy arrays (the rotation
+and kinematics helpers of ``kinematics_np.py``): the arrays are small (tens
+to hundreds of frames, ~20 joints), where NumPy's per-call overhead is
+several times below torch's, and the whole post-pass has to fit in a few
 milliseconds.
 
 How a motion is corrected (:func:`meet_constraints`): one solve for the
@@ -38,9 +39,9 @@ whole window, not one per frame.
   constraint row (3 per position, 3 per rotation) of every frame is one
   equation in those combinations; their minimum-norm solution, each degree
   of freedom weighed by its stiffness (the root's shift and turn move the
-  whole body, so they are stiff), is a dense system with one row per
-  constraint row. Gauss-Newton repeats it until every constraint is met to
-  1e-7 m and rad. Two nearby constraints share one smooth correction, where
+  whole body, so they are stiff), is a system with one row per constraint
+  row. Gauss-Newton repeats it until every constraint is met to 1e-7 m and
+  rad. Two nearby constraints share one smooth correction, where
   solving each frame alone and blending the corrections made each pull its
   neighbours off again. Against the network's own motion, on 200 validation
   windows with 5% constraints: mean jerk +1.1% and foot skating +2.2%, where
@@ -65,6 +66,22 @@ whole window, not one per frame.
   down elsewhere stays put there.
 - Last, each rotation constraint is set exactly by the joint's own local
   rotation (what Gauss-Newton left is rounding).
+
+Bounded work: time and memory grow linearly with the frames and with the
+constraints (for a given radius and constraints per frame), never with
+their square. A kernel column
+is needed only within ``radius`` frames of its frame, so only that band of
+the kernel is computed (a banded L D L' factorisation and Takahashi's
+recurrence for the inverse's band, ``_inverse_band``) and cached, the cache
+bounded by bytes (``KERNEL_CACHE_BYTES``). Two rows couple only where one's
+column reaches the other's frame, so the system is block-tridiagonal over
+blocks of frames (``_blocks``) and is solved block by block, never formed
+whole. On 1,000 frames with 2,000 position constraints that is seconds and
+tens of MB, where the dense system took minutes and most of a GB
+(``benchmarks/exact_limits.py``). Every Gauss-Newton step is still one step
+for the whole window, cut as a whole to MAX_STEP: with thousands of
+constraints, some of them contradictory, the largest turn anywhere shortens
+every step, and 20 steps leave many constraints unmet.
 """
 
 from __future__ import annotations
@@ -133,8 +150,10 @@ ROTATION_TOLERANCE = 1e-7       # ... and this (rad)
 # the default radius of 6)
 KERNEL_CACHE_BYTES = 32 * 2 ** 20
 # rows of the system solved together, at least: the system is block-tridiagonal over blocks of frames
-# (those of a block reach no farther than the next block), solved block by block
-BLOCK_ROWS = 192
+# (those of a block reach no farther than the next block), solved block by block (1,000 frames with
+# 2,000 position constraints, on 2 busy cores: 13.8 s at 192 rows, 8.8 s at 96, 7.0 s at 48, 6.4 s at 24;
+# fewer rows, more Python per block)
+BLOCK_ROWS = 48
 
 
 # ---- torch <-> NumPy ---------------------------------------------------------
@@ -233,6 +252,15 @@ class _BytesCache:
         with self._lock:
             self._items.clear()
 
+    def __len__(self) -> int:
+        return len(self._items)
+
+    @property
+    def nbytes(self) -> int:
+        """The bytes of the arrays kept."""
+        with self._lock:
+            return sum(v.nbytes for v in self._items.values())
+
 
 _KERNELS = _BytesCache(KERNEL_CACHE_BYTES)
 
@@ -312,12 +340,22 @@ def _kernel_band(length: int, keys: tuple[int, ...], width: int) -> np.ndarray:
     return _KERNELS.get((length, keys, width), make)
 
 
-class _Columns(NamedTuple):
+class _Columns:
     """The correction of each constrained frame over the window (module docstring), banded: column
-    i is ``values[i, width + d]`` at frame ``frames[i] + d`` and 0 farther than ``width`` frames."""
-    frames: np.ndarray      # (F,) the constrained frames, ascending
-    width: int
-    values: np.ndarray      # (F, 2 width + 1)
+    i is ``values[i, width + d]`` at frame ``frames[i] + d`` and 0 farther than ``width`` frames.
+    ``reach`` (N,): the frames where some column is above 0, ascending (the frames a solve changes)."""
+
+    def __init__(self, frames: np.ndarray, width: int, values: np.ndarray):
+        self.frames, self.width, self.values = frames, width, values    # (F,), (F, 2 width + 1)
+        t = frames[:, None] + np.arange(-width, width + 1)[None, :]        # (F, 2 width + 1) each entry's frame
+        self.reach = np.unique(t[values > 0])
+        # the entries on frames in reach, by frame: spread() sums each run
+        inside = np.zeros(int(t.max()) + 1 if t.size else 0, bool)
+        inside[self.reach] = True
+        keep = (t >= 0) & inside[np.clip(t, 0, None)] & (values != 0)
+        by = np.argsort(t[keep], kind="stable")
+        self._entry = np.nonzero(keep.ravel())[0][by]                       # into values.ravel()
+        self._starts = np.nonzero(np.diff(t[keep][by], prepend=-1))[0]    # each reach frame's first entry
 
     def at(self, rows: np.ndarray, of: np.ndarray) -> np.ndarray:
         """(len(rows), len(of)): column ``of[b]`` at frame ``frames[rows[a]]`` (indices into frames)."""
@@ -325,25 +363,16 @@ class _Columns(NamedTuple):
         w = self.width
         return np.where(np.abs(d) <= w, self.values[of[None, :], np.clip(d, -w, w) + w], 0.0)
 
-    def spread(self, per_frame: np.ndarray, length: int) -> np.ndarray:
-        """(T, D): the sum of each column times its row of ``per_frame`` (F, D)."""
-        out = np.zeros((length, per_frame.shape[1]))
-        for d in range(-self.width, self.width + 1):
-            t = self.frames + d
-            ok = (t >= 0) & (t < length)
-            out[t[ok]] += self.values[ok, self.width + d, None] * per_frame[ok]
-        return out
-
-    def reach(self) -> np.ndarray:
-        """The frames where some column is above 0, ascending."""
-        t = self.frames[:, None] + np.arange(-self.width, self.width + 1)[None, :]
-        return np.unique(t[self.values > 0])
+    def spread(self, per_frame: np.ndarray) -> np.ndarray:
+        """(N, D): on each frame in reach, the sum of each column times its row of ``per_frame`` (F, D)."""
+        parts = self.values.ravel()[self._entry, None] * per_frame[self._entry // self.values.shape[1]]
+        return np.add.reduceat(parts, self._starts, axis=0)
 
 
 def _columns(frames: np.ndarray, length: int, keys: Sequence[int], spans: np.ndarray) -> _Columns:
     """The kernel column of each constrained frame (F,), 1 at its frame and 0 from ``spans`` (F,)
     frames away (see the module docstring)."""
-    width = int(max(0, min(length - 1, math.ceil(float(spans.max())) - 1)))  # the falloff is 0 from spans away
+    width = int(max(0, min(length, math.ceil(min(float(spans.max()), length))) - 1))  # 0 from spans away
     d = np.arange(-width, width + 1, dtype=np.float64)[None, :]
     r = spans[:, None].astype(np.float64)
     fall = np.where(np.abs(d) < r, 0.5 * (1 + np.cos(math.pi * d / np.maximum(r, 1e-300))), 0.0)
@@ -369,21 +398,19 @@ def _path_child(parents: tuple[int, ...]) -> np.ndarray:
     return out
 
 
-def _blocks(row_frame: np.ndarray, columns: _Columns) -> list[np.ndarray]:
+def _blocks(row_frame: np.ndarray, columns: _Columns) -> tuple[np.ndarray, np.ndarray]:
     """The rows (R,) of the system (``row_frame``: index of each row's frame) in blocks: frame order,
     each frame's rows in one block, at least BLOCK_ROWS rows a block, and every block but the last
     spanning ``columns.width`` frames or more, so that no row of block i reaches one of block i + 2
-    (block-tridiagonal)."""
+    (block-tridiagonal). Returns the rows in that order (R,) and where each block starts in it, and
+    the last block ends (m + 1,)."""
     order = np.argsort(row_frame, kind="stable")
     f = columns.frames[row_frame[order]]
-    out, start = [], 0
-    for end in [*(np.nonzero(np.diff(f))[0] + 1).tolist(), len(f)]:
-        if end - start >= BLOCK_ROWS and f[end - 1] - f[start] >= columns.width:
-            out.append(order[start:end])
-            start = end
-    if start < len(f):
-        out.append(order[start:])
-    return out
+    bounds = [0]
+    for end in (np.nonzero(np.diff(f))[0] + 1).tolist():
+        if end - bounds[-1] >= BLOCK_ROWS and f[end - 1] - f[bounds[-1]] >= columns.width:
+            bounds.append(end)
+    return order, np.array(bounds + [len(f)])
 
 
 class _System:
@@ -392,37 +419,45 @@ class _System:
     a's frame, kept per block (diagonal, above, below), never the whole (R, R)."""
 
     def __init__(self, row_frame: np.ndarray, columns: _Columns):
-        self.blocks = _blocks(row_frame, columns)
-        rows = [row_frame[b] for b in self.blocks]
+        self.order, self.bounds = _blocks(row_frame, columns)
+        self.starts = np.nonzero(np.diff(row_frame[self.order], prepend=-1))[0]   # each frame's first row
+        b, f = self.bounds, row_frame[self.order]
+        rows = [f[b[i]:b[i + 1]] for i in range(len(b) - 1)]
         self.couple = [(columns.at(r, r), columns.at(r, rows[i + 1]) if i + 1 < len(rows) else None,
                         columns.at(r, rows[i - 1]) if i else None) for i, r in enumerate(rows)]
+
+    def per_frame(self, rows: np.ndarray) -> np.ndarray:
+        """(F, ...): the sum of ``rows`` (R, ...) over each frame's rows."""
+        return np.add.reduceat(rows[self.order], self.starts, axis=0)
 
     def solve(self, weighted: np.ndarray, jac: np.ndarray, diag: np.ndarray, rhs: np.ndarray) -> np.ndarray:
         """Block LU without pivoting between blocks (within a block, LAPACK's): the system is close to
         a symmetric positive definite one times a positive diagonal (the kernel's columns scaled to 1
         at their frames)."""
-        blocks, m = self.blocks, len(self.blocks)
+        o, b, m = self.order, self.bounds, len(self.bounds) - 1
+        weighted, jac, diag, rhs = weighted[o], jac[o], diag[o], rhs[o]
         ahead, first = [None] * m, [None] * m       # A_i^-1 U_i and A_i^-1 y_i, A_i and y_i after elimination
-        for i, rows in enumerate(blocks):
+        for i in range(m):
+            rows = slice(b[i], b[i + 1])
             a = (weighted[rows] @ jac[rows].T) * self.couple[i][0]
-            a[np.arange(len(rows)), np.arange(len(rows))] += diag[rows]
+            a[np.arange(b[i + 1] - b[i]), np.arange(b[i + 1] - b[i])] += diag[rows]
             y = rhs[rows]
             if i:
-                below = (weighted[rows] @ jac[blocks[i - 1]].T) * self.couple[i][2]
+                below = (weighted[rows] @ jac[b[i - 1]:b[i]].T) * self.couple[i][2]
                 a -= below @ ahead[i - 1]
                 y = y - below @ first[i - 1]
             if i + 1 < m:
-                above = (weighted[rows] @ jac[blocks[i + 1]].T) * self.couple[i][1]
+                above = (weighted[rows] @ jac[b[i + 1]:b[i + 2]].T) * self.couple[i][1]
                 both = np.linalg.solve(a, np.concatenate([above, y[:, None]], 1))
                 ahead[i], first[i] = both[:, :-1], both[:, -1]
             else:
                 first[i] = np.linalg.solve(a, y)
         lam = np.empty(len(rhs))
         x = first[-1]
-        lam[blocks[-1]] = x
+        lam[o[b[-2]:]] = x
         for i in range(m - 2, -1, -1):
             x = first[i] - ahead[i] @ x
-            lam[blocks[i]] = x
+            lam[o[b[i]:b[i + 1]]] = x
         return lam
 
 
@@ -480,7 +515,7 @@ def _solve_window(L, x, offsets, parents, frames, pt, pm, rt, rm, columns: _Colu
     diag = np.full(len(rows.row_frame), DAMPING)
     diag[:3 * cp] += np.repeat(softness[pf, pj], 3)
     changed = np.nonzero(rows.need | rows.need[np.maximum(parents, 0)])[0]   # turned, or a turned joint's child
-    reach = columns.reach()
+    reach = columns.reach
     hard = softness[pf, pj] == 0                                             # (cp,): soft rows only shape the correction
     shared = np.bincount(rows.row_frame, minlength=len(frames))[pf] > 3      # (cp,) more than one row in its frame
     for step in range(ITERATIONS):
@@ -511,9 +546,7 @@ def _solve_window(L, x, offsets, parents, frames, pt, pm, rt, rm, columns: _Colu
         weighted = jac / rows.stiff                                          # (R, D)
         lam = system.solve(weighted, jac, diag, np.concatenate([e_pos.reshape(-1),
                                                                  ROTATION_ROW_SCALE * e_rot.reshape(-1)]))
-        per_frame = np.zeros((len(frames), 3 * nd + 3))
-        np.add.at(per_frame, rows.row_frame, weighted * lam[:, None])
-        delta = columns.spread(per_frame, len(L))[reach]                     # (n_reach, D)
+        delta = columns.spread(system.per_frame(weighted * lam[:, None]))    # (n_reach, D)
         turn = delta[:, :3 * nd].reshape(-1, nd, 3)
         scale = min(1.0, MAX_STEP / max(float(norm(turn).max(initial=0.0)), 1e-300))
         G = local_to_global(L[reach], parents)
@@ -671,7 +704,15 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
     with _threadpools().limit(limits=1, user_api="blas"):
         _solve_window(L, x, off, parents, frames, pt[frames], pm[frames], rt[frames], rm[frames], columns,
                       soft[frames])
-    idx = columns.reach()
+    q, x = _changed(q_in, L0, x0, L, x, columns.reach)
+    return _tensor(q, local_rotations), _tensor(x, root_positions)
+
+
+def _changed(q_in: np.ndarray, L0: np.ndarray, x0: np.ndarray, L: np.ndarray, x: np.ndarray,
+             idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The solved motion L (T, J, 3, 3), x (T, 3) on the frames ``idx`` the correction reaches, as
+    quaternions on the input's (q_in (T, J, 4)) side of the sphere; every entry the solve left alone
+    (same matrix as L0, root as x0) keeps the input's bits."""
     q = q_in.copy()
     new_q = matrix_to_quaternion(L[idx])
     new_q = np.where(dot(new_q, q_in[idx])[..., None] < 0, -new_q, new_q)    # the input's hemisphere
@@ -679,7 +720,7 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
     q[idx] = np.where(moved, new_q, q_in[idx])
     x_out = x0.copy()
     x_out[idx] = x[idx]
-    return _tensor(q, local_rotations), _tensor(x_out, root_positions)
+    return q, x_out
 
 
 def _targets(t: int, nj: int, position_targets, position_mask, rotation_targets,

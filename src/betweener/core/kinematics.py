@@ -3,6 +3,8 @@
 Rotations here are matrices (..., J, 3, 3) acting on column vectors; see
 ``rotations.py`` for the conventions. ``parents`` is in topological order
 (``parents[i] < i``), so one pass from the root outwards suffices.
+``kinematics_np.py`` is the float64 NumPy twin of these functions and of the
+rotation conversions (for the exact post-pass, ``exact.py``).
 """
 
 from __future__ import annotations
