@@ -1,4 +1,4 @@
-"""Hostile and broken motion files (issue 21): a one-line error or a valid motion, never a traceback."""
+"""Hostile and broken motion files and requests (issue 21): a one-line error or a valid result, never a traceback."""
 
 import io
 import json
@@ -12,6 +12,8 @@ from hypothesis import strategies as st
 
 from betweener.formats.jsontext import MAX_DEPTH, json_depth, parse_json
 from betweener.formats.motion import MAX_ARRAY_BYTES, Motion, load_motion
+from betweener.rig.inference import request_from_motion
+from betweener.rig.request import RequestArrays, RequestError, parse_request
 
 
 @pytest.fixture(scope="module")
@@ -140,3 +142,39 @@ def test_fuzzed_npz_motions_give_a_motion_or_a_one_line_error(tmp_path, motion, 
     path = tmp_path / "fuzz.npz"
     path.write_bytes(buffer.getvalue())
     _one_line_error(path)
+
+
+# ---- requests -----------------------------------------------------------------
+
+
+def _request_answer(data, skeleton):
+    """parse_request's answer: the arrays, or the message of its RequestError (never another error)."""
+    try:
+        return parse_request(data, skeleton)
+    except RequestError as e:
+        assert str(e) and "Traceback" not in str(e)
+        return str(e)
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(path=st.lists(st.sampled_from(["frames", "keyframes", "constraints", "options", "fps", "format", 0, 1,
+                                      "frame", "joint", "position", "rotation", "contact", "radius",
+                                      "rotations", "root_position", "exact", "Hand_L"]), min_size=1, max_size=4),
+       value=_json_values)
+def test_fuzzed_requests_give_arrays_or_a_request_error(motion, path, value):
+    request = request_from_motion(motion, 10, 20, positions=[(5, "Hand_L")], rotations=[(7, "Head")])
+    request = json.loads(json.dumps(request))
+    node = request
+    for key in path[:-1]:  # walk as far as the path exists, then replace what is there
+        child = node.get(key) if isinstance(node, dict) else node[key] if isinstance(key, int) and \
+            isinstance(node, list) and key < len(node) else None
+        if not isinstance(child, (dict, list)):
+            break
+        node = child
+    key = path[-1]
+    if isinstance(node, dict):
+        node[key if isinstance(key, str) else str(key)] = value
+    elif isinstance(key, int) and key < len(node):
+        node[key] = value
+    answer = _request_answer(request, motion.skeleton)
+    assert isinstance(answer, (RequestArrays, str))
