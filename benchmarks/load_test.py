@@ -24,6 +24,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 import httpx
 import websockets
@@ -37,14 +38,15 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-async def _drag(base: str, seconds: float, rate: float, frames: int, stats: dict) -> None:
-    async with httpx.AsyncClient(base_url=base, timeout=30) as http:
+async def _drag(base: str, token: str, seconds: float, rate: float, frames: int, stats: dict) -> None:
+    async with httpx.AsyncClient(base_url=base, timeout=30, headers={"Authorization": f"Bearer {token}"}) as http:
         r = await http.post("/api/sessions", json={"frames": frames})
         r.raise_for_status()
         sid = r.json()["id"]
     sent: dict[int, float] = {}
     answered = asyncio.Event()  # set when the newest message sent so far has its answer
-    async with websockets.connect(f"{base.replace('http', 'ws')}/api/sessions/{sid}/live", max_size=2 ** 24) as ws:
+    live = f"{base.replace('http', 'ws')}/api/sessions/{sid}/live?token={token}"
+    async with websockets.connect(live, max_size=2 ** 24) as ws:
         async def receive():
             while True:
                 reply = json.loads(await ws.recv())
@@ -75,10 +77,10 @@ async def _drag(base: str, seconds: float, rate: float, frames: int, stats: dict
             reader.cancel()
 
 
-async def _run(base: str, sessions: int, seconds: float, rate: float, frames: int) -> dict:
+async def _run(base: str, token: str, sessions: int, seconds: float, rate: float, frames: int) -> dict:
     stats = {"sent": 0, "answered": 0, "errors": [], "rtt": []}
     started = time.perf_counter()
-    results = await asyncio.gather(*(_drag(base, seconds, rate, frames, stats) for _ in range(sessions)),
+    results = await asyncio.gather(*(_drag(base, token, seconds, rate, frames, stats) for _ in range(sessions)),
                                    return_exceptions=True)
     failures = [repr(r) for r in results if isinstance(r, BaseException)]
     rtt = sorted(stats["rtt"])
@@ -107,17 +109,20 @@ def main() -> int:
         cmd = [sys.executable, "-m", "betweener", "serve", "--port", str(port), "--projects", projects]
         if args.checkpoint:
             cmd += ["--checkpoint", args.checkpoint]
-        server = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        # the server writes its token to <runtime>/server-<port>.json (docs/rig.md, Security)
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", "BETWEENER_RUNTIME_DIR": os.path.join(projects, ".runtime")}
+        server = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, env=env)
         try:
             for _ in range(600):
                 try:
-                    httpx.get(f"{base}/api/info", timeout=1).raise_for_status()
+                    token = json.loads((Path(projects) / ".runtime" / f"server-{port}.json").read_text())["token"]
+                    httpx.get(f"{base}/api/info", timeout=1, headers={"Authorization": f"Bearer {token}"}).raise_for_status()
                     break
-                except httpx.HTTPError:
+                except (httpx.HTTPError, OSError, ValueError, KeyError):
                     time.sleep(0.1)
             else:
                 raise SystemExit("the server did not start")
-            res = asyncio.run(_run(base, args.sessions, args.seconds, args.rate, args.frames))
+            res = asyncio.run(_run(base, token, args.sessions, args.seconds, args.rate, args.frames))
         finally:
             server.terminate()
             server.wait(10)

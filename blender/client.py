@@ -7,12 +7,21 @@ calls while jobs are pending (bpy data may only be touched there). Jobs that
 share a ``coalesce`` key replace each other while waiting, so a drag sends
 only its newest position. A server that cannot be reached fails the job with
 one message naming the command that starts it.
+
+Every call carries the server's per-launch token (``Authorization: Bearer``,
+docs/rig.md "Security"): the one in the server URL if it has ``?token=`` (the
+address ``betweener serve`` prints, for a server on another machine), otherwise
+the one a server on this machine wrote to ``~/.betweener/server-<port>.json``
+(``$BETWEENER_RUNTIME_DIR`` instead of ``~/.betweener``), read at each call so a
+restarted server's new token is picked up.
 """
 
 from __future__ import annotations
 
 import atexit
+import ipaddress
 import json
+import os
 import queue
 import threading
 import time
@@ -30,11 +39,40 @@ class ServerError(Exception):
     """A failed call; the message is what the artist sees."""
 
 
+def _loopback(host: str) -> bool:
+    try:
+        return host == "localhost" or ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def server_file(port: int) -> str:
+    """Where a server on this machine keeps its URL and token (the server's guard.server_file)."""
+    folder = os.environ.get("BETWEENER_RUNTIME_DIR") or os.path.join(os.path.expanduser("~"), ".betweener")
+    return os.path.join(folder, f"server-{port}.json")
+
+
 class Server:
-    """The REST API of one server (docs/rig.md), e.g. ``Server("http://127.0.0.1:8000")``."""
+    """The REST API of one server (docs/rig.md), e.g. ``Server("http://127.0.0.1:8000")``, or
+    ``Server("http://studio:8000/?token=...")`` as ``betweener serve`` prints it."""
 
     def __init__(self, url: str):
-        self.url = url.rstrip("/")
+        parts = urllib.parse.urlsplit(url.strip())
+        self.given_token = urllib.parse.parse_qs(parts.query).get("token", [None])[0]
+        self.url = urllib.parse.urlunsplit((parts.scheme, parts.netloc, parts.path, "", "")).rstrip("/")
+
+    def token(self) -> str | None:
+        """The token to send: the URL's, or the one in this machine's server file for a loopback URL."""
+        if self.given_token:
+            return self.given_token
+        parts = urllib.parse.urlsplit(self.url)
+        if not _loopback(parts.hostname or ""):  # never send this machine's token elsewhere
+            return None
+        try:
+            with open(server_file(parts.port or 80)) as f:
+                return json.load(f).get("token")
+        except (OSError, ValueError, AttributeError):
+            return None
 
     def start_command(self) -> str:
         port = urllib.parse.urlsplit(self.url).port or 8000
@@ -47,6 +85,9 @@ class Server:
             data, headers = body.encode(), {"Content-Type": "text/plain"}
         elif body is not None:
             data, headers = json.dumps(body).encode(), {"Content-Type": "application/json"}
+        token = self.token()
+        if token:
+            headers["Authorization"] = f"Bearer {token}"
         request = urllib.request.Request(self.url + path, data=data, method=method, headers=headers)
         try:
             with urllib.request.urlopen(request, timeout=TIMEOUT_S) as reply:
@@ -58,6 +99,10 @@ class Server:
                 detail = e.reason
             if e.code == 404 and str(detail).startswith("session:"):
                 detail += " (the server was restarted or closed it: press Set up again)"
+            if e.code == 401:
+                detail += (f" (no token for {self.url}: a server on this machine writes it to "
+                           f"{server_file(urllib.parse.urlsplit(self.url).port or 80)}; for another machine, "
+                           "paste the URL it printed, with ?token=, as the Server)")
             raise ServerError(f"{method} {path}: {detail}") from None
         except (urllib.error.URLError, OSError) as e:
             raise ServerError(f"The Betweener server is not running at {self.url} ({getattr(e, 'reason', e)}); "

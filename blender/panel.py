@@ -42,7 +42,9 @@ def _redraw(self, context) -> None:
 
 class BetweenerSettings(bpy.types.PropertyGroup):
     server_url: StringProperty(name="Server", default="http://127.0.0.1:8000",
-                               description="A running `betweener serve` (it listens on localhost)")
+                               description="A running `betweener serve` (on this machine its token is read from "
+                                           "~/.betweener/server-PORT.json; for another machine, paste the URL it "
+                                           "prints, with ?token=)")
     session_id: StringProperty(name="Session")
     status: StringProperty(name="Status", description="The last error, empty when all went well")
     skeleton_json: StringProperty(description="The model's skeleton, /api/info")

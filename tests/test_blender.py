@@ -58,11 +58,13 @@ def server_without_editor(tmp_path):
         yield server
 
 
-def _run_scenario(blender_python: Path, url: str, tmp_path: Path, mode: str, stop=None) -> dict:
-    """Run tests/blender_scenario.py in ``mode``; ``stop()`` is called when it asks for the server
-    to be stopped. Returns its report."""
+def _run_scenario(blender_python: Path, server, tmp_path: Path, mode: str, stop=None) -> dict:
+    """Run tests/blender_scenario.py in ``mode`` against ``server`` (servers.RunningServer: the add-on
+    finds its token in the server file of its runtime folder); ``stop()`` is called when it asks for
+    the server to be stopped. Returns its report."""
     report = tmp_path / "report.json"
-    env = {**os.environ, "BETWEENER_URL": url, "BETWEENER_ZIP": str(build_addon_zip(tmp_path / "betweener.zip")),
+    env = {**os.environ, **server.env, "BETWEENER_URL": server.url,
+           "BETWEENER_ZIP": str(build_addon_zip(tmp_path / "betweener.zip")),
            "BETWEENER_REPORT": str(report), "BETWEENER_SCENARIO": mode,
            "BLENDER_USER_RESOURCES": str(tmp_path / "blender-user")}
     run = subprocess.Popen([str(blender_python), str(SCENARIO)], env=env, cwd=tmp_path, text=True,
@@ -103,13 +105,13 @@ def test_addon_zip_is_an_extension_without_torch(tmp_path):
 
 
 def test_addon_in_headless_blender(blender_python, server, tmp_path):
-    url, proc = server
+    _, proc = server
 
     def stop():
         proc.terminate()
         proc.wait(timeout=10)
 
-    r = _run_scenario(blender_python, url, tmp_path, "full", stop)
+    r = _run_scenario(blender_python, server, tmp_path, "full", stop)
     render = r.pop("render")
     assert r["addon"]["enabled"]
     setup = r["setup"]
@@ -157,8 +159,7 @@ def test_addon_in_headless_blender(blender_python, server, tmp_path):
 
 
 def test_editing_mode_degrades_without_an_editing_model(blender_python, server_without_editor, tmp_path):
-    url, _ = server_without_editor
-    e = _run_scenario(blender_python, url, tmp_path, "no-editing-model")["editing"]
+    e = _run_scenario(blender_python, server_without_editor, tmp_path, "no-editing-model")["editing"]
     assert e["can_edit"] is False and e["poll"] is False
     assert "no editing model" in e["error"]  # the operator refuses with the reason, the rig still works
     assert e["keys"] == 87 * 30

@@ -12,11 +12,12 @@ import os
 import shutil
 import subprocess
 import sys
+import urllib.error
 import urllib.request
 from pathlib import Path
 
 import pytest
-from servers import free_port, running_server
+from servers import running_server, start_server, wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
 WEB = ROOT / "web"
@@ -33,14 +34,19 @@ def editor_server(tmp_path):
     ] if not ok]
     if missing:
         pytest.fail("the browser tests need " + ", ".join(missing) + ": `make test` installs them")
-    with running_server(tmp_path) as (url, _):
-        yield url
+    with running_server(tmp_path) as server:
+        yield server
 
 
 def test_editor_in_browser(editor_server, tmp_path):
     report = tmp_path / "report.json"
-    env = {**os.environ, "BETWEENER_URL": editor_server, "CHROMIUM": CHROMIUM, "BETWEENER_REPORT": str(report),
-           "BETWEENER_PYTHON": sys.executable,
+    # the server wants its token (docs/rig.md, Security): tests/editor_token.mjs opens the page at
+    # the address with ?token= and adds the header to the tests' own REST calls
+    preload = (Path(__file__).parent / "editor_token.mjs").as_uri()
+    env = {**os.environ, "BETWEENER_URL": editor_server.url, "BETWEENER_TOKEN": editor_server.token,
+           "BETWEENER_EDITOR_URL": editor_server.editor_url, **editor_server.env,
+           "NODE_OPTIONS": f"{os.environ.get('NODE_OPTIONS', '')} --import={preload}".strip(),
+           "CHROMIUM": CHROMIUM, "BETWEENER_REPORT": str(report), "BETWEENER_PYTHON": sys.executable,
            "BETWEENER_SCREENSHOTS": os.environ.get("BETWEENER_SCREENSHOTS", str(tmp_path / "screenshots"))}
     files = sorted(str(p.relative_to(WEB)) for p in (WEB / "tests").glob("*.test.mjs"))
     assert files, "no browser tests in web/tests"
@@ -53,14 +59,17 @@ def test_editor_in_browser(editor_server, tmp_path):
 
 
 def test_edit_serves_the_editor_and_prints_its_address(tmp_path):
-    port = free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "betweener", "edit", "--no-browser", "--port", str(port),
-                             "--projects", str(tmp_path / "projects")], stdout=subprocess.PIPE, text=True)
+    proc, port, runtime = start_server(tmp_path, "--no-browser", command="edit")
     try:
         line = proc.stdout.readline()  # printed once the server accepts connections
-        assert f"http://127.0.0.1:{port}/" in line
-        page = urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10).read().decode()
+        server = wait_for(proc, port, runtime)
+        assert f"http://127.0.0.1:{port}/?token={server.token}" in line  # the address the browser opens
+        page = urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10).read().decode()  # no token needed
         assert "<title>Betweener" in page and "/assets/" in page
+        with pytest.raises(urllib.error.HTTPError) as refused:  # but the API wants it
+            urllib.request.urlopen(f"http://127.0.0.1:{port}/api/info", timeout=10)
+        assert refused.value.code == 401
+        assert "joints" in server.get("/api/info")
     finally:
         proc.terminate()
         proc.wait(timeout=10)

@@ -7,10 +7,19 @@ from fastapi.testclient import TestClient
 from betweener.rig.session import Rig
 from betweener.server.app import MAX_BODY_BYTES, create_app
 
+TOKEN = "test-token"
+
+
+def make_client(inbetweener, projects, **kwargs) -> TestClient:
+    """A client of the app that sends its token; the TestClient's Host ('testserver', also for its
+    WebSockets) is allowed as --allow-host would."""
+    app = create_app(inbetweener, projects, token=TOKEN, allow_hosts=["testserver"])
+    return TestClient(app, headers={"Authorization": f"Bearer {TOKEN}"}, **kwargs)
+
 
 @pytest.fixture
 def client(model, tmp_path):
-    with TestClient(create_app(model, tmp_path / "projects")) as c:
+    with make_client(model, tmp_path / "projects") as c:
         yield c
 
 
@@ -133,7 +142,7 @@ def test_takes_upload_and_become_keyframes(client, model, tmp_path):
 
 def test_editing_mode_over_rest(editing_model, model, tmp_path):
     Rig.new(model, frames=40).export_bvh(tmp_path / "t.bvh")
-    with TestClient(create_app(editing_model, tmp_path / "projects")) as client:
+    with make_client(editing_model, tmp_path / "projects") as client:
         sid, s = _session(client)
         assert s["can_edit"] and s["editing"] is None
         client.post(f"/api/sessions/{sid}/takes", params={"name": "walk"}, content=(tmp_path / "t.bvh").read_bytes())
@@ -155,7 +164,7 @@ def test_editing_mode_over_rest(editing_model, model, tmp_path):
         assert r.status_code == 422 and "not in editing mode" in r.json()["detail"]
         r = client.post(f"/api/sessions/{sid}/editing", json={"take": "nope"})
         assert r.status_code == 422 and "unknown take" in r.json()["detail"]
-    with TestClient(create_app(model, tmp_path / "p2")) as client:
+    with make_client(model, tmp_path / "p2") as client:
         sid, s = _session(client)
         assert not s["can_edit"]
 
@@ -219,7 +228,7 @@ def test_the_editor_is_served_at_the_root_and_the_api_still_wins(model, tmp_path
     (editor / "assets" / "app.js").write_text("console.log(1)")
     (tmp_path / "secret.txt").write_text("not yours")
     monkeypatch.setattr(server, "EDITOR", editor)
-    c = TestClient(create_app(model, tmp_path / "projects"))
+    c = make_client(model, tmp_path / "projects")
     assert "editor" in c.get("/").text
     assert c.get("/assets/app.js").text == "console.log(1)"
     assert "joints" in c.get("/api/info").json()
@@ -231,7 +240,7 @@ def test_without_a_build_the_root_says_how_to_build_it(model, tmp_path, monkeypa
     from betweener.server import app as server
 
     monkeypatch.setattr(server, "EDITOR", tmp_path / "missing")
-    page = TestClient(create_app(model, tmp_path / "projects")).get("/")
+    page = make_client(model, tmp_path / "projects").get("/")
     assert page.status_code == 200 and "make run" in page.text
 
 
@@ -248,7 +257,7 @@ def test_at_the_session_limit_the_longest_unused_unconnected_session_makes_room(
     from betweener.server import sessions
 
     monkeypatch.setattr(sessions, "MAX_SESSIONS", 3)
-    c = TestClient(create_app(model, tmp_path / "projects"))
+    c = make_client(model, tmp_path / "projects")
     a, b, d = (c.post("/api/sessions", json={"frames": 10}).json()["id"] for _ in range(3))
     c.get(f"/api/sessions/{a}")                              # a is used again: b is now the oldest
     with c.websocket_connect(f"/api/sessions/{b}/live"):     # ... but an editor is connected to b
@@ -296,7 +305,7 @@ def test_rest_and_websocket_dispatch_through_the_same_op_table(editing_model, mo
 
     assert set(LIVE_EDITS) == set(OPS) | {"regenerate"}  # every op is a WebSocket edit
     Rig.new(model, frames=40).export_bvh(tmp_path / "t.bvh")
-    with TestClient(create_app(editing_model, tmp_path / "projects")) as client:
+    with make_client(editing_model, tmp_path / "projects") as client:
         a, b = (_session(client)[0] for _ in range(2))  # a is edited over REST, b over the WebSocket
         for sid in (a, b):
             client.post(f"/api/sessions/{sid}/takes", params={"name": "walk"}, content=(tmp_path / "t.bvh").read_bytes())

@@ -71,32 +71,35 @@ def websocket_latency(model: Inbetweener, frames: int, runs: int) -> dict:
     import uvicorn
 
     from betweener.server.app import MAX_WS_MESSAGE_BYTES, create_app
+    from betweener.server.guard import new_token
 
+    token = new_token()
     with tempfile.TemporaryDirectory() as projects:
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]
-        server = uvicorn.Server(uvicorn.Config(create_app(model, projects), host="127.0.0.1", port=port,
+        server = uvicorn.Server(uvicorn.Config(create_app(model, projects, token=token), host="127.0.0.1", port=port,
                                                ws_max_size=MAX_WS_MESSAGE_BYTES, log_level="warning"))
         thread = threading.Thread(target=server.run, daemon=True)
         thread.start()
         while not server.started:
             time.sleep(0.02)
         try:
-            return asyncio.run(_round_trips(port, frames, runs))
+            return asyncio.run(_round_trips(port, frames, runs, token))
         finally:
             server.should_exit = True
             thread.join(10)
 
 
-async def _round_trips(port: int, frames: int, runs: int) -> dict:
+async def _round_trips(port: int, frames: int, runs: int, token: str) -> dict:
     import httpx
     import websockets
 
-    async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}") as http:
+    async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}", headers={"Authorization": f"Bearer {token}"}) as http:
         sid = (await http.post("/api/sessions", json={"frames": frames})).json()["id"]
     times = []
-    async with websockets.connect(f"ws://127.0.0.1:{port}/api/sessions/{sid}/live", max_size=2 ** 24) as ws:
+    live = f"ws://127.0.0.1:{port}/api/sessions/{sid}/live?token={token}"  # the server's token (guard.py)
+    async with websockets.connect(live, max_size=2 ** 24) as ws:
         for i in range(runs + 3):
             msg = {"edit": {"seq": i, "op": "set_constraint", "frame": 14, "joint": "Hand_L",
                             "position": _drag_position(i, 14), "drag": "bench"}, "curves": ["Hand_L"]}

@@ -129,10 +129,51 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_inbetween(args: argparse.Namespace) -> int:
     from betweener.rig.inference import Inbetweener, run_file
 
+    if args.character:
+        return cmd_inbetween_character(args)
     inbetweener = Inbetweener.load(args.checkpoint, args.backend, args.threads, editing_model=args.editing_model)
     n = run_file(inbetweener, args.request, args.output, args.bvh)
     print(f"{args.request} -> {args.output}: {n} motion{'s' if n != 1 else ''}"
           + (f", {args.bvh}" if args.bvh else ""))
+    return 0
+
+
+def cmd_inbetween_character(args: argparse.Namespace) -> int:
+    from betweener.formats.character import read_character, read_mapping
+    from betweener.rig.character import CharacterInbetweener, run_character_file
+    from betweener.rig.inference import Inbetweener
+
+    character = read_character(args.character, unit=_unit(args.unit) if args.unit else None, up=args.up,
+                               rest=args.rest)
+    inbetweener = Inbetweener.load(args.checkpoint, args.backend, args.threads, editing_model=args.editing_model)
+    mapping = read_mapping(args.map, character, inbetweener.skeleton.joints) if args.map else None
+    n = run_character_file(CharacterInbetweener(inbetweener, character, mapping), args.request, args.output, args.bvh)
+    print(f"{args.request} -> {args.output}: {n} motion{'s' if n != 1 else ''} on {args.character}"
+          + (f", {args.bvh}" if args.bvh else ""))
+    return 0
+
+
+def cmd_character_map(args: argparse.Namespace) -> int:
+    from betweener.formats.character import read_character, write_mapping
+    from betweener.models.registry import DEFAULT_CHECKPOINT, load_model
+    from betweener.rig.character import find_mapping, neutral_rotations, retarget_for
+
+    character = read_character(args.character, unit=_unit(args.unit) if args.unit else None, up=args.up,
+                               rest=args.rest)
+    _, skeleton, state = load_model(Path(args.checkpoint) if args.checkpoint else DEFAULT_CHECKPOINT)
+    neutral = neutral_rotations(state.get("neutral_pose"), skeleton)
+    mapping = find_mapping(character, skeleton, neutral, allow_missing=args.allow_missing)
+    scale = retarget_for(character, skeleton, neutral, mapping).scale
+    print(f"{args.character}: {character.skeleton.num_joints} bones, {character.up.upper()} up, "
+          f"{character.unit:g} m per unit; hip height {scale:.3f} x the model's")
+    width = max(len(m) for m in mapping)
+    for model_joint, bone in mapping.items():
+        print(f"  {model_joint:<{width}}  <- {bone if bone is not None else '(none: the character has no such bone)'}")
+    unmapped = len(character.skeleton.joints) - sum(b is not None for b in mapping.values())
+    print(f"  {unmapped} other bones follow their parent (they keep their rest local rotation)")
+    if args.output:
+        write_mapping(args.output, mapping, skeleton.joints, args.character)
+        print(f"wrote {args.output}: edit it to change the mapping (null: the character has no such bone)")
     return 0
 
 
@@ -169,11 +210,17 @@ def cmd_export_onnx(args: argparse.Namespace) -> int:
 def cmd_serve(args: argparse.Namespace) -> int:
     from betweener.rig.inference import Inbetweener
     from betweener.server.app import serve
+    from betweener.server.guard import remote_warning, server_file
 
-    if args.host not in ("127.0.0.1", "localhost", "::1"):
-        print(f"warning: serving on {args.host}: anyone who can reach this machine can use the rig", file=sys.stderr)
-    print(f"betweener: serving on http://{args.host}:{args.port} (API docs at /docs), projects in {args.projects}")
-    serve(Inbetweener.load(args.checkpoint, editing_model=args.editing_model), args.projects, args.host, args.port)
+    if remote_warning(args.host):
+        print(remote_warning(args.host), file=sys.stderr)
+    model = Inbetweener.load(args.checkpoint, editing_model=args.editing_model)
+
+    def ready(url: str) -> None:
+        print(f"betweener: serving on {url} (API docs at /docs; the token is also in {server_file(args.port)}), "
+              f"projects in {args.projects}", flush=True)
+
+    serve(model, args.projects, args.host, args.port, on_ready=ready, allow_hosts=args.allow_host)
     return 0
 
 
@@ -182,21 +229,24 @@ def cmd_edit(args: argparse.Namespace) -> int:
 
     from betweener.rig.inference import Inbetweener
     from betweener.server.app import EDITOR, serve
+    from betweener.server.guard import remote_warning
 
     if not (EDITOR / "index.html").exists():
         print(f"error: the editor is not built ({EDITOR} is missing): run 'make run', or "
               "'npm ci && npm run build' in web/", file=sys.stderr)
         return 1
+    if remote_warning(args.host):
+        print(remote_warning(args.host), file=sys.stderr)
     model = Inbetweener.load(args.checkpoint, editing_model=args.editing_model)
 
-    def ready(url: str) -> None:
+    def ready(url: str) -> None:  # the URL carries the token (?token=), which the page keeps for its tab
         print(f"betweener: the editor is at {url} (Ctrl+C stops it), projects in {args.projects}", flush=True)
         # without a display, webbrowser would start a text browser in this terminal
         graphical = sys.platform in ("darwin", "win32") or os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
         if not args.no_browser and graphical:
             webbrowser.open(url)
 
-    serve(model, args.projects, args.host, args.port, on_ready=ready)
+    serve(model, args.projects, args.host, args.port, on_ready=ready, allow_hosts=args.allow_host)
     return 0
 
 
@@ -409,7 +459,43 @@ request is refused with the field and the reason; nothing is written then.""")
     p.add_argument("--threads", type=int, default=DEFAULT_THREADS,
                    help=f"intra-op threads of the model (default {DEFAULT_THREADS}; more are far slower "
                         "while other work holds the cores)")
+    _add_character_options(p)
+    p.add_argument("--map", default=None, help="with --character: the mapping file (betweener character map); "
+                                               "default: the mapping found from names and shape")
     p.set_defaults(func=cmd_inbetween)
+
+
+def _add_character_options(p) -> None:
+    p.add_argument("--character", default=None, help="a character's BVH: requests and results name its bones "
+                                                     "(docs/characters.md)")
+    _add_character_file_options(p)
+
+
+def _add_character_file_options(p) -> None:
+    p.add_argument("--unit", default=None, help="the character file's unit: m, cm, mm, in or meters per unit "
+                                                "(default: guessed from its height)")
+    p.add_argument("--up", choices=("y", "z"), default=None, help="the character file's up axis (default: found "
+                                                                  "from the hierarchy, head above hips)")
+    p.add_argument("--rest", choices=("zero", "first"), default="zero",
+                   help="the character's rest pose: its zero-rotation pose (default) or its first frame")
+
+
+def _add_character(sub) -> None:
+    p = sub.add_parser("character", help="your own character: map the model's joints onto its bones",
+                       formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
+Characters (docs/characters.md). 'map' finds which of a character's bones plays each of the
+model's 21 joints, from names (Mixamo, Rigify, VRM, Unreal, ...) and from the hierarchy's
+shape, prints it for review and writes it as an editable JSON file for
+'betweener inbetween --character CHAR --map MAP.json'.""")
+    actions = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    m = actions.add_parser("map", help="find and write the bone mapping of a character")
+    m.add_argument("character", help="the character's BVH")
+    m.add_argument("-o", "--output", default=None, help="write the mapping here (betweener.character-map/1 JSON)")
+    m.add_argument("--allow-missing", action="store_true",
+                   help="write joints no bone was found for as null (the character has none) instead of failing")
+    m.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
+    _add_character_file_options(m)
+    m.set_defaults(func=cmd_character_map)
 
 
 def _add_edit_motion(sub) -> None:
@@ -521,9 +607,18 @@ out), projects under /api/projects (files in --projects only), and a
 WebSocket at /api/sessions/{id}/live for live dragging. The API is listed
 at /docs and described by /openapi.json.
 
-  betweener serve                       # http://127.0.0.1:8000, projects in ./projects
-  betweener serve --port 9000 --projects ~/shots""")
+Every API call needs the token the server prints in its URL (?token=...),
+as ?token= or the header Authorization: Bearer TOKEN; it is also written to
+~/.betweener/server-PORT.json (this user only), where the Blender add-on
+finds it. Requests must name this machine (localhost, 127.0.0.1, [::1]) as
+their Host unless --allow-host allows another name (docs/rig.md, Security).
+
+  betweener serve                       # http://127.0.0.1:8000/?token=..., projects in ./projects
+  betweener serve --port 9000 --projects ~/shots
+  betweener serve --host 0.0.0.0 --allow-host studio-pc.local   # reachable from other machines""")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
+                   help="also answer requests whose Host is NAME (repeatable; '*': any name)")
     p.add_argument("--port", type=int, default=8000)
     p.add_argument("--projects", default="projects", help="folder of the projects (default ./projects)")
     p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
@@ -540,9 +635,14 @@ curves (a sphere per frame: cyan generated, pink constrained) and the graph
 editor's rotation curves; every drag is a constraint and the motion is
 regenerated while you drag. Projects are saved in --projects.
 
-  betweener edit                          # http://127.0.0.1:8000/
+The address it opens carries the server's token (?token=...): the page keeps
+it for its tab. Open that printed address, not a bare http://127.0.0.1:8000/.
+
+  betweener edit                          # http://127.0.0.1:8000/?token=...
   betweener edit --port 9000 --no-browser # print the address only""")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
+                   help="also answer requests whose Host is NAME (repeatable; '*': any name)")
     p.add_argument("--port", type=int, default=8000)
     p.add_argument("--projects", default="projects", help="folder of the projects (default ./projects)")
     p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
@@ -589,7 +689,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"betweener {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for add in (_add_convert, _add_prepare, _add_train, _add_inbetween, _add_edit_motion, _add_eval, _add_export_onnx,
-                _add_serve, _add_edit, _add_bench, _add_blender_addon, _add_info):
+                _add_serve, _add_edit, _add_bench, _add_blender_addon, _add_info, _add_character):
         add(sub)
     return parser
 

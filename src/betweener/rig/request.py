@@ -54,6 +54,8 @@ MAX_REQUEST_FRAMES = 10_000
 MAX_SHOT_FRAMES = 1000   # an authoring session's shot (session.Rig)
 MAX_CONSTRAINTS = 100_000
 MAX_NAME = 64            # joint, take and drag names
+MAX_COORDINATE = 1e4     # m: a position (a root, a constraint, a base motion's root) lies within this of the origin
+MAX_QUAT_COMPONENT = 1e6  # a quaternion needs no larger numbers to be normalised
 KINDS = ("position", "rotation", "contact")
 
 
@@ -79,14 +81,24 @@ def _finite(v: list[float]) -> list[float]:
     return v
 
 
+def _within(limit: float, what: str):
+    def check(v: list[float]) -> list[float]:
+        if not all(abs(x) <= limit for x in v):
+            raise PydanticCustomError("magnitude", "must be numbers within +-{limit} ({what})",
+                                      {"limit": f"{limit:g}", "what": what})
+        return v
+    return AfterValidator(check)
+
+
 def _nonzero(q: list[float]) -> list[float]:
     if math.sqrt(sum(x * x for x in q)) < 1e-8:
         raise PydanticCustomError("zero_quaternion", "quaternion must not be zero")
     return q
 
 
-Vec3 = Annotated[list[float], _numbers(3, "[x, y, z]"), AfterValidator(_finite)]
-Quat = Annotated[list[float], _numbers(4, "[w, x, y, z]"), AfterValidator(_finite), AfterValidator(_nonzero)]
+Vec3 = Annotated[list[float], _numbers(3, "[x, y, z]"), AfterValidator(_finite), _within(MAX_COORDINATE, "meters")]
+Quat = Annotated[list[float], _numbers(4, "[w, x, y, z]"), AfterValidator(_finite),
+                 _within(MAX_QUAT_COMPONENT, "a rotation"), AfterValidator(_nonzero)]
 Kind = Literal["position", "rotation", "contact"]
 JointName = Annotated[str, Field(max_length=MAX_NAME)]
 Name = Annotated[str, Field(max_length=MAX_NAME)]  # a take's name, a drag's id
@@ -205,6 +217,12 @@ def raise_errors(errors: list[str], prefix: str = "") -> None:
     """RequestError listing ``errors`` (up to 20) after ``prefix``, if there are any."""
     if errors:
         raise RequestError(prefix + "; ".join(errors[:20]))
+
+
+def magnitude_errors(positions: Any, where: str) -> list[str]:
+    """An array of positions (m) must lie within MAX_COORDINATE of the origin (a take, a base motion)."""
+    worst = float(np.abs(np.asarray(positions, dtype=np.float64)).max(initial=0.0))
+    return [] if worst <= MAX_COORDINATE else [f"{where}: {worst:.3g} m is farther than {MAX_COORDINATE:g} m from the origin"]
 
 
 # ---- checks against a skeleton and a shot ------------------------------------------
@@ -387,6 +405,9 @@ def parse_base_motion(d: Any, skeleton: Skeleton, frames: int):
         arrays[key] = np.asarray(d[key], dtype=np.float64)
         if not np.isfinite(arrays[key]).all():
             raise ValueError(f"{key}: every number must be finite")
+    raise_errors(magnitude_errors(arrays["root_positions"], "root_positions"))
+    if np.abs(arrays["rotations"]).max(initial=0.0) > MAX_QUAT_COMPONENT:
+        raise ValueError(f"rotations: numbers within +-{MAX_QUAT_COMPONENT:g} expected")
     if len(arrays["rotations"]) != frames:
         raise ValueError(f"rotations: expected {frames} frames, got {len(arrays['rotations'])}")
     if arrays["rotations"].ndim == 3 and not (np.linalg.norm(arrays["rotations"], axis=-1) > 1e-6).all():

@@ -48,6 +48,7 @@ from betweener.core.kinematics import forward_kinematics
 from betweener.core.rotations import matrix_to_euler, quaternion_to_matrix
 from betweener.formats.bvh import parse_bvh
 from betweener.formats.files import atomic_write
+from betweener.formats.jsontext import parse_json
 from betweener.formats.motion import Motion, save_motion
 from betweener.rig.inference import Inbetweener
 from betweener.rig.request import (
@@ -65,6 +66,7 @@ from betweener.rig.request import (
     constraint_errors,
     frame_errors,
     joint_errors,
+    magnitude_errors,
     parse_base_motion,
     parse_request,
     raise_errors,
@@ -465,6 +467,7 @@ class Rig:
         if not m.skeleton.same_topology(self.skeleton):
             raise RequestError(f"take: the skeleton of '{name}' ({m.skeleton.num_joints} joints) is not the model's "
                                f"({self.skeleton.num_joints} joints: {', '.join(self.skeleton.joints[:4])}, ...)")
+        raise_errors(magnitude_errors(m.root_positions, f"take '{name}'"))
         self.takes[name] = Motion(self.skeleton, m.local_rotations, m.root_positions, m.fps)
         return name
 
@@ -525,9 +528,9 @@ class Rig:
     def load(cls, inbetweener: Inbetweener, path: str | Path) -> "Rig":
         path = Path(path)
         try:
-            project = json.loads(path.read_text())
-        except json.JSONDecodeError as e:
-            raise RequestError(f"{path.name}: not JSON ({e})") from None
+            project = parse_json(path.read_bytes(), path.name)  # not too deep, no NaN or Infinity
+        except ValueError as e:
+            raise RequestError(str(e)) from None
         return cls.from_project(inbetweener, project)
 
     # ---- checks and conversions ---------------------------------------------------

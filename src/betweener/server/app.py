@@ -14,9 +14,11 @@
   ``web/`` by the install script; the API works without it).
 
 Every body is validated (schemas.py, on the types of rig/request.py; strict) and
-refused with a 4xx naming the field; bodies are size-limited; the server binds to
-127.0.0.1 unless told otherwise. The OpenAPI schema is at ``/openapi.json`` and a
-self-contained page listing it at ``/docs`` (no CDN assets).
+refused with a 4xx naming the field; bodies, takes and sessions are limited
+(docs/rig.md, "Security"). guard.py lets in only requests with this machine's name
+as the Host, the server's own Origin and, for the API, the launch's token; the
+server binds to 127.0.0.1 unless told otherwise. The OpenAPI schema is at
+``/openapi.json`` and a self-contained page listing it at ``/docs`` (no CDN assets).
 """
 
 from __future__ import annotations
@@ -24,8 +26,8 @@ from __future__ import annotations
 import asyncio
 import html
 import inspect
-import json
 import threading
+from collections.abc import Iterable
 from pathlib import Path
 
 from fastapi import Body, FastAPI, HTTPException, Request
@@ -35,9 +37,11 @@ from fastapi.staticfiles import StaticFiles
 from pydantic import ValidationError
 
 from betweener.formats.bvh import format_bvh
+from betweener.formats.jsontext import parse_json
 from betweener.rig.inference import Inbetweener
 from betweener.rig.request import RequestError, error_lines
 from betweener.rig.session import Rig
+from betweener.server.guard import Guard, is_loopback, new_token, remove_server_file, write_server_file
 from betweener.server.live import MAX_CURVES, MAX_WS_MESSAGE_BYTES, add_live_route
 from betweener.server.ops import OPS, Op
 from betweener.server.projects import ProjectFolder, check_name
@@ -46,16 +50,26 @@ from betweener.server.sessions import Sessions
 
 MAX_BODY_BYTES = 2 * 1024 * 1024        # a request or project: a 120-frame project is ~200 kB
 MAX_TAKE_BYTES = 32 * 1024 * 1024       # an uploaded BVH take (a 3-minute take is ~10 MB)
+MAX_TAKES = 16                          # takes in one session
+MAX_SESSION_TAKE_BYTES = 64 * 1024 * 1024  # the uploads of one session's takes together
+MAX_INBETWEEN_AT_ONCE = 2              # stateless requests running the model together (more: 503)
+SHUTDOWN_S = 1.0                        # a stopped server waits this long for requests still running
 EDITOR = Path(__file__).resolve().parents[1] / "static"  # the web editor's build (web/, vite build)
 SESSION = "/api/sessions/{sid}"
 
 
-def create_app(inbetweener: Inbetweener, projects: str | Path) -> FastAPI:
-    """The server's ASGI app, answering with ``inbetweener`` and keeping projects in ``projects``."""
-    folder, sessions = ProjectFolder(projects), Sessions()
+def create_app(inbetweener: Inbetweener, projects: str | Path, token: str | None = None,
+               allow_hosts: Iterable[str] = ()) -> FastAPI:
+    """The server's ASGI app, answering with ``inbetweener`` and keeping projects in ``projects``.
+    The API needs ``token`` (a new random one when None: ``app.state.token``); requests must name
+    this machine as their Host, or one of ``allow_hosts`` (guard.py)."""
+    folder = ProjectFolder(projects)  # stale temporary files of interrupted saves are removed here
+    sessions = Sessions(folder=folder)
     app = FastAPI(title="Betweener", version="1", docs_url=None, redoc_url=None,
                   description="The neural motion rig's local API (contracts.md for the formats).")
+    app.state.token = new_token() if token is None else token
     _add_limits_and_errors(app)
+    app.add_middleware(Guard, token=app.state.token, allow_hosts=allow_hosts)  # added last: runs first
     _add_stateless_routes(app, inbetweener)
     _add_session_routes(app, inbetweener, sessions, folder)
     for name, op in OPS.items():
@@ -88,6 +102,8 @@ def _add_limits_and_errors(app: FastAPI) -> None:
 
 
 def _add_stateless_routes(app: FastAPI, inbetweener: Inbetweener) -> None:
+    running = threading.BoundedSemaphore(MAX_INBETWEEN_AT_ONCE)  # a long request holds a thread and memory
+
     @app.get("/api/info")
     def info() -> dict:
         """The model's skeleton and config (as ``betweener info --json``)."""
@@ -95,8 +111,14 @@ def _add_stateless_routes(app: FastAPI, inbetweener: Inbetweener) -> None:
 
     @app.post("/api/inbetween")
     def inbetween(request: dict = Body(...)) -> dict:  # noqa: B008
-        """A ``betweener.request/1`` -> a ``betweener.motion/1``."""
-        return inbetweener(request)
+        """A ``betweener.request/1`` -> a ``betweener.motion/1`` (validated whole before the model runs)."""
+        if not running.acquire(blocking=False):
+            raise HTTPException(status_code=503, headers={"Retry-After": "1"},
+                                detail=f"inbetween: {MAX_INBETWEEN_AT_ONCE} requests are running; try again")
+        try:
+            return inbetweener(request)
+        finally:
+            running.release()
 
 
 def _add_session_routes(app: FastAPI, inbetweener: Inbetweener, sessions: Sessions, folder: ProjectFolder) -> None:
@@ -104,7 +126,7 @@ def _add_session_routes(app: FastAPI, inbetweener: Inbetweener, sessions: Sessio
     def new_session(body: NewSession) -> dict:
         rig = Rig.load(inbetweener, folder.existing(body.project)) if body.project else Rig.new(inbetweener, body.frames)
         rig.exact = body.exact
-        s = sessions.open(rig)
+        s = sessions.open(rig)  # may save a session's unsaved work to the projects folder to make room
         with s.lock:
             return s.state()
 
@@ -150,7 +172,10 @@ def _add_session_routes(app: FastAPI, inbetweener: Inbetweener, sessions: Sessio
 
         def read():
             with s.lock:
+                s.check_open()
+                _check_take_room(s, name, len(body))  # before the file is read
                 s.rig.import_take(text, name)
+                s.take_bytes[name] = len(body)
                 return s.state()
 
         return await asyncio.to_thread(read)
@@ -161,6 +186,16 @@ def _add_session_routes(app: FastAPI, inbetweener: Inbetweener, sessions: Sessio
         with s.lock:
             text = format_bvh(s.rig.regenerate().to_bvh())
         return PlainTextResponse(text, headers={"Content-Disposition": 'attachment; filename="shot.bvh"'})
+
+
+def _check_take_room(s, name: str, size: int) -> None:
+    """Refuse a take that would make the session hold more than MAX_TAKES takes or MAX_SESSION_TAKE_BYTES."""
+    if name not in s.rig.takes and len(s.rig.takes) >= MAX_TAKES:
+        raise HTTPException(status_code=422, detail=f"takes: at most {MAX_TAKES} in a session")
+    total = size + sum(b for n, b in s.take_bytes.items() if n != name)
+    if total > MAX_SESSION_TAKE_BYTES:
+        raise HTTPException(status_code=413, detail=f"body: the session's takes would hold {total} bytes, more "
+                                                    f"than the limit of {MAX_SESSION_TAKE_BYTES}")
 
 
 def _add_edit_route(app: FastAPI, sessions: Sessions, name: str, op: Op) -> None:
@@ -193,7 +228,10 @@ def _add_project_routes(app: FastAPI, sessions: Sessions, folder: ProjectFolder)
 
     @app.get("/api/projects/{name}")
     def get_project(name: str) -> dict:
-        return json.loads(folder.existing(name).read_text())
+        try:
+            return parse_json(folder.existing(name).read_bytes(), f"project '{name}'")
+        except ValueError as e:
+            raise RequestError(str(e)) from None
 
     @app.put("/api/projects/{name}")
     def save_project(name: str, body: SaveProject) -> dict:
@@ -201,7 +239,9 @@ def _add_project_routes(app: FastAPI, sessions: Sessions, folder: ProjectFolder)
         path = folder.path(name)
         s = sessions.get(body.session)
         with s.lock:
-            s.rig.save(path)
+            s.check_open()
+            s.rig.save(path)  # formats/files.py: fsynced, then renamed over the old file
+            s.mark_saved()
         return {"saved": name}
 
 
@@ -237,20 +277,43 @@ def _docs_page(schema: dict) -> str:
             "\"curves\": [joints]}</code>.</p><table>" + "".join(rows) + "</table>")
 
 
+def server_url(host: str, port: int) -> str:
+    """The address a browser on this machine uses for a server bound to ``host``."""
+    name = "127.0.0.1" if host in ("", "0.0.0.0") else "::1" if host == "::" else host
+    return f"http://{'[' + name + ']' if ':' in name else name}:{port}/"
+
+
 def serve(inbetweener: Inbetweener, projects: str | Path, host: str = "127.0.0.1", port: int = 8000,
-          on_ready=None) -> None:
-    """Run the server until interrupted; ``on_ready(url)`` is called once it accepts connections."""
+          on_ready=None, allow_hosts: Iterable[str] = ()) -> None:
+    """Run the server until interrupted (SIGINT, SIGTERM); ``on_ready(url)`` is called once it accepts
+    connections, with the URL that opens the editor (``?token=``). The token is also written to
+    guard.server_file(port) for local clients (the Blender add-on), and removed on the way out."""
     import uvicorn
 
-    config = uvicorn.Config(create_app(inbetweener, projects), host=host, port=port,
-                            ws_max_size=MAX_WS_MESSAGE_BYTES, log_level="warning")
-    server = uvicorn.Server(config)
-    if on_ready is not None:
-        def wait_until_started():
-            while not server.started and not server.should_exit:
-                threading.Event().wait(0.05)
-            if server.started:
-                on_ready(f"http://{'127.0.0.1' if host in ('0.0.0.0', '::') else host}:{port}/")
+    token = new_token()
+    hosts = [*allow_hosts, *([host] if host not in ("", "0.0.0.0", "::") and not is_loopback(host) else [])]
+    config = uvicorn.Config(create_app(inbetweener, projects, token=token, allow_hosts=hosts), host=host, port=port,
+                            ws_max_size=MAX_WS_MESSAGE_BYTES, log_level="warning",
+                            timeout_graceful_shutdown=SHUTDOWN_S)
+    url = server_url(host, port)
 
-        threading.Thread(target=wait_until_started, daemon=True).start()
-    server.run()
+    class Server(uvicorn.Server):
+        async def shutdown(self, sockets=None):
+            remove_server_file(port, token)
+            await super().shutdown(sockets)
+
+    server = Server(config)
+
+    def wait_until_started():
+        while not server.started and not server.should_exit:
+            threading.Event().wait(0.05)
+        if server.started:
+            write_server_file(port, url, token)
+            if on_ready is not None:
+                on_ready(f"{url}?token={token}")
+
+    threading.Thread(target=wait_until_started, daemon=True).start()
+    try:
+        server.run()
+    finally:
+        remove_server_file(port, token)

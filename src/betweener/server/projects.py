@@ -1,7 +1,10 @@
 """The projects folder: projects are only ever files ``<name>.json`` directly inside it.
 
 A client sends a name of letters, digits, ``_`` and ``-``, never a path, and the
-resolved file is checked to lie in the folder.
+resolved file is checked to lie in the folder. Projects are written by
+session.Rig.save through formats/files.py (fsynced, then renamed over the old
+file); the temporary files that a save killed half-way leaves are removed when
+the folder is opened (at the server's start).
 """
 
 from __future__ import annotations
@@ -10,6 +13,8 @@ import re
 from pathlib import Path
 
 from fastapi import HTTPException
+
+from betweener.formats.files import remove_stale_temporaries
 
 NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")  # a project's name, and an uploaded take's
 
@@ -25,6 +30,7 @@ class ProjectFolder:
     def __init__(self, folder: str | Path):
         self.folder = Path(folder).resolve()
         self.folder.mkdir(parents=True, exist_ok=True)
+        self.removed = remove_stale_temporaries(self.folder)  # leftovers of saves interrupted by a crash
 
     def path(self, name: str) -> Path:
         """The file of project ``name`` (400 for a name that is not one)."""
