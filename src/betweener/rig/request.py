@@ -50,9 +50,9 @@ from betweener.core.skeleton import Skeleton
 from betweener.models.masks import Masks, keyframe_masks
 
 REQUEST_FORMAT = "betweener.request/1"
-MAX_REQUEST_FRAMES = 10_000
+MAX_REQUEST_FRAMES = 1000  # with the exact pass, a request at the limits answers in seconds (docs/rig.md)
 MAX_SHOT_FRAMES = 1000   # an authoring session's shot (session.Rig)
-MAX_CONSTRAINTS = 100_000
+MAX_CONSTRAINTS = 2000
 MAX_NAME = 64            # joint, take and drag names
 MAX_COORDINATE = 1e4     # m: a position (a root, a constraint, a base motion's root) lies within this of the origin
 MAX_QUAT_COMPONENT = 1e6  # a quaternion needs no larger numbers to be normalised
