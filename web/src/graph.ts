@@ -1,62 +1,79 @@
-import { fromQuaternion } from './api';
-import { cloneKeyframe, eulerToQuaternion, keyframePose } from './kinematics';
+import type { Quaternion } from 'three';
+import type { LiveEdit } from './api';
+import { dialogOpen } from './dialog';
+import { drawFrameNumbers, drawLabel, drawLane, frameAt, valueAt, visibleFrames, xOf, yOf, type LaneBox, type Marks, type PointRef, type TimeAxis } from './graph-draw';
+import { laneEdit, parentRotation, rootJoint, shownLanes, type Lane } from './graph-lanes';
+import { padded, Span, wheelFactor } from './graph-view';
 import { edit, endPreview, newDragId, select, setFrame } from './session';
+import { isTyping } from './shortcuts';
 import { signals } from './signals';
-import { frames, jointIndex, keyframeAt, state, type Curve, type Vec3, type WireQuat } from './state';
+import { frames, state, type GraphLane, type Vec3, type WireQuat } from './state';
 
-const AXIS_COLOURS: Record<string, string> = { X: '#ff5c6c', Y: '#5fd35f', Z: '#4aa3ff' };
-const M = { left: 46, right: 12, top: 10, bottom: 18 };
-const DEG = 180 / Math.PI;
-
-/** Frame and value to canvas pixels and back, and the canvas's size in CSS pixels. */
-interface Geometry {
-  w: number;
-  h: number;
-  x(frame: number): number;
-  y(value: number): number;
-  value(y: number): number;
-}
+const M = { left: 46, right: 12, top: 8, bottom: 18 };
+/** Pixels between stacked lanes. */
+const GAP = 12;
+/** The smallest value span a lane zooms to (radians: about half a degree; meters: 5 mm), and the margin a fit leaves. */
+const MIN_SPAN: Record<Lane['unit'], number> = { deg: 0.01, m: 0.005 };
+const MIN_PAD: Record<Lane['unit'], number> = { deg: 0.35, m: 0.05 };
 
 interface GraphDrag {
-  channel: number;
-  frame: number;
+  point: PointRef;
+  joint: string;
   id: string;
-  euler: Vec3;
+  /** The lane's three values at the press: the channels not dragged keep theirs. */
+  values: Vec3;
+  /** For a local rotation: the parent's global orientation at the press, which the new local rotation turns. */
+  parent: Quaternion | null;
   moved: boolean;
 }
 
+/** The last value sent by a drag and the edit made of it (for tests checking conventions). */
+export interface GraphDrop {
+  lane: GraphLane;
+  joint: string;
+  frame: number;
+  values: Vec3;
+  axes: string;
+  edit: LiveEdit;
+  parent?: WireQuat;
+}
+
 /**
- * The graph editor: the selected joint's global orientation as three continuous Euler curves
- * (the server's order). Dragging a point up or down sets a rotation constraint at its frame
- * (on a keyframe, the keyframe's local rotation) and regenerates while dragging.
+ * The graph editor: the selected joint's rotation as three continuous Euler curves (the server's
+ * order; global, or local to its parent), and the root's position when the root is selected or
+ * asked for. A point only moves up or down: its frame is the one pressed, and the other two
+ * channels keep the values they had. The wheel zooms a lane's values around the pointer,
+ * Shift+wheel the frames; a middle drag pans both; F over the graph frames the curves again.
  */
 export class GraphEditor {
+  private readonly canvas: HTMLCanvasElement;
   private readonly ctx: CanvasRenderingContext2D;
-  private range: [number, number] = [-1, 1];
+  private readonly jointSelect: HTMLSelectElement;
+  private readonly rootToggle: HTMLInputElement;
+  private readonly time = new Span(2);
+  private readonly spans: Record<GraphLane, Span> = { global: new Span(MIN_SPAN.deg), local: new Span(MIN_SPAN.deg), root: new Span(MIN_SPAN.m) };
   private drag: GraphDrag | null = null;
-  private hover: { channel: number; frame: number } | null = null;
-  /** The last dropped value and the quaternion sent for it (for checking the convention). */
-  lastDrop: { joint: string; frame: number; euler: Vec3; order: string; quaternion: WireQuat } | null = null;
+  private pan: { x: number; y: number; lane: GraphLane | null } | null = null;
+  private hover: PointRef | null = null;
+  lastDrop: GraphDrop | null = null;
   private dirty = true;
 
-  constructor(private readonly canvas: HTMLCanvasElement, private readonly jointSelect: HTMLSelectElement, private readonly legend: HTMLElement) {
-    this.ctx = canvas.getContext('2d')!;
-    canvas.addEventListener('pointerdown', (e) => this.onDown(e));
-    canvas.addEventListener('pointermove', (e) => this.onMove(e));
-    canvas.addEventListener('pointerup', (e) => this.onUp(e));
-    canvas.addEventListener('pointerleave', () => {
-      this.hover = null;
-      this.invalidate();
-    });
-    jointSelect.addEventListener('change', () => select(jointSelect.value || null));
-    new ResizeObserver(() => this.invalidate()).observe(canvas);
+  constructor(private readonly section: HTMLElement) {
+    this.canvas = section.querySelector('canvas')!;
+    this.ctx = this.canvas.getContext('2d')!;
+    this.jointSelect = section.querySelector('[data-testid=graph-joint]')!;
+    this.rootToggle = section.querySelector('[data-testid=graph-root]')!;
+    this.listen();
     const redraw = () => this.invalidate();
     signals.sessionOpened.add(() => this.fillJoints());
     for (const s of [signals.motionChanged, signals.frameChanged, signals.previewChanged, signals.projectChanged]) s.add(redraw);
     signals.selectionChanged.add(() => {
       this.jointSelect.value = state.selectedJoint ?? '';
-      this.invalidate();
+      // another joint's curves: its lanes are fitted to them again (the frames shown stay)
+      for (const span of Object.values(this.spans)) span.follows = true;
+      this.syncControls();
     });
+    this.syncControls();
     const loop = () => {
       requestAnimationFrame(loop);
       if (this.dirty) {
@@ -65,6 +82,41 @@ export class GraphEditor {
       }
     };
     requestAnimationFrame(loop);
+  }
+
+  private listen(): void {
+    const { canvas } = this;
+    canvas.addEventListener('pointerdown', (e) => this.onDown(e));
+    canvas.addEventListener('pointermove', (e) => this.onMove(e));
+    canvas.addEventListener('pointerup', (e) => this.onUp(e));
+    canvas.addEventListener('pointerleave', () => {
+      this.hover = null;
+      this.invalidate();
+    });
+    canvas.addEventListener('wheel', (e) => this.onWheel(e), { passive: false });
+    // before the editor's shortcuts (a bubbling listener on window): F over the graph is the graph's
+    window.addEventListener('keydown', (e) => this.onKey(e), true);
+    this.jointSelect.addEventListener('change', () => select(this.jointSelect.value || null));
+    for (const b of this.section.querySelectorAll<HTMLButtonElement>('button[data-space]')) {
+      b.addEventListener('click', () => {
+        state.graph.space = b.dataset.space as 'global' | 'local';
+        this.syncControls();
+      });
+    }
+    this.rootToggle.addEventListener('change', () => {
+      state.graph.rootPosition = this.rootToggle.checked;
+      this.syncControls();
+    });
+    new ResizeObserver(() => this.invalidate()).observe(canvas);
+  }
+
+  /** The buttons as the state has them; the root's position is always shown with the root selected. */
+  private syncControls(): void {
+    for (const b of this.section.querySelectorAll<HTMLButtonElement>('button[data-space]')) b.classList.toggle('active', b.dataset.space === state.graph.space);
+    const rootSelected = !!state.selectedJoint && state.selectedJoint === rootJoint();
+    this.rootToggle.checked = state.graph.rootPosition || rootSelected;
+    this.rootToggle.disabled = rootSelected;
+    this.invalidate();
   }
 
   invalidate(): void {
@@ -77,63 +129,53 @@ export class GraphEditor {
     this.jointSelect.value = state.selectedJoint ?? '';
   }
 
-  private curve() {
-    return state.selectedJoint ? state.curves[state.selectedJoint] : undefined;
-  }
-
-  /** Euler triple shown at a frame: the value being dragged there, or the generated one. */
-  private eulerAt(frame: number): Vec3 | undefined {
-    const held = state.preview.euler;
-    if (held && held.joint === state.selectedJoint && held.frame === frame) return held.euler;
-    return this.curve()?.euler[frame];
-  }
-
-  /** Frame and value to canvas pixels and back, for what the curves are now (drawn or not yet). */
-  private geometry(): Geometry {
-    this.fitRange();
+  /** The lanes shown, stacked, and the frames across; spans follow their curves unless zoomed or a point is held. */
+  private layout(): { time: TimeAxis; boxes: LaneBox[] } {
     const w = this.canvas.clientWidth;
     const h = this.canvas.clientHeight;
-    const n = Math.max(2, frames());
-    const [lo, hi] = this.range;
-    return {
-      w, h,
-      x: (f: number) => M.left + (f / (n - 1)) * (w - M.left - M.right),
-      y: (v: number) => M.top + ((hi - v) / (hi - lo)) * (h - M.top - M.bottom),
-      value: (y: number) => hi - ((y - M.top) / (h - M.top - M.bottom)) * (hi - lo),
-    };
+    const n = frames();
+    const held = !!this.drag;
+    const time: TimeAxis = { left: M.left, right: w - M.right, span: this.time, frames: n };
+    // half a point's width beyond the first and last frame, so their points are not cut off
+    const pad = (7 * Math.max(1, n - 1)) / Math.max(1, time.right - time.left);
+    this.time.fit(-pad, n - 1 + pad, held);
+    const lanes = shownLanes();
+    const height = (h - M.top - M.bottom - GAP * (lanes.length - 1)) / Math.max(1, lanes.length);
+    const boxes = lanes.map((lane, i) => {
+      const span = this.spans[lane.kind];
+      const [lo, hi] = padded(lane.values.flat(), MIN_PAD[lane.unit]);
+      span.fit(lo, hi, held);
+      const top = M.top + i * (height + GAP);
+      return { lane, span, top, bottom: top + height };
+    });
+    return { time, boxes };
   }
 
-  /** The value range to plot: fitted to the curves, and kept still during a drag. */
-  private fitRange(): void {
-    const curve = this.curve();
-    if (!curve || this.drag) return;
-    let lo = Infinity;
-    let hi = -Infinity;
-    for (const e of curve.euler) for (const v of e) {
-      lo = Math.min(lo, v);
-      hi = Math.max(hi, v);
-    }
-    const pad = Math.max((hi - lo) * 0.15, 0.35);
-    this.range = [lo - pad, hi + pad];
+  private marks(): Marks {
+    const held = state.preview.graph;
+    return {
+      held: this.drag?.point ?? null,
+      hover: this.hover,
+      frame: state.frame,
+      keyframes: new Set(state.session?.project.keyframes.map((k) => k.frame) ?? []),
+      at: (lane, f) => (held && held.lane === lane.kind && held.joint === lane.joint && held.frame === f ? held.values : lane.values[f]),
+    };
   }
 
   private draw(): void {
     this.clear();
-    const curve = this.curve();
-    const n = frames();
-    if (!curve || n < 2) {
+    const { time, boxes } = this.layout();
+    if (!boxes.length || time.frames < 2) {
       this.drawPrompt();
       return;
     }
-    const g = this.geometry();
-    const order = curve.euler_order.toUpperCase();
-    this.showLegend(order);
-    this.ctx.font = '10px system-ui, sans-serif';
-    this.ctx.lineWidth = 1;
-    this.drawAxes(g, n);
-    this.drawMarkers(g, curve.keyframes);
-    this.drawCurves(g, n, curve, order);
-    this.drawLabel(g, order);
+    const marks = this.marks();
+    for (const b of boxes) drawLane(this.ctx, time, b, marks);
+    drawFrameNumbers(this.ctx, time, this.canvas.clientHeight - 5);
+    const label = marks.held ?? marks.hover;
+    const box = label && boxes.find((b) => b.lane.kind === label.lane);
+    const values = box && marks.at(box.lane, label.frame);
+    if (label && box && values) drawLabel(this.ctx, time, box, label, values, this.canvas.clientWidth);
   }
 
   /** Sizes the backing store to the element at the screen's pixel ratio, then clears it. */
@@ -153,127 +195,28 @@ export class GraphEditor {
     const { ctx } = this;
     ctx.fillStyle = '#8b929c';
     ctx.font = '12px system-ui, sans-serif';
-    ctx.fillText('Select a joint (click it in the viewport, or pick it above) to see its rotation curves.', M.left, 30);
-    this.legend.textContent = '';
-  }
-
-  private showLegend(order: string): void {
-    const legend = [...order].map((a) => `<span style="color:${AXIS_COLOURS[a]}">${a}</span>`).join('') + `<span class="hint">${order} (deg)</span>`;
-    if (this.legend.innerHTML !== legend) this.legend.innerHTML = legend;
-  }
-
-  /** Degree grid lines with their labels, and frame numbers along the bottom. */
-  private drawAxes(g: Geometry, n: number): void {
-    const { ctx } = this;
-    const [lo, hi] = this.range;
-    const stepDeg = [5, 10, 15, 30, 45, 90, 180].find((s) => ((hi - lo) * DEG) / s <= 8) ?? 360;
-    ctx.textAlign = 'right';
-    for (let d = Math.ceil((lo * DEG) / stepDeg) * stepDeg; d <= hi * DEG; d += stepDeg) {
-      const y = Math.round(g.y(d / DEG)) + 0.5;
-      ctx.strokeStyle = d === 0 ? '#4a5059' : '#2c3036';
-      ctx.beginPath();
-      ctx.moveTo(M.left, y);
-      ctx.lineTo(g.w - M.right, y);
-      ctx.stroke();
-      ctx.fillStyle = '#8b929c';
-      ctx.fillText(`${d}°`, M.left - 4, y + 3);
-    }
-    ctx.textAlign = 'center';
-    const fstep = [1, 2, 5, 10, 20, 50, 100].find((s) => n / s <= (g.w - M.left) / 30) ?? 200;
-    for (let f = 0; f < n; f += fstep) ctx.fillText(String(f), g.x(f), g.h - 5);
-  }
-
-  /** Bands at the keyframes and a line at the current frame. */
-  private drawMarkers(g: Geometry, keyframes: number[]): void {
-    const { ctx } = this;
-    for (const k of keyframes) {
-      ctx.fillStyle = 'rgba(255, 209, 102, 0.08)';
-      ctx.fillRect(g.x(k) - 4, M.top, 8, g.h - M.top - M.bottom);
-    }
-    ctx.strokeStyle = '#4aa3ff';
-    ctx.beginPath();
-    ctx.moveTo(g.x(state.frame), M.top);
-    ctx.lineTo(g.x(state.frame), g.h - M.bottom);
-    ctx.stroke();
-  }
-
-  private drawCurves(g: Geometry, n: number, curve: Curve, order: string): void {
-    const constrained = new Set(curve.constrained.rotation);
-    const keyed = new Set(curve.keyframes);
-    for (let c = 0; c < 3; c++) {
-      const colour = AXIS_COLOURS[order[c]] ?? '#ccc';
-      this.drawLine(g, n, c, colour);
-      this.drawPoints(g, n, c, colour, keyed, constrained);
-    }
-  }
-
-  private drawLine(g: Geometry, n: number, channel: number, colour: string): void {
-    const { ctx } = this;
-    ctx.strokeStyle = colour;
-    ctx.lineWidth = 1.5;
-    ctx.beginPath();
-    for (let f = 0; f < n; f++) {
-      const e = this.eulerAt(f);
-      if (!e) continue;
-      if (f === 0) ctx.moveTo(g.x(f), g.y(e[channel]));
-      else ctx.lineTo(g.x(f), g.y(e[channel]));
-    }
-    ctx.stroke();
-  }
-
-  /** One channel's points: keyframes and constraints coloured, a ring on constraints, the held, hovered and current one larger. */
-  private drawPoints(g: Geometry, n: number, channel: number, colour: string, keyed: Set<number>, constrained: Set<number>): void {
-    const { ctx } = this;
-    ctx.lineWidth = 1;
-    for (let f = 0; f < n; f++) {
-      const e = this.eulerAt(f);
-      if (!e) continue;
-      const x = g.x(f);
-      const y = g.y(e[channel]);
-      const held = this.drag && this.drag.frame === f && this.drag.channel === channel;
-      const big = held || (this.hover && this.hover.frame === f && this.hover.channel === channel);
-      ctx.fillStyle = keyed.has(f) ? '#ffd166' : constrained.has(f) || held ? '#f472b6' : colour;
-      ctx.beginPath();
-      ctx.arc(x, y, big ? 5 : f === state.frame ? 4 : 2.6, 0, Math.PI * 2);
-      ctx.fill();
-      if (constrained.has(f)) {
-        ctx.strokeStyle = '#f472b6';
-        ctx.beginPath();
-        ctx.arc(x, y, 6, 0, Math.PI * 2);
-        ctx.stroke();
-      }
-    }
-  }
-
-  /** The value of the point being dragged, or else hovered, beside it. */
-  private drawLabel(g: Geometry, order: string): void {
-    const { ctx } = this;
-    const label = this.drag ?? this.hover;
-    if (!label) return;
-    const e = this.eulerAt(label.frame);
-    if (!e) return;
-    const text = `${order[label.channel]} ${(e[label.channel] * DEG).toFixed(1)}° · frame ${label.frame}`;
-    const x = Math.min(g.x(label.frame) + 8, g.w - ctx.measureText(text).width - 14);
-    const y = Math.max(g.y(e[label.channel]) - 10, 20);
     ctx.textAlign = 'left';
-    ctx.fillStyle = 'rgba(20,22,26,.9)';
-    ctx.fillRect(x - 4, y - 11, ctx.measureText(text).width + 8, 15);
-    ctx.fillStyle = '#fff';
-    ctx.fillText(text, x, y);
+    ctx.fillText('Select a joint (click it in the viewport, or pick it above) to see its rotation curves.', M.left, 30);
   }
 
-  /** The point under (x, y) in canvas pixels, if any. */
-  private hit(x: number, y: number): { channel: number; frame: number } | null {
-    const curve = this.curve();
-    if (!curve) return null;
-    const g = this.geometry();
-    let best: { channel: number; frame: number } | null = null;
+  /** The lane whose rows hold canvas row `y`, if any. */
+  private boxAt(boxes: LaneBox[], y: number): LaneBox | undefined {
+    return boxes.find((b) => y >= b.top && y <= b.bottom);
+  }
+
+  /** The point under (x, y) in canvas pixels, if any (only points inside their lane are seen). */
+  private hit(x: number, y: number): PointRef | null {
+    const { time, boxes } = this.layout();
+    const box = this.boxAt(boxes, y);
+    if (!box || x < time.left || x > time.right) return null;
+    let best: PointRef | null = null;
     let bestDistance = 8;
-    for (let f = 0; f < Math.min(frames(), curve.euler.length); f++) {
-      for (let c = 0; c < 3; c++) {
-        const d = Math.hypot(g.x(f) - x, g.y(curve.euler[f][c]) - y);
+    for (const f of visibleFrames(time)) {
+      const v = box.lane.values[f];
+      for (let c = 0; v && c < 3; c++) {
+        const d = Math.hypot(xOf(time, f) - x, yOf(box, v[c]) - y);
         if (d < bestDistance) {
-          best = { channel: c, frame: f };
+          best = { lane: box.lane.kind, channel: c, frame: f };
           bestDistance = d;
         }
       }
@@ -282,70 +225,119 @@ export class GraphEditor {
   }
 
   private onDown(e: PointerEvent): void {
+    if (e.button === 1) {
+      // the middle button pans; its own default (autoscroll, paste) would fight it
+      e.preventDefault();
+      this.pan = { x: e.offsetX, y: e.offsetY, lane: this.boxAt(this.layout().boxes, e.offsetY)?.lane.kind ?? null };
+      this.canvas.setPointerCapture(e.pointerId);
+      return;
+    }
     if (e.button !== 0) return;
     const hit = this.hit(e.offsetX, e.offsetY);
     if (!hit) {
-      setFrame(Math.round(((e.offsetX - M.left) / (this.canvas.clientWidth - M.left - M.right)) * (frames() - 1)));
+      const { time } = this.layout();
+      if (e.offsetX >= time.left && e.offsetX <= time.right) setFrame(frameAt(time, e.offsetX));
       return;
     }
-    const euler = this.curve()!.euler[hit.frame];
-    this.drag = { ...hit, id: newDragId(), euler: [...euler] as Vec3, moved: false };
+    const lane = this.layout().boxes.find((b) => b.lane.kind === hit.lane)!.lane;
+    this.drag = { point: hit, joint: lane.joint, id: newDragId(), values: [...lane.values[hit.frame]] as Vec3, parent: parentRotation(lane, hit.frame), moved: false };
     this.canvas.setPointerCapture(e.pointerId);
     setFrame(hit.frame);
     this.invalidate();
   }
 
   private onMove(e: PointerEvent): void {
-    const drag = this.drag;
-    if (!drag) {
+    if (this.pan) this.panBy(e);
+    else if (this.drag) this.dragTo(this.drag, e.offsetY);
+    else {
       const hover = this.hit(e.offsetX, e.offsetY);
-      if (hover?.frame !== this.hover?.frame || hover?.channel !== this.hover?.channel) {
+      if (hover?.lane !== this.hover?.lane || hover?.frame !== this.hover?.frame || hover?.channel !== this.hover?.channel) {
         this.hover = hover;
         this.invalidate();
       }
-      return;
     }
-    const joint = state.selectedJoint;
-    const curve = this.curve();
-    if (!joint || !curve) return;
+  }
+
+  /** A held point at canvas row `y`: only its value follows the pointer, never its frame. */
+  private dragTo(drag: GraphDrag, y: number): void {
+    const box = this.layout().boxes.find((b) => b.lane.kind === drag.point.lane);
+    if (!box || box.lane.joint !== drag.joint) return;
     drag.moved = true;
-    const euler = [...drag.euler] as Vec3;
-    euler[drag.channel] = this.geometry().value(e.offsetY);
-    const global = eulerToQuaternion(euler, curve.euler_order);
-    const quaternion = fromQuaternion(global);
-    this.lastDrop = { joint, frame: drag.frame, euler, order: curve.euler_order, quaternion };
-    state.preview = { euler: { joint, frame: drag.frame, euler } };
+    const { lane } = box;
+    const { frame, channel } = drag.point;
+    const values = [...drag.values] as Vec3;
+    values[channel] = valueAt(box, y);
+    const made = laneEdit(lane, frame, values, drag.id, drag.parent);
+    this.lastDrop = { lane: lane.kind, joint: lane.joint, frame, values, axes: lane.axes, ...made };
+    state.preview = { graph: { lane: lane.kind, joint: lane.joint, frame, values } };
     signals.previewChanged.dispatch();
-    const key = keyframeAt(drag.frame);
-    if (key) {
-      // a keyframe holds local rotations: turn the global orientation into the joint's local one
-      const info = state.info!;
-      const j = jointIndex(joint);
-      const p = info.parents[j];
-      const local = p < 0 ? global : keyframePose(info, key).rotations[p].clone().invert().multiply(global);
-      const next = cloneKeyframe(key);
-      next.rotations[joint] = fromQuaternion(local.normalize());
-      edit({ op: 'set_keyframe', frame: next.frame, root_position: next.root_position, rotations: next.rotations, drag: drag.id });
-    } else {
-      edit({ op: 'set_constraint', frame: drag.frame, joint, rotation: quaternion, drag: drag.id });
-    }
+    edit(made.edit);
+  }
+
+  /** A middle drag: the frames follow the pointer sideways, the lane pressed on follows it up and down. */
+  private panBy(e: PointerEvent): void {
+    const pan = this.pan!;
+    const { time, boxes } = this.layout();
+    this.time.pan((-(e.offsetX - pan.x) * this.time.size) / (time.right - time.left));
+    const box = boxes.find((b) => b.lane.kind === pan.lane);
+    if (box) box.span.pan(((e.offsetY - pan.y) * box.span.size) / (box.bottom - box.top));
+    pan.x = e.offsetX;
+    pan.y = e.offsetY;
     this.invalidate();
   }
 
   private onUp(e: PointerEvent): void {
     const drag = this.drag;
     this.drag = null;
+    this.pan = null;
     if (this.canvas.hasPointerCapture(e.pointerId)) this.canvas.releasePointerCapture(e.pointerId);
     if (drag?.moved) endPreview();
     this.invalidate();
   }
 
-  /** Page coordinates of a plotted point (channel 0..2 in the curve's order). */
-  pointPage(channel: number, frame: number): { x: number; y: number } | null {
-    const e = this.eulerAt(frame);
-    if (!e) return null;
+  /** The wheel zooms the values of the lane under the pointer around it; with Shift, the frames. */
+  private onWheel(e: WheelEvent): void {
+    if (e.ctrlKey) return; // the browser's own zoom
+    e.preventDefault();
+    const { time, boxes } = this.layout();
+    if (e.shiftKey) {
+      // Shift turns a vertical wheel into a horizontal one in some browsers
+      this.time.zoom(frameAt(time, e.offsetX), wheelFactor(e.deltaY || e.deltaX));
+    } else {
+      const box = this.boxAt(boxes, e.offsetY);
+      if (!box) return;
+      box.span.zoom(valueAt(box, e.offsetY), wheelFactor(e.deltaY));
+    }
+    this.invalidate();
+  }
+
+  /** F with the pointer over the graph frames its curves (every frame, every value) instead of the viewport's selection. */
+  private onKey(e: KeyboardEvent): void {
+    if (e.key.toLowerCase() !== 'f' || e.shiftKey || e.ctrlKey || e.metaKey || e.altKey) return;
+    if (isTyping(e.target) || dialogOpen() || !this.section.matches(':hover')) return;
+    e.preventDefault();
+    e.stopImmediatePropagation();
+    this.time.follows = true;
+    for (const span of Object.values(this.spans)) span.follows = true;
+    this.invalidate();
+  }
+
+  /** Page coordinates of a plotted point (channel 0..2 in the lane's order; the first lane shown unless named). */
+  pointPage(channel: number, frame: number, lane?: GraphLane): { x: number; y: number } | null {
+    const { time, boxes } = this.layout();
+    const box = lane ? boxes.find((b) => b.lane.kind === lane) : boxes[0];
+    const v = box && this.marks().at(box.lane, frame);
+    if (!box || !v) return null;
     const r = this.canvas.getBoundingClientRect();
-    const g = this.geometry();
-    return { x: r.left + g.x(frame), y: r.top + g.y(e[channel]) };
+    return { x: r.left + xOf(time, frame), y: r.top + yOf(box, v[channel]) };
+  }
+
+  /** What the graph shows: the frames, and each lane's joint, axes, values and value span. */
+  view() {
+    const { time, boxes } = this.layout();
+    return {
+      time: { lo: time.span.lo, hi: time.span.hi, follows: time.span.follows },
+      lanes: boxes.map(({ lane, span }) => ({ kind: lane.kind, joint: lane.joint, axes: lane.axes, values: lane.values, lo: span.lo, hi: span.hi, follows: span.follows })),
+    };
   }
 }

@@ -5,11 +5,12 @@ import { initCurveJoints } from './curve-joints';
 import { GraphEditor } from './graph';
 import { initFirstRunHint } from './hint';
 import { initKeyframes } from './keyframes';
+import { liveTimings } from './latency';
 import { initMenubar } from './menubar';
 import { markSaved, restoreSaved } from './saving';
 import { SESSION_KEY, fail, openSession, report } from './session';
 import { initShortcuts } from './shortcuts';
-import { state, type Vec3 } from './state';
+import { state, type GraphLane, type Vec3 } from './state';
 import { initTimeline } from './timeline';
 import { Viewport } from './viewport';
 import { initViewportTools } from './viewport-tools';
@@ -49,9 +50,16 @@ function exposeTestHooks(viewport: Viewport, graph: GraphEditor): void {
       },
       sphereScreen: (joint: string, frame: number) => viewport.spherePage(joint, frame),
       worldToScreen: (p: Vec3) => viewport.worldToPage(p),
-      graphPointScreen: (channel: number, frame: number) => graph.pointPage(channel, frame),
+      graphPointScreen: (channel: number, frame: number, lane?: GraphLane) => graph.pointPage(channel, frame, lane),
       get graphLastDrop() {
         return graph.lastDrop;
+      },
+      get graphView() {
+        return graph.view();
+      },
+      /** Per live drag edit: when it was sent, its reply received and that motion drawn (latency.ts). */
+      get liveTimings() {
+        return liveTimings();
       },
     }),
   });
@@ -85,11 +93,7 @@ async function main(): Promise<void> {
 
   const viewportElement = document.getElementById('viewport')!;
   const viewport = new Viewport(viewportElement, document.getElementById('tooltip')!);
-  const graph = new GraphEditor(
-    document.getElementById('graph-canvas') as HTMLCanvasElement,
-    document.getElementById('graph-joint') as HTMLSelectElement,
-    document.getElementById('graph-legend')!,
-  );
+  const graph = new GraphEditor(document.getElementById('graph')!);
   initTimeline();
   initCurveJoints();
   initKeyframes();

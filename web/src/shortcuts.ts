@@ -7,7 +7,8 @@ import { signals } from './signals';
 import { state } from './state';
 import type { ViewportTools } from './viewport-tools';
 
-function isTyping(target: EventTarget | null): boolean {
+/** Whether a key pressed goes to a field being typed in (then it is not a shortcut). */
+export function isTyping(target: EventTarget | null): boolean {
   return (target instanceof HTMLInputElement && target.type !== 'checkbox') || target instanceof HTMLSelectElement
     || target instanceof HTMLTextAreaElement;
 }

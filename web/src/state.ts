@@ -28,6 +28,9 @@ export interface Constraint {
 
 export type ConstraintKind = 'position' | 'rotation' | 'contact';
 
+/** A lane of the graph editor: a joint's global or local rotation, or the root's position. */
+export type GraphLane = 'global' | 'local' | 'root';
+
 export interface Project {
   format: string;
   frames: number;
@@ -78,8 +81,8 @@ export interface Preview {
   sphere?: { joint: string; frame: number; position: Vec3 };
   /** A keyframe pose being edited (gizmo or IK). */
   pose?: Keyframe;
-  /** A graph-editor point held at an Euler triple. */
-  euler?: { joint: string; frame: number; euler: Vec3 };
+  /** A graph-editor point held: the three values of its lane (an Euler triple, a root position) at a frame. */
+  graph?: { lane: GraphLane; joint: string; frame: number; values: Vec3 };
 }
 
 export interface DragStats {
@@ -111,6 +114,8 @@ export const state = {
   playing: false,
   loop: true,
   gizmoMode: 'rotate' as 'rotate' | 'translate',
+  /** The graph editor's rotation channels (global or local), and the root position lane asked for. */
+  graph: { space: 'global' as 'global' | 'local', rootPosition: false },
   preview: {} as Preview,
   stats: {
     framesDrawn: 0,

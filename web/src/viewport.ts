@@ -5,6 +5,7 @@ import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 import { CurvesView } from './curves';
 import { Framing } from './framing';
 import { keyframePose } from './kinematics';
+import { motionDrawn } from './latency';
 import { Picking } from './picking';
 import { Posing } from './posing';
 import { signals } from './signals';
@@ -123,6 +124,7 @@ export class Viewport {
     this.draw();
     this.renderer.render(this.scene, this.camera);
     state.stats.framesDrawn++;
+    motionDrawn();
   }
 
   /**
