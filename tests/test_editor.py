@@ -50,8 +50,9 @@ def test_editor_in_browser(editor_server, tmp_path):
            "BETWEENER_SCREENSHOTS": os.environ.get("BETWEENER_SCREENSHOTS", str(tmp_path / "screenshots"))}
     files = sorted(str(p.relative_to(WEB)) for p in (WEB / "tests").glob("*.test.mjs"))
     assert files, "no browser tests in web/tests"
-    run = subprocess.run(["node", "--test", "--test-reporter=spec", *files], cwd=WEB, env=env,
-                         capture_output=True, text=True, timeout=600)
+    # one file at a time: they share one server and its projects folder (the autosave project)
+    run = subprocess.run(["node", "--test", "--test-concurrency=1", "--test-reporter=spec", *files], cwd=WEB, env=env,
+                         capture_output=True, text=True, timeout=900)
     print(run.stdout[-20000:])
     if report.exists():
         print("browser figures:", json.dumps(json.loads(report.read_text())))

@@ -350,3 +350,97 @@ def test_adding_constraints_is_one_step_validated_first_and_may_free_keyframes(m
         rig.add_constraints([{**constraints[0], "frame": 29}], free_keyframes=True)  # the ends stay keyframes
     with pytest.raises(RequestError, match=r"constraints\[0\]\.colour"):
         rig.add_constraints([{**constraints[0], "colour": "red"}])
+
+
+def test_moving_keyframes_retimes_them_in_one_step(model):
+    rig = Rig.new(model, frames=30)
+    hand, foot = rig.skeleton.joints[-1], rig.skeleton.joints[rig.skeleton.feet[0]]
+    key = Pose(rig.pose(0).rotations, (0.0, 0.9, 0.4))
+    rig.set_keyframe(10, key)
+    rig.set_keyframe(20, Pose(rig.pose(0).rotations, (0.0, 0.8, 0.7)))
+    rig.set_constraint(14, hand, "position", [0.3, 1.1, 0.5])
+    rig.set_constraint(14, foot, "contact", True)
+    before = rig.to_project()
+    rig.move_keyframe(10, 14)
+    assert rig.keyframe_frames() == [0, 14, 20, 29] and rig.pose(14) == key
+    # the hand's position constraint gave way to the key's whole pose; the contact and all else stay
+    assert (14, hand, "position") not in rig.shot.constraints and rig.shot.constraints[(14, foot, "contact")] is True
+    motion = rig.regenerate()
+    np.testing.assert_allclose(motion.root_positions[14], key.root_position)
+    assert rig.undo() == "move keyframes" and rig.to_project() == before
+    # several together, crossing each other: all at once, one undo step
+    rig.move_keyframes([(10, 20), (20, 5)])
+    assert rig.keyframe_frames() == [0, 5, 20, 29] and rig.pose(20) == key
+    rig.undo()
+    assert rig.to_project() == before
+
+
+@pytest.mark.parametrize("moves, message", [
+    ([(0, 5)], "moves[0].frame: the first and last keyframes"),
+    ([(29, 25)], "moves[0].frame: the first and last keyframes"),
+    ([(10, 0)], "moves[0].to: 0 is outside 1..28"),
+    ([(10, 29)], "moves[0].to: 29 is outside 1..28"),
+    ([(10, 40)], "moves[0].to: 40 is outside"),
+    ([(10, 20)], "moves[0].to: frame 20 already holds a keyframe"),
+    ([(11, 12)], "moves[0].frame: 11 is not a keyframe"),
+    ([(10, 12), (20, 12)], "moves[1].to: two keys cannot move onto frame 12"),
+    ([(10, 12), (10, 13)], "moves: a keyframe is moved twice"),
+    ([], "moves: at least one move"),
+])
+def test_bad_keyframe_moves_are_refused_and_change_nothing(model, moves, message):
+    rig = Rig.new(model, frames=30)
+    for f in (10, 20):
+        rig.set_keyframe(f, rig.pose(0))
+    before, steps = rig.to_project(), len(rig.history.undos)
+    with pytest.raises(RequestError) as e:
+        rig.move_keyframes(moves)
+    assert message in str(e.value)
+    assert rig.to_project() == before and len(rig.history.undos) == steps
+
+
+def test_imported_takes_are_saved_beside_the_project_and_come_back(model, tmp_path):
+    from betweener.rig.session import takes_folder
+
+    Rig.new(model, frames=25).export_bvh(tmp_path / "take.bvh")
+    rig = Rig.new(model, frames=30)
+    for name in ("walk", "run"):
+        rig.import_take((tmp_path / "take.bvh").read_text(), name)
+    path = tmp_path / "shot.json"
+    rig.save(path)
+    project = json.loads(path.read_text())
+    assert [t["name"] for t in project["takes"]] == ["walk", "run"]
+    assert len(path.read_bytes()) < 100_000  # the takes are files of their own, not in the project
+    assert sorted(p.name for p in takes_folder(path).iterdir()) == [project["takes"][0]["file"]]  # same content
+    back = Rig.load(model, path)
+    assert list(back.takes) == ["walk", "run"]
+    for name in back.takes:
+        np.testing.assert_allclose(back.takes[name].local_rotations, rig.takes[name].local_rotations, atol=1e-12)
+        np.testing.assert_array_equal(back.takes[name].root_positions, rig.takes[name].root_positions)
+    back.keyframe_from_take("run", 12, 10)  # usable as before
+    # a save without the takes leaves no take file behind
+    Rig.new(model, frames=30).save(path)
+    assert "takes" not in json.loads(path.read_text()) and not list(takes_folder(path).iterdir())
+    rig.save(path)
+    (takes_folder(path) / project["takes"][0]["file"]).unlink()
+    with pytest.raises(RequestError, match=r"takes\[0\]: 'walk'"):
+        Rig.load(model, path)
+
+
+def test_stop_editing_keeps_the_edited_motion(editing_model, model, tmp_path):
+    Rig.new(model, frames=40).export_bvh(tmp_path / "take.bvh")
+    rig = Rig.new(editing_model, frames=30)
+    rig.import_take((tmp_path / "take.bvh").read_text(), "walk")
+    rig.edit_take("walk")
+    rig.set_constraint(12, "Hand_L", "position", [0.3, 1.2, 0.4])
+    rig.set_constraint(5, "Foot_L", "contact", True)
+    edited = rig.regenerate()
+    rig.stop_editing()
+    assert rig.editing is None and rig.keyframe_frames() == list(range(40))
+    assert list(rig.shot.constraints) == [(5, "Foot_L", "contact")]  # the keys meet the rest
+    kept = rig.regenerate()
+    np.testing.assert_allclose(kept.local_rotations, edited.local_rotations, atol=1e-12)
+    np.testing.assert_allclose(kept.root_positions, edited.root_positions, atol=1e-12)
+    rig.set_frames(50)  # an ordinary shot again
+    rig.undo()
+    assert rig.undo() == "stop editing" and rig.editing == "walk"
+    assert (12, "Hand_L", "position") in rig.shot.constraints

@@ -279,7 +279,9 @@ def _every_edit(rotations: dict) -> list[tuple[str, dict]]:
         ("remove_constraint", {"frame": 9, "joint": "Foot_L", "kind": "contact"}),
         ("set_keyframe", {"frame": 15, "root_position": [0.0, 0.9, 0.5], "rotations": rotations}),
         ("keyframe_from_take", {"frame": 20, "take": "walk", "take_frame": 6}),
-        ("remove_keyframe", {"frame": 15}),
+        ("move_keyframe", {"frame": 20, "to": 22}),
+        ("move_keyframes", {"moves": [{"frame": 15, "to": 17}, {"frame": 22, "to": 14}]}),
+        ("remove_keyframe", {"frame": 17}),
         ("undo", {}),
         ("redo", {}),
         ("set_frames", {"frames": 36}),
@@ -324,10 +326,32 @@ def test_rest_and_websocket_dispatch_through_the_same_op_table(editing_model, mo
                 by_rest, by_ws = r.json(), client.get(f"/api/sessions/{b}").json()
                 assert {**by_rest, "id": None} == {**by_ws, "id": None}, name  # the same state either way
                 assert (reply["can_undo"], reply["can_redo"]) == (by_ws["can_undo"], by_ws["can_redo"])
-            # the same refusal either way: a constraint on an unknown joint changes nothing
-            bad = {"frame": 3, "joint": "Tail", "position": [0.0, 1.0, 0.0]}
+            # the same refusal either way: a constraint on an unknown joint changes nothing (a contact,
+            # since stopping editing left a keyframe on every frame)
+            bad = {"frame": 3, "joint": "Tail", "contact": True}
             assert _rest(client, a, "set_constraint", bad).json() == {"detail": "joint: unknown joint 'Tail'"}
             ws.send_text(json.dumps({"edit": {"seq": 99, "op": "set_constraint", **bad}}))
             assert ws.receive_json() == {"seq": 99, "error": "joint: unknown joint 'Tail'"}
         np.testing.assert_array_equal(client.get(f"/api/sessions/{a}/motion").json()["rotations"],
                                       client.get(f"/api/sessions/{b}/motion").json()["rotations"])
+
+
+def test_moving_keyframes_over_rest_is_one_undo_step(model, tmp_path):
+    with make_client(model, tmp_path / "projects") as client:
+        sid = _session(client)[0]
+        base = f"/api/sessions/{sid}"
+        rotations = client.get(base).json()["project"]["keyframes"][0]["rotations"]
+        for f in (10, 20):
+            client.put(f"{base}/keyframes/{f}", json={"root_position": [0.0, 0.9, 0.1 * f], "rotations": rotations})
+        r = client.post(f"{base}/keyframes/10/move", json={"to": 12})
+        assert r.status_code == 200 and [k["frame"] for k in r.json()["project"]["keyframes"]] == [0, 12, 20, 29]
+        r = client.post(f"{base}/keyframes/move", json={"moves": [{"frame": 12, "to": 15}, {"frame": 20, "to": 22}]})
+        keys = r.json()["project"]["keyframes"]
+        assert [k["frame"] for k in keys] == [0, 15, 22, 29] and keys[1]["root_position"] == [0.0, 0.9, 1.0]
+        r = client.post(f"{base}/undo")
+        assert [k["frame"] for k in r.json()["project"]["keyframes"]] == [0, 12, 20, 29]
+        r = client.post(f"{base}/keyframes/12/move", json={"to": 20})
+        assert r.status_code == 422 and r.json()["detail"] == "moves[0].to: frame 20 already holds a keyframe"
+        r = client.post(f"{base}/keyframes/move", json={"moves": []})
+        assert r.status_code == 422 and "moves" in r.json()["detail"]
+        assert client.post(f"{base}/keyframes/12/move", json={"to": 13, "drag": "x"}).status_code == 422

@@ -90,6 +90,7 @@ export type LiveEdit =
   | { op: 'remove_constraint'; frame: number; joint: string; kind: 'position' | 'rotation' | 'contact' }
   | { op: 'set_radius'; frame: number; joint: string; kind: 'position' | 'rotation' | 'contact'; radius: number | null }
   | ({ op: 'set_keyframe'; drag?: string } & Keyframe)
+  | { op: 'move_keyframes'; moves: { frame: number; to: number }[] }
   | { op: 'undo' | 'redo' | 'regenerate' };
 
 export interface LiveReply {

@@ -1,4 +1,5 @@
 import { ApiError, api, Live, type LiveEdit, type LiveReply } from './api';
+import { editSent, replyReceived } from './latency';
 import { plainError } from './messages';
 import { signals } from './signals';
 import { MAX_CURVES, frames, state, type SessionState } from './state';
@@ -17,6 +18,7 @@ const ACTIONS: Record<LiveEdit['op'], string> = {
   remove_constraint: 'remove the constraint',
   set_radius: "set the constraint's area of influence",
   set_keyframe: 'set the keyframe',
+  move_keyframes: 'move the keyframes',
   undo: 'undo',
   redo: 'redo',
   regenerate: 'regenerate the motion',
@@ -60,6 +62,7 @@ function onReply(reply: LiveReply, final: boolean): void {
     return;
   }
   if (reply.motion) {
+    replyReceived(reply.seq);
     state.motion = reply.motion;
     if (reply.curves) Object.assign(state.curves, reply.curves);
     state.stats.motionsReceived++;
@@ -96,7 +99,9 @@ function scheduleRefresh(): void {
 /** Send one live edit at once; the newest reply wins (see Live). */
 export function edit(e: LiveEdit): void {
   if (!live) return;
-  editActions.set(live.send(e, curveRequest()), ACTIONS[e.op]);
+  const seq = live.send(e, curveRequest());
+  editActions.set(seq, ACTIONS[e.op]);
+  if ('drag' in e && e.drag) editSent(seq);
   if (e.op !== 'regenerate') lastEditAt = performance.now();
   state.stats.editsSent++;
   state.stats.pending = live.pending;

@@ -34,10 +34,13 @@ an invalid one raises :class:`RequestError` naming the field and changes nothing
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
+import re
 from collections import OrderedDict
 from dataclasses import dataclass, field
+from fnmatch import fnmatch
 from pathlib import Path
 from typing import Any
 
@@ -47,9 +50,9 @@ import torch
 from betweener.core.kinematics import forward_kinematics
 from betweener.core.rotations import matrix_to_euler, quaternion_to_matrix
 from betweener.formats.bvh import parse_bvh
-from betweener.formats.files import atomic_write
+from betweener.formats.files import TEMPORARY, atomic_write
 from betweener.formats.jsontext import parse_json
-from betweener.formats.motion import Motion, save_motion
+from betweener.formats.motion import MOTION_FORMAT, Motion, save_motion
 from betweener.rig.inference import Inbetweener
 from betweener.rig.request import (
     KINDS,
@@ -78,6 +81,8 @@ from betweener.rig.request import (
 PROJECT_FORMAT = "betweener.project/1"
 CACHED_WINDOWS = 64  # results kept for reuse: every window of a long shot, and a few undo steps back
 KEY_EVERY = 29      # editing a take: a keyframe every so many frames, windows of 30 frames as in training
+TAKE_HASH = 16      # hex digits of a take file's content hash (its name in the project's takes folder)
+TAKE_FILE = re.compile(rf"[0-9a-f]{{{TAKE_HASH}}}\.json")  # the only names a project's takes folder holds
 
 ConstraintKey = tuple[int, str, str]  # (frame, joint, kind)
 
@@ -291,6 +296,52 @@ class Rig:
         pose = Pose(tuple(map(tuple, m.local_rotations[take_frame].tolist())), tuple(m.root_positions[take_frame].tolist()))
         self.set_keyframe(frame, pose)
 
+    def move_keyframe(self, frame: int, to: int) -> None:
+        """Retime the keyframe at ``frame`` to frame ``to`` (move_keyframes with one move)."""
+        self.move_keyframes([(frame, to)])
+
+    def move_keyframes(self, moves: Any) -> None:
+        """Retime keyframes: each (frame, to) pair moves the keyframe at ``frame`` to ``to``, all at
+        once (a key may land where another moved key was), in one undoable step. The first and last
+        keyframes stay, being the shot's ends (its length is set_frames'), so keys move within
+        1..frames-2; a key cannot land on a keyframe that stays, nor two on one frame. Constraints
+        stay on their frames; position and rotation ones on a frame a key lands on go, as with
+        set_keyframe (a keyframe gives the whole pose)."""
+        moves = [(validated(int, a, f"moves[{i}].frame"), validated(int, b, f"moves[{i}].to"))
+                 for i, (a, b) in enumerate(moves)]
+        raise_errors(self._move_errors(moves))
+        changes: dict = {("keyframe", a): _MISSING for a, _ in moves}
+        for a, b in moves:
+            changes[("keyframe", b)] = self.shot.keyframes[a]
+        targets = {b for _, b in moves}
+        for key in self.shot.constraints:
+            if key[0] in targets and key[2] != "contact":
+                changes.update(self._dropping(key))
+        self._run("move keyframes", changes)
+
+    def _move_errors(self, moves: list[tuple[int, int]]) -> list[str]:
+        last = self.frames - 1
+        sources = {a for a, _ in moves}
+        errors = [] if moves else ["moves: at least one move"]
+        seen: set[int] = set()
+        for i, (a, b) in enumerate(moves):
+            if a not in self.shot.keyframes:
+                errors.append(f"moves[{i}].frame: {a} is not a keyframe (keyframes: {self.keyframe_frames()})")
+            elif a in (0, last):
+                errors.append(f"moves[{i}].frame: the first and last keyframes (0 and {last}) stay; "
+                              "the shot's length is set by set_frames")
+            if not 0 < b < last:
+                errors.append(f"moves[{i}].to: {b} is outside 1..{last - 1} (the first and last frames keep "
+                              "their keyframes)")
+            elif b in self.shot.keyframes and b not in sources:
+                errors.append(f"moves[{i}].to: frame {b} already holds a keyframe")
+            elif b in seen:
+                errors.append(f"moves[{i}].to: two keys cannot move onto frame {b}")
+            seen.add(b)
+        if len(sources) != len(moves):
+            errors.append("moves: a keyframe is moved twice")
+        return errors
+
     def set_constraint(self, frame: int, joint: str, kind: str, value, drag: str | None = None) -> None:
         """Set a ``kind`` constraint (position [x, y, z], rotation [w, x, y, z] global, contact bool);
         one that is already there keeps its area of influence."""
@@ -354,10 +405,21 @@ class Rig:
         self._run(f"edit take {take}", changes)
 
     def stop_editing(self) -> None:
-        """Leave editing mode: keyframes and constraints stay, the take is no longer kept."""
+        """Leave editing mode keeping the motion as last edited: every frame becomes a keyframe
+        of it (the take no longer backs the windows, so only keys can hold its detail); position
+        and rotation constraints go, as on any keyframe frame (the keys already meet them), contact
+        marks stay. One undoable step (undo brings the take and its constraints back)."""
         if self.shot.base is None:
             raise RequestError("editing: the shot is not in editing mode")
-        self._run("stop editing", {("base",): None})
+        motion = self.regenerate()
+        changes: dict = {("base",): None}
+        for f in range(self.frames):
+            changes[("keyframe", f)] = Pose(tuple(map(tuple, motion.local_rotations[f].tolist())),
+                                            tuple(motion.root_positions[f].tolist()))
+        for key in self.shot.constraints:
+            if key[2] != "contact":
+                changes.update(self._dropping(key))
+        self._run("stop editing", changes)
 
     @property
     def editing(self) -> str | None:
@@ -416,16 +478,27 @@ class Rig:
         return request
 
     def regenerate(self) -> Motion:
-        """The whole shot's motion; windows whose request is unchanged are reused."""
+        """The whole shot's motion; windows whose request is unchanged are reused. A window of
+        two consecutive keyframes has no frame to generate: it is its keys, without a model call
+        (a shot keyed at every frame, as stop_editing leaves it, costs nothing), and its contacts
+        are detected from the keyed motion."""
         sk, t = self.skeleton, self.frames
         rot = np.zeros((t, sk.num_joints, 4))
         root = np.zeros((t, 3))
         contacts = np.zeros((t, len(sk.feet)))
+        keyed = np.zeros(t, dtype=bool)
         for first, last in self.windows():
+            if last == first + 1:
+                for f in (first, last):
+                    rot[f], root[f] = self.shot.keyframes[f].rotations, self.shot.keyframes[f].root_position
+                keyed[[first, last]] = True
+                continue
             m = self._window(self.window_request(first, last))
             rot[first:last + 1], root[first:last + 1] = m.local_rotations, m.root_positions
             if m.contacts is not None:
                 contacts[first:last + 1] = m.contacts
+        if sk.feet and keyed.any():
+            contacts[keyed] = Motion(sk, rot, root, self.shot.fps).with_contacts().contacts[keyed]
         return Motion(sk, rot, root, self.shot.fps, contacts if sk.feet else None)
 
     def _window(self, request: dict) -> Motion:
@@ -488,14 +561,39 @@ class Rig:
         return project
 
     def save(self, path: str | Path) -> None:
-        """Write the project atomically: a crash mid-write leaves the previous file as it was."""
-        text = json.dumps(self.to_project(), indent=1)
-        atomic_write(path, text)
+        """Write the project atomically: a crash mid-write leaves the previous file as it was.
+
+        The imported takes go beside it, one ``betweener.motion/1`` file each in ``NAME.takes/``
+        (takes_folder), named by a hash of their content: the project stays far under the server's
+        body limit, and a crash before the project's rename leaves every file the previous project
+        names as it was. The project lists them (``takes: [{"name", "file"}]``); files no project
+        names any more go once the new project is in place."""
+        path = Path(path)
+        project = self.to_project()
+        folder = takes_folder(path)
+        listed = []
+        for name, m in self.takes.items():
+            text = json.dumps(_take_json(m))
+            file = hashlib.sha256(text.encode()).hexdigest()[:TAKE_HASH] + ".json"
+            folder.mkdir(exist_ok=True)
+            if not (folder / file).exists():  # content-addressed: an existing file holds the same take
+                atomic_write(folder / file, text)
+            listed.append({"name": name, "file": file})
+        if listed:
+            project["takes"] = listed
+        atomic_write(path, json.dumps(project, indent=1))
+        if folder.is_dir():
+            kept = {t["file"] for t in listed}
+            for stale in folder.iterdir():
+                if stale.name not in kept and (TAKE_FILE.fullmatch(stale.name) or fnmatch(stale.name, TEMPORARY)):
+                    stale.unlink(missing_ok=True)
 
     @classmethod
-    def from_project(cls, inbetweener: Inbetweener, project: Any) -> "Rig":
+    def from_project(cls, inbetweener: Inbetweener, project: Any, takes: Path | None = None) -> "Rig":
         """A rig from a ``betweener.project/1`` object; RequestError names what is wrong. Its keyframes
-        and constraints are validated as a request's are (request.shot_errors)."""
+        and constraints are validated as a request's are (request.shot_errors). The takes it lists
+        are read from the folder ``takes`` (load passes the project's takes_folder); without one
+        the rig opens without them."""
         if not isinstance(project, dict) or project.get("format") != PROJECT_FORMAT:
             raise RequestError(f"format: expected '{PROJECT_FORMAT}'")
         sk = inbetweener.skeleton
@@ -520,6 +618,8 @@ class Rig:
                     radii[(c.frame, c.joint, kind)] = c.radius
         base = _project_base(project.get("base_motion"), sk, frames)
         rig = cls(inbetweener, Shot(frames, float(fps), keyframes, constraints, radii, base))
+        if takes is not None:
+            rig.takes.update(_project_takes(project.get("takes", []), takes, sk))
         if base is not None:
             rig.takes[base[0]] = base[1]
         return rig
@@ -531,7 +631,7 @@ class Rig:
             project = parse_json(path.read_bytes(), path.name)  # not too deep, no NaN or Infinity
         except ValueError as e:
             raise RequestError(str(e)) from None
-        return cls.from_project(inbetweener, project)
+        return cls.from_project(inbetweener, project, takes_folder(path))
 
     # ---- checks and conversions ---------------------------------------------------
 
@@ -602,6 +702,41 @@ def _project_base(b: Any, skeleton, frames: int) -> tuple[str, Motion] | None:
         return name, parse_base_motion(b.get("motion"), skeleton, frames)
     except (ValueError, TypeError, KeyError) as e:
         raise RequestError(f"base_motion: {e}") from None
+
+
+def takes_folder(project: str | Path) -> Path:
+    """Where the project file ``project`` (``NAME.json``) keeps its imported takes: ``NAME.takes/``."""
+    project = Path(project)
+    return project.with_name(project.stem + ".takes")
+
+
+def _take_json(m: Motion) -> dict:
+    """A take as its file keeps it: the betweener.motion/1 fields it is read back from, without
+    the global positions and contacts that a motion file also carries (recomputed when needed)."""
+    return {"format": MOTION_FORMAT, "fps": m.fps, "joints": list(m.skeleton.joints),
+            "parents": list(m.skeleton.parents), "rotations": m.local_rotations.tolist(),
+            "root_positions": m.root_positions.tolist()}
+
+
+def _project_takes(listed: Any, folder: Path, skeleton) -> dict[str, Motion]:
+    """A project's ``takes`` ([{"name", "file"}], files in ``folder``) as the rig keeps them."""
+    if not isinstance(listed, list):
+        raise RequestError('takes: expected a list of {"name", "file"}')
+    takes = {}
+    for i, t in enumerate(listed):
+        name, file = (t.get("name"), t.get("file")) if isinstance(t, dict) else (None, None)
+        if not isinstance(name, str) or not isinstance(file, str) or not TAKE_FILE.fullmatch(file):
+            raise RequestError(f'takes[{i}]: expected {{"name", "file"}} naming a take file of {folder.name}')
+        try:
+            d = parse_json((folder / file).read_bytes(), file)
+            if d.get("joints") != list(skeleton.joints) or d.get("parents") != list(skeleton.parents):
+                raise ValueError("the take was made on another skeleton than this model's")
+            m = Motion.from_json_dict(d, skeleton)
+        except (OSError, ValueError, TypeError, AttributeError) as e:
+            raise RequestError(f"takes[{i}]: '{name}' ({folder.name}/{file}): {e}") from None
+        raise_errors(magnitude_errors(m.root_positions, f"takes[{i}]"))
+        takes[name] = m
+    return takes
 
 
 def _standing_height(sk) -> float:

@@ -57,6 +57,14 @@ OPS: dict[str, Op] = {
         s.FrameRef, lambda rig, e: rig.remove_keyframe(e.frame),
         "DELETE", "/keyframes/{frame}",
         doc="Remove a keyframe between the first and the last."),
+    "move_keyframe": Op(
+        s.MoveKeyframe, lambda rig, e: rig.move_keyframe(e.frame, e.to),
+        "POST", "/keyframes/{frame}/move", body=s.MoveTo,
+        doc="Retime a keyframe to frame `to` (not the first or last, not onto another keyframe)."),
+    "move_keyframes": Op(
+        s.MoveKeyframes, lambda rig, e: rig.move_keyframes([(m.frame, m.to) for m in e.moves]),
+        "POST", "/keyframes/move", body=s.MoveKeyframes,
+        doc="Retime several keyframes together (`moves`: [{frame, to}]), one undo step."),
     "keyframe_from_take": Op(
         s.KeyframeFromTake, lambda rig, e: rig.keyframe_from_take(e.take, e.take_frame, e.frame),
         "POST", "/keyframes/{frame}/from-take", body=s.TakeFrame,
@@ -68,7 +76,7 @@ OPS: dict[str, Op] = {
     "stop_editing": Op(
         s.NoFields, lambda rig, e: rig.stop_editing(),
         "DELETE", "/editing",
-        doc="Leave editing mode (keyframes and constraints stay)."),
+        doc="Leave editing mode, keeping the edited motion as a keyframe at every frame."),
     "set_frames": Op(
         s.SetFrames, lambda rig, e: rig.set_frames(e.frames),
         "PUT", "/frames", body=s.SetFrames,

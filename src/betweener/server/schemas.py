@@ -18,7 +18,17 @@ from typing import ClassVar
 
 from pydantic import Field
 
-from betweener.rig.request import ConstraintValues, JointName, KeyPose, Kind, Name, Radius, ShotFrames, StrictModel
+from betweener.rig.request import (
+    MAX_SHOT_FRAMES,
+    ConstraintValues,
+    JointName,
+    KeyPose,
+    Kind,
+    Name,
+    Radius,
+    ShotFrames,
+    StrictModel,
+)
 
 
 class NewSession(StrictModel):
@@ -75,6 +85,22 @@ class FrameRef(StrictModel):
 
 class SetKeyframe(FrameRef, KeyframeBody):
     pass
+
+
+class MoveTo(StrictModel):
+    """Where a keyframe moves (retiming)."""
+
+    to: int
+
+
+class MoveKeyframe(FrameRef, MoveTo):
+    """Retime the keyframe at ``frame`` to frame ``to``."""
+
+
+class MoveKeyframes(StrictModel):
+    """Retime several keyframes at once (each ``frame`` to its ``to``), one undo step."""
+
+    moves: list[MoveKeyframe] = Field(min_length=1, max_length=MAX_SHOT_FRAMES)
 
 
 class TakeFrame(StrictModel):
