@@ -6,17 +6,16 @@ one at a time:
 
 - beyond the limits, each to be refused (413 or 422, or 400 for a body that is not JSON) before any
   work, within 100 ms: ``frames+1`` (MAX_REQUEST_FRAMES + 1 frames), ``constraints+1``
-  (MAX_CONSTRAINTS + 1 constraints: beyond the body limit too), ``body+1`` (a body of MAX_BODY_BYTES + 1),
+  (MAX_CONSTRAINTS + 1 constraints), ``body+1`` (a body of MAX_BODY_BYTES + 1),
   ``root-1e30``, ``position-1e20``, ``rotation-1e200``, ``nested`` (10,000 levels deep);
 - at the limits, each answered: ``shot`` (MAX_SHOT_FRAMES frames, a session's longest shot, a position
-  constraint every 7 frames), ``dense`` (MAX_SHOT_FRAMES frames with a position constraint on 8 joints
-  at every frame between the keyframes, 7,984 in all, within the body limit), ``frames`` (MAX_REQUEST_FRAMES frames, a position constraint every 7 frames;
-  minutes).
+  constraint every 7 frames), ``dense`` (MAX_SHOT_FRAMES frames with MAX_CONSTRAINTS position
+  constraints, one on each of 8 joints frame after frame), ``frames`` (MAX_REQUEST_FRAMES frames, a position constraint every 7 frames).
 
 The peak RSS growth is the server's VmHWM after the request (reset before it through
 /proc/PID/clear_refs) less its VmRSS before: Linux only.
 
-    python benchmarks/server_limits.py                      # every case (the 10,000-frame one takes minutes)
+    python benchmarks/server_limits.py                      # every case 
     python benchmarks/server_limits.py --cases frames+1 shot --json
 """
 
@@ -69,14 +68,14 @@ def _every(frames: int, step: int = 7) -> list:
 
 
 def _dense(frames: int) -> list:
-    """A position constraint on each of JOINTS at every frame between the ends (as many as fit in a body
-    under the limit)."""
+    """Position constraints on JOINTS, frame after frame from the start, up to MAX_CONSTRAINTS (and as many
+    as fit in a body under the limit)."""
     out, size = [], 0
     for f in range(1, frames - 1):
         for j in JOINTS:
             c = {"frame": f, "joint": j, "position": [0.25, 1.05, round(f / 30.0, 4)]}
             size += len(json.dumps(c)) + 2
-            if size > MAX_BODY_BYTES - 200_000:  # room for the keyframes
+            if size > MAX_BODY_BYTES - 200_000 or len(out) == MAX_CONSTRAINTS:  # room for the keyframes
                 return out
             out.append(c)
     return out
