@@ -178,3 +178,14 @@ def test_fuzzed_requests_give_arrays_or_a_request_error(motion, path, value):
         node[key] = value
     answer = _request_answer(request, motion.skeleton)
     assert isinstance(answer, (RequestArrays, str))
+
+
+def test_inbetween_on_a_deeply_nested_request_is_a_one_line_error(tmp_path, capsys):
+    """Issue 21: `betweener inbetween` on a request nested 100,000 deep ended in a RecursionError."""
+    from betweener.cli import main
+
+    (tmp_path / "deep.json").write_text('{"frames": ' + "[" * 100_000 + "]" * 100_000 + "}")
+    assert main(["inbetween", str(tmp_path / "deep.json"), "-o", str(tmp_path / "m.json"), "--backend", "torch"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and "nested" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "m.json").exists()
