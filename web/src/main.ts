@@ -48,6 +48,14 @@ function exposeTestHooks(viewport: Viewport, graph: GraphEditor): void {
       get gizmo() {
         return viewport.posing.gizmoState();
       },
+      /** Whether the drag ghost (the motion before the drag held) is shown. */
+      get ghostVisible() {
+        return viewport.ghostInfo() !== null;
+      },
+      /** The drag ghost: its joint, frame, the curve's point count and points, the pose it shows (null when hidden). */
+      get ghost() {
+        return viewport.ghostInfo();
+      },
       sphereScreen: (joint: string, frame: number) => viewport.spherePage(joint, frame),
       worldToScreen: (p: Vec3) => viewport.worldToPage(p),
       graphPointScreen: (channel: number, frame: number, lane?: GraphLane) => graph.pointPage(channel, frame, lane),

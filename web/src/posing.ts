@@ -106,6 +106,7 @@ export class Posing {
     if (!key) return;
     this.gizmoDrag = { id: newDragId(), base: cloneKeyframe(key) };
     this.startCounters('gizmo');
+    this.view.showGhost(state.gizmoMode === 'translate' ? state.info!.joints[state.info!.parents.indexOf(-1)] : state.selectedJoint ?? '');
   }
 
   private onGizmoChange(): void {
@@ -129,6 +130,7 @@ export class Posing {
 
   private onGizmoUp(): void {
     this.gizmoDrag = null;
+    this.view.hideGhost();
     this.stopCounters();
     endPreview();
   }
@@ -194,6 +196,8 @@ export class Posing {
     if (!drag.moved) {
       if (Math.hypot(x - drag.x, y - drag.y) < 3) return;
       drag.moved = true;
+      // before the first edit of the drag: the ghost keeps the motion as it was
+      this.view.showGhost(drag.hit.joint);
       select(drag.hit.joint);
       setFrame(drag.hit.frame);
       this.picking.hideTooltip();
@@ -227,6 +231,7 @@ export class Posing {
     const canvas = this.view.renderer.domElement;
     if (canvas.hasPointerCapture(e.pointerId)) canvas.releasePointerCapture(e.pointerId);
     if (drag.moved) {
+      this.view.hideGhost();
       this.stopCounters();
       endPreview();
     } else if (!drag.onJoint) {

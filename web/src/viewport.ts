@@ -4,6 +4,7 @@ import {
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 import { CurvesView } from './curves';
 import { Framing } from './framing';
+import { Ghost } from './ghost';
 import { keyframePose } from './kinematics';
 import { motionDrawn } from './latency';
 import { Picking } from './picking';
@@ -41,6 +42,8 @@ export class Viewport {
   readonly framing: Framing;
   private body: SkeletonView | null = null;
   private ghosts: [SkeletonView, SkeletonView] | null = null;
+  /** The motion before the drag being held (ghost.ts). */
+  private before: Ghost | null = null;
   private dirty = true;
   /** Resolution scale while frames follow each other (a drag, playback): adapted to the frame time. */
   private interactiveScale = 1;
@@ -91,13 +94,31 @@ export class Viewport {
     this.dirty = true;
   }
 
+  /** A drag of `joint` begins: show the motion as it is now, faintly, until `hideGhost`. */
+  showGhost(joint: string): void {
+    this.before?.show(joint);
+    this.invalidate();
+  }
+
+  hideGhost(): void {
+    if (!this.before?.visible) return;
+    this.before.hide();
+    this.invalidate();
+  }
+
+  /** What the drag ghost shows, for the test hook (null when none is shown). */
+  ghostInfo(): ReturnType<Ghost['info']> {
+    return this.before?.info() ?? null;
+  }
+
   private rebuild(): void {
     const info = state.info;
     if (!info) return;
     if (!this.body) {
       this.body = new SkeletonView(info, 0xc9ced6);
       this.ghosts = [new SkeletonView(info, 0x4a7dff, 0.22), new SkeletonView(info, 0xff4a5a, 0.22)];
-      this.scene.add(this.body.group, this.ghosts[0].group, this.ghosts[1].group);
+      this.before = new Ghost(info);
+      this.scene.add(this.body.group, this.ghosts[0].group, this.ghosts[1].group, this.before.group);
     }
     this.invalidate();
   }
@@ -184,6 +205,7 @@ export class Viewport {
       ghost.group.visible = Number.isFinite(f) && f >= 0 && f < m.positions.length;
       if (ghost.group.visible) ghost.setPose(m.positions[f].map((p) => new Vector3(...p)));
     });
+    this.before?.update();
     this.curves.update();
     this.posing.updateGizmo(positions);
   }
