@@ -140,6 +140,35 @@ def test_takes_upload_and_become_keyframes(client, model, tmp_path):
     assert r.status_code == 400
 
 
+def test_take_frames_are_read_back(client, model, tmp_path):
+    rig = Rig.new(model, frames=12)
+    rig.export_bvh(tmp_path / "t.bvh")
+    take = rig.regenerate()
+    sid, _ = _session(client)
+    r = client.post(f"/api/sessions/{sid}/takes", params={"name": "walk"}, content=(tmp_path / "t.bvh").read_bytes())
+    assert r.json()["takes"] == {"walk": 12}  # the listing gives each take's frame count
+    before = client.get(f"/api/sessions/{sid}").json()
+    for frame in (0, 6, 11):
+        r = client.get(f"/api/sessions/{sid}/takes/walk/frames/{frame}")
+        assert r.status_code == 200, r.text
+        pose = r.json()
+        assert set(pose) == {"rotations", "root_position"} and list(pose["rotations"]) == list(model.skeleton.joints)
+        np.testing.assert_allclose(pose["root_position"], take.root_positions[frame], atol=1e-4)  # BVH in cm
+        q = np.array([pose["rotations"][j] for j in model.skeleton.joints])
+        dots = np.abs(np.sum(q * take.local_rotations[frame], axis=-1))
+        assert dots.min() > 1 - 1e-6
+    a, b = (client.get(f"/api/sessions/{sid}/takes/walk/frames/{f}").json() for f in (0, 11))
+    assert a["root_position"] != b["root_position"]
+    assert client.get(f"/api/sessions/{sid}").json() == before  # read only: no edit, no undo step
+    r = client.get(f"/api/sessions/{sid}/takes/nope/frames/0")
+    assert r.status_code == 404 and "unknown take" in r.json()["detail"]
+    for bad in ("12", "-1", "x", "1.5"):
+        r = client.get(f"/api/sessions/{sid}/takes/walk/frames/{bad}")
+        assert r.status_code == 422, (bad, r.text)
+    assert "0..11" in client.get(f"/api/sessions/{sid}/takes/walk/frames/12").json()["detail"]
+    assert client.get("/api/sessions/nosuch/takes/walk/frames/0").status_code == 404
+
+
 def test_editing_mode_over_rest(editing_model, model, tmp_path):
     Rig.new(model, frames=40).export_bvh(tmp_path / "t.bvh")
     with make_client(editing_model, tmp_path / "projects") as client:

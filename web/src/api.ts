@@ -73,6 +73,8 @@ export const api = {
   removeKeyframe: (id: string, frame: number) => call<SessionState>('DELETE', `${session(id)}/keyframes/${frame}`),
   keyframeFromTake: (id: string, frame: number, take: string, takeFrame: number) =>
     call<SessionState>('POST', `${session(id)}/keyframes/${frame}/from-take`, { take, take_frame: takeFrame }),
+  takeFrame: (id: string, take: string, frame: number) =>
+    call<Omit<Keyframe, 'frame'>>('GET', `${session(id)}/takes/${encodeURIComponent(take)}/frames/${frame}`),
   editTake: (id: string, take: string) => call<SessionState>('POST', `${session(id)}/editing`, { take }),
   stopEditing: (id: string) => call<SessionState>('DELETE', `${session(id)}/editing`),
   undo: (id: string) => call<SessionState>('POST', `${session(id)}/undo`),

@@ -3,9 +3,10 @@ import { copyPose, insertKey, pastePose, poseFromTake } from './blocking';
 import { restEdit } from './session';
 import { signals } from './signals';
 import { frames, keyframeAt, state } from './state';
+import { initTakeBrowser } from './take-browser';
 
 /** Keys at the current frame: add one from the pose shown, remove one, copy and paste poses, or take a
- * pose from an imported take; and editing mode, where the shot is a take that constraints edit. */
+ * pose from an imported take (the take browser: its frames scrubbed with a preview); and editing mode, where the shot is a take that constraints edit. */
 export function initKeyframes(): void {
   const add = document.querySelector('[data-testid=key-add]') as HTMLButtonElement;
   const remove = document.querySelector('[data-testid=key-remove]') as HTMLButtonElement;
@@ -13,6 +14,7 @@ export function initKeyframes(): void {
   const keepRoot = document.querySelector('[data-testid=keep-take-root]') as HTMLInputElement;
   const takes = document.getElementById('take-list') as HTMLSelectElement;
   const takeFrame = document.getElementById('take-frame') as HTMLInputElement;
+  const takeSlider = document.querySelector('[data-testid=take-slider]') as HTMLInputElement;
   const info = document.getElementById('selection-info')!;
   const editTake = document.querySelector('[data-testid=edit-take]') as HTMLButtonElement;
   const stopEditing = document.querySelector('[data-testid=stop-editing]') as HTMLButtonElement;
@@ -27,7 +29,7 @@ export function initKeyframes(): void {
     restEdit((id) => api.removeKeyframe(id, f), `remove keyframe ${f}`, `keyframe ${f} removed`);
   });
   fromTake.addEventListener('click', () => {
-    if (takes.value) poseFromTake(takes.value, Math.round(Number(takeFrame.value)), keepRoot.checked);
+    if (takes.value) poseFromTake(takes.value, Math.round(Number(takeSlider.value)), keepRoot.checked);
   });
   takes.addEventListener('change', () => update());
   editTake.addEventListener('click', async () => {
@@ -67,4 +69,5 @@ export function initKeyframes(): void {
     if (info.textContent !== text) info.textContent = text;
   };
   for (const s of [signals.frameChanged, signals.projectChanged, signals.selectionChanged, signals.motionChanged]) s.add(update);
+  initTakeBrowser(); // after `update`, so the take list is current when the browser reads it
 }

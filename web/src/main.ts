@@ -10,6 +10,7 @@ import { initMenubar } from './menubar';
 import { markSaved, restoreSaved } from './saving';
 import { SESSION_KEY, fail, openSession, report } from './session';
 import { initShortcuts } from './shortcuts';
+import { takePreview } from './take-browser';
 import { state, type GraphLane, type Vec3 } from './state';
 import { initTimeline } from './timeline';
 import { Viewport } from './viewport';
@@ -55,6 +56,10 @@ function exposeTestHooks(viewport: Viewport, graph: GraphEditor): void {
       /** The drag ghost: its joint, frame, the curve's point count and points, the pose it shows (null when hidden). */
       get ghost() {
         return viewport.ghostInfo();
+      },
+      /** The take browser's preview: the take and frame it shows, its root's and hand's world positions (null: none). */
+      get takePreview() {
+        return takePreview();
       },
       sphereScreen: (joint: string, frame: number) => viewport.spherePage(joint, frame),
       worldToScreen: (p: Vec3) => viewport.worldToPage(p),

@@ -286,15 +286,18 @@ class Rig:
         self.pose(frame)
         self._run("remove keyframe", {("keyframe", frame): _MISSING})
 
-    def keyframe_from_take(self, take: str, take_frame: int, frame: int) -> None:
-        """Set the keyframe at ``frame`` to frame ``take_frame`` of an imported take."""
+    def take_pose(self, take: str, take_frame: int) -> Pose:
+        """Frame ``take_frame`` of an imported take as a pose (read only; the take browser's preview)."""
         if take not in self.takes:
             raise RequestError(f"take: unknown take '{take}' (imported: {', '.join(self.takes) or 'none'})")
         m = self.takes[take]
         if not 0 <= take_frame < m.num_frames:
             raise RequestError(f"take_frame: {take_frame} is outside 0..{m.num_frames - 1}")
-        pose = Pose(tuple(map(tuple, m.local_rotations[take_frame].tolist())), tuple(m.root_positions[take_frame].tolist()))
-        self.set_keyframe(frame, pose)
+        return Pose(tuple(map(tuple, m.local_rotations[take_frame].tolist())), tuple(m.root_positions[take_frame].tolist()))
+
+    def keyframe_from_take(self, take: str, take_frame: int, frame: int) -> None:
+        """Set the keyframe at ``frame`` to frame ``take_frame`` of an imported take."""
+        self.set_keyframe(frame, self.take_pose(take, take_frame))
 
     def move_keyframe(self, frame: int, to: int) -> None:
         """Retime the keyframe at ``frame`` to frame ``to`` (move_keyframes with one move)."""

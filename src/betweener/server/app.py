@@ -157,6 +157,17 @@ def _add_session_routes(app: FastAPI, inbetweener: Inbetweener, sessions: Sessio
             m = s.rig.regenerate()
             return {name: s.rig.curve(name, m) for name in names}
 
+    _add_take_routes(app, sessions)
+
+    @app.get(SESSION + "/export.bvh", response_class=PlainTextResponse)
+    def export_bvh(sid: str) -> PlainTextResponse:
+        s = sessions.get(sid)
+        with s.lock:
+            text = format_bvh(s.rig.regenerate().to_bvh())
+        return PlainTextResponse(text, headers={"Content-Disposition": 'attachment; filename="shot.bvh"'})
+
+
+def _add_take_routes(app: FastAPI, sessions: Sessions) -> None:
     @app.post(SESSION + "/takes")
     async def import_take(sid: str, name: str, request: Request) -> dict:
         """Upload a BVH take (the body is the file's text) on the model's skeleton."""
@@ -180,12 +191,21 @@ def _add_session_routes(app: FastAPI, inbetweener: Inbetweener, sessions: Sessio
 
         return await asyncio.to_thread(read)
 
-    @app.get(SESSION + "/export.bvh", response_class=PlainTextResponse)
-    def export_bvh(sid: str) -> PlainTextResponse:
+    @app.get(SESSION + "/takes/{name}/frames/{frame}")
+    def take_frame(sid: str, name: str, frame: int) -> dict:
+        """One frame of an imported take as a pose: ``{"rotations": {joint: [w,x,y,z]}, "root_position"}`` (read only)."""
         s = sessions.get(sid)
         with s.lock:
-            text = format_bvh(s.rig.regenerate().to_bvh())
-        return PlainTextResponse(text, headers={"Content-Disposition": 'attachment; filename="shot.bvh"'})
+            if name not in s.rig.takes:
+                raise HTTPException(status_code=404, detail=f"take: unknown take '{name}' "
+                                                            f"(imported: {', '.join(s.rig.takes) or 'none'})")
+            try:
+                pose = s.rig.take_pose(name, frame)
+            except RequestError as e:  # a frame outside the take
+                raise HTTPException(status_code=422, detail=str(e).replace("take_frame:", "frame:", 1)) from None
+            joints = s.rig.skeleton.joints
+            return {"rotations": {j: list(q) for j, q in zip(joints, pose.rotations)},
+                    "root_position": list(pose.root_position)}
 
 
 def _check_take_room(s, name: str, size: int) -> None:
