@@ -138,13 +138,19 @@ def cmd_inbetween(args: argparse.Namespace) -> int:
     return 0
 
 
+def _read_character(args: argparse.Namespace):
+    """The character named on the command line, in its --unit, --up and --rest."""
+    from betweener.formats.character import read_character
+
+    return read_character(args.character, unit=_unit(args.unit) if args.unit else None, up=args.up, rest=args.rest)
+
+
 def cmd_inbetween_character(args: argparse.Namespace) -> int:
-    from betweener.formats.character import read_character, read_mapping
+    from betweener.formats.character import read_mapping
     from betweener.rig.character import CharacterInbetweener, run_character_file
     from betweener.rig.inference import Inbetweener
 
-    character = read_character(args.character, unit=_unit(args.unit) if args.unit else None, up=args.up,
-                               rest=args.rest)
+    character = _read_character(args)
     inbetweener = Inbetweener.load(args.checkpoint, args.backend, args.threads, editing_model=args.editing_model)
     mapping = read_mapping(args.map, character, inbetweener.skeleton.joints) if args.map else None
     n = run_character_file(CharacterInbetweener(inbetweener, character, mapping), args.request, args.output, args.bvh)
@@ -154,12 +160,11 @@ def cmd_inbetween_character(args: argparse.Namespace) -> int:
 
 
 def cmd_character_map(args: argparse.Namespace) -> int:
-    from betweener.formats.character import read_character, write_mapping
+    from betweener.formats.character import write_mapping
     from betweener.models.registry import DEFAULT_CHECKPOINT, load_model
     from betweener.rig.character import find_mapping, neutral_rotations, retarget_for
 
-    character = read_character(args.character, unit=_unit(args.unit) if args.unit else None, up=args.up,
-                               rest=args.rest)
+    character = _read_character(args)
     _, skeleton, state = load_model(Path(args.checkpoint) if args.checkpoint else DEFAULT_CHECKPOINT)
     neutral = neutral_rotations(state.get("neutral_pose"), skeleton)
     mapping = find_mapping(character, skeleton, neutral, allow_missing=args.allow_missing)
@@ -251,13 +256,12 @@ def cmd_edit(args: argparse.Namespace) -> int:
 
 
 def cmd_edit_motion(args: argparse.Namespace) -> int:
-    import json
-
+    from betweener.formats.jsontext import parse_json
     from betweener.rig.inference import Inbetweener
     from betweener.rig.request import Constraint, RequestError, validated
     from betweener.rig.session import Rig
 
-    data = json.loads(Path(args.constraints).read_text())
+    data = parse_json(Path(args.constraints).read_bytes(), args.constraints)
     try:  # betweener.request/1's constraint objects: a list, or an object (a request) with one under "constraints"
         constraints = validated(list[Constraint], data.get("constraints") if isinstance(data, dict) else data,
                                 "constraints")

@@ -7,11 +7,9 @@ import { existsSync, mkdirSync, mkdtempSync, readFileSync, writeFileSync } from 
 import { tmpdir } from 'node:os';
 import { join } from 'node:path';
 import { promisify } from 'node:util';
-import { chromium } from 'playwright-core';
+import { URL, openEditor, rest } from './browser.mjs';
 import validator from 'gltf-validator';
 
-const URL = (process.env.BETWEENER_URL ?? 'http://127.0.0.1:8765').replace(/\/$/, '');
-const CHROMIUM = process.env.CHROMIUM ?? '/usr/bin/chromium';
 const PYTHON = process.env.BETWEENER_PYTHON ?? 'python3';
 const SHOTS = process.env.BETWEENER_SCREENSHOTS;
 const REPORT = process.env.BETWEENER_REPORT;
@@ -19,24 +17,10 @@ const HAND = 'Hand_L';
 
 const execFileAsync = promisify(execFile);
 const figures = {};
-const errors = [];
+let errors;
 const work = mkdtempSync(join(tmpdir(), 'betweener-editor-'));
 let browser;
 let page;
-
-async function rest(path, init) {
-  let response;
-  for (let attempt = 0; !response; attempt++) {
-    try {
-      response = await fetch(URL + path, init);
-    } catch (e) {
-      // a kept-alive connection the server closed while idle: a GET may simply go again
-      if (attempt > 0 || (init?.method ?? 'GET') !== 'GET') throw new Error(`${path}: ${e.cause?.message ?? e.message}`);
-    }
-  }
-  assert.ok(response.ok, `${path}: ${response.status} ${await response.clone().text()}`);
-  return response.json();
-}
 
 const sessionId = () => page.evaluate(() => window.__betweener.sessionId);
 const session = async () => rest(`/api/sessions/${await sessionId()}`);
@@ -148,20 +132,7 @@ function findConstraint(project, frame, joint, kind) {
 }
 
 before(async () => {
-  browser = await chromium.launch({
-    executablePath: CHROMIUM,
-    headless: true,
-    args: ['--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run', '--disable-background-networking',
-      '--disable-component-update', '--disable-sync', '--use-angle=swiftshader', '--enable-unsafe-swiftshader'],
-  });
-  const context = await browser.newContext({ viewport: { width: 1400, height: 860 }, acceptDownloads: true });
-  page = await context.newPage();
-  page.on('console', (m) => {
-    if (m.type() === 'error') errors.push(`console: ${m.text()}`);
-  });
-  page.on('pageerror', (e) => errors.push(`pageerror: ${e.message}`));
-  await page.goto(URL + '/');
-  await page.waitForFunction(() => document.body.dataset.ready === 'true' && window.__betweener?.motion, null, { timeout: 60_000 });
+  ({ browser, page, errors } = await openEditor({ acceptDownloads: true }));
   if (SHOTS) mkdirSync(SHOTS, { recursive: true });
 });
 

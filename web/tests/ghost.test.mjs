@@ -1,13 +1,11 @@
 // The drag ghost in a real browser against a real server (BETWEENER_URL, bundled model): while a
 // curve sphere is held, the dragged joint's curve and the pose as they were before the drag are
-// shown faintly; on release they go. Real mouse input. Setup as in timing.test.mjs.
+// shown faintly; on release they go. Real mouse input. Setup: browser.mjs.
 import { after, before, test } from 'node:test';
 import assert from 'node:assert/strict';
-import { chromium } from 'playwright-core';
+import { openEditor } from './browser.mjs';
 
-const URL = (process.env.BETWEENER_URL ?? 'http://127.0.0.1:8765').replace(/\/$/, '');
-const CHROMIUM = process.env.CHROMIUM ?? '/usr/bin/chromium';
-const errors = [];
+let errors;
 let browser;
 let page;
 
@@ -20,20 +18,7 @@ async function settle() {
 }
 
 before(async () => {
-  browser = await chromium.launch({
-    executablePath: CHROMIUM,
-    headless: true,
-    args: ['--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run', '--disable-background-networking',
-      '--disable-component-update', '--disable-sync', '--use-angle=swiftshader', '--enable-unsafe-swiftshader'],
-  });
-  const context = await browser.newContext({ viewport: { width: 1400, height: 860 } });
-  page = await context.newPage();
-  page.on('console', (m) => {
-    if (m.type() === 'error') errors.push(`console: ${m.text()}`);
-  });
-  page.on('pageerror', (e) => errors.push(`pageerror: ${e.message}`));
-  await page.goto(URL + '/');
-  await page.waitForFunction(() => document.body.dataset.ready === 'true' && window.__betweener?.motion, null, { timeout: 60_000 });
+  ({ browser, page, errors } = await openEditor());
   await settle();
 });
 

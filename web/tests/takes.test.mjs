@@ -1,46 +1,25 @@
 // The take browser in a real browser against a real server (BETWEENER_URL, bundled model): a BVH
 // take imported through the menu, its frame slider scrubbed with real mouse input, the preview's
-// pose read back from the page's test hook; "Pose from take" keys the slider's frame. Setup as in
-// timing.test.mjs.
+// pose read back from the page's test hook; "Pose from take" keys the slider's frame. Setup:
+// browser.mjs.
 import { after, before, test } from 'node:test';
 import assert from 'node:assert/strict';
 import { existsSync, mkdtempSync, writeFileSync } from 'node:fs';
 import { tmpdir } from 'node:os';
 import { join } from 'node:path';
-import { chromium } from 'playwright-core';
+import { URL, openEditor, rest } from './browser.mjs';
 
-const URL = (process.env.BETWEENER_URL ?? 'http://127.0.0.1:8765').replace(/\/$/, '');
-const CHROMIUM = process.env.CHROMIUM ?? '/usr/bin/chromium';
 const work = mkdtempSync(join(tmpdir(), 'betweener-takes-'));
-const errors = [];
+let errors;
 let browser;
 let page;
-
-async function rest(path, init) {
-  const response = await fetch(URL + path, init);
-  assert.ok(response.ok, `${path}: ${response.status} ${await response.clone().text()}`);
-  return response.json();
-}
 
 const sessionId = () => page.evaluate(() => window.__betweener.sessionId);
 const session = async () => rest(`/api/sessions/${await sessionId()}`);
 const preview = () => page.evaluate(() => window.__betweener.takePreview);
 
 before(async () => {
-  browser = await chromium.launch({
-    executablePath: CHROMIUM,
-    headless: true,
-    args: ['--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run', '--disable-background-networking',
-      '--disable-component-update', '--disable-sync', '--use-angle=swiftshader', '--enable-unsafe-swiftshader'],
-  });
-  const context = await browser.newContext({ viewport: { width: 1400, height: 860 } });
-  page = await context.newPage();
-  page.on('console', (m) => {
-    if (m.type() === 'error') errors.push(`console: ${m.text()}`);
-  });
-  page.on('pageerror', (e) => errors.push(`pageerror: ${e.message}`));
-  await page.goto(URL + '/');
-  await page.waitForFunction(() => document.body.dataset.ready === 'true' && window.__betweener?.motion, null, { timeout: 60_000 });
+  ({ browser, page, errors } = await openEditor());
 });
 
 after(async () => {

@@ -1,21 +1,13 @@
 // Retiming on the timeline in a real browser against a real server (BETWEENER_URL, bundled model):
 // keyframe markers dragged (one or several, Shift-click selects), the end marker dragged for the
-// shot's length; real mouse input, results read back over REST. Setup as in editor.test.mjs.
+// shot's length; real mouse input, results read back over REST. Setup: browser.mjs.
 import { after, before, test } from 'node:test';
 import assert from 'node:assert/strict';
-import { chromium } from 'playwright-core';
+import { openEditor, rest } from './browser.mjs';
 
-const URL = (process.env.BETWEENER_URL ?? 'http://127.0.0.1:8765').replace(/\/$/, '');
-const CHROMIUM = process.env.CHROMIUM ?? '/usr/bin/chromium';
-const errors = [];
+let errors;
 let browser;
 let page;
-
-async function rest(path, init) {
-  const response = await fetch(URL + path, init);
-  assert.ok(response.ok, `${path}: ${response.status} ${await response.clone().text()}`);
-  return response.json();
-}
 
 const sessionId = () => page.evaluate(() => window.__betweener.sessionId);
 const session = async () => rest(`/api/sessions/${await sessionId()}`);
@@ -49,20 +41,7 @@ async function undo() {
 }
 
 before(async () => {
-  browser = await chromium.launch({
-    executablePath: CHROMIUM,
-    headless: true,
-    args: ['--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run', '--disable-background-networking',
-      '--disable-component-update', '--disable-sync', '--use-angle=swiftshader', '--enable-unsafe-swiftshader'],
-  });
-  const context = await browser.newContext({ viewport: { width: 1400, height: 860 } });
-  page = await context.newPage();
-  page.on('console', (m) => {
-    if (m.type() === 'error') errors.push(`console: ${m.text()}`);
-  });
-  page.on('pageerror', (e) => errors.push(`pageerror: ${e.message}`));
-  await page.goto(URL + '/');
-  await page.waitForFunction(() => document.body.dataset.ready === 'true' && window.__betweener?.motion, null, { timeout: 60_000 });
+  ({ browser, page, errors } = await openEditor());
   // two keys between the ends, set over REST; a reload resumes the session and shows them
   const sid = await sessionId();
   const rotations = (await session()).project.keyframes[0].rotations;

@@ -22,7 +22,6 @@ motion comes back on the character, where
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import torch
@@ -35,10 +34,9 @@ from betweener.core.retarget import Retarget, build_retarget, character_to_model
 from betweener.core.rotations import matrix_to_quaternion, quaternion_normalize, quaternion_slerp, quaternion_to_matrix
 from betweener.core.skeleton import Skeleton
 from betweener.formats.character import Character, write_character_bvh
-from betweener.formats.files import atomic_write
-from betweener.formats.jsontext import parse_json
 from betweener.formats.motion import Motion
 from betweener.models.masks import Masks, keyframe_masks
+from betweener.rig.inference import answer_file
 from betweener.rig.request import RequestArrays, RequestError, parse_request
 
 # the model joints a mapping must give: the root, and what tells facing and the floor
@@ -325,25 +323,15 @@ def _unmapped_between_keyframes(q: torch.Tensor, r: RequestArrays, rt: Retarget)
 
 def run_character_file(character_inbetweener: CharacterInbetweener, src: str | Path, dst: str | Path,
                        bvh: str | Path | None = None) -> int:
-    """inference.run_file on a character: a .json request (-> .json motion) or a .jsonl batch;
-    ``bvh`` writes the motion in the character's own unit, axes and channel layout."""
-    src, dst = Path(src), Path(dst)
-    batch = src.suffix.lower() == ".jsonl"
-    text = src.read_text()
-    lines = [ln for ln in text.splitlines() if ln.strip()] if batch else [text]
-    if bvh is not None and batch and len(lines) > 1:
-        raise RequestError("--bvh takes a single request, not a batch")
-    results, motions = [], []
-    for i, line in enumerate(lines, start=1):
-        where = f"{src}:{i}" if batch else str(src)
-        try:
-            request = parse_json(line, where)
-            motion = character_inbetweener.run(parse_request(request, character_inbetweener.skeleton))
-        except ValueError as e:
-            raise RequestError(str(e) if str(e).startswith(where) else f"{where}: {e}") from None
-        motions.append(motion)
-        results.append(motion.to_json_dict())
-    atomic_write(dst, "\n".join(json.dumps(r) for r in results) + "\n" if batch else json.dumps(results[0]))
+    """inference.answer_file on a character; ``bvh`` writes the motion in the character's own unit,
+    axes and channel layout. Returns the count."""
+    motions = []
+
+    def answer(request: dict) -> dict:
+        motions.append(character_inbetweener.run(parse_request(request, character_inbetweener.skeleton)))
+        return motions[-1].to_json_dict()
+
+    results = answer_file(src, dst, answer, single=bvh is not None)
     if bvh is not None:
         m = motions[0]
         write_character_bvh(character_inbetweener.character, bvh, m.local_rotations, m.root_positions, m.fps)

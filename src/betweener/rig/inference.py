@@ -289,29 +289,33 @@ def _canonical_frame(gpos: torch.Tensor, grot: torch.Tensor, sk: Skeleton) -> tu
     return yaw_matrix(yaw).to(gpos.dtype), origin
 
 
-def run_file(inbetweener: Inbetweener, src: str | Path, dst: str | Path, bvh: str | Path | None = None) -> int:
-    """Answer a .json request (-> .json motion) or a .jsonl batch (-> .jsonl motions); returns the count."""
-    from betweener.formats.motion import save_motion
-
+def answer_file(src: str | Path, dst: str | Path, answer: Callable[[dict], dict], single: bool = False) -> list[dict]:
+    """Answer a .json request (-> .json motion) or a .jsonl batch (-> .jsonl motions, in order) with
+    ``answer``; ``single`` refuses a batch of more than one. Every request is answered before ``dst``
+    is written (atomically), so a refused one leaves nothing; errors name the file and line."""
     src, dst = Path(src), Path(dst)
-    text = src.read_text()
     batch = src.suffix.lower() == ".jsonl"
+    text = src.read_text()
     lines = [ln for ln in text.splitlines() if ln.strip()] if batch else [text]
+    if single and batch and len(lines) > 1:
+        raise RequestError("--bvh takes a single request, not a batch")
     results = []
     for i, line in enumerate(lines, start=1):
         where = f"{src}:{i}" if batch else str(src)
         try:
-            request = parse_json(line, where)
+            results.append(answer(parse_json(line, where)))
         except ValueError as e:
-            raise RequestError(str(e)) from None
-        try:
-            results.append(inbetweener(request))
-        except RequestError as e:
-            raise RequestError(f"{where}: {e}") from None
+            raise RequestError(str(e) if str(e).startswith(where) else f"{where}: {e}") from None
     atomic_write(dst, "\n".join(json.dumps(r) for r in results) + "\n" if batch else json.dumps(results[0]))
+    return results
+
+
+def run_file(inbetweener: Inbetweener, src: str | Path, dst: str | Path, bvh: str | Path | None = None) -> int:
+    """Answer a request file (answer_file); ``bvh`` also writes the motion as BVH. Returns the count."""
+    from betweener.formats.motion import save_motion
+
+    results = answer_file(src, dst, inbetweener, single=bvh is not None)
     if bvh is not None:
-        if batch and len(results) > 1:
-            raise RequestError("--bvh takes a single request, not a batch")
         save_motion(Motion.from_json_dict(results[0], inbetweener.skeleton), bvh)
     return len(results)
 
