@@ -32,6 +32,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from betweener.core.skeleton import children_of
+
 SIDES = ("L", "R")
 TRUNK = ("hips", "spine", "chest", "neck", "head")
 ARM = ("shoulder", "upper_arm", "lower_arm", "hand")
@@ -90,14 +92,6 @@ def name_part(name: str) -> tuple[str | None, str | None, int]:
     return best, side, length
 
 
-def _children(parents: Sequence[int]) -> list[list[int]]:
-    kids: list[list[int]] = [[] for _ in parents]
-    for j, p in enumerate(parents):
-        if p >= 0:
-            kids[p].append(j)
-    return kids
-
-
 def ancestors(j: int, parents: Sequence[int]) -> list[int]:
     """j and its ancestors up to the root, j first."""
     out = [j]
@@ -128,7 +122,7 @@ class _Shape:
 
     def __init__(self, parents: Sequence[int], positions: np.ndarray, end_sites: dict):
         self.parents, self.p = list(parents), np.asarray(positions, dtype=np.float64)
-        self.kids = _children(parents)
+        self.kids = children_of(parents)
         self.end_sites = end_sites
         self.size = float(np.ptp(self.p, axis=0).max()) or 1.0
         extent = np.zeros(len(parents))

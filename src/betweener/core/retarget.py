@@ -32,6 +32,7 @@ import torch
 
 from betweener.core.kinematics import forward_kinematics, global_positions, global_to_local, local_to_global
 from betweener.core.rotations import axis_angle_to_matrix
+from betweener.core.skeleton import children_of
 
 _PARALLEL = 1e-9
 
@@ -112,14 +113,6 @@ def _facing(positions: torch.Tensor, left: int, right: int) -> torch.Tensor:
     return torch.stack([-across[2], torch.zeros_like(across[0]), across[0]])
 
 
-def _children(parents: Sequence[int]) -> list[list[int]]:
-    kids: list[list[int]] = [[] for _ in parents]
-    for j, p in enumerate(parents):
-        if p >= 0:
-            kids[p].append(j)
-    return kids
-
-
 def _nearest_mapped(k: int, kids: list[list[int]], mapped: dict[int, int]) -> list[int]:
     """The first mapped joints on each way down from k (k itself if mapped)."""
     if k in mapped:
@@ -171,8 +164,8 @@ def reference_pose(model_neutral: torch.Tensor, model_offsets: torch.Tensor, mod
     yaw = _yaw_between(_facing(p_n, hips[0], hips[1]), _facing(character_positions, hips[2], hips[3]))
     g_n, p_n = yaw @ g_n, p_n @ yaw.T
     mapped = dict(pairs)
-    model = (_children(model_parents), p_n, g_n, model_offsets)
-    character = (_children(character_parents), character_positions, character_ends)
+    model = (children_of(model_parents), p_n, g_n, model_offsets)
+    character = (children_of(character_parents), character_positions, character_ends)
     turns = []
     for m, p in enumerate(model_parents):
         u, v = _directions(m, model, character, mapped) if m in mapped else ([], [])

@@ -25,6 +25,15 @@ _SIDE_PATTERNS = (
 _FOOT_WORDS = ("foot", "ankle")
 
 
+def children_of(parents) -> list[list[int]]:
+    """Every joint's children, in order, from a parents list (-1 for a root): one pass."""
+    kids: list[list[int]] = [[] for _ in parents]
+    for j, p in enumerate(parents):
+        if p >= 0:
+            kids[p].append(j)
+    return kids
+
+
 def _mirror_name(name: str) -> tuple[str, str] | None:
     """(other side's name, 'L' or 'R') for a sided joint name, else None."""
     for pattern, swap in _SIDE_PATTERNS:
