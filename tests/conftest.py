@@ -1,11 +1,21 @@
 """Shared fixtures: the sample takes and small generated skeletons."""
 
+import os
 from pathlib import Path
 
 import pytest
 import torch
 
 SAMPLES = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "samples"
+
+
+def pytest_configure(config):
+    """Under pytest-xdist (`make test` runs two workers) each worker and the servers and commands it
+    starts use one thread: two workers of two torch threads each on two cores spun for each
+    other's cores, and starved the browser tests' chromium of the frames they measure."""
+    if int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) > 1:
+        os.environ["OMP_NUM_THREADS"] = "1"
+        torch.set_num_threads(1)
 
 
 def sample_files() -> list[Path]:

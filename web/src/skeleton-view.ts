@@ -1,5 +1,6 @@
 import {
-  Color, CylinderGeometry, DynamicDrawUsage, Group, InstancedMesh, Matrix4, MeshStandardMaterial, Quaternion, SphereGeometry, Vector3,
+  BufferAttribute, BufferGeometry, Color, CylinderGeometry, DynamicDrawUsage, Group, Mesh, MeshLambertMaterial, Quaternion,
+  SphereGeometry, Vector3,
 } from 'three';
 import type { Info } from './state';
 
@@ -7,56 +8,118 @@ const UP = new Vector3(0, 1, 0);
 const BONE_RADIUS = 0.016;
 const JOINT_RADIUS = 0.026;
 
+/** A template shape's vertex positions, normals and triangle indices. */
+interface Shape {
+  positions: ArrayLike<number>;
+  normals: ArrayLike<number>;
+  index: ArrayLike<number>;
+}
+
+function shapeOf(geometry: BufferGeometry): Shape {
+  const shape = {
+    positions: geometry.getAttribute('position').array,
+    normals: geometry.getAttribute('normal').array,
+    index: geometry.getIndex()!.array,
+  };
+  geometry.dispose();
+  return shape;
+}
+
 /**
- * A shaded skeleton: a sphere per joint and a cylinder per bone (capsules, together), as two
- * instanced meshes, since software WebGL pays per draw call.
+ * A shaded skeleton: a sphere per joint and a cylinder per bone (capsules, together), merged into
+ * one mesh whose vertices are rewritten for each pose. On software WebGL (SwiftShader, where the
+ * browser tests and machines without a GPU draw) an instanced draw cost about as much as all of
+ * these vertices, and the standard material's specular a third of the frame at full size; a
+ * skeleton shows no gloss, so it is Lambert-shaded.
  */
 export class SkeletonView {
   readonly group = new Group();
-  private readonly joints: InstancedMesh;
-  private readonly bones: InstancedMesh;
+  private readonly mesh: Mesh;
+  private readonly sphere: Shape;
+  private readonly cylinder: Shape;
   private readonly base: Color;
 
   constructor(private readonly info: Info, colour: number, opacity = 1) {
     const transparent = opacity < 1;
     this.base = new Color(colour);
-    const material = new MeshStandardMaterial({ roughness: 0.55, metalness: 0.05, transparent, opacity, depthWrite: !transparent });
+    this.sphere = shapeOf(new SphereGeometry(JOINT_RADIUS, transparent ? 8 : 10, transparent ? 5 : 6));
     // unit height, base at the origin: a bone is placed at its parent and scaled to its length
-    const cylinder = new CylinderGeometry(BONE_RADIUS, BONE_RADIUS, 1, 8, 1, true).translate(0, 0.5, 0);
+    this.cylinder = shapeOf(new CylinderGeometry(BONE_RADIUS, BONE_RADIUS, 1, 8, 1, true).translate(0, 0.5, 0));
     const J = info.joints.length;
-    this.joints = new InstancedMesh(new SphereGeometry(JOINT_RADIUS, transparent ? 8 : 12, transparent ? 5 : 8), material, J);
-    this.bones = new InstancedMesh(cylinder, material, Math.max(1, info.parents.filter((p) => p >= 0).length));
-    for (const mesh of [this.joints, this.bones]) {
-      mesh.instanceMatrix.setUsage(DynamicDrawUsage);
-      mesh.frustumCulled = false;
-      for (let i = 0; i < mesh.count; i++) mesh.setColorAt(i, this.base);
-      this.group.add(mesh);
+    const B = info.parents.filter((p) => p >= 0).length;
+    const sv = this.sphere.positions.length / 3;
+    const cv = this.cylinder.positions.length / 3;
+    const boneStart = J * sv; // the bones' vertices follow every joint's sphere
+    const vertices = boneStart + B * cv;
+
+    const index: number[] = [];
+    for (let j = 0; j < J; j++) for (const i of Array.from(this.sphere.index)) index.push(j * sv + i);
+    for (let b = 0; b < B; b++) for (const i of Array.from(this.cylinder.index)) index.push(boneStart + b * cv + i);
+    const geometry = new BufferGeometry();
+    geometry.setIndex(index);
+    for (const name of ['position', 'normal']) {
+      geometry.setAttribute(name, new BufferAttribute(new Float32Array(vertices * 3), 3).setUsage(DynamicDrawUsage));
     }
+    const colours = new Float32Array(vertices * 3);
+    for (let v = 0; v < vertices; v++) this.base.toArray(colours, v * 3);
+    geometry.setAttribute('color', new BufferAttribute(colours, 3).setUsage(DynamicDrawUsage));
+    // sphere normals do not change with the pose
+    const normals = geometry.getAttribute('normal').array as Float32Array;
+    for (let j = 0; j < J; j++) normals.set(this.sphere.normals, j * sv * 3);
+
+    const material = new MeshLambertMaterial({ vertexColors: true, transparent, opacity, depthWrite: !transparent });
+    this.mesh = new Mesh(geometry, material);
+    this.mesh.frustumCulled = false;
+    this.group.add(this.mesh);
     if (transparent) this.group.renderOrder = 1;
   }
 
   setPose(positions: Vector3[]): void {
+    const geometry = this.mesh.geometry;
+    const out = geometry.getAttribute('position').array as Float32Array;
+    const normals = geometry.getAttribute('normal').array as Float32Array;
+    const { sphere, cylinder } = this;
     const direction = new Vector3();
     const q = new Quaternion();
-    const m = new Matrix4();
-    const scale = new Vector3();
-    let b = 0;
+    const v = new Vector3();
+    let o = 0;
+    for (const p of positions) {
+      for (let i = 0; i < sphere.positions.length; i += 3) {
+        out[o++] = sphere.positions[i] + p.x;
+        out[o++] = sphere.positions[i + 1] + p.y;
+        out[o++] = sphere.positions[i + 2] + p.z;
+      }
+    }
     positions.forEach((p, j) => {
-      this.joints.setMatrixAt(j, m.makeTranslation(p.x, p.y, p.z));
       const parent = this.info.parents[j];
       if (parent < 0) return;
-      direction.subVectors(p, positions[parent]);
-      const length = direction.length();
-      q.setFromUnitVectors(UP, length > 1e-9 ? direction.divideScalar(length) : UP);
-      this.bones.setMatrixAt(b++, m.compose(positions[parent], q, scale.set(1, Math.max(length, 1e-6), 1)));
+      const from = positions[parent];
+      direction.subVectors(p, from);
+      const length = Math.max(direction.length(), 1e-6);
+      q.setFromUnitVectors(UP, length > 1e-6 ? direction.divideScalar(length) : UP);
+      for (let i = 0; i < cylinder.positions.length; i += 3) {
+        // the cylinder's normals are radial, so stretching it along its axis leaves them as they are
+        v.set(cylinder.normals[i], cylinder.normals[i + 1], cylinder.normals[i + 2]).applyQuaternion(q);
+        v.toArray(normals, o);
+        v.set(cylinder.positions[i], cylinder.positions[i + 1] * length, cylinder.positions[i + 2]).applyQuaternion(q).add(from);
+        v.toArray(out, o);
+        o += 3;
+      }
     });
-    this.joints.instanceMatrix.needsUpdate = true;
-    this.bones.instanceMatrix.needsUpdate = true;
+    geometry.getAttribute('position').needsUpdate = true;
+    geometry.getAttribute('normal').needsUpdate = true;
   }
 
   /** Colour a joint (selection, contact); null gives it the skeleton's colour back. */
   setJointColour(j: number, colour: Color | null): void {
-    this.joints.setColorAt(j, colour ?? this.base);
-    this.joints.instanceColor!.needsUpdate = true;
+    const colours = this.mesh.geometry.getAttribute('color') as BufferAttribute;
+    const c = colour ?? this.base;
+    const sv = this.sphere.positions.length / 3;
+    const array = colours.array as Float32Array;
+    const first = j * sv * 3;
+    // the colours are stored in float32: compared as such, an unchanged joint costs no upload
+    if (array[first] === Math.fround(c.r) && array[first + 1] === Math.fround(c.g) && array[first + 2] === Math.fround(c.b)) return;
+    for (let v = j * sv; v < (j + 1) * sv; v++) c.toArray(array, v * 3);
+    colours.needsUpdate = true;
   }
 }
