@@ -1,7 +1,7 @@
 import {
-  BufferAttribute, BufferGeometry, Color, Group, Line, LineBasicMaterial, PerspectiveCamera, Points, ShaderMaterial, Vector3,
+  BufferAttribute, BufferGeometry, Color, Group, LineBasicMaterial, LineSegments, PerspectiveCamera, Points, ShaderMaterial, Vector3,
 } from 'three';
-import { frames, state, type Vec3 } from './state';
+import { frames, state } from './state';
 
 const SPHERE_RADIUS = 0.018;
 const CURRENT_SCALE = 1.8;
@@ -47,63 +47,27 @@ const SPHERE_FRAGMENT = /* glsl */ `
   }
 `;
 
-/**
- * One curve: a line through the frames and a sphere per frame. The spheres are point sprites
- * shaded as spheres (one vertex each instead of hundreds of triangles: software WebGL, with no
- * GPU, pays per vertex).
- */
-class CurveView {
-  readonly line: Line;
-  readonly spheres: Points;
-  constructor(readonly group: Group, material: ShaderMaterial) {
-    this.line = new Line(new BufferGeometry(), new LineBasicMaterial({ color: 0x5fb7c9, transparent: true, opacity: 0.7 }));
-    this.spheres = new Points(new BufferGeometry(), material);
-    this.spheres.frustumCulled = false;
-    this.spheres.renderOrder = 2;
-    this.line.frustumCulled = false;
-    group.add(this.line, this.spheres);
+/** A drawing buffer of `size` floats per vertex that grows to what is drawn. */
+function attribute(geometry: BufferGeometry, name: string, size: number, count: number): BufferAttribute {
+  let a = geometry.getAttribute(name) as BufferAttribute | undefined;
+  if (!a || a.count < count) {
+    geometry.dispose(); // frees the old buffers on the GPU; the geometry uploads its buffers anew when next drawn
+    a = new BufferAttribute(new Float32Array(Math.max(count, 2 * (a?.count ?? 0)) * size), size);
+    geometry.setAttribute(name, a);
   }
-
-  update(positions: Vector3[], colours: Color[], current: number): void {
-    const n = positions.length;
-    let spheres = this.spheres.geometry;
-    // the buffers are rewritten in place; only a new shot length makes new ones
-    if (spheres.getAttribute('position')?.count !== n) {
-      spheres.dispose();
-      this.line.geometry.dispose();
-      spheres = this.spheres.geometry = new BufferGeometry();
-      const flat = new BufferAttribute(new Float32Array(n * 3), 3);
-      spheres.setAttribute('position', flat);
-      spheres.setAttribute('tint', new BufferAttribute(new Float32Array(n * 3), 3));
-      spheres.setAttribute('radius', new BufferAttribute(new Float32Array(n), 1));
-      spheres.setAttribute('ring', new BufferAttribute(new Float32Array(n), 1));
-      this.line.geometry = new BufferGeometry();
-      this.line.geometry.setAttribute('position', flat);
-    }
-    const flat = spheres.getAttribute('position') as BufferAttribute;
-    const tint = spheres.getAttribute('tint') as BufferAttribute;
-    const radius = spheres.getAttribute('radius') as BufferAttribute;
-    const ring = spheres.getAttribute('ring') as BufferAttribute;
-    for (let f = 0; f < n; f++) {
-      flat.setXYZ(f, positions[f].x, positions[f].y, positions[f].z);
-      tint.setXYZ(f, colours[f].r, colours[f].g, colours[f].b);
-      radius.setX(f, SPHERE_RADIUS * (f === current ? CURRENT_SCALE : 1));
-      ring.setX(f, f === current ? 1 : 0);
-    }
-    for (const attribute of [flat, tint, radius, ring]) attribute.needsUpdate = true;
-  }
-
-  dispose(): void {
-    this.group.removeFromParent();
-    this.spheres.geometry.dispose();
-    this.line.geometry.dispose();
-  }
+  a.needsUpdate = true;
+  return a;
 }
 
-/** The neural motion curves in the viewport: a line and a sphere per frame for each shown joint. */
+/**
+ * The neural motion curves in the viewport: a line and a sphere per frame for each shown joint,
+ * all of them in two draws (software WebGL, with no GPU, pays per draw and per vertex). The
+ * spheres are point sprites shaded as spheres: one vertex each instead of hundreds of triangles.
+ */
 export class CurvesView {
   readonly group = new Group();
-  private readonly views = new Map<string, CurveView>();
+  private readonly lines = new LineSegments(new BufferGeometry(), new LineBasicMaterial({ color: 0x5fb7c9, transparent: true, opacity: 0.7 }));
+  private readonly spheres: Points;
   private readonly material = new ShaderMaterial({
     vertexShader: SPHERE_VERTEX,
     fragmentShader: SPHERE_FRAGMENT,
@@ -114,45 +78,59 @@ export class CurvesView {
   /** The sphere centres as last drawn, per joint, for picking and the test hook. */
   private readonly drawn = new Map<string, Vector3[]>();
 
+  constructor() {
+    this.spheres = new Points(new BufferGeometry(), this.material);
+    this.spheres.renderOrder = 2;
+    for (const o of [this.lines, this.spheres]) o.frustumCulled = false;
+    this.group.add(this.lines, this.spheres);
+  }
+
   /** Sprite sizes follow the drawing buffer: its height in pixels over the view's height at unit distance. */
   setViewport(bufferHeight: number, camera: PerspectiveCamera): void {
     this.material.uniforms.pixelsPerUnit.value = bufferHeight / 2 / Math.tan((camera.fov * Math.PI) / 360);
   }
 
   update(): void {
-    for (const [joint, view] of this.views) {
-      if (!state.curveJoints.includes(joint) || !state.curves[joint]) {
-        view.dispose();
-        this.views.delete(joint);
-        this.drawn.delete(joint);
-      }
-    }
+    this.drawn.clear();
     const n = frames();
+    const held = state.preview.sphere;
     for (const joint of state.curveJoints) {
       const curve = state.curves[joint];
       if (!curve) continue;
-      let view = this.views.get(joint);
-      if (!view) {
-        const group = new Group();
-        this.group.add(group);
-        view = new CurveView(group, this.material);
-        this.views.set(joint, view);
-      }
-      const count = Math.min(n, curve.positions.length);
       const positions: Vector3[] = [];
-      const colours: Color[] = [];
-      const constrained = new Set([...curve.constrained.position, ...curve.constrained.rotation]);
-      const keyed = new Set(curve.keyframes);
-      const held = state.preview.sphere;
-      for (let f = 0; f < count; f++) {
-        const p: Vec3 = held && held.joint === joint && held.frame === f ? held.position : curve.positions[f];
-        positions.push(new Vector3(...p));
-        const isHeld = held && held.joint === joint && held.frame === f;
-        colours.push(keyed.has(f) ? KEYED : constrained.has(f) || isHeld ? CONSTRAINED : GENERATED);
+      for (let f = 0; f < Math.min(n, curve.positions.length); f++) {
+        positions.push(new Vector3(...(held && held.joint === joint && held.frame === f ? held.position : curve.positions[f])));
       }
-      view.update(positions, colours, state.frame);
       this.drawn.set(joint, positions);
     }
+    const count = [...this.drawn.values()].reduce((sum, p) => sum + p.length, 0);
+    const spheres = this.spheres.geometry;
+    const centre = attribute(spheres, 'position', 3, count);
+    const tint = attribute(spheres, 'tint', 3, count);
+    const radius = attribute(spheres, 'radius', 1, count);
+    const ring = attribute(spheres, 'ring', 1, count);
+    const ends = attribute(this.lines.geometry, 'position', 3, 2 * count);
+    let v = 0;
+    let e = 0;
+    for (const [joint, positions] of this.drawn) {
+      const curve = state.curves[joint]!;
+      const constrained = new Set([...curve.constrained.position, ...curve.constrained.rotation]);
+      const keyed = new Set(curve.keyframes);
+      positions.forEach((p, f) => {
+        const isHeld = held && held.joint === joint && held.frame === f;
+        const colour = keyed.has(f) ? KEYED : constrained.has(f) || isHeld ? CONSTRAINED : GENERATED;
+        centre.setXYZ(v, p.x, p.y, p.z);
+        tint.setXYZ(v, colour.r, colour.g, colour.b);
+        radius.setX(v, SPHERE_RADIUS * (f === state.frame ? CURRENT_SCALE : 1));
+        ring.setX(v++, f === state.frame ? 1 : 0);
+        if (f === 0) return;
+        const q = positions[f - 1];
+        ends.setXYZ(e++, q.x, q.y, q.z);
+        ends.setXYZ(e++, p.x, p.y, p.z);
+      });
+    }
+    spheres.setDrawRange(0, v);
+    this.lines.geometry.setDrawRange(0, e);
   }
 
   /** Every sphere within a few pixels of (x, y) (canvas pixels). */
