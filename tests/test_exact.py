@@ -335,6 +335,25 @@ def test_the_kernel_cache_is_bounded_by_bytes(monkeypatch):
     assert big.shape == (5000, 11) and cache.nbytes <= 200_000
 
 
+def test_falloff_shapes_smooth_linear_and_constant():
+    """Smooth is the raised cosine it always was, linear a triangle, constant 1 up to the radius;
+    every shape is 0 at a keyframe stop, and each frame may have its own shape."""
+    d = np.arange(21, dtype=np.float64) - 10
+    smooth = exact.falloff([10], 21, 8).numpy()[0]
+    assert np.array_equal(smooth, np.where(np.abs(d) < 8, 0.5 * (1 + np.cos(np.pi * d / 8)), 0.0))
+    assert np.array_equal(exact.falloff([10], 21, 8, shape="smooth").numpy()[0], smooth)
+    linear = exact.falloff([10], 21, 8, shape="linear").numpy()[0]
+    assert linear[10] == 1 and linear[6] == linear[14] == 0.5 and linear[2] == linear[18] == 0
+    np.testing.assert_allclose(linear, np.clip(1 - np.abs(d) / 8, 0, None), rtol=0, atol=1e-15)
+    constant = exact.falloff([10], 21, 8, shape="constant").numpy()[0]
+    assert (constant[3:18] == 1).all() and not constant[:3].any() and not constant[18:].any()
+    both = exact.falloff([4, 10], 21, [3, 8], stops=[12], shape=["linear", "constant"]).numpy()
+    np.testing.assert_allclose(both[0], np.clip(1 - np.abs(np.arange(21) - 4) / 3, 0, None), atol=1e-15)
+    assert (both[1, 3:12] == 1).all() and not both[1, 12:].any() and not both[1, :3].any()   # stopped at 12
+    with pytest.raises(ValueError, match="shape: unknown falloff 'cubic'"):
+        exact.falloff([10], 21, 8, shape="cubic")
+
+
 def test_room_is_each_frames_largest_span_left():
     g = np.random.default_rng(2)
     constrained = g.random(60) < 0.2

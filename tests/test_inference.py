@@ -135,6 +135,46 @@ def test_radius_is_validated(checkpoint, motion):
         rig(req)
 
 
+def test_a_constant_falloff_holds_the_whole_effect_within_the_radius_and_nothing_beyond(checkpoint, motion):
+    """falloff "constant" moves the frames inside the radius more than the default smooth one,
+    frames beyond it stay bit for bit those without the constraint, and without a radius a
+    falloff changes nothing."""
+    rig = Inbetweener.load(checkpoint)
+    base = request_from_motion(motion, 20, 30, positions=[(22, "Hand_R")])
+    before = np.asarray(rig(base)["positions"])
+    target = np.asarray(before[12, motion.skeleton.index("Hand_L")]) + [0.15, 0.1, 0.0]
+
+    def moved(**extra) -> np.ndarray:
+        pushed = json.loads(json.dumps(base))
+        pushed["constraints"].append({"frame": 12, "joint": "Hand_L", "position": target.tolist(), **extra})
+        after = np.asarray(rig(pushed)["positions"])
+        return np.linalg.norm(after - before, axis=-1).max(-1)                  # (T,) per frame, m
+
+    smooth, constant = moved(radius=4), moved(radius=4, falloff="constant")
+    assert np.array_equal(moved(radius=4, falloff="smooth"), smooth)           # the default
+    far, near = np.abs(np.arange(30) - 12) > 4, np.abs(np.arange(30) - 12) <= 4
+    assert not constant[far].any() and not smooth[far].any()                   # exactly as without it
+    assert constant[12] == smooth[12] and (constant[near] >= smooth[near] - 1e-12).all()
+    assert constant[near].sum() > smooth[near].sum() + 1e-4
+    assert np.array_equal(moved(falloff="constant"), moved())                 # no radius: no effect
+
+
+def test_falloff_is_validated(checkpoint, motion):
+    from typing import get_args
+
+    from betweener.core.exact import FALLOFF_SHAPES
+    from betweener.rig.request import Falloff, RequestError
+
+    assert get_args(Falloff) == FALLOFF_SHAPES  # a request's names are the shapes, in the order of their codes
+
+    rig = Inbetweener.load(checkpoint)
+    req = request_from_motion(motion, 20, 12)
+    req["constraints"] = [{"frame": 5, "joint": "Hand_L", "position": [0, 1, 0], "radius": 3, "falloff": "cubic"}]
+    with pytest.raises(RequestError, match=r"constraints\[0\]\.falloff: Input should be 'smooth', 'linear' or "
+                                           "'constant'"):
+        rig(req)
+
+
 MODELS = Path(__file__).resolve().parents[1] / "models"
 
 

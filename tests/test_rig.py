@@ -32,6 +32,7 @@ def _edits(rig: Rig):
     mid = rig.pose(0)
     yield lambda: rig.set_constraint(10, sk.joints[-1], "position", [0.3, 1.1, 0.5])
     yield lambda: rig.set_radius(10, sk.joints[-1], "position", 3)
+    yield lambda: rig.set_falloff(10, sk.joints[-1], "position", "linear")
     yield lambda: rig.set_constraint(12, sk.joints[5], "rotation", [0.98, 0.0, 0.17, 0.0])
     yield lambda: rig.set_constraint(0, foot, "contact", True)
     yield lambda: rig.set_keyframe(15, Pose(mid.rotations, (0.0, 0.9, 0.4)))
@@ -305,6 +306,39 @@ def test_an_area_of_influence_is_kept_by_drags_and_dropped_with_its_constraint(m
         rig.set_radius(13, "Hand_L", "position", 2)
     rig.set_radius(12, "Hand_L", "position", None)
     assert "radius" not in rig.constraints()[0]
+
+
+def test_a_falloff_is_one_undo_step_saved_with_the_project_and_dropped_with_its_constraint(model, tmp_path):
+    rig = Rig.new(model, frames=30)
+    rig.set_constraint(12, "Hand_L", "position", [0.3, 1.2, 0.5])
+    rig.set_radius(12, "Hand_L", "position", 3)
+    steps = len(rig.history.undos)
+    rig.set_falloff(12, "Hand_L", "position", "constant")
+    assert len(rig.history.undos) == steps + 1
+    assert rig.constraints() == [{"frame": 12, "joint": "Hand_L", "position": [0.3, 1.2, 0.5], "radius": 3,
+                                  "falloff": "constant"}]
+    assert rig.window_request(0, 29)["constraints"][0]["falloff"] == "constant"   # the request the rig runs
+    rig.save(tmp_path / "shot.json")
+    assert json.loads((tmp_path / "shot.json").read_text())["constraints"][0]["falloff"] == "constant"
+    assert Rig.load(model, tmp_path / "shot.json").constraints() == rig.constraints()
+    assert rig.undo() == "set falloff"
+    assert rig.constraints() == [{"frame": 12, "joint": "Hand_L", "position": [0.3, 1.2, 0.5], "radius": 3}]
+    for bad in ("cubic", None, 1):
+        with pytest.raises(RequestError, match="falloff: Input should be 'smooth', 'linear' or 'constant'"):
+            rig.set_falloff(12, "Hand_L", "position", bad)
+    with pytest.raises(RequestError, match="no position constraint"):
+        rig.set_falloff(13, "Hand_L", "position", "linear")
+    assert len(rig.history.undos) == steps
+    rig.set_falloff(12, "Hand_L", "position", "linear")
+    rig.set_radius(12, "Hand_L", "position", None)       # kept without a radius, where it changes nothing
+    assert rig.constraints()[0]["falloff"] == "linear"
+    rig.set_falloff(12, "Hand_L", "position", "smooth")  # the default, which the JSON leaves out
+    assert "falloff" not in rig.constraints()[0]
+    rig.undo()
+    rig.remove_constraint(12, "Hand_L", "position")
+    assert rig.shot.falloffs == {}
+    rig.undo()
+    assert rig.constraints()[0]["falloff"] == "linear"
 
 
 @pytest.mark.parametrize("constraint, message", [

@@ -226,6 +226,20 @@ def test_a_websocket_burst_ends_with_the_latest_state(client):
     assert client.post(f"/api/sessions/{sid}/undo").json()["project"]["constraints"] == []
 
 
+def test_a_falloff_over_rest_is_one_undo_step_and_a_bad_name_is_refused(client):
+    sid, _ = _session(client)
+    base = f"/api/sessions/{sid}"
+    client.put(f"{base}/constraints", json={"frame": 12, "joint": "Hand_L", "position": [0.3, 1.1, 0.6]})
+    client.put(f"{base}/constraints/position/12/Hand_L/radius", json={"radius": 4})
+    r = client.put(f"{base}/constraints/position/12/Hand_L/falloff", json={"falloff": "constant"})
+    assert r.status_code == 200 and r.json()["project"]["constraints"][0]["falloff"] == "constant"
+    for bad in ({"falloff": "cubic"}, {"falloff": None}, {}):
+        r = client.put(f"{base}/constraints/position/12/Hand_L/falloff", json=bad)
+        assert r.status_code == 422 and "falloff" in r.json()["detail"], bad
+    assert client.post(f"{base}/undo").json()["project"]["constraints"][0] == {
+        "frame": 12, "joint": "Hand_L", "position": [0.3, 1.1, 0.6], "radius": 4}
+
+
 def test_websocket_errors_name_the_field_and_the_connection_survives(client):
     sid, _ = _session(client)
     with client.websocket_connect(f"/api/sessions/{sid}/live") as ws:
@@ -304,6 +318,7 @@ def _every_edit(rotations: dict) -> list[tuple[str, dict]]:
         ("set_constraint", {"frame": 12, "joint": "Hand_L", "position": [0.3, 1.1, 0.6], "drag": "d1"}),
         ("set_constraint", {"frame": 12, "joint": "Hand_L", "position": [0.3, 1.2, 0.6], "drag": "d1"}),
         ("set_radius", {"frame": 12, "joint": "Hand_L", "kind": "position", "radius": 4}),
+        ("set_falloff", {"frame": 12, "joint": "Hand_L", "kind": "position", "falloff": "constant"}),
         ("set_constraint", {"frame": 9, "joint": "Foot_L", "contact": True}),
         ("remove_constraint", {"frame": 9, "joint": "Foot_L", "kind": "contact"}),
         ("set_keyframe", {"frame": 15, "root_position": [0.0, 0.9, 0.5], "rotations": rotations}),

@@ -1,5 +1,5 @@
 import { Quaternion } from 'three';
-import type { Curve, Info, Keyframe, Motion, SessionState, Vec3, WireQuat } from './state';
+import type { Curve, Falloff, Info, Keyframe, Motion, SessionState, Vec3, WireQuat } from './state';
 
 // The one place where the server's (w, x, y, z) meets three.js's (x, y, z, w).
 export function toQuaternion(q: WireQuat, target = new Quaternion()): Quaternion {
@@ -91,6 +91,7 @@ export type LiveEdit =
   | { op: 'set_constraint'; frame: number; joint: string; position?: Vec3; rotation?: WireQuat; contact?: boolean; drag?: string }
   | { op: 'remove_constraint'; frame: number; joint: string; kind: 'position' | 'rotation' | 'contact' }
   | { op: 'set_radius'; frame: number; joint: string; kind: 'position' | 'rotation' | 'contact'; radius: number | null }
+  | { op: 'set_falloff'; frame: number; joint: string; kind: 'position' | 'rotation' | 'contact'; falloff: Falloff }
   | ({ op: 'set_keyframe'; drag?: string } & Keyframe)
   | { op: 'move_keyframes'; moves: { frame: number; to: number }[] }
   | { op: 'undo' | 'redo' | 'regenerate' };

@@ -1,6 +1,6 @@
 import { edit, setFrame } from './session';
 import { signals } from './signals';
-import { state, type Constraint, type ConstraintKind } from './state';
+import { state, type Constraint, type ConstraintKind, type Falloff } from './state';
 
 const kindOf = (c: Constraint): ConstraintKind => (c.position ? 'position' : c.rotation ? 'rotation' : 'contact');
 
@@ -34,6 +34,24 @@ function radiusInput(c: Constraint, kind: ConstraintKind): HTMLInputElement {
   return input;
 }
 
+const FALLOFFS: Falloff[] = ['smooth', 'linear', 'constant'];
+
+/** How the area of influence fades out: smooth (a raised cosine), linear, or constant (held whole up to its edge). */
+function falloffSelect(c: Constraint, kind: ConstraintKind): HTMLSelectElement {
+  const select = document.createElement('select');
+  select.className = 'falloff';
+  select.dataset.testid = 'constraint-falloff';
+  select.title = 'Falloff of the area of influence: smooth eases the effect out to the radius, linear fades it '
+    + 'evenly, constant keeps it whole up to the radius and none beyond (no effect without a radius)';
+  select.append(...FALLOFFS.map((f) => new Option(f, f)));
+  select.value = c.falloff ?? 'smooth';
+  select.addEventListener('click', (e) => e.stopPropagation());
+  select.addEventListener('change', () => {
+    edit({ op: 'set_falloff', frame: c.frame, joint: c.joint, kind, falloff: select.value as Falloff });
+  });
+  return select;
+}
+
 function deleteButton(c: Constraint, kind: ConstraintKind): HTMLButtonElement {
   const remove = document.createElement('button');
   remove.textContent = '×';
@@ -60,7 +78,7 @@ function constraintItem(c: Constraint): HTMLLIElement {
   const what = li.querySelector('.what') as HTMLElement;
   what.textContent = `${c.joint}  ${describe(c)}`;
   what.title = what.textContent;
-  li.append(radiusInput(c, kind), deleteButton(c, kind));
+  li.append(radiusInput(c, kind), falloffSelect(c, kind), deleteButton(c, kind));
   li.addEventListener('click', () => setFrame(c.frame));
   return li;
 }
@@ -127,7 +145,7 @@ function historyRenderer(): () => void {
   };
 }
 
-/** Every constraint of the shot, with its area of influence and a delete button; the feet's contacts at the current frame. */
+/** Every constraint of the shot, with its area of influence, its falloff and a delete button; the feet's contacts at the current frame. */
 export function initConstraintsPanel(): void {
   const list = document.getElementById('constraint-list')!;
   const count = document.getElementById('constraint-count')!;

@@ -18,6 +18,7 @@ const FIELDS: Record<string, string> = {
   rotation: 'rotation',
   contact: 'contact',
   radius: 'area of influence',
+  falloff: 'falloff',
   root_position: 'root position',
   session: 'session',
   message: 'edit',

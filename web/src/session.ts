@@ -17,6 +17,7 @@ const ACTIONS: Record<LiveEdit['op'], string> = {
   set_constraint: 'set the constraint',
   remove_constraint: 'remove the constraint',
   set_radius: "set the constraint's area of influence",
+  set_falloff: "set the constraint's falloff",
   set_keyframe: 'set the keyframe',
   move_keyframes: 'move the keyframes',
   undo: 'undo',

@@ -24,7 +24,11 @@ export interface Constraint {
   contact?: boolean;
   /** Area of influence: frames farther than this keep the motion they have without the constraint. */
   radius?: number;
+  /** How the area of influence fades out; absent: smooth. */
+  falloff?: Falloff;
 }
+
+export type Falloff = 'smooth' | 'linear' | 'constant';
 
 export type ConstraintKind = 'position' | 'rotation' | 'contact';
 

@@ -553,6 +553,34 @@ test('an area of influence typed into the constraint list', async () => {
   await settle();
 });
 
+test('a falloff picked in the constraint list, undone with Ctrl+Z', async () => {
+  await page.keyboard.press('Shift+ArrowLeft');
+  for (let i = 0; i < 7; i++) await page.keyboard.press('ArrowRight');
+  await page.selectOption('[data-testid=contact-Foot_R]', 'false');
+  await settle();
+  const row = () => page.locator('[data-testid=constraint][data-frame="7"][data-joint=Foot_R][data-kind=contact]');
+  await row().waitFor();
+  await row().locator('[data-testid=constraint-radius]').fill('3');
+  await row().locator('[data-testid=constraint-radius]').press('Enter');
+  await settle();
+  assert.equal(await row().locator('[data-testid=constraint-falloff]').inputValue(), 'smooth', 'smooth by default');
+  await row().locator('[data-testid=constraint-falloff]').selectOption('constant');
+  await settle();
+  const held = findConstraint((await session()).project, 7, 'Foot_R', 'contact');
+  assert.equal(held.falloff, 'constant');
+  assert.equal(held.radius, 3);
+  assert.equal(await row().locator('[data-testid=constraint-falloff]').inputValue(), 'constant',
+    'the list shows the falloff the server holds');
+  await page.keyboard.press('Control+z');
+  await settle();
+  const undone = findConstraint((await session()).project, 7, 'Foot_R', 'contact');
+  assert.equal(undone.falloff, undefined, 'Ctrl+Z undoes the falloff alone');
+  assert.equal(undone.radius, 3);
+  assert.equal(await row().locator('[data-testid=constraint-falloff]').inputValue(), 'smooth');
+  await row().locator('[data-testid=constraint-delete]').click();
+  await settle();
+});
+
 /** Import a sample take (or, without motion data here, a BVH the server itself writes) through the menu. */
 async function importTake() {
   let sample = process.env.BETWEENER_SAMPLE_BVH ?? join(import.meta.dirname, '../../../shared/data/samples/dataset-2_walk_normal_001.bvh');

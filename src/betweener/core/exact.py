@@ -114,11 +114,15 @@ from betweener.core.kinematics_np import (
 )
 
 __all__ = [
+    "FALLOFF_SHAPES",
     "constraint_errors",
     "falloff",
     "limb_chains",
     "meet_constraints",
 ]
+
+# the shapes of falloff(), in this order where a shape is stored as its index
+FALLOFF_SHAPES = ("smooth", "linear", "constant")
 
 # weight of the root's shift (per m) and turn (per rad) against any other joint's turn (1): a root
 # correction moves every joint, so it is what the solve reaches for last
@@ -196,32 +200,52 @@ def _gaps(frames: np.ndarray, stops: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return before, after
 
 
-def _raised_cosine(frames: np.ndarray, length: int, before: np.ndarray, after: np.ndarray) -> np.ndarray:
-    """Weights (F, T): 1 at each of ``frames``, 0 from ``before`` / ``after`` (F,) frames away."""
+def _weights(frames: np.ndarray, length: int, before: np.ndarray, after: np.ndarray,
+             shape: np.ndarray) -> np.ndarray:
+    """Weights (F, T): 1 at each of ``frames``, 0 from ``before`` / ``after`` (F,) frames away, each
+    row of its frame's shape (F,), an index into FALLOFF_SHAPES."""
     d = np.arange(length, dtype=np.float64)[None, :] - frames[:, None]         # (F, T)
     r = np.where(d < 0, before[:, None], after[:, None])                       # (F, T)
-    return np.where(np.abs(d) < r, 0.5 * (1 + np.cos(math.pi * d / np.maximum(r, 1e-300))), 0.0)
+    safe = np.maximum(r, 1e-300)
+    # pi * d / r, not pi * (d / r): the smooth weights are bit for bit those from before there were shapes
+    smooth = 0.5 * (1 + np.cos(math.pi * d / safe))
+    w = np.select([shape[:, None] == 1, shape[:, None] == 2], [1 - np.abs(d) / safe, 1.0], smooth)
+    return np.where(np.abs(d) < r, w, 0.0)
 
 
-def _falloff(frames: Sequence[int], length: int, radius, stops: Sequence[int] = ()) -> np.ndarray:
+def _falloff(frames: Sequence[int], length: int, radius, stops: Sequence[int] = (),
+             shape: str | Sequence[str] = "smooth") -> np.ndarray:
     frames = np.asarray(frames, dtype=np.float64)
     radius = np.broadcast_to(np.asarray(radius, dtype=np.float64), frames.shape)
+    names = [shape] if isinstance(shape, str) else list(shape)
+    unknown = sorted(set(names) - set(FALLOFF_SHAPES))
+    if unknown:
+        raise ValueError(f"shape: unknown falloff {unknown[0]!r} (one of {', '.join(FALLOFF_SHAPES)})")
+    codes = np.broadcast_to(np.array([FALLOFF_SHAPES.index(n) for n in names], dtype=np.int64), frames.shape)
     before, after = _gaps(frames, np.asarray(stops, dtype=np.float64))
-    return _raised_cosine(frames, length, np.minimum(before, radius), np.minimum(after, radius))
+    return _weights(frames, length, np.minimum(before, radius), np.minimum(after, radius), codes)
 
 
-def falloff(frames: Sequence[int], length: int, radius, stops: Sequence[int] = ()) -> torch.Tensor:
-    """Raised-cosine weights (F, T), float64, spreading a correction at each of ``frames`` over its neighbours.
-    ``radius`` is one number or one per frame (F,).
+def falloff(frames: Sequence[int], length: int, radius, stops: Sequence[int] = (),
+            shape: str | Sequence[str] = "smooth") -> torch.Tensor:
+    """Weights (F, T), float64, spreading a correction at each of ``frames`` over its neighbours.
+    ``radius`` is one number or one per frame (F,); ``shape`` is one of FALLOFF_SHAPES or one per
+    frame (F,).
 
-    The weight of frame t for a correction at frame f is
-    ``0.5 * (1 + cos(pi * (t - f) / r))`` for ``|t - f| < r`` and 0 beyond,
-    where r, on each side, is ``radius`` or the distance to the nearest of
-    ``stops`` on that side (keyframes, which must not move), whichever is
-    smaller: 1 at f, 0 at every stop and ``radius`` frames away and farther,
-    with zero slope at both ends (no pop).
+    The weight of frame t for a correction at frame f is, for ``|t - f| < r``
+    and 0 beyond, where r, on each side, is ``radius`` or the distance to the
+    nearest of ``stops`` on that side (keyframes, which must not move),
+    whichever is smaller:
+
+    - ``"smooth"``: ``0.5 * (1 + cos(pi * (t - f) / r))``, a raised cosine
+      with zero slope at both ends (no pop);
+    - ``"linear"``: ``1 - |t - f| / r``, a triangle;
+    - ``"constant"``: 1, the correction held whole up to the edge.
+
+    Every shape is 1 at f and 0 at every stop and ``radius`` frames away and
+    farther. ValueError names an unknown shape.
     """
-    return torch.from_numpy(_falloff(frames, length, radius, stops))
+    return torch.from_numpy(_falloff(frames, length, radius, stops, shape))
 
 
 # ---- the smooth kernel --------------------------------------------------------

@@ -81,7 +81,8 @@ def window_request(w, b: int, masks: Masks, target_pos: torch.Tensor, target_rot
         masks=Masks(masks.keyframes[sel], masks.position[sel], masks.rotation[sel], masks.contact[sel]),
         positions=target_pos[sel].double(), rotations=target_rot[sel].double(),
         contacts=torch.zeros(1, t, j, dtype=torch.float64), given_contacts=torch.zeros(1, t, j, dtype=torch.bool),
-        radius=torch.full((1, t, j, 3), math.inf, dtype=torch.float64), exact=exact, base_motion=None)
+        radius=torch.full((1, t, j, 3), math.inf, dtype=torch.float64),
+        falloff=torch.zeros((1, t, j, 3), dtype=torch.int8), exact=exact, base_motion=None)
 
 
 def product_motion(inbetweener, w, masks: Masks, target_pos: torch.Tensor, target_rot: torch.Tensor,

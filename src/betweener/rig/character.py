@@ -229,6 +229,7 @@ class CharacterInbetweener:
         contacts = torch.zeros(1, t, nm, dtype=torch.float64)
         given = torch.zeros(1, t, nm, dtype=torch.bool)
         radius = torch.full((1, t, nm, 3), float("inf"), dtype=torch.float64)
+        falloff = torch.zeros((1, t, nm, 3), dtype=r.falloff.dtype)
         c = r.masks.constrained()
         seen = rt.character_to_model_index
         unseen = [j for j in range(self.skeleton.num_joints) if j not in seen
@@ -245,12 +246,12 @@ class CharacterInbetweener:
             positions[0, :, m] = p_m[:, m] + (r.positions[0, :, j] - p_c[:, j]) / rt.scale
             rotations[0, :, m] = r.rotations[0, :, j] @ rt.difference[m].T
             contacts[0, :, m], given[0, :, m] = r.contacts[0, :, j], r.given_contacts[0, :, j]
-            radius[0, :, m] = r.radius[0, :, j]
+            radius[0, :, m], falloff[0, :, m] = r.radius[0, :, j], r.falloff[0, :, j]
         base = None
         if r.base_motion is not None:
             base = motion_to_model(r.base_motion, sk, rt).with_contacts()
         return RequestArrays(t, r.keyframe_frames, matrix_to_quaternion(key_local), key_root, masks, positions,
-                             rotations, contacts, given, radius, False, base)
+                             rotations, contacts, given, radius, falloff, False, base)
 
     def _interpolated_positions(self, r: RequestArrays) -> tuple[torch.Tensor, torch.Tensor]:
         """Joint positions (T, C, 3) of the character's keyframes interpolated (slerp, lerp) and

@@ -33,7 +33,7 @@ from typing import Callable
 import torch
 
 from betweener.core.contacts import pose_contacts
-from betweener.core.exact import falloff, meet_constraints
+from betweener.core.exact import FALLOFF_SHAPES, falloff, meet_constraints
 from betweener.core.footlock import lock_feet
 from betweener.core.kinematics import forward_kinematics
 from betweener.core.rotations import matrix_to_quaternion, quaternion_multiply, quaternion_slerp, quaternion_to_matrix
@@ -145,11 +145,13 @@ class Inbetweener:
         """The motion of a validated request.
 
         Constraints with an area of influence (a ``radius``) act through a blend:
-        the motion without them, and the motion with everything, mixed by a
-        raised cosine that is 1 at each such constraint's frame and 0 from
+        the motion without them, and the motion with everything, mixed by
+        weights that are 1 at each such constraint's frame and 0 from
         ``radius + 1`` frames away, so farther frames keep the motion they had
         without it (the network itself sees the whole window and would change
-        them all). The exact post-pass keeps the same limits.
+        them all). In between, the weights have the constraint's ``falloff``
+        shape (exact.falloff): a raised cosine (smooth), a triangle (linear), or
+        1 over the whole area (constant). The exact post-pass keeps the same limits.
 
         A request with a base motion is answered by the editing model.
         """
@@ -166,7 +168,8 @@ class Inbetweener:
         if limited.any():
             base_q, base_root, base_contacts = self._generate(r, r.without_limited())
             frames, _, _ = torch.nonzero(limited, as_tuple=True)
-            w = falloff(frames.tolist(), r.frames, r.radius[0][limited] + 1).amax(0)  # (T,)
+            shapes = [FALLOFF_SHAPES[k] for k in r.falloff[0][limited].tolist()]
+            w = falloff(frames.tolist(), r.frames, r.radius[0][limited] + 1, shape=shapes).amax(0)  # (T,)
             local_q = torch.where(w[:, None, None] > 0, quaternion_slerp(base_q, local_q, w[:, None, None]), base_q)
             root = torch.lerp(base_root, root, w[:, None])
             contacts = torch.lerp(base_contacts, contacts, w[:, None])

@@ -113,12 +113,13 @@ def coarse_request(r: RequestArrays, grid: torch.Tensor) -> RequestArrays:
     con_mask, contacts = gather(torch.zeros_like(m.contact), r.contacts)
     given = torch.zeros_like(con_mask)
     radius = torch.full((1, n, m.position.shape[2], 3), math.inf, dtype=r.radius.dtype)
+    falloff = torch.zeros_like(radius, dtype=r.falloff.dtype)
     rotations = torch.where(rot_mask[..., None, None], rotations, torch.eye(3, dtype=rotations.dtype))
     full = key[..., None].expand_as(pos_mask)
     masks = Masks(key, pos_mask | full, rot_mask | full, con_mask | full)
     return replace(r, frames=n, keyframe_frames=keys, keyframe_rotations=key_rot, keyframe_roots=key_root,
                    masks=masks, positions=positions, rotations=rotations, contacts=contacts, given_contacts=given,
-                   radius=radius)
+                   radius=radius, falloff=falloff)
 
 
 def segment_request(r: RequestArrays, masks: Masks, a: int, b: int, key_rot: torch.Tensor,
@@ -136,7 +137,7 @@ def segment_request(r: RequestArrays, masks: Masks, a: int, b: int, key_rot: tor
                       (masks.contact[:, sl] & ~masks.keyframes[:, sl, None]) | full)
     seg = replace(r, frames=t, keyframe_frames=[0, t - 1], keyframe_rotations=key_rot, keyframe_roots=key_root,
                   masks=seg_masks, positions=positions, rotations=r.rotations[:, sl], contacts=r.contacts[:, sl],
-                  given_contacts=r.given_contacts[:, sl], radius=r.radius[:, sl])
+                  given_contacts=r.given_contacts[:, sl], radius=r.radius[:, sl], falloff=r.falloff[:, sl])
     return seg, seg_masks
 
 

@@ -5,8 +5,8 @@ way in: a request (:func:`parse_request`), a project (session.Rig.from_project),
 edits (session.Rig's methods), the CLI's ``edit-motion`` and the server's bodies.
 
 - **Types** (pydantic, strict): :data:`Vec3`, :data:`Quat`, :data:`Kind`, :data:`JointName`,
-  :data:`Radius`, :data:`ShotFrames`, and the models :class:`KeyPose`, :class:`Keyframe`,
-  :class:`ConstraintValues`, :class:`Constraint` built from them. They check what a value
+  :data:`Radius`, :data:`Falloff`, :data:`ShotFrames`, and the models :class:`KeyPose`,
+  :class:`Keyframe`, :class:`ConstraintValues`, :class:`Constraint` built from them. They check what a value
   is on its own (shape, finite, non-zero, a whole number, no unknown field).
 - **Checks against a shot** (:func:`frame_errors`, :func:`joint_errors`,
   :func:`rotations_errors`, :func:`constraint_errors`, :func:`shot_errors`): what depends on
@@ -45,6 +45,7 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
+from betweener.core.exact import FALLOFF_SHAPES
 from betweener.core.rotations import quaternion_normalize, quaternion_to_matrix
 from betweener.core.skeleton import Skeleton
 from betweener.models.masks import Masks, keyframe_masks
@@ -104,6 +105,8 @@ JointName = Annotated[str, Field(max_length=MAX_NAME)]
 Name = Annotated[str, Field(max_length=MAX_NAME)]  # a take's name, a drag's id
 # area of influence: frames farther than this from a constraint's frame are not changed by it (None: no limit)
 Radius = Annotated[int, Field(ge=0, le=MAX_REQUEST_FRAMES)] | None
+# how an area of influence fades out (exact.falloff, whose FALLOFF_SHAPES these are, in order)
+Falloff = Literal["smooth", "linear", "constant"]
 ShotFrames = Annotated[int, Field(ge=2, le=MAX_SHOT_FRAMES)]
 Fps = Annotated[float, Field(gt=0, le=1000)]
 
@@ -148,9 +151,11 @@ class ConstraintValues(StrictModel):
 
 
 class Constraint(ConstraintValues):
-    """A request's (and a project's) constraint object."""
+    """A request's (and a project's) constraint object. ``falloff`` is the shape of the area of
+    influence (exact.falloff): without a ``radius`` it is kept but changes nothing."""
 
     radius: Radius = None
+    falloff: Falloff = "smooth"
 
 
 class Options(StrictModel):
@@ -305,6 +310,8 @@ class RequestArrays:
         given_contacts: (1, T, J) bool, the contacts the request gave (keyframes have none of their own).
         radius: (1, T, J, 3) float, the area of influence (frames) of each position, rotation and
             contact entry, in that order on the last axis; inf where the entry has none (or is not given).
+        falloff: (1, T, J, 3) int8, the shape of each entry's area of influence, its index in
+            exact.FALLOFF_SHAPES (0, smooth, where the entry has none).
         exact: options.exact.
         base_motion: the base motion (motion.Motion with contacts, on the model's skeleton), or None.
     """
@@ -319,6 +326,7 @@ class RequestArrays:
     contacts: torch.Tensor
     given_contacts: torch.Tensor
     radius: torch.Tensor
+    falloff: torch.Tensor
     exact: bool
     base_motion: Any
 
@@ -366,27 +374,32 @@ def _request_arrays(req: Request, skeleton: Skeleton, base) -> RequestArrays:
     contacts = torch.zeros(1, t, j, dtype=torch.float64)
     given_contacts = torch.zeros(1, t, j, dtype=torch.bool)
     radius = torch.full((1, t, j, 3), math.inf, dtype=torch.float64)
+    falloff = torch.zeros((1, t, j, 3), dtype=torch.int8)
     for con in req.constraints:
         ji = skeleton.index(con.joint)
         limit = math.inf if con.radius is None else float(con.radius)
+        shape = FALLOFF_SHAPES.index(con.falloff)
         if con.position is not None:
             masks.position[0, con.frame, ji] = True
             positions[0, con.frame, ji] = torch.tensor(con.position, dtype=torch.float64)
             radius[0, con.frame, ji, 0] = limit
+            falloff[0, con.frame, ji, 0] = shape
         if con.rotation is not None:
             masks.rotation[0, con.frame, ji] = True
             q = quaternion_normalize(torch.tensor(con.rotation, dtype=torch.float64))
             rotations[0, con.frame, ji] = quaternion_to_matrix(q)
             radius[0, con.frame, ji, 1] = limit
+            falloff[0, con.frame, ji, 1] = shape
         if con.contact is not None:
             masks.contact[0, con.frame, ji] = given_contacts[0, con.frame, ji] = True
             contacts[0, con.frame, ji] = float(con.contact)
             radius[0, con.frame, ji, 2] = limit
+            falloff[0, con.frame, ji, 2] = shape
     # unit quaternions are kept bit for bit, so that keyframes come back exactly as sent
     norm = key_rot.norm(dim=-1, keepdim=True)
     key_rot = torch.where((norm - 1).abs() < 1e-6, key_rot, key_rot / norm)
     return RequestArrays(t, frames_k, key_rot, key_root, masks, positions, rotations,
-                         contacts, given_contacts, radius, req.options.exact, base)
+                         contacts, given_contacts, radius, falloff, req.options.exact, base)
 
 
 def parse_base_motion(d: Any, skeleton: Skeleton, frames: int):

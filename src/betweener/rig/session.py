@@ -59,6 +59,7 @@ from betweener.rig.request import (
     MAX_SHOT_FRAMES,
     Constraint,
     ConstraintValues,
+    Falloff,
     Fps,
     KeyPose,
     Kind,
@@ -104,18 +105,20 @@ class Shot:
     keyframes: dict[int, Pose] = field(default_factory=dict)
     constraints: dict[ConstraintKey, Any] = field(default_factory=dict)  # position/rotation: tuple, contact: bool
     radii: dict[ConstraintKey, int] = field(default_factory=dict)        # areas of influence, frames
+    falloffs: dict[ConstraintKey, str] = field(default_factory=dict)     # their shapes, where not "smooth"
     base: tuple[str, Motion] | None = None  # editing mode: (take name, the take), as long as the shot
 
 
 # ---- commands and history ----------------------------------------------------
 
 # A slot is one addressable piece of the shot: ("frames",), ("base",), ("keyframe", frame),
-# ("constraint", key) or ("radius", key). A command assigns new values to slots (None removes).
+# ("constraint", key), ("radius", key) or ("falloff", key). A command assigns new values to slots (None removes).
 _MISSING = None
 
 
 def _table(shot: Shot, slot: tuple) -> dict:
-    return {"keyframe": shot.keyframes, "constraint": shot.constraints, "radius": shot.radii}[slot[0]]
+    return {"keyframe": shot.keyframes, "constraint": shot.constraints, "radius": shot.radii,
+            "falloff": shot.falloffs}[slot[0]]
 
 
 def _read(shot: Shot, slot: tuple):
@@ -249,7 +252,8 @@ class Rig:
 
     def constraints(self) -> list[dict]:
         """The constraints as ``betweener.request/1`` constraint objects, one per kind, sorted
-        (with ``radius`` where the constraint has an area of influence)."""
+        (with ``radius`` where the constraint has an area of influence, ``falloff`` where its shape
+        is not the default "smooth")."""
         return [self._constraint_json(key, key[0]) for key in sorted(self.shot.constraints)]
 
     @property
@@ -347,18 +351,18 @@ class Rig:
 
     def set_constraint(self, frame: int, joint: str, kind: str, value, drag: str | None = None) -> None:
         """Set a ``kind`` constraint (position [x, y, z], rotation [w, x, y, z] global, contact bool);
-        one that is already there keeps its area of influence."""
+        one that is already there keeps its area of influence and falloff."""
         kind = validated(Kind, kind, "kind")
         c = validated(ConstraintValues, {"frame": frame, "joint": joint, kind: value}, "constraint")
         raise_errors(constraint_errors(c, self.skeleton, self.frames, self.shot.keyframes))
         self._run(f"set {kind} constraint", {("constraint", (frame, joint, kind)): _stored(getattr(c, kind))}, drag)
 
     def add_constraints(self, constraints: Any, free_keyframes: bool = False) -> None:
-        """Set request constraint objects (request.Constraint: several kinds each, a ``radius``) in
-        one undoable step, all validated first (a RequestError names ``constraints[i]``'s field).
-        With ``free_keyframes``, a position or rotation constraint on a keyframe frame between
-        the first and the last removes that keyframe (as editing a take, whose poses are keyed
-        every KEY_EVERY frames, needs)."""
+        """Set request constraint objects (request.Constraint: several kinds each, a ``radius``, a
+        ``falloff``) in one undoable step, all validated first (a RequestError names
+        ``constraints[i]``'s field). With ``free_keyframes``, a position or rotation constraint on
+        a keyframe frame between the first and the last removes that keyframe (as editing a take,
+        whose poses are keyed every KEY_EVERY frames, needs)."""
         constraints = validated(list[Constraint], constraints, "constraints")
         ends = (0, self.frames - 1)
         keys = set(ends) if free_keyframes else set(self.shot.keyframes)
@@ -372,6 +376,8 @@ class Rig:
                 changes[("constraint", (c.frame, c.joint, kind))] = _stored(value)
                 if c.radius is not None:
                     changes[("radius", (c.frame, c.joint, kind))] = c.radius
+                if c.falloff != "smooth":
+                    changes[("falloff", (c.frame, c.joint, kind))] = c.falloff
         self._run("set constraints", changes)
 
     def set_radius(self, frame: int, joint: str, kind: str, radius: int | None) -> None:
@@ -380,6 +386,14 @@ class Rig:
         key = self._existing(frame, joint, kind)
         radius = validated(Radius, radius, "radius")
         self._run("set area of influence", {("radius", key): radius})
+
+    def set_falloff(self, frame: int, joint: str, kind: str, falloff: str) -> None:
+        """Shape a constraint's area of influence (request.Falloff): "smooth" (a raised cosine, the
+        default), "linear" or "constant" (its whole effect up to the radius). Without a radius it
+        is kept but changes nothing."""
+        key = self._existing(frame, joint, kind)
+        falloff = validated(Falloff, falloff, "falloff")
+        self._run("set falloff", {("falloff", key): _MISSING if falloff == "smooth" else falloff})
 
     def remove_constraint(self, frame: int, joint: str, kind: str) -> None:
         key = self._existing(frame, joint, kind)
@@ -613,14 +627,16 @@ class Rig:
         raise_errors(shot_errors(shot, sk), "invalid project: ")
         keyframes = {k.frame: Pose(tuple(_unit(k.rotations[n]) for n in sk.joints), tuple(k.root_position))
                      for k in shot.keyframes}
-        constraints, radii = {}, {}
+        constraints, radii, falloffs = {}, {}, {}
         for c in shot.constraints:
             for kind, value in c.given():
                 constraints[(c.frame, c.joint, kind)] = _stored(value)
                 if c.radius is not None:
                     radii[(c.frame, c.joint, kind)] = c.radius
+                if c.falloff != "smooth":
+                    falloffs[(c.frame, c.joint, kind)] = c.falloff
         base = _project_base(project.get("base_motion"), sk, frames)
-        rig = cls(inbetweener, Shot(frames, float(fps), keyframes, constraints, radii, base))
+        rig = cls(inbetweener, Shot(frames, float(fps), keyframes, constraints, radii, falloffs, base))
         if takes is not None:
             rig.takes.update(_project_takes(project.get("takes", []), takes, sk))
         if base is not None:
@@ -649,14 +665,16 @@ class Rig:
         return key
 
     def _dropping(self, key: ConstraintKey) -> dict:
-        """The changes that remove a constraint and its area of influence."""
-        return {("constraint", key): _MISSING, ("radius", key): _MISSING}
+        """The changes that remove a constraint and its area of influence (radius and falloff)."""
+        return {("constraint", key): _MISSING, ("radius", key): _MISSING, ("falloff", key): _MISSING}
 
     def _constraint_json(self, key: ConstraintKey, as_frame: int) -> dict:
         frame, joint, kind = key
         c = {"frame": as_frame, "joint": joint, kind: _to_json(self.shot.constraints[key])}
         if key in self.shot.radii:
             c["radius"] = self.shot.radii[key]
+        if key in self.shot.falloffs:
+            c["falloff"] = self.shot.falloffs[key]
         return c
 
     def _pose_from_json(self, pose: Any) -> Pose:

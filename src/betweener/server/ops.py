@@ -49,6 +49,10 @@ OPS: dict[str, Op] = {
         s.SetRadius, lambda rig, e: rig.set_radius(e.frame, e.joint, e.kind, e.radius),
         "PUT", "/constraints/{kind}/{frame}/{joint}/radius", body=s.RadiusBody,
         doc="A constraint's area of influence in frames (null: the whole window)."),
+    "set_falloff": Op(
+        s.SetFalloff, lambda rig, e: rig.set_falloff(e.frame, e.joint, e.kind, e.falloff),
+        "PUT", "/constraints/{kind}/{frame}/{joint}/falloff", body=s.FalloffBody,
+        doc="The shape of a constraint's area of influence: smooth (default), linear or constant."),
     "set_keyframe": Op(
         s.SetKeyframe, lambda rig, e: rig.set_keyframe(e.frame, e, drag=e.drag),  # e is a request.KeyPose
         "PUT", "/keyframes/{frame}", body=s.KeyframeBody,

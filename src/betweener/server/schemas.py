@@ -21,6 +21,7 @@ from pydantic import Field
 from betweener.rig.request import (
     MAX_SHOT_FRAMES,
     ConstraintValues,
+    Falloff,
     JointName,
     KeyPose,
     Kind,
@@ -72,6 +73,16 @@ class RadiusBody(StrictModel):
 
 
 class SetRadius(ConstraintRef, RadiusBody):
+    pass
+
+
+class FalloffBody(StrictModel):
+    """The shape of an area of influence: smooth, linear or constant."""
+
+    falloff: Falloff
+
+
+class SetFalloff(ConstraintRef, FalloffBody):
     pass
 
 
