@@ -1,11 +1,46 @@
-import { AnimationClip, Bone, Group, Quaternion, QuaternionKeyframeTrack, Scene, VectorKeyframeTrack } from 'three';
+import {
+  AnimationClip, Bone, BufferAttribute, Group, MeshStandardMaterial, Quaternion, QuaternionKeyframeTrack, Scene, Skeleton,
+  SkinnedMesh, Vector3, VectorKeyframeTrack,
+} from 'three';
 import { toQuaternion } from './api';
 import { GLTFExporter } from 'three/addons/exporters/GLTFExporter.js';
+import { SkeletonView } from './skeleton-view';
 import type { Info, Motion } from './state';
 
 /**
+ * The skeleton's capsules (as drawn in the viewport) in the rest pose, skinned rigidly to `bones`:
+ * with it, the GLB is a character that Blender and other tools import as an armature with a mesh,
+ * not a tree of empties.
+ */
+function skinnedCapsules(info: Info, rig: Group, bones: Bone[]): SkinnedMesh {
+  const rest: Vector3[] = [];
+  info.offsets.forEach((offset, j) => {
+    const parent = info.parents[j];
+    rest.push(new Vector3(...offset).add(parent < 0 ? new Vector3() : rest[parent]));
+  });
+  const view = new SkeletonView(info, 0xc9ced6);
+  view.setPose(rest);
+  const { geometry, joints } = view.skinnable();
+  const indices = new Uint16Array(joints.length * 4);
+  const weights = new Float32Array(joints.length * 4);
+  joints.forEach((j, v) => {
+    indices[v * 4] = j;
+    weights[v * 4] = 1;
+  });
+  geometry.setAttribute('skinIndex', new BufferAttribute(indices, 4));
+  geometry.setAttribute('skinWeight', new BufferAttribute(weights, 4));
+  const mesh = new SkinnedMesh(geometry, new MeshStandardMaterial({ color: 0xc9ced6, roughness: 0.55 }));
+  mesh.name = 'Body';
+  rig.add(mesh);
+  rig.updateMatrixWorld(true); // the bones at rest: the bind pose the vertices were placed in
+  mesh.bind(new Skeleton(bones));
+  return mesh;
+}
+
+/**
  * The generated motion as glTF 2.0 (GLB): the skeleton as a bone hierarchy (rest offsets as
- * translations) animated by one clip, root translation plus every joint's local rotation.
+ * translations) with its capsules skinned to it, animated by one clip, root translation plus
+ * every joint's local rotation.
  */
 export async function motionToGlb(info: Info, motion: Motion): Promise<ArrayBuffer> {
   const scene = new Scene();
@@ -19,6 +54,7 @@ export async function motionToGlb(info: Info, motion: Motion): Promise<ArrayBuff
   });
   bones.forEach((bone, j) => (info.parents[j] < 0 ? rig : bones[info.parents[j]]).add(bone));
   scene.add(rig);
+  skinnedCapsules(info, rig, bones);
 
   const T = motion.positions.length;
   const times = Float32Array.from({ length: T }, (_, t) => t / motion.fps);

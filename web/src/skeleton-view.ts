@@ -110,6 +110,27 @@ export class SkeletonView {
     geometry.getAttribute('normal').needsUpdate = true;
   }
 
+  /**
+   * The mesh's triangles in the pose last set, and the joint each vertex follows: a sphere its
+   * own joint, a bone its parent's (the child sits at a fixed offset in the parent's frame), for
+   * a skin bound to the skeleton (gltf.ts).
+   */
+  skinnable(): { geometry: BufferGeometry; joints: Uint16Array } {
+    const geometry = this.mesh.geometry.clone();
+    geometry.deleteAttribute('color');
+    const sv = this.sphere.positions.length / 3;
+    const cv = this.cylinder.positions.length / 3;
+    const joints = new Uint16Array(geometry.getAttribute('position').count);
+    this.info.joints.forEach((_, j) => joints.fill(j, j * sv, (j + 1) * sv));
+    let v = this.info.joints.length * sv;
+    for (const parent of this.info.parents) {
+      if (parent < 0) continue;
+      joints.fill(parent, v, v + cv);
+      v += cv;
+    }
+    return { geometry, joints };
+  }
+
   /** Colour a joint (selection, contact); null gives it the skeleton's colour back. */
   setJointColour(j: number, colour: Color | null): void {
     const colours = this.mesh.geometry.getAttribute('color') as BufferAttribute;

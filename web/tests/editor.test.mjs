@@ -665,7 +665,7 @@ test('export BVH downloads a file the project reads back', async () => {
   assert.equal(framesRead, (await session()).project.frames);
 });
 
-test('export GLB downloads a valid glTF 2.0 binary with an animation', async () => {
+test('export GLB downloads a valid glTF 2.0 binary, the skeleton skinned and animated, that Blender imports as an armature', async () => {
   const [download] = await Promise.all([page.waitForEvent('download'), page.click('[data-testid=export-glb]')]);
   const file = join(work, 'shot.glb');
   await download.saveAs(file);
@@ -683,10 +683,29 @@ test('export GLB downloads a valid glTF 2.0 binary with an animation', async () 
   const frames = (await session()).project.frames;
   const sampler = gltf.animations[0].samplers[channels[0].sampler];
   assert.equal(gltf.accessors[sampler.input].count, frames);
+  // a character, not a tree of empties: one skin over every joint, and a mesh skinned to it
+  const joints = (await page.evaluate(() => window.__betweener.motion.joints)).length;
+  assert.equal(gltf.skins?.length, 1, 'one skin');
+  assert.equal(gltf.skins[0].joints.length, joints);
+  assert.equal(gltf.accessors[gltf.skins[0].inverseBindMatrices].count, joints);
+  const skinned = gltf.nodes.filter((n) => n.skin === 0 && n.mesh !== undefined);
+  assert.equal(skinned.length, 1, 'one skinned mesh node');
+  const attributes = gltf.meshes[skinned[0].mesh].primitives[0].attributes;
+  assert.ok(attributes.JOINTS_0 !== undefined && attributes.WEIGHTS_0 !== undefined, JSON.stringify(attributes));
   // and the Khronos validator finds no errors in it
   const report = await validator.validateBytes(new Uint8Array(glb));
   figures.glb_validator = { errors: report.issues.numErrors, warnings: report.issues.numWarnings };
   assert.equal(report.issues.numErrors, 0, JSON.stringify(report.issues.messages.slice(0, 5)));
+  // Blender imports it as an armature with the mesh skinned to it, animated
+  const blender = '../.venv-blender/bin/python';
+  assert.ok(existsSync(blender), 'the bpy module in .venv-blender (scripts/install.sh --blender; make test installs it)');
+  const { stdout } = await execFileAsync(blender, ['../tests/blender_import_glb.py', file], { timeout: 180_000 });
+  const imported = JSON.parse(stdout.trim().split('\n').pop());
+  figures.glb_in_blender = imported;
+  assert.equal(imported.armatures, 1);
+  assert.equal(imported.bones, joints);
+  assert.equal(imported.skinned_meshes, 1);
+  assert.ok(imported.frame_range && imported.frame_range[1] > imported.frame_range[0], JSON.stringify(imported));
 });
 
 test('the view updates at 20 Hz or more during a several-second drag', async () => {
