@@ -41,3 +41,9 @@ export async function openEditor(contextOptions = {}) {
   await page.waitForFunction(() => document.body.dataset.ready === 'true' && window.__betweener?.motion, null, { timeout: 60_000 });
   return { browser, page, errors };
 }
+
+/** The page position of frame `f` on the timeline's track (its keyframe marker) in a shot of `frames` frames. */
+export async function timelineMarker(page, f, frames) {
+  const track = await page.locator('[data-testid=timeline-track]').boundingBox();
+  return { x: track.x + 10 + (f / (frames - 1)) * (track.width - 20), y: track.y + 19 };
+}

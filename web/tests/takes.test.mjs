@@ -4,12 +4,13 @@
 // browser.mjs.
 import { after, before, test } from 'node:test';
 import assert from 'node:assert/strict';
-import { existsSync, mkdtempSync, writeFileSync } from 'node:fs';
+import { existsSync, mkdirSync, mkdtempSync, writeFileSync } from 'node:fs';
 import { tmpdir } from 'node:os';
 import { join } from 'node:path';
-import { URL, openEditor, rest } from './browser.mjs';
+import { URL, openEditor, rest, timelineMarker } from './browser.mjs';
 
 const work = mkdtempSync(join(tmpdir(), 'betweener-takes-'));
+const SHOTS = process.env.BETWEENER_SCREENSHOTS;
 let errors;
 let browser;
 let page;
@@ -100,6 +101,33 @@ test('the take browser: scrubbing the slider previews the take\'s frames, Pose f
     if (joint === root) continue; // turned to the shot's heading
     const dot = Math.abs(q.reduce((sum, c, n) => sum + c * key.rotations[joint][n], 0));
     assert.ok(dot > 1 - 1e-9, `${joint}: the key has the slider's frame (${middle})`);
+  }
+  assert.deepEqual(errors, []);
+});
+
+test('blocking: a key from the take at frame 12, retimed to 18 on the timeline (docs/editor-takes.png)', async () => {
+  const frames = (await session()).project.frames;
+  await page.mouse.click((await timelineMarker(page, 12, frames)).x, (await timelineMarker(page, 12, frames)).y + 6);
+  await page.waitForFunction(() => window.__betweener.state.frame === 12);
+  await page.click('[data-testid=key-from-take]');
+  const keyed = (k) => page.waitForFunction((want) => window.__betweener.idle
+    && window.__betweener.state.session?.project.keyframes.some((x) => x.frame === want), k, { timeout: 30_000 });
+  await keyed(12);
+  const from = await timelineMarker(page, 12, frames);
+  const to = await timelineMarker(page, 18, frames);
+  await page.mouse.move(from.x, from.y);
+  await page.mouse.down();
+  for (let i = 1; i <= 10; i++) await page.mouse.move(from.x + ((to.x - from.x) * i) / 10, from.y);
+  await page.mouse.up();
+  await keyed(18);
+  const keys = (await session()).project.keyframes.map((k) => k.frame);
+  assert.ok(keys.includes(18) && !keys.includes(12), `the key moved from 12 to 18: ${keys}`);
+  if (SHOTS) {
+    mkdirSync(SHOTS, { recursive: true });
+    const dismiss = page.locator('[data-testid=first-run-dismiss]');
+    if (await dismiss.isVisible()) await dismiss.click();
+    await page.waitForTimeout(400); // the view back at full resolution after the drag
+    await page.screenshot({ path: join(SHOTS, 'editor-takes.png') });
   }
   assert.deepEqual(errors, []);
 });

@@ -3,7 +3,7 @@
 // shot's length; real mouse input, results read back over REST. Setup: browser.mjs.
 import { after, before, test } from 'node:test';
 import assert from 'node:assert/strict';
-import { openEditor, rest } from './browser.mjs';
+import { openEditor, rest, timelineMarker } from './browser.mjs';
 
 let errors;
 let browser;
@@ -21,11 +21,7 @@ const shows = (keys, frames = null) => page.waitForFunction(([k, n]) => {
 }, [keys, frames], { timeout: 30_000 });
 
 /** The page position of frame `f`'s keyframe marker on the track. */
-async function marker(f) {
-  const track = await page.locator('[data-testid=timeline-track]').boundingBox();
-  const n = (await session()).project.frames;
-  return { x: track.x + 10 + (f / (n - 1)) * (track.width - 20), y: track.y + 19 };
-}
+const marker = async (f) => timelineMarker(page, f, (await session()).project.frames);
 
 /** A real drag: press at `from`, move in `steps` moves, release at `to`. */
 async function drag(from, to, steps = 10) {
