@@ -26,13 +26,7 @@ export interface Constraint {
   radius?: number;
   /** How the area of influence fades out; absent: smooth. */
   falloff?: Falloff;
-  /** A rotation that pins only these Euler channels (the server's order); absent: all three. */
-  channels?: number[];
-  /** What the pinned channels are measured against: the world (default) or the parent joint. */
-  space?: RotationSpace;
 }
-
-export type RotationSpace = 'global' | 'local';
 
 export type Falloff = 'smooth' | 'linear' | 'constant';
 

@@ -25,10 +25,8 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import threading
 from collections import OrderedDict
-from dataclasses import replace
 from pathlib import Path
 from typing import Callable
 
@@ -38,14 +36,7 @@ from betweener.core.contacts import pose_contacts
 from betweener.core.exact import FALLOFF_SHAPES, falloff, meet_constraints
 from betweener.core.footlock import lock_feet
 from betweener.core.kinematics import forward_kinematics
-from betweener.core.rotations import (
-    euler_to_matrix,
-    matrix_to_euler,
-    matrix_to_quaternion,
-    quaternion_multiply,
-    quaternion_slerp,
-    quaternion_to_matrix,
-)
+from betweener.core.rotations import matrix_to_quaternion, quaternion_multiply, quaternion_slerp, quaternion_to_matrix
 from betweener.core.skeleton import Skeleton
 from betweener.data.windows import facing_turn, yaw_matrix
 from betweener.formats.files import atomic_write
@@ -55,7 +46,7 @@ from betweener.models.masks import Masks
 from betweener.models.registry import DEFAULT_CHECKPOINT, DEFAULT_EDITING, load_model
 from betweener.models.skel_betweener import Inputs, Outputs, SkelBetweener
 from betweener.rig.longshot import generate_long, is_long
-from betweener.rig.request import EULER_ORDER, RequestArrays, RequestError, parse_request
+from betweener.rig.request import RequestArrays, RequestError, parse_request
 from betweener.rig.runtime import TracedBetweener, intra_op_threads, load_onnx, session_options
 
 BACKENDS = ("torchscript", "onnx", "torch")
@@ -162,10 +153,6 @@ class Inbetweener:
         shape (exact.falloff): a raised cosine (smooth), a triangle (linear), or
         1 over the whole area (constant). The exact post-pass keeps the same limits.
 
-        A rotation constraint that pins some Euler channels only (``channels``) is
-        made whole first (_pinned): its free channels are what the answer without
-        such constraints gives them, one answer (network pass) more.
-
         A request with a base motion is answered by the editing model.
         """
         if r.base_motion is not None and not self.editing:
@@ -175,8 +162,6 @@ class Inbetweener:
             return self.editing_model.run(r)
         if r.base_motion is None and self.editing:
             raise RequestError("base_motion: this is an editing model (SKEL-Betweener*); a request needs one")
-        if r.pins:
-            r = self._pinned(r)
         sk = self.skeleton
         local_q, root, contacts = self._generate(r, r.masks)
         limited = torch.isfinite(r.radius[0])                                        # (T, J, 3): given entries only
@@ -201,31 +186,6 @@ class Inbetweener:
                 local_q, root = self._hold_feet(r, r.masks, local_q, root, marks)
         contacts_out = contacts[:, list(sk.feet)].numpy() if sk.feet else None
         return Motion(sk, local_q.numpy(), root.numpy(), self.fps, contacts_out)
-
-    def _pinned(self, r: RequestArrays) -> RequestArrays:
-        """The request with each channel constraint (r.pins) a whole global rotation: the pinned
-        Euler channels (EULER_ORDER) at the constraint's own angles, the others at the angles of
-        the motion answered without the channel constraints, both measured in the pin's space
-        (the world, or the parent's orientation in that motion)."""
-        sk, m = self.skeleton, r.masks
-        pinned = torch.zeros_like(m.rotation)
-        for p in r.pins:
-            pinned[0, p.frame, p.joint] = True
-        radius = r.radius.clone()
-        radius[..., 1][pinned] = math.inf
-        # the whole answer (blend and exact post-pass too): the free channels are the motion shown without them
-        free_motion = self.run(replace(r, masks=Masks(m.keyframes, m.position, m.rotation & ~pinned, m.contact),
-                                       radius=radius, pins=()))
-        grot = quaternion_to_matrix(torch.from_numpy(free_motion.global_transforms()[0]))   # (T, J, 3, 3)
-        rotations = r.rotations.clone()
-        for p in r.pins:
-            parent = sk.parents[p.joint]
-            frame = grot[p.frame, parent] if p.space == "local" and parent >= 0 else torch.eye(3, dtype=torch.float64)
-            free = matrix_to_euler(frame.T @ grot[p.frame, p.joint], EULER_ORDER)
-            target = matrix_to_euler(frame.T @ r.rotations[0, p.frame, p.joint], EULER_ORDER)
-            angles = _with_channels(free, target, p.channels)
-            rotations[0, p.frame, p.joint] = frame @ euler_to_matrix(angles, EULER_ORDER)
-        return replace(r, rotations=rotations, pins=())
 
     def _generate(self, r: RequestArrays, masks: Masks) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The network's motion for a request under ``masks``, in the world frame, float64:
@@ -323,18 +283,6 @@ class Inbetweener:
         local_q[frames] = r.keyframe_rotations
         root_w[frames] = r.keyframe_roots
         return local_q, root_w, out.contacts[0].double()
-
-
-def _with_channels(free: torch.Tensor, target: torch.Tensor, channels: tuple[int, ...]) -> torch.Tensor:
-    """Euler angles (3,): ``free`` with ``channels`` taken from ``target``. Of the target's two
-    triples, (a, b, c) and (a + pi, pi - b, c + pi), and their turns by 2 pi, the one nearest to
-    ``free`` is taken, so that the mix is of angles on the same branch."""
-    options = torch.stack([target, target * torch.tensor([1.0, -1.0, 1.0], dtype=target.dtype) + math.pi])
-    options = options + 2 * math.pi * torch.round((free - options) / (2 * math.pi))
-    best = options[(options - free).abs().sum(-1).argmin()]
-    out = free.clone()
-    out[list(channels)] = best[list(channels)]
-    return out
 
 
 def _canonical_frame(gpos: torch.Tensor, grot: torch.Tensor, sk: Skeleton) -> tuple[torch.Tensor, torch.Tensor]:

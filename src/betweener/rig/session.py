@@ -55,7 +55,6 @@ from betweener.formats.jsontext import parse_json
 from betweener.formats.motion import MOTION_FORMAT, Motion, save_motion
 from betweener.rig.inference import Inbetweener
 from betweener.rig.request import (
-    EULER_ORDER,
     KINDS,
     MAX_SHOT_FRAMES,
     Constraint,
@@ -107,21 +106,19 @@ class Shot:
     constraints: dict[ConstraintKey, Any] = field(default_factory=dict)  # position/rotation: tuple, contact: bool
     radii: dict[ConstraintKey, int] = field(default_factory=dict)        # areas of influence, frames
     falloffs: dict[ConstraintKey, str] = field(default_factory=dict)     # their shapes, where not "smooth"
-    # rotations that pin some Euler channels only: (channels, space); the others pin all three
-    channels: dict[ConstraintKey, tuple[tuple[int, ...], str]] = field(default_factory=dict)
     base: tuple[str, Motion] | None = None  # editing mode: (take name, the take), as long as the shot
 
 
 # ---- commands and history ----------------------------------------------------
 
 # A slot is one addressable piece of the shot: ("frames",), ("base",), ("keyframe", frame),
-# ("constraint", key), ("radius", key), ("falloff", key) or ("channels", key). A command assigns new values to slots (None removes).
+# ("constraint", key), ("radius", key) or ("falloff", key). A command assigns new values to slots (None removes).
 _MISSING = None
 
 
 def _table(shot: Shot, slot: tuple) -> dict:
     return {"keyframe": shot.keyframes, "constraint": shot.constraints, "radius": shot.radii,
-            "falloff": shot.falloffs, "channels": shot.channels}[slot[0]]
+            "falloff": shot.falloffs}[slot[0]]
 
 
 def _read(shot: Shot, slot: tuple):
@@ -256,8 +253,7 @@ class Rig:
     def constraints(self) -> list[dict]:
         """The constraints as ``betweener.request/1`` constraint objects, one per kind, sorted
         (with ``radius`` where the constraint has an area of influence, ``falloff`` where its shape
-        is not the default "smooth", ``channels`` and ``space`` where a rotation pins some Euler
-        channels only)."""
+        is not the default "smooth")."""
         return [self._constraint_json(key, key[0]) for key in sorted(self.shot.constraints)]
 
     @property
@@ -353,19 +349,13 @@ class Rig:
             errors.append("moves: a keyframe is moved twice")
         return errors
 
-    def set_constraint(self, frame: int, joint: str, kind: str, value, drag: str | None = None,
-                       channels: list[int] | None = None, space: str = "global") -> None:
+    def set_constraint(self, frame: int, joint: str, kind: str, value, drag: str | None = None) -> None:
         """Set a ``kind`` constraint (position [x, y, z], rotation [w, x, y, z] global, contact bool);
-        one that is already there keeps its area of influence and falloff. A rotation with
-        ``channels`` pins only those Euler channels (request.EULER_ORDER) of its own, measured in
-        ``space`` ("global" or "local", to the parent); without, it pins the whole rotation."""
+        one that is already there keeps its area of influence and falloff."""
         kind = validated(Kind, kind, "kind")
-        c = validated(ConstraintValues, {"frame": frame, "joint": joint, kind: value, "channels": channels,
-                                         "space": space}, "constraint")
+        c = validated(ConstraintValues, {"frame": frame, "joint": joint, kind: value}, "constraint")
         raise_errors(constraint_errors(c, self.skeleton, self.frames, self.shot.keyframes))
-        key = (frame, joint, kind)
-        self._run(f"set {kind} constraint", {("constraint", key): _stored(getattr(c, kind)),
-                                             ("channels", key): _channels(c)}, drag)
+        self._run(f"set {kind} constraint", {("constraint", (frame, joint, kind)): _stored(getattr(c, kind))}, drag)
 
     def add_constraints(self, constraints: Any, free_keyframes: bool = False) -> None:
         """Set request constraint objects (request.Constraint: several kinds each, a ``radius``, a
@@ -388,8 +378,6 @@ class Rig:
                     changes[("radius", (c.frame, c.joint, kind))] = c.radius
                 if c.falloff != "smooth":
                     changes[("falloff", (c.frame, c.joint, kind))] = c.falloff
-                if kind == "rotation":
-                    changes[("channels", (c.frame, c.joint, kind))] = _channels(c)
         self._run("set constraints", changes)
 
     def set_radius(self, frame: int, joint: str, kind: str, radius: int | None) -> None:
@@ -541,7 +529,7 @@ class Rig:
             self._windows.popitem(last=False)
         return m
 
-    def curve(self, joint: str, motion: Motion | None = None, order: str = EULER_ORDER, transforms=None) -> dict:
+    def curve(self, joint: str, motion: Motion | None = None, order: str = "ZXY", transforms=None) -> dict:
         """The neural motion curve of ``joint``: global positions (T, 3), global orientations (T, 4)
         and the same as continuous Euler angles (T, 3) in radians, ``order`` being the axes in
         the order they are applied (intrinsic), plus the frames where it is constrained.
@@ -639,7 +627,7 @@ class Rig:
         raise_errors(shot_errors(shot, sk), "invalid project: ")
         keyframes = {k.frame: Pose(tuple(_unit(k.rotations[n]) for n in sk.joints), tuple(k.root_position))
                      for k in shot.keyframes}
-        constraints, radii, falloffs, channels = {}, {}, {}, {}
+        constraints, radii, falloffs = {}, {}, {}
         for c in shot.constraints:
             for kind, value in c.given():
                 constraints[(c.frame, c.joint, kind)] = _stored(value)
@@ -647,10 +635,8 @@ class Rig:
                     radii[(c.frame, c.joint, kind)] = c.radius
                 if c.falloff != "smooth":
                     falloffs[(c.frame, c.joint, kind)] = c.falloff
-                if kind == "rotation" and c.channels is not None:
-                    channels[(c.frame, c.joint, kind)] = _channels(c)
         base = _project_base(project.get("base_motion"), sk, frames)
-        rig = cls(inbetweener, Shot(frames, float(fps), keyframes, constraints, radii, falloffs, channels, base))
+        rig = cls(inbetweener, Shot(frames, float(fps), keyframes, constraints, radii, falloffs, base))
         if takes is not None:
             rig.takes.update(_project_takes(project.get("takes", []), takes, sk))
         if base is not None:
@@ -679,9 +665,8 @@ class Rig:
         return key
 
     def _dropping(self, key: ConstraintKey) -> dict:
-        """The changes that remove a constraint, its area of influence (radius and falloff) and channels."""
-        return {("constraint", key): _MISSING, ("radius", key): _MISSING, ("falloff", key): _MISSING,
-                ("channels", key): _MISSING}
+        """The changes that remove a constraint and its area of influence (radius and falloff)."""
+        return {("constraint", key): _MISSING, ("radius", key): _MISSING, ("falloff", key): _MISSING}
 
     def _constraint_json(self, key: ConstraintKey, as_frame: int) -> dict:
         frame, joint, kind = key
@@ -690,9 +675,6 @@ class Rig:
             c["radius"] = self.shot.radii[key]
         if key in self.shot.falloffs:
             c["falloff"] = self.shot.falloffs[key]
-        if key in self.shot.channels:
-            pinned, space = self.shot.channels[key]
-            c["channels"], c["space"] = list(pinned), space
         return c
 
     def _pose_from_json(self, pose: Any) -> Pose:
@@ -724,11 +706,6 @@ def _unit(q) -> tuple[float, ...]:
 def _stored(value) -> bool | tuple[float, ...]:
     """A constraint's value as the shot keeps it: a contact's bool, a position's or rotation's tuple."""
     return value if isinstance(value, bool) else tuple(float(v) for v in value)
-
-
-def _channels(c: ConstraintValues) -> tuple[tuple[int, ...], str] | None:
-    """A rotation's pinned channels as the shot keeps them, or None (_MISSING) for a whole rotation."""
-    return None if c.channels is None else (tuple(c.channels), c.space)
 
 
 def _to_json(v):

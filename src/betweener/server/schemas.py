@@ -49,8 +49,7 @@ class NoFields(StrictModel):
 
 
 class SetConstraint(ConstraintValues):
-    """Exactly one of position (global, m), rotation (global, w x y z) or contact, on (frame, joint);
-    a rotation with ``channels`` pins only those Euler channels, in ``space``."""
+    """Exactly one of position (global, m), rotation (global, w x y z) or contact, on (frame, joint)."""
 
     one_kind: ClassVar[bool] = True
     drag: Name | None = None  # consecutive edits of one drag are one undo step
