@@ -1,9 +1,10 @@
 import {
   AnimationClip, Bone, BufferAttribute, Group, MeshStandardMaterial, Quaternion, QuaternionKeyframeTrack, Scene, Skeleton,
-  SkinnedMesh, Vector3, VectorKeyframeTrack,
+  SkinnedMesh, VectorKeyframeTrack,
 } from 'three';
 import { toQuaternion } from './api';
 import { GLTFExporter } from 'three/addons/exporters/GLTFExporter.js';
+import { forwardKinematics } from './kinematics';
 import { SkeletonView } from './skeleton-view';
 import type { Info, Motion } from './state';
 
@@ -13,13 +14,10 @@ import type { Info, Motion } from './state';
  * not a tree of empties.
  */
 function skinnedCapsules(info: Info, rig: Group, bones: Bone[]): SkinnedMesh {
-  const rest: Vector3[] = [];
-  info.offsets.forEach((offset, j) => {
-    const parent = info.parents[j];
-    rest.push(new Vector3(...offset).add(parent < 0 ? new Vector3() : rest[parent]));
-  });
+  const root = info.parents.indexOf(-1);
+  const rest = forwardKinematics(info, info.offsets[root], info.joints.map(() => new Quaternion()));
   const view = new SkeletonView(info, 0xc9ced6);
-  view.setPose(rest);
+  view.setPose(rest.positions);
   const { geometry, joints } = view.skinnable();
   const indices = new Uint16Array(joints.length * 4);
   const weights = new Float32Array(joints.length * 4);

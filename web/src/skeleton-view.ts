@@ -37,6 +37,9 @@ export class SkeletonView {
   private readonly mesh: Mesh;
   private readonly sphere: Shape;
   private readonly cylinder: Shape;
+  /** Vertices of one joint's sphere and of one bone's cylinder: the mesh holds every sphere, then every bone. */
+  private readonly sv: number;
+  private readonly cv: number;
   private readonly base: Color;
 
   constructor(private readonly info: Info, colour: number, opacity = 1) {
@@ -47,9 +50,9 @@ export class SkeletonView {
     this.cylinder = shapeOf(new CylinderGeometry(BONE_RADIUS, BONE_RADIUS, 1, 8, 1, true).translate(0, 0.5, 0));
     const J = info.joints.length;
     const B = info.parents.filter((p) => p >= 0).length;
-    const sv = this.sphere.positions.length / 3;
-    const cv = this.cylinder.positions.length / 3;
-    const boneStart = J * sv; // the bones' vertices follow every joint's sphere
+    const sv = (this.sv = this.sphere.positions.length / 3);
+    const cv = (this.cv = this.cylinder.positions.length / 3);
+    const boneStart = J * sv;
     const vertices = boneStart + B * cv;
 
     const index: number[] = [];
@@ -118,8 +121,7 @@ export class SkeletonView {
   skinnable(): { geometry: BufferGeometry; joints: Uint16Array } {
     const geometry = this.mesh.geometry.clone();
     geometry.deleteAttribute('color');
-    const sv = this.sphere.positions.length / 3;
-    const cv = this.cylinder.positions.length / 3;
+    const { sv, cv } = this;
     const joints = new Uint16Array(geometry.getAttribute('position').count);
     this.info.joints.forEach((_, j) => joints.fill(j, j * sv, (j + 1) * sv));
     let v = this.info.joints.length * sv;
@@ -135,7 +137,7 @@ export class SkeletonView {
   setJointColour(j: number, colour: Color | null): void {
     const colours = this.mesh.geometry.getAttribute('color') as BufferAttribute;
     const c = colour ?? this.base;
-    const sv = this.sphere.positions.length / 3;
+    const { sv } = this;
     const array = colours.array as Float32Array;
     const first = j * sv * 3;
     // the colours are stored in float32: compared as such, an unchanged joint costs no upload
