@@ -1,6 +1,6 @@
 import { edit, setFrame } from './session';
 import { signals } from './signals';
-import { state, type Constraint, type ConstraintKind, type Falloff } from './state';
+import { FALLOFFS, state, type Constraint, type ConstraintKind, type Falloff } from './state';
 
 const kindOf = (c: Constraint): ConstraintKind => (c.position ? 'position' : c.rotation ? 'rotation' : 'contact');
 
@@ -33,8 +33,6 @@ function radiusInput(c: Constraint, kind: ConstraintKind): HTMLInputElement {
   });
   return input;
 }
-
-const FALLOFFS: Falloff[] = ['smooth', 'linear', 'constant'];
 
 /** How the area of influence fades out: smooth (a raised cosine), linear, or constant (held whole up to its edge). */
 function falloffSelect(c: Constraint, kind: ConstraintKind): HTMLSelectElement {

@@ -28,7 +28,9 @@ export interface Constraint {
   falloff?: Falloff;
 }
 
-export type Falloff = 'smooth' | 'linear' | 'constant';
+/** The shapes of an area of influence (the server's exact.FALLOFF_SHAPES, in order). */
+export const FALLOFFS = ['smooth', 'linear', 'constant'] as const;
+export type Falloff = (typeof FALLOFFS)[number];
 
 export type ConstraintKind = 'position' | 'rotation' | 'contact';
 

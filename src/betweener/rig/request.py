@@ -105,8 +105,8 @@ JointName = Annotated[str, Field(max_length=MAX_NAME)]
 Name = Annotated[str, Field(max_length=MAX_NAME)]  # a take's name, a drag's id
 # area of influence: frames farther than this from a constraint's frame are not changed by it (None: no limit)
 Radius = Annotated[int, Field(ge=0, le=MAX_REQUEST_FRAMES)] | None
-# how an area of influence fades out (exact.falloff, whose FALLOFF_SHAPES these are, in order)
-Falloff = Literal["smooth", "linear", "constant"]
+# how an area of influence fades out: one of exact.falloff's FALLOFF_SHAPES
+Falloff = Literal[FALLOFF_SHAPES]
 ShotFrames = Annotated[int, Field(ge=2, le=MAX_SHOT_FRAMES)]
 Fps = Annotated[float, Field(gt=0, le=1000)]
 

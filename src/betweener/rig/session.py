@@ -138,6 +138,20 @@ def _write(shot: Shot, slot: tuple, value) -> None:
         table[slot[1]] = value
 
 
+def _constraint_slots(c: Constraint) -> dict:
+    """The slots a request constraint object fills: one constraint per kind given, with its area of
+    influence where it has one and its falloff where that is not the default (smooth)."""
+    slots = {}
+    for kind, value in c.given():
+        key = (c.frame, c.joint, kind)
+        slots[("constraint", key)] = _stored(value)
+        if c.radius is not None:
+            slots[("radius", key)] = c.radius
+        if c.falloff != "smooth":
+            slots[("falloff", key)] = c.falloff
+    return slots
+
+
 @dataclass
 class Command:
     """One undoable change: new values for some slots of the shot, and their old values."""
@@ -372,12 +386,7 @@ class Rig:
         for c in constraints:
             if c.frame not in keys and c.frame in self.shot.keyframes and (c.position, c.rotation) != (None, None):
                 changes[("keyframe", c.frame)] = _MISSING
-            for kind, value in c.given():
-                changes[("constraint", (c.frame, c.joint, kind))] = _stored(value)
-                if c.radius is not None:
-                    changes[("radius", (c.frame, c.joint, kind))] = c.radius
-                if c.falloff != "smooth":
-                    changes[("falloff", (c.frame, c.joint, kind))] = c.falloff
+            changes.update(_constraint_slots(c))
         self._run("set constraints", changes)
 
     def set_radius(self, frame: int, joint: str, kind: str, radius: int | None) -> None:
@@ -627,16 +636,12 @@ class Rig:
         raise_errors(shot_errors(shot, sk), "invalid project: ")
         keyframes = {k.frame: Pose(tuple(_unit(k.rotations[n]) for n in sk.joints), tuple(k.root_position))
                      for k in shot.keyframes}
-        constraints, radii, falloffs = {}, {}, {}
-        for c in shot.constraints:
-            for kind, value in c.given():
-                constraints[(c.frame, c.joint, kind)] = _stored(value)
-                if c.radius is not None:
-                    radii[(c.frame, c.joint, kind)] = c.radius
-                if c.falloff != "smooth":
-                    falloffs[(c.frame, c.joint, kind)] = c.falloff
         base = _project_base(project.get("base_motion"), sk, frames)
-        rig = cls(inbetweener, Shot(frames, float(fps), keyframes, constraints, radii, falloffs, base))
+        content = Shot(frames, float(fps), keyframes, base=base)
+        for c in shot.constraints:
+            for slot, value in _constraint_slots(c).items():
+                _write(content, slot, value)
+        rig = cls(inbetweener, content)
         if takes is not None:
             rig.takes.update(_project_takes(project.get("takes", []), takes, sk))
         if base is not None:
