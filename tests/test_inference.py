@@ -175,6 +175,88 @@ def test_falloff_is_validated(checkpoint, motion):
         rig(req)
 
 
+def _global_rotations(rig: Inbetweener, req: dict, sk) -> torch.Tensor:
+    """The answer's global orientations (T, J, 3, 3)."""
+    from betweener.core.rotations import quaternion_to_matrix
+
+    return quaternion_to_matrix(torch.from_numpy(Motion.from_json_dict(rig(req), sk).global_transforms()[0]))
+
+
+def _euler(grot: torch.Tensor, frame: int, joint: int, parent: int | None) -> np.ndarray:
+    """A joint's orientation at ``frame`` as Euler angles in the graph's order, in the world or
+    relative to ``parent``'s."""
+    from betweener.core.rotations import matrix_to_euler
+    from betweener.rig.request import EULER_ORDER
+
+    R = grot[frame, joint] if parent is None else grot[frame, parent].T @ grot[frame, joint]
+    return matrix_to_euler(R, EULER_ORDER).numpy()
+
+
+@pytest.mark.parametrize("space", ["global", "local"])
+def test_a_channel_constraint_pins_its_channel_and_leaves_the_others_to_the_motion(checkpoint, motion, space):
+    """A rotation constraint with ``channels: [1]`` meets that Euler channel, with or without
+    options.exact, while the other two are the motion's without the constraint, not the (different)
+    ones it was sent with."""
+    from betweener.core.rotations import euler_to_matrix, matrix_to_quaternion
+    from betweener.rig.request import EULER_ORDER
+
+    rig, sk = Inbetweener.load(checkpoint), motion.skeleton
+    req = request_from_motion(motion, 20, 30)
+    req["options"] = {"exact": True}
+    j = sk.index("Hand_L")
+    parent = sk.parents[j] if space == "local" else None
+    before = _global_rotations(rig, req, sk)
+    free = _euler(before, 12, j, parent)
+    sent = free + np.array([0.3, 0.4, -0.3])                                   # channels 0 and 2 off the motion
+    R = euler_to_matrix(torch.from_numpy(sent), EULER_ORDER)
+    if parent is not None:  # the editor composes a local triple with the parent's orientation shown
+        R = before[12, parent] @ R
+    req["constraints"] = [{"frame": 12, "joint": "Hand_L", "rotation": matrix_to_quaternion(R).tolist(),
+                           "channels": [1], "space": space}]
+    for exact in (True, False):
+        req["options"] = {"exact": exact}
+        got = _euler(_global_rotations(rig, req, sk), 12, j, parent)
+        assert abs(got[1] - sent[1]) < 1e-6
+        np.testing.assert_allclose(got[[0, 2]], free[[0, 2]], atol=1e-6)
+        assert np.abs(got[[0, 2]] - sent[[0, 2]]).min() > 0.25                 # not frozen at the values sent
+
+
+def test_a_channel_constraint_takes_no_extra_pass(checkpoint, motion, monkeypatch):
+    """A channel constraint costs no network pass more than a whole rotation (the network does not
+    see it; the post-pass meets it), and ``space`` alone changes nothing, bit for bit."""
+    rig = Inbetweener.load(checkpoint)
+    req = request_from_motion(motion, 20, 30, rotations=[(12, "Hand_L")])
+    req["options"] = {"exact": True}
+    calls = []
+    generate = rig._generate
+    monkeypatch.setattr(rig, "_generate", lambda *a: calls.append(1) or generate(*a))
+    whole = rig(req)
+    req["constraints"][0]["space"] = "local"
+    assert rig(req)["rotations"] == whole["rotations"]
+    req["constraints"][0]["channels"] = [2]
+    assert rig(req)["rotations"] != whole["rotations"]
+    assert len(calls) == 3
+
+
+@pytest.mark.parametrize("channels, message", [
+    ([], r"constraints\[0\]\.channels: List should have at least 1 item"),
+    ([1, 1], r"constraints\[0\]\.channels: each channel at most once"),
+    ([3], r"constraints\[0\]\.channels\[0\]: Input should be less than or equal to 2"),
+    ("all", r"constraints\[0\]\.channels: Input should be a valid list"),
+])
+def test_channels_are_validated(checkpoint, motion, channels, message):
+    from betweener.rig.request import RequestError
+
+    rig = Inbetweener.load(checkpoint)
+    req = request_from_motion(motion, 20, 12)
+    req["constraints"] = [{"frame": 5, "joint": "Hand_L", "rotation": [1, 0, 0, 0], "channels": channels}]
+    with pytest.raises(RequestError, match=message):
+        rig(req)
+    req["constraints"] = [{"frame": 5, "joint": "Hand_L", "position": [0, 1, 0], "channels": [0]}]
+    with pytest.raises(RequestError, match=r"constraints\[0\]\.channels: channels are only given with a rotation"):
+        rig(req)
+
+
 MODELS = Path(__file__).resolve().parents[1] / "models"
 
 

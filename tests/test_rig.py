@@ -341,6 +341,36 @@ def test_a_falloff_is_one_undo_step_saved_with_the_project_and_dropped_with_its_
     assert rig.constraints()[0]["falloff"] == "linear"
 
 
+def test_a_rotations_channels_are_one_undo_step_saved_with_the_project_and_reach_the_request(model, tmp_path):
+    """set_constraint's channels/space are stored with the rotation (one step with it, a drag's
+    edits merged), saved and loaded with the project, sent in the rig's requests; a rotation set
+    again without them pins the whole rotation again."""
+    rig = Rig.new(model, frames=30)
+    q = [0.98, 0.0, 0.17, 0.0]
+    steps = len(rig.history.undos)
+    for angle in (0.17, 0.2):
+        rig.set_constraint(12, "Hand_L", "rotation", [0.98, 0.0, angle, 0.0], drag="g1", channels=[2], space="local")
+    assert len(rig.history.undos) == steps + 1
+    pinned = {"frame": 12, "joint": "Hand_L", "rotation": [0.98, 0.0, 0.2, 0.0], "channels": [2], "space": "local"}
+    assert rig.constraints() == [pinned]
+    assert rig.window_request(0, 29)["constraints"] == [pinned]
+    rig.save(tmp_path / "shot.json")
+    assert json.loads((tmp_path / "shot.json").read_text())["constraints"] == [pinned]
+    assert Rig.load(model, tmp_path / "shot.json").constraints() == [pinned]
+    rig.set_constraint(12, "Hand_L", "rotation", q)
+    assert rig.constraints() == [{"frame": 12, "joint": "Hand_L", "rotation": q}]
+    assert rig.undo() == "set rotation constraint" and rig.constraints() == [pinned]
+    assert rig.undo() == "set rotation constraint" and rig.constraints() == []
+    assert rig.redo() and rig.constraints() == [pinned]
+    with pytest.raises(RequestError, match="channels: each channel at most once"):
+        rig.set_constraint(12, "Hand_L", "rotation", q, channels=[0, 0])
+    with pytest.raises(RequestError, match="channels: channels are only given with a rotation"):
+        rig.set_constraint(12, "Hand_L", "position", [0.3, 1.2, 0.5], channels=[0])
+    assert rig.constraints() == [pinned]
+    rig.remove_constraint(12, "Hand_L", "rotation")
+    assert rig.shot.channels == {}
+
+
 @pytest.mark.parametrize("constraint, message", [
     ({"frame": 5, "joint": "Head", "rotation": [0, 0, 0, 0]}, "rotation: quaternion must not be zero"),
     ({"frame": 5, "joint": "Head", "position": [0, 1]}, "position: expected 3 numbers [x, y, z], got 2"),

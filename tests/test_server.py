@@ -240,6 +240,24 @@ def test_a_falloff_over_rest_is_one_undo_step_and_a_bad_name_is_refused(client):
         "frame": 12, "joint": "Hand_L", "position": [0.3, 1.1, 0.6], "radius": 4}
 
 
+def test_a_rotation_constraint_over_rest_and_websocket_may_pin_some_channels(client):
+    sid, _ = _session(client)
+    base = f"/api/sessions/{sid}"
+    q = [0.98, 0.0, 0.17, 0.0]
+    r = client.put(f"{base}/constraints", json={"frame": 12, "joint": "Hand_L", "rotation": q, "channels": [1],
+                                                "space": "local"})
+    assert r.status_code == 200 and r.json()["project"]["constraints"] == [
+        {"frame": 12, "joint": "Hand_L", "rotation": q, "channels": [1], "space": "local"}]
+    r = client.put(f"{base}/constraints", json={"frame": 12, "joint": "Hand_L", "rotation": q, "channels": [5]})
+    assert r.status_code == 422 and "channels[0]" in r.json()["detail"]
+    with client.websocket_connect(f"{base}/live") as ws:
+        ws.send_text(json.dumps({"edit": {"seq": 1, "op": "set_constraint", "frame": 12, "joint": "Hand_L",
+                                          "rotation": q, "channels": [0, 2]}}))
+        reply = ws.receive_json()
+    assert reply.get("error") is None
+    assert client.get(f"{base}").json()["project"]["constraints"][0]["channels"] == [0, 2]
+
+
 def test_websocket_errors_name_the_field_and_the_connection_survives(client):
     sid, _ = _session(client)
     with client.websocket_connect(f"/api/sessions/{sid}/live") as ws:

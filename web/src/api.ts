@@ -1,5 +1,5 @@
 import { Quaternion } from 'three';
-import type { Curve, Falloff, Info, Keyframe, Motion, SessionState, Vec3, WireQuat } from './state';
+import type { Curve, Falloff, Info, Keyframe, Motion, RotationSpace, SessionState, Vec3, WireQuat } from './state';
 
 // The one place where the server's (w, x, y, z) meets three.js's (x, y, z, w).
 export function toQuaternion(q: WireQuat, target = new Quaternion()): Quaternion {
@@ -88,7 +88,7 @@ export const api = {
 };
 
 export type LiveEdit =
-  | { op: 'set_constraint'; frame: number; joint: string; position?: Vec3; rotation?: WireQuat; contact?: boolean; drag?: string }
+  | { op: 'set_constraint'; frame: number; joint: string; position?: Vec3; rotation?: WireQuat; contact?: boolean; drag?: string; channels?: number[]; space?: RotationSpace }
   | { op: 'remove_constraint'; frame: number; joint: string; kind: 'position' | 'rotation' | 'contact' }
   | { op: 'set_radius'; frame: number; joint: string; kind: 'position' | 'rotation' | 'contact'; radius: number | null }
   | { op: 'set_falloff'; frame: number; joint: string; kind: 'position' | 'rotation' | 'contact'; falloff: Falloff }

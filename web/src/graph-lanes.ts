@@ -2,7 +2,7 @@ import type { Quaternion } from 'three';
 import { fromQuaternion, toQuaternion, type LiveEdit } from './api';
 import { continuousEuler } from './euler';
 import { cloneKeyframe, eulerToQuaternion, forwardKinematics, keyframePose } from './kinematics';
-import { jointIndex, keyframeAt, state, type GraphLane, type Motion, type Vec3, type WireQuat } from './state';
+import { jointIndex, keyframeAt, state, type GraphLane, type Motion, type RotationSpace, type Vec3, type WireQuat } from './state';
 
 /** Three curves on one value axis: a rotation as continuous Euler angles, or the root position. */
 export interface Lane {
@@ -18,7 +18,7 @@ export interface Lane {
   constrained: Set<number>;
 }
 
-/** The edit that holds a lane's three channels at `values` on a frame, and what it was made of. */
+/** The edit that holds a lane's dragged channel (a keyframe's or the root's: all three) at `values` on a frame, and what it was made of. */
 export interface LaneEdit {
   edit: LiveEdit;
   /** For a local rotation off a keyframe: the parent's global orientation it was composed with. */
@@ -79,10 +79,11 @@ export function shownLanes(): Lane[] {
 
 /**
  * The edit holding a rotation lane's Euler triple at `frame`: a global rotation constraint (for a
- * local triple, the parent's global orientation `parent` times it), or on a keyframe the joint's
- * local rotation.
+ * local triple, the parent's global orientation `parent` times it) that pins only the dragged
+ * `channel` in the lane's space, so the server lets the motion give the other two; or on a
+ * keyframe, which holds a whole pose, the joint's local rotation.
  */
-function rotationEdit(lane: Lane, frame: number, values: Vec3, drag: string, parent: Quaternion | null): LaneEdit {
+function rotationEdit(lane: Lane, frame: number, values: Vec3, channel: number, drag: string, parent: Quaternion | null): LaneEdit {
   const turn = eulerToQuaternion(values, lane.axes);
   const key = keyframeAt(frame);
   if (key) {
@@ -94,9 +95,10 @@ function rotationEdit(lane: Lane, frame: number, values: Vec3, drag: string, par
     next.rotations[lane.joint] = fromQuaternion(local.normalize());
     return { edit: { op: 'set_keyframe', ...next, drag } };
   }
-  if (lane.kind === 'global' || !parent) return { edit: { op: 'set_constraint', frame, joint: lane.joint, rotation: fromQuaternion(turn), drag } };
+  const pinned: { channels: number[]; space: RotationSpace } = { channels: [channel], space: lane.kind === 'local' ? 'local' : 'global' };
+  if (lane.kind === 'global' || !parent) return { edit: { op: 'set_constraint', frame, joint: lane.joint, rotation: fromQuaternion(turn), drag, ...pinned } };
   const global = parent.clone().multiply(turn).normalize();
-  return { edit: { op: 'set_constraint', frame, joint: lane.joint, rotation: fromQuaternion(global), drag }, parent: fromQuaternion(parent) };
+  return { edit: { op: 'set_constraint', frame, joint: lane.joint, rotation: fromQuaternion(global), drag, ...pinned }, parent: fromQuaternion(parent) };
 }
 
 /** The edit holding the root at `values`: a position constraint on the root joint, or on a keyframe its root position. */
@@ -119,6 +121,6 @@ export function parentRotation(lane: Lane, frame: number): Quaternion | null {
   return forwardKinematics(info, motion.root_positions[frame], locals).rotations[p];
 }
 
-export function laneEdit(lane: Lane, frame: number, values: Vec3, drag: string, parent: Quaternion | null): LaneEdit {
-  return lane.kind === 'root' ? rootEdit(lane, frame, values, drag) : rotationEdit(lane, frame, values, drag, parent);
+export function laneEdit(lane: Lane, frame: number, values: Vec3, channel: number, drag: string, parent: Quaternion | null): LaneEdit {
+  return lane.kind === 'root' ? rootEdit(lane, frame, values, drag) : rotationEdit(lane, frame, values, channel, drag, parent);
 }

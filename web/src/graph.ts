@@ -20,7 +20,7 @@ interface GraphDrag {
   point: PointRef;
   joint: string;
   id: string;
-  /** The lane's three values at the press: the channels not dragged keep theirs. */
+  /** The lane's three values at the press, the dragged one then moved: the server frees the others of a rotation. */
   values: Vec3;
   /** For a local rotation: the parent's global orientation at the press, which the new local rotation turns. */
   parent: Quaternion | null;
@@ -41,8 +41,9 @@ export interface GraphDrop {
 /**
  * The graph editor: the selected joint's rotation as three continuous Euler curves (the server's
  * order; global, or local to its parent), and the root's position when the root is selected or
- * asked for. A point only moves up or down: its frame is the one pressed, and the other two
- * channels keep the values they had. The wheel zooms a lane's values around the pointer,
+ * asked for. A point only moves up or down: its frame is the one pressed. A rotation drag pins
+ * the dragged channel only; the other two stay what the motion gives them (a keyframe's pose, and
+ * the root's position, keep theirs). The wheel zooms a lane's values around the pointer,
  * Shift+wheel the frames; a middle drag pans both; F over the graph frames the curves again.
  */
 export class GraphEditor {
@@ -267,7 +268,7 @@ export class GraphEditor {
     const { frame, channel } = drag.point;
     const values = [...drag.values] as Vec3;
     values[channel] = valueAt(box, y);
-    const made = laneEdit(lane, frame, values, drag.id, drag.parent);
+    const made = laneEdit(lane, frame, values, channel, drag.id, drag.parent);
     this.lastDrop = { lane: lane.kind, joint: lane.joint, frame, values, axes: lane.axes, ...made };
     state.preview = { graph: { lane: lane.kind, joint: lane.joint, frame, values } };
     signals.previewChanged.dispatch();

@@ -26,11 +26,17 @@ export interface Constraint {
   radius?: number;
   /** How the area of influence fades out; absent: smooth. */
   falloff?: Falloff;
+  /** A rotation that pins only these Euler channels (the server's order); absent: all three. */
+  channels?: number[];
+  /** What the pinned channels are measured against: the world (default) or the parent joint. */
+  space?: RotationSpace;
 }
 
 /** The shapes of an area of influence (the server's exact.FALLOFF_SHAPES, in order). */
 export const FALLOFFS = ['smooth', 'linear', 'constant'] as const;
 export type Falloff = (typeof FALLOFFS)[number];
+
+export type RotationSpace = 'global' | 'local';
 
 export type ConstraintKind = 'position' | 'rotation' | 'contact';
 

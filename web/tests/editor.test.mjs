@@ -293,10 +293,11 @@ async function graphViewWhen(done) {
   return view;
 }
 
-test('a sideways graph drag stays on the frame pressed; the other two channels keep their values', async () => {
+test('a sideways graph drag stays on the frame pressed and pins the dragged channel only; the other two stay free', async () => {
   const frame = 20;
   await page.selectOption('[data-testid=graph-joint]', HAND);
   const before = (await session()).project;
+  // the motion without the constraint: what the two channels not dragged are left to
   const shown = (await graphView()).lanes[0].values[frame];
   const from = await graphPoint(1, frame);
   // three frames to the right and down: only the vertical part counts
@@ -306,16 +307,47 @@ test('a sideways graph drag stays on the frame pressed; the other two channels k
   const project = (await session()).project;
   assert.deepEqual(framesWith(project, HAND, 'rotation'), [...new Set([...framesWith(before, HAND, 'rotation'), frame])].sort((a, b) => a - b),
     'one rotation constraint more, at the frame pressed');
+  const c = findConstraint(project, frame, HAND, 'rotation');
+  assert.deepEqual(c.channels, [1], `the constraint pins the dragged channel only: ${JSON.stringify(c)}`);
+  assert.equal(c.space, 'global');
   const drop = await graphDrop();
   assert.equal(drop.frame, frame);
   assert.equal(drop.lane, 'global');
-  assert.equal(drop.values[0], shown[0], 'the first channel kept its value');
-  assert.equal(drop.values[2], shown[2], 'the third channel kept its value');
   assert.ok(Math.abs(drop.values[1] - shown[1]) > 0.01, `the dragged channel moved (${(drop.values[1] - shown[1]).toFixed(3)} rad)`);
   const after = (await rest(`/api/sessions/${await sessionId()}/curves?joints=${HAND}`))[HAND].euler[frame];
-  const error = gap(after, drop.values);
-  figures.graph_kept_channels_error_rad = error;
-  assert.ok(error < 1e-3, `the regenerated rotation is the dropped triple: two channels as they were, one moved (${error.toExponential(2)} rad)`);
+  figures.graph_pinned_channel_error_rad = Math.abs(after[1] - drop.values[1]);
+  assert.ok(figures.graph_pinned_channel_error_rad < 1e-3, `the dragged channel meets its target (${figures.graph_pinned_channel_error_rad.toExponential(2)} rad)`);
+  // the other two are the motion's without the channel constraints (the one at the frame pressed, and any
+  // an earlier test left in its window): the server's own answer to that window's request without them
+  const keys = project.keyframes.map((k) => k.frame).sort((a, b) => a - b);
+  const [a, b] = [Math.max(...keys.filter((k) => k <= frame)), Math.min(...keys.filter((k) => k >= frame))];
+  const shift = (x) => ({ ...x, frame: x.frame - a });
+  const free = await rest('/api/inbetween', { method: 'POST', headers: { 'content-type': 'application/json' }, body: JSON.stringify({
+    format: 'betweener.request/1', frames: b - a + 1, options: { exact: true },
+    keyframes: project.keyframes.filter((k) => k.frame === a || k.frame === b).map(shift),
+    constraints: project.constraints.filter((x) => x.frame >= a && x.frame <= b && !x.channels).map(shift) }) });
+  const motion = await rest(`/api/sessions/${await sessionId()}/motion`);
+  const check = JSON.parse(execFileSync(PYTHON, ['-c', `
+import json, math, sys, torch
+from betweener.core.rotations import euler_to_matrix, matrix_to_euler, quaternion_multiply, quaternion_to_matrix
+d = json.loads(sys.stdin.read())
+t = lambda v: torch.tensor(v, dtype=torch.float64)
+rot, parents, j = t(d['rotations'])[d['frame']], d['parents'], d['joint']
+g = torch.tensor([1.0, 0, 0, 0], dtype=torch.float64)
+chain, k = [], j
+while k >= 0:
+    chain.insert(0, k)
+    k = parents[k]
+for k in chain:
+    g = quaternion_multiply(g, rot[k])
+want = matrix_to_euler(quaternion_to_matrix(g), d['order'])
+got = matrix_to_euler(euler_to_matrix(t(d['after']), d['order']), d['order'])
+gap = (got - want + math.pi) % (2 * math.pi) - math.pi
+print(json.dumps({'free_error': float(gap[[0, 2]].abs().max())}))
+`], { encoding: 'utf8', input: JSON.stringify({ rotations: free.rotations, parents: motion.parents, joint: jointIndex(motion, HAND),
+    frame: frame - a, order: drop.axes, after }) }));
+  figures.graph_free_channels_error_rad = check.free_error;
+  assert.ok(check.free_error < 1e-3, `the other two are the motion's without the channel constraints (${check.free_error.toExponential(2)} rad)`);
   await page.keyboard.press('Control+z');
   await settle();
   assert.deepEqual((await session()).project.constraints, before.constraints, 'one undo takes it back');
@@ -336,6 +368,7 @@ test('local rotation channels: a drag sets the rotation constraint = parent\'s g
   assert.equal(drop.frame, frame);
   const c = findConstraint((await session()).project, frame, HAND, 'rotation');
   assert.ok(c, `a rotation constraint at ${HAND}@${frame}`);
+  assert.deepEqual([c.channels, c.space], [[2], 'local'], 'it pins the dragged local channel only');
   // in the server's own terms: its continuous Euler of the local rotations, its quaternions and their product
   const check = JSON.parse(execFileSync(PYTHON, ['-c', `
 import json, sys, torch

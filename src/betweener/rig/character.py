@@ -183,6 +183,9 @@ class CharacterInbetweener:
     @torch.no_grad()
     def run(self, r: RequestArrays) -> Motion:
         """The character's motion for a request validated on its skeleton."""
+        if r.pins:  # their Euler channels would be the character's, but the model sees its own rest frames
+            raise RequestError("constraints: channels (one Euler channel of a rotation) are not supported on a "
+                               "character; give the whole rotation")
         model_motion = self.inbetweener.run(self.model_request(r))
         for _ in range(REFINE if r.masks.constrained().position.any() else 0):   # targets from the last motion
             model_motion = self.inbetweener.run(self.model_request(r, self._pass_positions(model_motion)))

@@ -25,8 +25,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import threading
 from collections import OrderedDict
+from dataclasses import replace
 from pathlib import Path
 from typing import Callable
 
@@ -35,8 +37,15 @@ import torch
 from betweener.core.contacts import pose_contacts
 from betweener.core.exact import FALLOFF_SHAPES, falloff, meet_constraints
 from betweener.core.footlock import lock_feet
-from betweener.core.kinematics import forward_kinematics
-from betweener.core.rotations import matrix_to_quaternion, quaternion_multiply, quaternion_slerp, quaternion_to_matrix
+from betweener.core.kinematics import forward_kinematics, local_to_global
+from betweener.core.rotations import (
+    euler_to_matrix,
+    matrix_to_euler,
+    matrix_to_quaternion,
+    quaternion_multiply,
+    quaternion_slerp,
+    quaternion_to_matrix,
+)
 from betweener.core.skeleton import Skeleton
 from betweener.data.windows import facing_turn, yaw_matrix
 from betweener.formats.files import atomic_write
@@ -46,7 +55,7 @@ from betweener.models.masks import Masks
 from betweener.models.registry import DEFAULT_CHECKPOINT, DEFAULT_EDITING, load_model
 from betweener.models.skel_betweener import Inputs, Outputs, SkelBetweener
 from betweener.rig.longshot import generate_long, is_long
-from betweener.rig.request import RequestArrays, RequestError, parse_request
+from betweener.rig.request import EULER_ORDER, RequestArrays, RequestError, parse_request
 from betweener.rig.runtime import TracedBetweener, intra_op_threads, load_onnx, session_options
 
 BACKENDS = ("torchscript", "onnx", "torch")
@@ -153,6 +162,11 @@ class Inbetweener:
         shape (exact.falloff): a raised cosine (smooth), a triangle (linear), or
         1 over the whole area (constant). The exact post-pass keeps the same limits.
 
+        A rotation constraint that pins some Euler channels only (``channels``) is
+        not given to the network: its free channels are what the network's motion
+        has there, its pinned ones its own (_pinned_targets), and the exact
+        post-pass meets that whole rotation, with or without ``options.exact``.
+
         A request with a base motion is answered by the editing model.
         """
         if r.base_motion is not None and not self.editing:
@@ -163,6 +177,12 @@ class Inbetweener:
         if r.base_motion is None and self.editing:
             raise RequestError("base_motion: this is an editing model (SKEL-Betweener*); a request needs one")
         sk = self.skeleton
+        pinned = torch.zeros_like(r.masks.rotation)                                  # (1, T, J)
+        for p in r.pins:
+            pinned[0, p.frame, p.joint] = True
+        if r.pins:  # the network sees the rest of the request only
+            m = r.masks
+            r = replace(r, masks=Masks(m.keyframes, m.position, m.rotation & ~pinned, m.contact))
         local_q, root, contacts = self._generate(r, r.masks)
         limited = torch.isfinite(r.radius[0])                                        # (T, J, 3): given entries only
         if limited.any():
@@ -173,19 +193,40 @@ class Inbetweener:
             local_q = torch.where(w[:, None, None] > 0, quaternion_slerp(base_q, local_q, w[:, None, None]), base_q)
             root = torch.lerp(base_root, root, w[:, None])
             contacts = torch.lerp(base_contacts, contacts, w[:, None])
-        if r.exact:  # options.exact: meet every constraint exactly by the post-pass of exact.py
+        if r.exact or r.pins:  # options.exact: meet every constraint exactly by the post-pass of exact.py
             c = r.masks.constrained()
+            # without options.exact, the post-pass meets the channel constraints alone
+            position = c.position[0] if r.exact else torch.zeros_like(c.position[0])
+            rotation = c.rotation[0] | pinned[0] if r.exact else pinned[0]
+            rotations = self._pinned_targets(r, local_q) if r.pins else r.rotations
             planted = torch.where(r.given_contacts[0], r.contacts[0] > 0.5, contacts > 0.5)
             # a frame's corrections stay within the smallest area of influence of its entries
             limits = r.radius[0, :, :, :2].amin((1, 2))                                 # (T,)
             local_q, root = meet_constraints(local_q, root, torch.as_tensor(sk.offsets, dtype=torch.float64),
-                                             sk.parents, r.positions[0], c.position[0], r.rotations[0], c.rotation[0],
+                                             sk.parents, r.positions[0], position, rotations[0], rotation,
                                              keyframes=r.keyframe_frames, planted=planted, limits=limits)
-            if self.lock_feet and r.given_contacts.any():  # the post-pass's plant rows are soft; marks are hard
+            if r.exact and self.lock_feet and r.given_contacts.any():  # the post-pass's plant rows are soft; marks are hard
                 marks = torch.where(r.given_contacts[0], r.contacts[0], torch.zeros_like(contacts))
                 local_q, root = self._hold_feet(r, r.masks, local_q, root, marks)
         contacts_out = contacts[:, list(sk.feet)].numpy() if sk.feet else None
         return Motion(sk, local_q.numpy(), root.numpy(), self.fps, contacts_out)
+
+    def _pinned_targets(self, r: RequestArrays, local_q: torch.Tensor) -> torch.Tensor:
+        """The request's rotation targets (1, T, J, 3, 3) with each channel constraint (r.pins) a
+        whole global rotation: its pinned Euler channels (EULER_ORDER) at the constraint's own
+        angles, the others at the angles of the motion (local_q (T, J, 4)), both measured in the
+        pin's space (the world, or the parent's orientation in that motion)."""
+        sk = self.skeleton
+        grot = local_to_global(quaternion_to_matrix(local_q), sk.parents)             # (T, J, 3, 3)
+        rotations = r.rotations.clone()
+        for p in r.pins:
+            parent = sk.parents[p.joint]
+            frame = grot[p.frame, parent] if p.space == "local" and parent >= 0 else torch.eye(3, dtype=torch.float64)
+            free = matrix_to_euler(frame.T @ grot[p.frame, p.joint], EULER_ORDER)
+            target = matrix_to_euler(frame.T @ r.rotations[0, p.frame, p.joint], EULER_ORDER)
+            angles = _with_channels(free, target, p.channels)
+            rotations[0, p.frame, p.joint] = frame @ euler_to_matrix(angles, EULER_ORDER)
+        return rotations
 
     def _generate(self, r: RequestArrays, masks: Masks) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The network's motion for a request under ``masks``, in the world frame, float64:
@@ -283,6 +324,18 @@ class Inbetweener:
         local_q[frames] = r.keyframe_rotations
         root_w[frames] = r.keyframe_roots
         return local_q, root_w, out.contacts[0].double()
+
+
+def _with_channels(free: torch.Tensor, target: torch.Tensor, channels: tuple[int, ...]) -> torch.Tensor:
+    """Euler angles (3,): ``free`` with ``channels`` taken from ``target``. Of the target's two
+    triples, (a, b, c) and (a + pi, pi - b, c + pi), and their turns by 2 pi, the one nearest to
+    ``free`` is taken, so that the mix is of angles on the same branch."""
+    options = torch.stack([target, target * torch.tensor([1.0, -1.0, 1.0], dtype=target.dtype) + math.pi])
+    options = options + 2 * math.pi * torch.round((free - options) / (2 * math.pi))
+    best = options[(options - free).abs().sum(-1).argmin()]
+    out = free.clone()
+    out[list(channels)] = best[list(channels)]
+    return out
 
 
 def _canonical_frame(gpos: torch.Tensor, grot: torch.Tensor, sk: Skeleton) -> tuple[torch.Tensor, torch.Tensor]:

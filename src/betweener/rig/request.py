@@ -5,7 +5,7 @@ way in: a request (:func:`parse_request`), a project (session.Rig.from_project),
 edits (session.Rig's methods), the CLI's ``edit-motion`` and the server's bodies.
 
 - **Types** (pydantic, strict): :data:`Vec3`, :data:`Quat`, :data:`Kind`, :data:`JointName`,
-  :data:`Radius`, :data:`Falloff`, :data:`ShotFrames`, and the models :class:`KeyPose`,
+  :data:`Radius`, :data:`Falloff`, :data:`Channels`, :data:`ShotFrames`, and the models :class:`KeyPose`,
   :class:`Keyframe`, :class:`ConstraintValues`, :class:`Constraint` built from them. They check what a value
   is on its own (shape, finite, non-zero, a whole number, no unknown field).
 - **Checks against a shot** (:func:`frame_errors`, :func:`joint_errors`,
@@ -40,6 +40,7 @@ from pydantic import (
     Field,
     TypeAdapter,
     ValidationError,
+    ValidationInfo,
     field_validator,
     model_validator,
 )
@@ -107,6 +108,22 @@ Name = Annotated[str, Field(max_length=MAX_NAME)]  # a take's name, a drag's id
 Radius = Annotated[int, Field(ge=0, le=MAX_REQUEST_FRAMES)] | None
 # how an area of influence fades out: one of exact.falloff's FALLOFF_SHAPES
 Falloff = Literal[FALLOFF_SHAPES]
+# the Euler order of the graph editor's rotation curves (session.Rig.curve), whose channels a
+# rotation constraint may pin one by one
+EULER_ORDER = "ZXY"
+
+
+def _unique(v: list[int]) -> list[int]:
+    if len(set(v)) != len(v):
+        raise PydanticCustomError("unique_channels", "each channel at most once")
+    return v
+
+
+# the Euler channels (indices into EULER_ORDER) a rotation constraint pins; the others stay free
+Channels = Annotated[list[Annotated[int, Field(ge=0, le=2)]], Field(min_length=1, max_length=3),
+                     AfterValidator(_unique)]
+# what a channel's angle is measured against: the world ("global") or the parent joint ("local")
+Space = Literal["global", "local"]
 ShotFrames = Annotated[int, Field(ge=2, le=MAX_SHOT_FRAMES)]
 Fps = Annotated[float, Field(gt=0, le=1000)]
 
@@ -136,6 +153,16 @@ class ConstraintValues(StrictModel):
     position: Vec3 | None = None
     rotation: Quat | None = None
     contact: bool | None = None
+    # a rotation that pins only these Euler channels, in ``space``; None: the whole rotation
+    channels: Channels | None = None
+    space: Space = "global"
+
+    @field_validator("channels")
+    @classmethod
+    def _with_rotation(cls, v: list[int] | None, info: ValidationInfo) -> list[int] | None:
+        if v is not None and info.data.get("rotation") is None:
+            raise PydanticCustomError("channels_rotation", "channels are only given with a rotation")
+        return v
 
     @model_validator(mode="after")
     def _some_kind(self):
@@ -294,6 +321,17 @@ def shot_errors(shot: ShotContent, skeleton: Skeleton) -> list[str]:
 
 # ---- requests ------------------------------------------------------------------
 
+@dataclass(frozen=True)
+class ChannelPin:
+    """A rotation constraint on some Euler channels only: its target is the request's rotation
+    entry at (frame, joint); ``channels`` index EULER_ORDER, measured in ``space``."""
+
+    frame: int
+    joint: int
+    channels: tuple[int, ...]
+    space: str
+
+
 @dataclass
 class RequestArrays:
     """A validated request as tensors (float64) on the model's skeleton.
@@ -314,6 +352,8 @@ class RequestArrays:
             exact.FALLOFF_SHAPES (0, smooth, where the entry has none).
         exact: options.exact.
         base_motion: the base motion (motion.Motion with contacts, on the model's skeleton), or None.
+        pins: the rotation entries that pin some Euler channels only (ChannelPin), resolved into
+            whole rotations by Inbetweener.run; the other rotation entries pin all three.
     """
 
     frames: int
@@ -329,6 +369,7 @@ class RequestArrays:
     falloff: torch.Tensor
     exact: bool
     base_motion: Any
+    pins: tuple[ChannelPin, ...] = ()
 
     def without_limited(self) -> Masks:
         """The masks without the entries that have an area of influence."""
@@ -375,6 +416,7 @@ def _request_arrays(req: Request, skeleton: Skeleton, base) -> RequestArrays:
     given_contacts = torch.zeros(1, t, j, dtype=torch.bool)
     radius = torch.full((1, t, j, 3), math.inf, dtype=torch.float64)
     falloff = torch.zeros((1, t, j, 3), dtype=torch.int8)
+    pins = []
     for con in req.constraints:
         ji = skeleton.index(con.joint)
         limit = math.inf if con.radius is None else float(con.radius)
@@ -390,6 +432,8 @@ def _request_arrays(req: Request, skeleton: Skeleton, base) -> RequestArrays:
             rotations[0, con.frame, ji] = quaternion_to_matrix(q)
             radius[0, con.frame, ji, 1] = limit
             falloff[0, con.frame, ji, 1] = shape
+            if con.channels is not None:
+                pins.append(ChannelPin(con.frame, ji, tuple(con.channels), con.space))
         if con.contact is not None:
             masks.contact[0, con.frame, ji] = given_contacts[0, con.frame, ji] = True
             contacts[0, con.frame, ji] = float(con.contact)
@@ -399,7 +443,7 @@ def _request_arrays(req: Request, skeleton: Skeleton, base) -> RequestArrays:
     norm = key_rot.norm(dim=-1, keepdim=True)
     key_rot = torch.where((norm - 1).abs() < 1e-6, key_rot, key_rot / norm)
     return RequestArrays(t, frames_k, key_rot, key_root, masks, positions, rotations,
-                         contacts, given_contacts, radius, falloff, req.options.exact, base)
+                         contacts, given_contacts, radius, falloff, req.options.exact, base, tuple(pins))
 
 
 def parse_base_motion(d: Any, skeleton: Skeleton, frames: int):

@@ -55,6 +55,7 @@ from betweener.formats.jsontext import parse_json
 from betweener.formats.motion import MOTION_FORMAT, Motion, save_motion
 from betweener.rig.inference import Inbetweener
 from betweener.rig.request import (
+    EULER_ORDER,
     KINDS,
     MAX_SHOT_FRAMES,
     Constraint,
@@ -106,19 +107,21 @@ class Shot:
     constraints: dict[ConstraintKey, Any] = field(default_factory=dict)  # position/rotation: tuple, contact: bool
     radii: dict[ConstraintKey, int] = field(default_factory=dict)        # areas of influence, frames
     falloffs: dict[ConstraintKey, str] = field(default_factory=dict)     # their shapes, where not "smooth"
+    # rotations that pin some Euler channels only: (channels, space); the others pin all three
+    channels: dict[ConstraintKey, tuple[tuple[int, ...], str]] = field(default_factory=dict)
     base: tuple[str, Motion] | None = None  # editing mode: (take name, the take), as long as the shot
 
 
 # ---- commands and history ----------------------------------------------------
 
 # A slot is one addressable piece of the shot: ("frames",), ("base",), ("keyframe", frame),
-# ("constraint", key), ("radius", key) or ("falloff", key). A command assigns new values to slots (None removes).
+# ("constraint", key), ("radius", key), ("falloff", key) or ("channels", key). A command assigns new values to slots (None removes).
 _MISSING = None
 
 
 def _table(shot: Shot, slot: tuple) -> dict:
     return {"keyframe": shot.keyframes, "constraint": shot.constraints, "radius": shot.radii,
-            "falloff": shot.falloffs}[slot[0]]
+            "falloff": shot.falloffs, "channels": shot.channels}[slot[0]]
 
 
 def _read(shot: Shot, slot: tuple):
@@ -140,7 +143,8 @@ def _write(shot: Shot, slot: tuple, value) -> None:
 
 def _constraint_slots(c: Constraint) -> dict:
     """The slots a request constraint object fills: one constraint per kind given, with its area of
-    influence where it has one and its falloff where that is not the default (smooth)."""
+    influence where it has one, its falloff where that is not the default (smooth), and a rotation's
+    pinned channels (None, which clears them, for a whole rotation)."""
     slots = {}
     for kind, value in c.given():
         key = (c.frame, c.joint, kind)
@@ -149,6 +153,8 @@ def _constraint_slots(c: Constraint) -> dict:
             slots[("radius", key)] = c.radius
         if c.falloff != "smooth":
             slots[("falloff", key)] = c.falloff
+        if kind == "rotation":
+            slots[("channels", key)] = _channels(c)
     return slots
 
 
@@ -267,7 +273,8 @@ class Rig:
     def constraints(self) -> list[dict]:
         """The constraints as ``betweener.request/1`` constraint objects, one per kind, sorted
         (with ``radius`` where the constraint has an area of influence, ``falloff`` where its shape
-        is not the default "smooth")."""
+        is not the default "smooth", ``channels`` and ``space`` where a rotation pins some Euler
+        channels only)."""
         return [self._constraint_json(key, key[0]) for key in sorted(self.shot.constraints)]
 
     @property
@@ -363,13 +370,19 @@ class Rig:
             errors.append("moves: a keyframe is moved twice")
         return errors
 
-    def set_constraint(self, frame: int, joint: str, kind: str, value, drag: str | None = None) -> None:
+    def set_constraint(self, frame: int, joint: str, kind: str, value, drag: str | None = None,
+                       channels: list[int] | None = None, space: str = "global") -> None:
         """Set a ``kind`` constraint (position [x, y, z], rotation [w, x, y, z] global, contact bool);
-        one that is already there keeps its area of influence and falloff."""
+        one that is already there keeps its area of influence and falloff. A rotation with
+        ``channels`` pins only those Euler channels (request.EULER_ORDER) of its own, measured in
+        ``space`` ("global" or "local", to the parent); without, it pins the whole rotation."""
         kind = validated(Kind, kind, "kind")
-        c = validated(ConstraintValues, {"frame": frame, "joint": joint, kind: value}, "constraint")
+        c = validated(ConstraintValues, {"frame": frame, "joint": joint, kind: value, "channels": channels,
+                                         "space": space}, "constraint")
         raise_errors(constraint_errors(c, self.skeleton, self.frames, self.shot.keyframes))
-        self._run(f"set {kind} constraint", {("constraint", (frame, joint, kind)): _stored(getattr(c, kind))}, drag)
+        key = (frame, joint, kind)
+        self._run(f"set {kind} constraint", {("constraint", key): _stored(getattr(c, kind)),
+                                             ("channels", key): _channels(c)}, drag)
 
     def add_constraints(self, constraints: Any, free_keyframes: bool = False) -> None:
         """Set request constraint objects (request.Constraint: several kinds each, a ``radius``, a
@@ -538,7 +551,7 @@ class Rig:
             self._windows.popitem(last=False)
         return m
 
-    def curve(self, joint: str, motion: Motion | None = None, order: str = "ZXY", transforms=None) -> dict:
+    def curve(self, joint: str, motion: Motion | None = None, order: str = EULER_ORDER, transforms=None) -> dict:
         """The neural motion curve of ``joint``: global positions (T, 3), global orientations (T, 4)
         and the same as continuous Euler angles (T, 3) in radians, ``order`` being the axes in
         the order they are applied (intrinsic), plus the frames where it is constrained.
@@ -670,8 +683,9 @@ class Rig:
         return key
 
     def _dropping(self, key: ConstraintKey) -> dict:
-        """The changes that remove a constraint and its area of influence (radius and falloff)."""
-        return {("constraint", key): _MISSING, ("radius", key): _MISSING, ("falloff", key): _MISSING}
+        """The changes that remove a constraint, its area of influence (radius and falloff) and channels."""
+        return {("constraint", key): _MISSING, ("radius", key): _MISSING, ("falloff", key): _MISSING,
+                ("channels", key): _MISSING}
 
     def _constraint_json(self, key: ConstraintKey, as_frame: int) -> dict:
         frame, joint, kind = key
@@ -680,6 +694,9 @@ class Rig:
             c["radius"] = self.shot.radii[key]
         if key in self.shot.falloffs:
             c["falloff"] = self.shot.falloffs[key]
+        if key in self.shot.channels:
+            pinned, space = self.shot.channels[key]
+            c["channels"], c["space"] = list(pinned), space
         return c
 
     def _pose_from_json(self, pose: Any) -> Pose:
@@ -711,6 +728,11 @@ def _unit(q) -> tuple[float, ...]:
 def _stored(value) -> bool | tuple[float, ...]:
     """A constraint's value as the shot keeps it: a contact's bool, a position's or rotation's tuple."""
     return value if isinstance(value, bool) else tuple(float(v) for v in value)
+
+
+def _channels(c: ConstraintValues) -> tuple[tuple[int, ...], str] | None:
+    """A rotation's pinned channels as the shot keeps them, or None (_MISSING) for a whole rotation."""
+    return None if c.channels is None else (tuple(c.channels), c.space)
 
 
 def _to_json(v):

@@ -38,9 +38,10 @@ class Op:
 
 OPS: dict[str, Op] = {
     "set_constraint": Op(
-        s.SetConstraint, lambda rig, e: rig.set_constraint(e.frame, e.joint, *e.kind_value(), drag=e.drag),
+        s.SetConstraint, lambda rig, e: rig.set_constraint(e.frame, e.joint, *e.kind_value(), drag=e.drag,
+                                                            channels=e.channels, space=e.space),
         "PUT", "/constraints", body=s.SetConstraint,
-        doc="Set a position, rotation or contact constraint."),
+        doc="Set a position, rotation or contact constraint (a rotation may pin some Euler channels only)."),
     "remove_constraint": Op(
         s.ConstraintRef, lambda rig, e: rig.remove_constraint(e.frame, e.joint, e.kind),
         "DELETE", "/constraints/{kind}/{frame}/{joint}",

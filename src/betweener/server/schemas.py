@@ -49,7 +49,8 @@ class NoFields(StrictModel):
 
 
 class SetConstraint(ConstraintValues):
-    """Exactly one of position (global, m), rotation (global, w x y z) or contact, on (frame, joint)."""
+    """Exactly one of position (global, m), rotation (global, w x y z) or contact, on (frame, joint);
+    a rotation with ``channels`` pins only those Euler channels, in ``space``."""
 
     one_kind: ClassVar[bool] = True
     drag: Name | None = None  # consecutive edits of one drag are one undo step
