@@ -280,3 +280,86 @@ def test_cli_maps_and_inbetweens_a_character(tmp_path, walk, model_parts):
     assert out["joints"] == list(character.skeleton.joints) and len(out["positions"]) == 24
     written = read_bvh(bvh_path, unit="in")
     assert written.names == read_bvh(RIGIFY).names and written.num_frames == 24
+
+
+@pytest.fixture(scope="module")
+def rigged(inbetweener):
+    """Characters as a rig and the server answer with them (betweener edit --character)."""
+    return {which: CharacterInbetweener(inbetweener, read_character(path, **kw))
+            for which, (path, kw) in CHARACTERS.items() if which != "bvhtools"}
+
+
+@pytest.mark.parametrize("which", ["mixamo", "rigify"])
+def test_a_rig_animates_a_character(which, rigged, inbetweener):
+    """Issue 19: a Rig (the editor's and the server's) on a character: a new shot starts from the
+    model's neutral pose on it, a hand drag is met on its own bones, a channel constraint pins
+    its channel only, and its BVH comes back in the file's own layout, unit and axes."""
+    import torch
+
+    from betweener.core.rotations import euler_to_matrix, matrix_to_euler, matrix_to_quaternion, quaternion_to_matrix
+    from betweener.formats.character import read_character_take
+    from betweener.rig.request import EULER_ORDER
+    from betweener.rig.session import Rig
+
+    def euler(motion, frame, joint):  # the joint's world orientation as the graph's Euler angles
+        return matrix_to_euler(quaternion_to_matrix(torch.from_numpy(motion.global_transforms()[0][frame, joint])),
+                               EULER_ORDER).numpy()
+
+    ci = rigged[which]
+    rig = Rig.new(ci, 30)
+    first = rig.regenerate()
+    _, p = first.global_transforms()
+    feet = list(ci.skeleton.feet)
+    hips = ci.skeleton.index(ci.mapping["Hips"])
+    model_hips = float(inbetweener.neutral_pose["root_position"][1])
+    assert p[0, feet, 1].min() < 0.15, "the neutral pose stands on the floor"
+    assert p[0, hips, 1] == pytest.approx(ci.retarget.scale * model_hips, rel=1e-6)
+    hand = ci.mapping["Hand_L"]
+    j = ci.skeleton.index(hand)
+    target = (p[14, j] + np.array([0.15, 0.2, 0.1])).tolist()
+    rig.set_constraint(14, hand, "position", target)
+    m = rig.regenerate()
+    assert np.linalg.norm(m.global_transforms()[1][14, j] - target) < 1e-3
+    # one Euler channel of the hand's world orientation at frame 20; the others are the motion's
+    free = euler(m, 20, j)
+    sent = free + np.array([0.4, 0.3, -0.4])
+    q = matrix_to_quaternion(euler_to_matrix(torch.from_numpy(sent), EULER_ORDER)).tolist()
+    rig.set_constraint(20, hand, "rotation", q, channels=[1])
+    got = euler(rig.regenerate(), 20, j)
+    assert abs(got[1] - sent[1]) < 1e-6
+    np.testing.assert_allclose(got[[0, 2]], free[[0, 2]], atol=1e-6)
+    m = rig.regenerate()
+    text = rig.bvh_text()
+    source = CHARACTERS[which][0].read_text()
+    assert text.split("{")[0].split() == source.split("{")[0].split(), "the file's own root"
+    back = read_character_take(ci.character, text, "shot")
+    np.testing.assert_allclose(back.root_positions, m.root_positions, atol=1e-5)
+    np.testing.assert_allclose(np.abs((back.local_rotations * m.local_rotations).sum(-1)), 1.0, atol=1e-9)
+    assert rig.import_take(text, "shot") == "shot"
+    with pytest.raises(RequestError, match="is not the character's"):
+        rig.import_take(inbetweener.bvh_text(Rig.new(inbetweener, 5).regenerate()), "model")
+
+
+def test_the_server_serves_a_character(rigged, tmp_path):
+    """Issue 19: the server on a character (betweener serve/edit --character): /api/info is its
+    skeleton (what the editor draws), sessions name its bones, export.bvh is its own file."""
+    from fastapi.testclient import TestClient
+
+    from betweener.server.app import create_app
+
+    ci = rigged["rigify"]
+    app = create_app(ci, tmp_path / "projects", token="t", allow_hosts=["testserver"])
+    with TestClient(app, headers={"Authorization": "Bearer t"}) as client:
+        info = client.get("/api/info").json()
+        assert info["joints"] == list(ci.skeleton.joints) and info["parents"] == list(ci.skeleton.parents)
+        assert info["character"]["up"] == "z" and info["feet"] == [ci.skeleton.joints[f] for f in ci.skeleton.feet]
+        sid = client.post("/api/sessions", json={"frames": 30}).json()["id"]
+        r = client.put(f"/api/sessions/{sid}/constraints", json={"frame": 12, "joint": "hand.L",
+                                                                 "position": [0.4, 1.3, 0.5]})
+        assert r.status_code == 200, r.text
+        motion = client.get(f"/api/sessions/{sid}/motion").json()
+        assert motion["joints"] == list(ci.skeleton.joints)
+        j = ci.skeleton.index("hand.L")
+        assert np.linalg.norm(np.array(motion["positions"][12][j]) - [0.4, 1.3, 0.5]) < 1e-3
+        text = client.get(f"/api/sessions/{sid}/export.bvh").text
+        assert text.split("{")[0].split() == ["HIERARCHY", "ROOT", "spine"]

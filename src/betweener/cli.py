@@ -145,15 +145,24 @@ def _read_character(args: argparse.Namespace):
     return read_character(args.character, unit=_unit(args.unit) if args.unit else None, up=args.up, rest=args.rest)
 
 
-def cmd_inbetween_character(args: argparse.Namespace) -> int:
+def _on_character(args: argparse.Namespace, inbetweener):
+    """The model, answering on the --character of the command line (with its --map) if one is named."""
+    if not args.character:
+        return inbetweener
     from betweener.formats.character import read_mapping
-    from betweener.rig.character import CharacterInbetweener, run_character_file
-    from betweener.rig.inference import Inbetweener
+    from betweener.rig.character import CharacterInbetweener
 
     character = _read_character(args)
-    inbetweener = Inbetweener.load(args.checkpoint, args.backend, args.threads, editing_model=args.editing_model)
     mapping = read_mapping(args.map, character, inbetweener.skeleton.joints) if args.map else None
-    n = run_character_file(CharacterInbetweener(inbetweener, character, mapping), args.request, args.output, args.bvh)
+    return CharacterInbetweener(inbetweener, character, mapping)
+
+
+def cmd_inbetween_character(args: argparse.Namespace) -> int:
+    from betweener.rig.character import run_character_file
+    from betweener.rig.inference import Inbetweener
+
+    inbetweener = Inbetweener.load(args.checkpoint, args.backend, args.threads, editing_model=args.editing_model)
+    n = run_character_file(_on_character(args, inbetweener), args.request, args.output, args.bvh)
     print(f"{args.request} -> {args.output}: {n} motion{'s' if n != 1 else ''} on {args.character}"
           + (f", {args.bvh}" if args.bvh else ""))
     return 0
@@ -219,7 +228,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     if remote_warning(args.host):
         print(remote_warning(args.host), file=sys.stderr)
-    model = Inbetweener.load(args.checkpoint, editing_model=args.editing_model)
+    model = _on_character(args, Inbetweener.load(args.checkpoint, editing_model=args.editing_model))
 
     def ready(url: str) -> None:
         print(f"betweener: serving on {url} (API docs at /docs; the token is also in {server_file(args.port)}), "
@@ -242,7 +251,7 @@ def cmd_edit(args: argparse.Namespace) -> int:
         return 1
     if remote_warning(args.host):
         print(remote_warning(args.host), file=sys.stderr)
-    model = Inbetweener.load(args.checkpoint, editing_model=args.editing_model)
+    model = _on_character(args, Inbetweener.load(args.checkpoint, editing_model=args.editing_model))
 
     def ready(url: str) -> None:  # the URL carries the token (?token=), which the page keeps for its tab
         print(f"betweener: the editor is at {url} (Ctrl+C stops it), projects in {args.projects}", flush=True)
@@ -464,8 +473,6 @@ request is refused with the field and the reason; nothing is written then.""")
                    help=f"intra-op threads of the model (default {DEFAULT_THREADS}; more are far slower "
                         "while other work holds the cores)")
     _add_character_options(p)
-    p.add_argument("--map", default=None, help="with --character: the mapping file (betweener character map); "
-                                               "default: the mapping found from names and shape")
     p.set_defaults(func=cmd_inbetween)
 
 
@@ -473,6 +480,8 @@ def _add_character_options(p) -> None:
     p.add_argument("--character", default=None, help="a character's BVH: requests and results name its bones "
                                                      "(docs/characters.md)")
     _add_character_file_options(p)
+    p.add_argument("--map", default=None, help="with --character: the mapping file (betweener character map); "
+                                               "default: the mapping found from names and shape")
 
 
 def _add_character_file_options(p) -> None:
@@ -627,6 +636,7 @@ their Host unless --allow-host allows another name (docs/rig.md, Security).
     p.add_argument("--projects", default="projects", help="folder of the projects (default ./projects)")
     p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
     p.add_argument("--editing-model", default=None, help="editing model for requests with a base motion (default: the bundled one with the bundled model)")
+    _add_character_options(p)
     p.set_defaults(func=cmd_serve)
 
 
@@ -643,7 +653,8 @@ The address it opens carries the server's token (?token=...): the page keeps
 it for its tab. Open that printed address, not a bare http://127.0.0.1:8000/.
 
   betweener edit                          # http://127.0.0.1:8000/?token=...
-  betweener edit --port 9000 --no-browser # print the address only""")
+  betweener edit --port 9000 --no-browser # print the address only
+  betweener edit --character hero.bvh     # animate your own character (docs/characters.md)""")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
     p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
                    help="also answer requests whose Host is NAME (repeatable; '*': any name)")
@@ -652,6 +663,7 @@ it for its tab. Open that printed address, not a bare http://127.0.0.1:8000/.
     p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
     p.add_argument("--editing-model", default=None, help="editing model for requests with a base motion (default: the bundled one with the bundled model)")
     p.add_argument("--no-browser", action="store_true", help="do not open a browser, print the address")
+    _add_character_options(p)
     p.set_defaults(func=cmd_edit)
 
 

@@ -25,6 +25,7 @@ position to rounding, so joint positions too where every model joint is mapped.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -64,11 +65,12 @@ class Retarget:
     model_hips: int
     character_hips: int
 
-    @property
+    # read for every joint of every answer: made once (the dataclass is frozen, its pairs never change)
+    @functools.cached_property
     def model_to_character_index(self) -> dict[int, int]:
         return {int(m): int(c) for m, c in self.pairs}
 
-    @property
+    @functools.cached_property
     def character_to_model_index(self) -> dict[int, int]:
         return {int(c): int(m) for m, c in self.pairs}
 

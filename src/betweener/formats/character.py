@@ -175,6 +175,24 @@ def read_character(path: str | Path, unit: str | float | None = None, up: str | 
                      raw_m, first, source)
 
 
+def read_character_take(character: Character, text: str, source: str, unit: str | float | None = None) -> Motion:
+    """A take of the character's own skeleton (BVH text in its file's axes; lengths in ``unit``,
+    default the character's) in the Y-up meter world: local rotations with the root's turned
+    into Y up, root positions in meters. ValueError if its hierarchy is not the character's."""
+    raw = bvh_format.parse_bvh(text, source=source, unit=1.0)
+    m = Motion.from_bvh(raw, source)
+    sk = character.skeleton
+    if m.skeleton.joints != sk.joints or tuple(m.skeleton.parents) != tuple(sk.parents):
+        raise ValueError(f"the skeleton of '{source}' ({m.skeleton.num_joints} joints: "
+                         f"{', '.join(m.skeleton.joints[:3])}, ...) is not the character's ({sk.num_joints} "
+                         f"joints: {', '.join(sk.joints[:3])}, ...)")
+    scale = character.unit if unit is None else bvh_format.unit_scale(unit)
+    q = m.local_rotations.copy()
+    q[:, 0] = quaternion_multiply(matrix_to_quaternion(torch.from_numpy(character.axes)),
+                                  torch.from_numpy(q[:, 0])).numpy()
+    return Motion(sk, q, m.root_positions @ character.axes.T * scale, m.fps)
+
+
 def _joint_channels(bvh: bvh_format.Bvh, j: int, root: bool) -> tuple[str, ...]:
     """The file's channels of joint j where they hold three rotations (and, on the root, three
     positions); else its position channels and ZXY rotations, so that any rotation can be written."""

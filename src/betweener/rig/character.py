@@ -33,10 +33,11 @@ from betweener.core.mapping import ROLES, MappingError, find_roles
 from betweener.core.retarget import Retarget, build_retarget, character_to_model, model_to_character, place_root
 from betweener.core.rotations import matrix_to_quaternion, quaternion_normalize, quaternion_slerp, quaternion_to_matrix
 from betweener.core.skeleton import Skeleton
-from betweener.formats.character import Character, write_character_bvh
+from betweener.formats.bvh import format_bvh
+from betweener.formats.character import Character, character_bvh, read_character_take, write_character_bvh
 from betweener.formats.motion import Motion
 from betweener.models.masks import Masks, keyframe_masks
-from betweener.rig.inference import answer_file
+from betweener.rig.inference import answer_file, post_pass_rows
 from betweener.rig.request import RequestArrays, RequestError, parse_request
 
 # the model joints a mapping must give: the root, and what tells facing and the floor
@@ -172,9 +173,52 @@ class CharacterInbetweener:
         self.character = character.with_feet(feet) if len(feet) == len(sk.feet) else character.with_feet(())
         self.retarget = retarget_for(self.character, sk, neutral, self.mapping)
 
+    # what a Rig and the server ask of the model they answer with (inference.Inbetweener's names):
+    # no editing model (SKEL-Betweener*) on a character
+    editing = False
+    editing_model = None
+
     @property
     def skeleton(self) -> Skeleton:
         return self.character.skeleton
+
+    @property
+    def fps(self) -> float:
+        return self.inbetweener.fps
+
+    @property
+    def neutral_pose(self) -> dict | None:
+        """The model's neutral pose (Inbetweener.neutral_pose) on the character: what a new shot
+        starts from (session.Rig.new)."""
+        pose = self.inbetweener.neutral_pose
+        if pose is None:
+            return None
+        local = neutral_rotations(pose, self.inbetweener.skeleton)                     # (M, 3, 3)
+        hips = torch.as_tensor(pose["root_position"], dtype=torch.float64)
+        local_c, _ = model_to_character(local, hips, self.retarget)                    # (C, 3, 3)
+        root = place_root(local_c, self.retarget.scale * hips, self.retarget)
+        return {"rotations": matrix_to_quaternion(local_c).tolist(), "root_position": root.tolist()}
+
+    def info(self) -> dict:
+        """The character's skeleton as the editor draws it (Inbetweener.info's fields, offsets in Y-up
+        meters), with the model's config and the character's file: source, unit, up axis."""
+        sk, c = self.skeleton, self.character
+        info = self.inbetweener.info()
+        info.update(joints=list(sk.joints), parents=list(sk.parents), offsets=sk.offsets.tolist(),
+                    feet=[sk.joints[f] for f in sk.feet],
+                    character={"source": c.source, "unit": c.unit, "up": c.up,
+                               "mapping": {m: b for m, b in self.mapping.items() if b is not None}})
+        return info
+
+    def read_take(self, text: str, source: str, unit: str | float | None = None) -> Motion:
+        """A BVH take of the character (its text, in the file's own axes and, by default, unit)."""
+        return read_character_take(self.character, text, source, unit)
+
+    def bvh_text(self, motion: Motion, unit: str | float | None = None) -> str:
+        """A motion of the character as BVH text in the file's own axes and channel layout, lengths
+        in ``unit`` (default: the file's own)."""
+        return format_bvh(character_bvh(self.character, motion.local_rotations, motion.root_positions, motion.fps),
+                          unit=self.character.unit if unit is None else unit)
 
     def __call__(self, request: dict) -> dict:
         """One request on the character -> one ``betweener.motion/1`` on the character."""
@@ -183,9 +227,8 @@ class CharacterInbetweener:
     @torch.no_grad()
     def run(self, r: RequestArrays) -> Motion:
         """The character's motion for a request validated on its skeleton."""
-        if r.pins:  # their Euler channels would be the character's, but the model sees its own rest frames
-            raise RequestError("constraints: channels (one Euler channel of a rotation) are not supported on a "
-                               "character; give the whole rotation")
+        pinned = r.pinned()
+        r = r.without_pins()  # channel constraints are met on the character's bones by the post-pass alone
         model_motion = self.inbetweener.run(self.model_request(r))
         for _ in range(REFINE if r.masks.constrained().position.any() else 0):   # targets from the last motion
             model_motion = self.inbetweener.run(self.model_request(r, self._pass_positions(model_motion)))
@@ -197,8 +240,8 @@ class CharacterInbetweener:
         q[r.keyframe_frames], root[r.keyframe_frames] = r.keyframe_rotations, r.keyframe_roots
         contacts = self._contacts(model_motion, r.frames)
         q, root = self._hold_feet(r, q, root, contacts, r.masks)
-        if r.exact:
-            q, root = self._exact(r, q, root, contacts)
+        if r.exact or r.pins:
+            q, root = self._exact(r, pinned, q, root, contacts)
         feet = list(self.skeleton.feet)
         return Motion(self.skeleton, q.numpy(), root.numpy(), model_motion.fps,
                       contacts[:, feet].numpy() if feet else None)
@@ -293,17 +336,17 @@ class CharacterInbetweener:
         q[changed] = new * torch.sign((new * q[changed]).sum(-1, keepdim=True) + 1e-30)
         return q, lowered[0]
 
-    def _exact(self, r: RequestArrays, q: torch.Tensor, root: torch.Tensor,
+    def _exact(self, r: RequestArrays, pinned: torch.Tensor, q: torch.Tensor, root: torch.Tensor,
                contacts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The exact post-pass on the character's skeleton (as Inbetweener.run does on the model's)."""
         sk = self.skeleton
-        c = r.masks.constrained()
+        position, rotations, rotation = post_pass_rows(r, pinned, q, sk.parents)
         planted = torch.where(r.given_contacts[0], r.contacts[0] > 0.5, contacts > 0.5)
         limits = r.radius[0, :, :, :2].amin((1, 2))
         q, root = meet_constraints(q, root, torch.as_tensor(sk.offsets, dtype=torch.float64), sk.parents,
-                                   r.positions[0], c.position[0], r.rotations[0], c.rotation[0],
+                                   r.positions[0], position, rotations, rotation,
                                    keyframes=r.keyframe_frames, planted=planted, limits=limits)
-        if r.given_contacts.any():  # the post-pass's plant rows are soft; marks are hard
+        if r.exact and r.given_contacts.any():  # the post-pass's plant rows are soft; marks are hard
             marks = torch.where(r.given_contacts[0], r.contacts[0], torch.zeros_like(contacts))
             q, root = self._hold_feet(r, q, root, marks, r.masks)
         return q, root

@@ -28,7 +28,6 @@ import json
 import math
 import threading
 from collections import OrderedDict
-from dataclasses import replace
 from pathlib import Path
 from typing import Callable
 
@@ -48,6 +47,7 @@ from betweener.core.rotations import (
 )
 from betweener.core.skeleton import Skeleton
 from betweener.data.windows import facing_turn, yaw_matrix
+from betweener.formats.bvh import format_bvh, parse_bvh
 from betweener.formats.files import atomic_write
 from betweener.formats.jsontext import parse_json
 from betweener.formats.motion import Motion
@@ -145,6 +145,19 @@ class Inbetweener:
         return {"joints": list(sk.joints), "parents": list(sk.parents), "offsets": sk.offsets.tolist(),
                 "fps": self.fps, "feet": [sk.joints[f] for f in sk.feet], "config": asdict(self.model.cfg)}
 
+    def read_take(self, text: str, source: str, unit: str | float = "cm") -> Motion:
+        """A BVH take (its text, lengths in ``unit``) on this model's skeleton (ValueError if it is another)."""
+        m = Motion.from_bvh(parse_bvh(text, source=source, unit=unit), source=source)
+        sk = self.skeleton
+        if not m.skeleton.same_topology(sk):
+            raise ValueError(f"the skeleton of '{source}' ({m.skeleton.num_joints} joints) is not the model's "
+                             f"({sk.num_joints} joints: {', '.join(sk.joints[:4])}, ...)")
+        return Motion(sk, m.local_rotations, m.root_positions, m.fps)
+
+    def bvh_text(self, motion: Motion, unit: str | float = "cm") -> str:
+        """A motion of this model's skeleton as BVH text (lengths in ``unit``)."""
+        return format_bvh(motion.to_bvh(), unit=unit)
+
     def __call__(self, request: dict) -> dict:
         """One request object -> one ``betweener.motion/1`` object (RequestError if it is invalid)."""
         return self.run(parse_request(request, self.skeleton)).to_json_dict()
@@ -164,7 +177,7 @@ class Inbetweener:
 
         A rotation constraint that pins some Euler channels only (``channels``) is
         not given to the network: its free channels are what the network's motion
-        has there, its pinned ones its own (_pinned_targets), and the exact
+        has there, its pinned ones its own (post_pass_rows), and the exact
         post-pass meets that whole rotation, with or without ``options.exact``.
 
         A request with a base motion is answered by the editing model.
@@ -177,12 +190,8 @@ class Inbetweener:
         if r.base_motion is None and self.editing:
             raise RequestError("base_motion: this is an editing model (SKEL-Betweener*); a request needs one")
         sk = self.skeleton
-        pinned = torch.zeros_like(r.masks.rotation)                                  # (1, T, J)
-        for p in r.pins:
-            pinned[0, p.frame, p.joint] = True
-        if r.pins:  # the network sees the rest of the request only
-            m = r.masks
-            r = replace(r, masks=Masks(m.keyframes, m.position, m.rotation & ~pinned, m.contact))
+        pinned = r.pinned()
+        r = r.without_pins()  # the network sees the rest of the request only
         local_q, root, contacts = self._generate(r, r.masks)
         limited = torch.isfinite(r.radius[0])                                        # (T, J, 3): given entries only
         if limited.any():
@@ -194,39 +203,18 @@ class Inbetweener:
             root = torch.lerp(base_root, root, w[:, None])
             contacts = torch.lerp(base_contacts, contacts, w[:, None])
         if r.exact or r.pins:  # options.exact: meet every constraint exactly by the post-pass of exact.py
-            c = r.masks.constrained()
-            # without options.exact, the post-pass meets the channel constraints alone
-            position = c.position[0] if r.exact else torch.zeros_like(c.position[0])
-            rotation = c.rotation[0] | pinned[0] if r.exact else pinned[0]
-            rotations = self._pinned_targets(r, local_q) if r.pins else r.rotations
+            position, rotations, rotation = post_pass_rows(r, pinned, local_q, sk.parents)
             planted = torch.where(r.given_contacts[0], r.contacts[0] > 0.5, contacts > 0.5)
             # a frame's corrections stay within the smallest area of influence of its entries
             limits = r.radius[0, :, :, :2].amin((1, 2))                                 # (T,)
             local_q, root = meet_constraints(local_q, root, torch.as_tensor(sk.offsets, dtype=torch.float64),
-                                             sk.parents, r.positions[0], position, rotations[0], rotation,
+                                             sk.parents, r.positions[0], position, rotations, rotation,
                                              keyframes=r.keyframe_frames, planted=planted, limits=limits)
             if r.exact and self.lock_feet and r.given_contacts.any():  # the post-pass's plant rows are soft; marks are hard
                 marks = torch.where(r.given_contacts[0], r.contacts[0], torch.zeros_like(contacts))
                 local_q, root = self._hold_feet(r, r.masks, local_q, root, marks)
         contacts_out = contacts[:, list(sk.feet)].numpy() if sk.feet else None
         return Motion(sk, local_q.numpy(), root.numpy(), self.fps, contacts_out)
-
-    def _pinned_targets(self, r: RequestArrays, local_q: torch.Tensor) -> torch.Tensor:
-        """The request's rotation targets (1, T, J, 3, 3) with each channel constraint (r.pins) a
-        whole global rotation: its pinned Euler channels (EULER_ORDER) at the constraint's own
-        angles, the others at the angles of the motion (local_q (T, J, 4)), both measured in the
-        pin's space (the world, or the parent's orientation in that motion)."""
-        sk = self.skeleton
-        grot = local_to_global(quaternion_to_matrix(local_q), sk.parents)             # (T, J, 3, 3)
-        rotations = r.rotations.clone()
-        for p in r.pins:
-            parent = sk.parents[p.joint]
-            frame = grot[p.frame, parent] if p.space == "local" and parent >= 0 else torch.eye(3, dtype=torch.float64)
-            free = matrix_to_euler(frame.T @ grot[p.frame, p.joint], EULER_ORDER)
-            target = matrix_to_euler(frame.T @ r.rotations[0, p.frame, p.joint], EULER_ORDER)
-            angles = _with_channels(free, target, p.channels)
-            rotations[0, p.frame, p.joint] = frame @ euler_to_matrix(angles, EULER_ORDER)
-        return rotations
 
     def _generate(self, r: RequestArrays, masks: Masks) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The network's motion for a request under ``masks``, in the world frame, float64:
@@ -324,6 +312,30 @@ class Inbetweener:
         local_q[frames] = r.keyframe_rotations
         root_w[frames] = r.keyframe_roots
         return local_q, root_w, out.contacts[0].double()
+
+
+def post_pass_rows(r: RequestArrays, pinned: torch.Tensor, local_q: torch.Tensor,
+                   parents) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """What the exact post-pass meets on a motion (local_q (T, J, 4)) of a request whose channel
+    constraints (``pinned`` (1, T, J), RequestArrays.pinned) are out of its masks: the position
+    mask (T, J), the rotation targets (T, J, 3, 3) and the rotation mask (T, J). With
+    options.exact every constraint, without it the channel constraints alone. A channel
+    constraint's target is a whole global rotation: its pinned Euler channels (EULER_ORDER) at
+    the constraint's own angles, the others at the motion's, both measured in the pin's space
+    (the world, or the parent's orientation in the motion)."""
+    c = r.masks.constrained()
+    position = c.position[0] if r.exact else torch.zeros_like(c.position[0])
+    rotation = c.rotation[0] | pinned[0] if r.exact else pinned[0]
+    rotations = r.rotations[0].clone()
+    if r.pins:
+        grot = local_to_global(quaternion_to_matrix(local_q), parents)                # (T, J, 3, 3)
+    for p in r.pins:
+        parent = parents[p.joint]
+        frame = grot[p.frame, parent] if p.space == "local" and parent >= 0 else torch.eye(3, dtype=torch.float64)
+        free = matrix_to_euler(frame.T @ grot[p.frame, p.joint], EULER_ORDER)
+        target = matrix_to_euler(frame.T @ r.rotations[0, p.frame, p.joint], EULER_ORDER)
+        rotations[p.frame, p.joint] = frame @ euler_to_matrix(_with_channels(free, target, p.channels), EULER_ORDER)
+    return position, rotations, rotation
 
 
 def _with_channels(free: torch.Tensor, target: torch.Tensor, channels: tuple[int, ...]) -> torch.Tensor:

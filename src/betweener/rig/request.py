@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Container
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cache
 from typing import Annotated, Any, ClassVar, Literal
 
@@ -352,8 +352,9 @@ class RequestArrays:
             exact.FALLOFF_SHAPES (0, smooth, where the entry has none).
         exact: options.exact.
         base_motion: the base motion (motion.Motion with contacts, on the model's skeleton), or None.
-        pins: the rotation entries that pin some Euler channels only (ChannelPin), resolved into
-            whole rotations by Inbetweener.run; the other rotation entries pin all three.
+        pins: the rotation entries that pin some Euler channels only (ChannelPin); the network is
+            not given them, the exact post-pass meets them (inference.post_pass_rows). The other
+            rotation entries pin all three.
     """
 
     frames: int
@@ -370,6 +371,19 @@ class RequestArrays:
     exact: bool
     base_motion: Any
     pins: tuple[ChannelPin, ...] = ()
+
+    def pinned(self) -> torch.Tensor:
+        """(1, T, J) bool: the rotation entries of the channel constraints (``pins``)."""
+        out = torch.zeros_like(self.masks.rotation)
+        for p in self.pins:
+            out[0, p.frame, p.joint] = True
+        return out
+
+    def without_pins(self) -> RequestArrays:
+        """This request with its channel constraints out of the masks (what the network is given);
+        ``pins`` still names them, for the post-pass (inference.post_pass_rows)."""
+        m = self.masks
+        return replace(self, masks=Masks(m.keyframes, m.position, m.rotation & ~self.pinned(), m.contact))
 
     def without_limited(self) -> Masks:
         """The masks without the entries that have an area of influence."""

@@ -49,7 +49,6 @@ import torch
 
 from betweener.core.kinematics import forward_kinematics
 from betweener.core.rotations import matrix_to_euler, quaternion_to_matrix
-from betweener.formats.bvh import parse_bvh
 from betweener.formats.files import TEMPORARY, atomic_write
 from betweener.formats.jsontext import parse_json
 from betweener.formats.motion import MOTION_FORMAT, Motion, save_motion
@@ -570,20 +569,24 @@ class Rig:
 
     # ---- files -----------------------------------------------------------------
 
-    def import_take(self, text: str, name: str, unit: str | float = "cm") -> str:
-        """Read a BVH take (its text) on this rig's skeleton under ``name``, for keyframe_from_take."""
+    def import_take(self, text: str, name: str, unit: str | float | None = None) -> str:
+        """Read a BVH take (its text) on this rig's skeleton under ``name``, for keyframe_from_take:
+        lengths in ``unit`` (default: cm on the model's skeleton, a character's own unit on it)."""
         try:
-            m = Motion.from_bvh(parse_bvh(text, source=name, unit=unit), source=name)
+            m = self.inbetweener.read_take(text, name, *(() if unit is None else (unit,)))
         except ValueError as e:
             raise RequestError(f"take: {e}") from None
-        if not m.skeleton.same_topology(self.skeleton):
-            raise RequestError(f"take: the skeleton of '{name}' ({m.skeleton.num_joints} joints) is not the model's "
-                               f"({self.skeleton.num_joints} joints: {', '.join(self.skeleton.joints[:4])}, ...)")
         raise_errors(magnitude_errors(m.root_positions, f"take '{name}'"))
-        self.takes[name] = Motion(self.skeleton, m.local_rotations, m.root_positions, m.fps)
+        self.takes[name] = m
         return name
 
+    def bvh_text(self, unit: str | float | None = None) -> str:
+        """The shot's motion as BVH text: on the model's skeleton in ``unit`` (default cm), on a
+        character (rig/character.py) in its file's own axes, layout and (default) unit."""
+        return self.inbetweener.bvh_text(self.regenerate(), *(() if unit is None else (unit,)))
+
     def export_bvh(self, path: str | Path, unit: str | float = "cm") -> None:
+        """Write the shot's motion on the model's skeleton as .bvh (in ``unit``), .npz or .json."""
         save_motion(self.regenerate(), path, unit=unit)
 
     def to_project(self, base: bool = True) -> dict:

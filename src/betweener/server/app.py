@@ -36,7 +36,6 @@ from fastapi.responses import HTMLResponse, JSONResponse, PlainTextResponse
 from fastapi.staticfiles import StaticFiles
 from pydantic import ValidationError
 
-from betweener.formats.bvh import format_bvh
 from betweener.formats.jsontext import parse_json
 from betweener.rig.inference import Inbetweener
 from betweener.rig.request import RequestError, error_lines
@@ -163,7 +162,7 @@ def _add_session_routes(app: FastAPI, inbetweener: Inbetweener, sessions: Sessio
     def export_bvh(sid: str) -> PlainTextResponse:
         s = sessions.get(sid)
         with s.lock:
-            text = format_bvh(s.rig.regenerate().to_bvh())
+            text = s.rig.bvh_text()
         return PlainTextResponse(text, headers={"Content-Disposition": 'attachment; filename="shot.bvh"'})
 
 
