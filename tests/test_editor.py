@@ -24,8 +24,7 @@ WEB = ROOT / "web"
 CHROMIUM = os.environ.get("CHROMIUM", "/usr/bin/chromium")
 
 
-@pytest.fixture
-def editor_server(tmp_path):
+def _browser_ready() -> None:
     missing = [what for what, ok in [
         ("Debian's chromium (apt-get install chromium)", Path(CHROMIUM).exists()),
         ("node and npm", shutil.which("node") is not None),
@@ -34,21 +33,26 @@ def editor_server(tmp_path):
     ] if not ok]
     if missing:
         pytest.fail("the browser tests need " + ", ".join(missing) + ": `make test` installs them")
+
+
+@pytest.fixture
+def editor_server(tmp_path):
+    _browser_ready()
     with running_server(tmp_path) as server:
         yield server
 
 
-def test_editor_in_browser(editor_server, tmp_path):
+def _run_browser_tests(server, files: list[str], tmp_path: Path) -> None:
+    """node --test over ``files`` (relative to web/) against ``server``; asserts they pass."""
     report = tmp_path / "report.json"
     # the server wants its token (docs/rig.md, Security): tests/editor_token.mjs opens the page at
     # the address with ?token= and adds the header to the tests' own REST calls
     preload = (Path(__file__).parent / "editor_token.mjs").as_uri()
-    env = {**os.environ, "BETWEENER_URL": editor_server.url, "BETWEENER_TOKEN": editor_server.token,
-           "BETWEENER_EDITOR_URL": editor_server.editor_url, **editor_server.env,
+    env = {**os.environ, "BETWEENER_URL": server.url, "BETWEENER_TOKEN": server.token,
+           "BETWEENER_EDITOR_URL": server.editor_url, **server.env,
            "NODE_OPTIONS": f"{os.environ.get('NODE_OPTIONS', '')} --import={preload}".strip(),
            "CHROMIUM": CHROMIUM, "BETWEENER_REPORT": str(report), "BETWEENER_PYTHON": sys.executable,
            "BETWEENER_SCREENSHOTS": os.environ.get("BETWEENER_SCREENSHOTS", str(tmp_path / "screenshots"))}
-    files = sorted(str(p.relative_to(WEB)) for p in (WEB / "tests").glob("*.test.mjs"))
     assert files, "no browser tests in web/tests"
     # one file at a time: they share one server and its projects folder (the autosave project)
     run = subprocess.run(["node", "--test", "--test-concurrency=1", "--test-reporter=spec", *files], cwd=WEB, env=env,
@@ -57,6 +61,18 @@ def test_editor_in_browser(editor_server, tmp_path):
     if report.exists():
         print("browser figures:", json.dumps(json.loads(report.read_text())))
     assert run.returncode == 0, run.stdout[-8000:] + run.stderr[-4000:]
+
+
+def test_editor_in_browser(editor_server, tmp_path):
+    _run_browser_tests(editor_server, sorted(str(p.relative_to(WEB)) for p in (WEB / "tests").glob("*.test.mjs")),
+                       tmp_path)
+
+
+def test_editor_animates_a_character_in_browser(tmp_path):
+    """Issue 19: the editor on ``betweener serve --character`` (a Mixamo-named skeleton of 65 bones)."""
+    _browser_ready()
+    with running_server(tmp_path, "--character", str(ROOT / "tests/data/mixamo_tpose.bvh")) as server:
+        _run_browser_tests(server, ["tests/character/character.test.mjs"], tmp_path)
 
 
 def test_edit_serves_the_editor_and_prints_its_address(tmp_path):

@@ -59,12 +59,13 @@ export async function motionToGlb(info: Info, motion: Motion): Promise<ArrayBuff
   const tracks = [];
   const root = bones[info.parents.indexOf(-1)];
   root.position.set(...motion.root_positions[0]);
-  tracks.push(new VectorKeyframeTrack(`${root.name}.position`, times, motion.root_positions.flat()));
+  // tracks name their bones by uuid: a character's bone names may hold what three.js's track names reserve (mixamorig:Hips)
+  tracks.push(new VectorKeyframeTrack(`${root.uuid}.position`, times, motion.root_positions.flat()));
   const q = new Quaternion();
-  info.joints.forEach((name, j) => {
+  bones.forEach((bone, j) => {
     const values = new Float32Array(T * 4);
     for (let t = 0; t < T; t++) toQuaternion(motion.rotations[t][j], q).toArray(values, t * 4);
-    tracks.push(new QuaternionKeyframeTrack(`${name}.quaternion`, times, values));
+    tracks.push(new QuaternionKeyframeTrack(`${bone.uuid}.quaternion`, times, values));
   });
   const clip = new AnimationClip('shot', (T - 1) / motion.fps, tracks);
   const result = await new GLTFExporter().parseAsync(scene, { binary: true, animations: [clip] });

@@ -11,16 +11,16 @@ import { markSaved, restoreSaved } from './saving';
 import { SESSION_KEY, fail, openSession, report } from './session';
 import { initShortcuts } from './shortcuts';
 import { takePreview } from './take-browser';
-import { state, type GraphLane, type Vec3 } from './state';
+import { boneFor, state, type GraphLane, type Info, type Vec3 } from './state';
 import { initTimeline } from './timeline';
 import { Viewport } from './viewport';
 import { initViewportTools } from './viewport-tools';
 
-/** Hands and feet first: the joints an animator blocks a motion with. */
-function defaultCurveJoints(joints: string[]): string[] {
-  const preferred = ['Hand_L', 'Hand_R', 'Foot_L', 'Foot_R'].filter((j) => joints.includes(j));
+/** Hands and feet first (a character's bones mapped onto them): the joints an animator blocks a motion with. */
+function defaultCurveJoints(info: Info): string[] {
+  const preferred = ['Hand_L', 'Hand_R', 'Foot_L', 'Foot_R'].map((j) => boneFor(info, j)).filter((j): j is string => j !== null);
   if (preferred.length) return preferred;
-  return joints.filter((j) => /hand|wrist|foot|ankle/i.test(j)).slice(0, 4);
+  return info.joints.filter((j) => /hand|wrist|foot|ankle/i.test(j)).slice(0, 4);
 }
 
 /** Read-only views for browser tests (`window.__betweener`); nothing here changes the editor. */
@@ -101,7 +101,7 @@ async function startSession(): Promise<string | null> {
 async function main(): Promise<void> {
   const info = await api.info();
   state.info = info;
-  state.curveJoints = defaultCurveJoints(info.joints);
+  state.curveJoints = defaultCurveJoints(info);
   state.selectedJoint = state.curveJoints[0] ?? null;
 
   const viewportElement = document.getElementById('viewport')!;

@@ -8,6 +8,14 @@ export interface Info {
   offsets: Vec3[];
   fps: number;
   feet: string[];
+  /** Set when the server animates a character (betweener edit --character): its file, and which of its bones are the model's joints. */
+  character?: { source: string; unit: number; up: string; mapping: Record<string, string> };
+}
+
+/** The bone that plays model joint `joint` (a model joint name, e.g. Hand_L): itself on the model's skeleton, its mapped bone on a character, or null. */
+export function boneFor(info: Info, joint: string): string | null {
+  const bone = info.character ? info.character.mapping[joint] : joint;
+  return bone !== undefined && info.joints.includes(bone) ? bone : null;
 }
 
 export interface Keyframe {

@@ -1,7 +1,7 @@
 import { api } from './api';
 import { forwardKinematics, keyframeLocals } from './kinematics';
 import { signals } from './signals';
-import { state, type Info, type Keyframe, type Vec3 } from './state';
+import { boneFor, state, type Info, type Keyframe, type Vec3 } from './state';
 
 /** What the take preview shows: the take, its frame, and the root's and a hand's world positions. */
 export interface TakePreview {
@@ -19,7 +19,7 @@ export function takePreview(): TakePreview | null {
   return shown ? { ...shown, root: [...shown.root] as Vec3, hand: [...shown.hand] as Vec3 } : null;
 }
 
-const handOf = (info: Info) => (info.joints.includes('Hand_L') ? 'Hand_L' : info.joints[info.joints.length - 1]);
+const handOf = (info: Info) => boneFor(info, 'Hand_L') ?? info.joints[info.joints.length - 1];
 
 /** The skeleton from the side (+X to the left: forward, Z, to the right, Y up), centred on the root, 2 m tall. */
 function draw(canvas: HTMLCanvasElement, info: Info, pose: Keyframe | null): Vec3[] {

@@ -1,0 +1,103 @@
+// The editor animating a character (issue 19): the server runs with --character (a Mixamo-named
+// skeleton, tests/data/mixamo_tpose.bvh, tests/test_editor.py); the page draws its skeleton,
+// a drag on its hand is met on its own bones, and both exports are its own: a BVH in the file's
+// layout, and a skinned GLB that the Khronos validator passes and Blender imports as an armature.
+import { after, before, test } from 'node:test';
+import assert from 'node:assert/strict';
+import { execFile } from 'node:child_process';
+import { existsSync, mkdtempSync, readFileSync } from 'node:fs';
+import { tmpdir } from 'node:os';
+import { join } from 'node:path';
+import { promisify } from 'node:util';
+import validator from 'gltf-validator';
+import { openEditor, rest } from '../browser.mjs';
+
+const SHOTS = process.env.BETWEENER_SCREENSHOTS;
+const HAND = 'mixamorig:LeftHand';
+const execFileAsync = promisify(execFile);
+const work = mkdtempSync(join(tmpdir(), 'betweener-character-'));
+let browser;
+let page;
+let errors;
+
+const sessionId = () => page.evaluate(() => window.__betweener.sessionId);
+const settle = async () => {
+  await page.waitForFunction(() => window.__betweener.idle, null, { timeout: 30_000 });
+  await page.evaluate(() => new Promise((done) => requestAnimationFrame(() => requestAnimationFrame(done))));
+};
+
+before(async () => {
+  ({ browser, page, errors } = await openEditor());
+});
+
+after(async () => {
+  await browser?.close();
+});
+
+test('the editor draws the character the server animates, its hands and feet on the curves', async () => {
+  const info = await rest('/api/info');
+  assert.equal(info.character.mapping.Hand_L, HAND);
+  const shown = await page.evaluate(() => ({ joints: window.__betweener.motion.joints, curves: window.__betweener.state.curveJoints }));
+  assert.deepEqual(shown.joints, info.joints, 'the motion is on the character\'s bones');
+  assert.equal(shown.joints.length, 65);
+  assert.deepEqual(shown.curves, ['Hand_L', 'Hand_R', 'Foot_L', 'Foot_R'].map((j) => info.character.mapping[j]));
+  assert.deepEqual(errors, []);
+});
+
+test('dragging the character\'s hand makes a constraint on its own bone, met exactly', async () => {
+  const frame = 14;
+  const motion = await page.evaluate(() => window.__betweener.motion);
+  const j = motion.joints.indexOf(HAND);
+  const start = motion.positions[frame][j];
+  const from = await page.evaluate(([b, f]) => window.__betweener.sphereScreen(b, f), [HAND, frame]);
+  assert.ok(from, `the ${HAND} sphere at frame ${frame} is drawn`);
+  const goal = [start[0] + 0.15, start[1] + 0.2, start[2]];
+  const to = await page.evaluate((p) => window.__betweener.worldToScreen(p), goal);
+  await page.mouse.move(from.x, from.y);
+  await page.mouse.down();
+  for (let i = 1; i <= 12; i++) await page.mouse.move(from.x + ((to.x - from.x) * i) / 12, from.y + ((to.y - from.y) * i) / 12);
+  await page.mouse.up();
+  await settle();
+  const project = (await rest(`/api/sessions/${await sessionId()}`)).project;
+  const c = project.constraints.find((x) => x.joint === HAND && x.frame === frame && x.position);
+  assert.ok(c, `a position constraint on ${HAND} at frame ${frame}: ${JSON.stringify(project.constraints)}`);
+  const after = await rest(`/api/sessions/${await sessionId()}/motion`);
+  const at = after.positions[frame][j];
+  const error = Math.hypot(at[0] - c.position[0], at[1] - c.position[1], at[2] - c.position[2]);
+  assert.ok(error < 1e-3, `the hand meets its constraint (${(error * 1000).toFixed(3)} mm)`);
+  assert.ok(Math.hypot(at[0] - start[0], at[1] - start[1], at[2] - start[2]) > 0.1, 'and it moved');
+  if (SHOTS) await page.screenshot({ path: join(SHOTS, 'editor-character.png') });
+});
+
+test('export BVH writes the character\'s own file: its bones, layout and frames', async () => {
+  const [download] = await Promise.all([page.waitForEvent('download'), page.click('[data-testid=export-bvh]')]);
+  const file = join(work, 'shot.bvh');
+  await download.saveAs(file);
+  const text = readFileSync(file, 'utf8');
+  const source = readFileSync('../tests/data/mixamo_tpose.bvh', 'utf8');
+  const hierarchy = (t) => t.slice(0, t.indexOf('MOTION')).split(/\s+/).filter((w) => !/^-?[\d.e+-]+$/.test(w));
+  assert.deepEqual(hierarchy(text), hierarchy(source), 'the same hierarchy and channels as the character\'s file');
+  const frames = Number(/Frames:\s*(\d+)/.exec(text)[1]);
+  assert.equal(frames, (await rest(`/api/sessions/${await sessionId()}`)).project.frames);
+});
+
+test('export GLB: the character skinned and animated, valid glTF, an armature in Blender', async () => {
+  const [download] = await Promise.all([page.waitForEvent('download'), page.click('[data-testid=export-glb]')]);
+  const file = join(work, 'shot.glb');
+  await download.saveAs(file);
+  const glb = readFileSync(file);
+  const gltf = JSON.parse(glb.toString('utf8', 20, 20 + glb.readUInt32LE(12)));
+  const joints = await page.evaluate(() => window.__betweener.motion.joints);
+  assert.equal(gltf.skins?.length, 1);
+  assert.deepEqual(gltf.skins[0].joints.map((n) => gltf.nodes[n].name), joints, 'one bone per character bone, by its name');
+  const report = await validator.validateBytes(new Uint8Array(glb));
+  assert.equal(report.issues.numErrors, 0, JSON.stringify(report.issues.messages.slice(0, 5)));
+  const blender = '../.venv-blender/bin/python';
+  assert.ok(existsSync(blender), 'the bpy module in .venv-blender (make test installs it)');
+  const { stdout } = await execFileAsync(blender, ['../tests/blender_import_glb.py', file], { timeout: 180_000 });
+  const imported = JSON.parse(stdout.trim().split('\n').pop());
+  assert.equal(imported.armatures, 1);
+  assert.equal(imported.bones, joints.length);
+  assert.equal(imported.skinned_meshes, 1);
+  assert.ok(imported.frame_range && imported.frame_range[1] > imported.frame_range[0], JSON.stringify(imported));
+});
