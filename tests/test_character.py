@@ -15,7 +15,14 @@ import pytest
 
 from betweener.core.mapping import MappingError, find_roles, name_part
 from betweener.formats.bvh import read_bvh
-from betweener.formats.character import AXES, read_character, read_mapping, write_character_bvh, write_mapping
+from betweener.formats.character import (
+    AXES,
+    mapping_dict,
+    read_character,
+    read_mapping,
+    write_character_bvh,
+    write_mapping,
+)
 from betweener.formats.motion import Motion, load_motion
 from betweener.rig.character import (
     CharacterInbetweener,
@@ -363,3 +370,47 @@ def test_the_server_serves_a_character(rigged, tmp_path):
         assert np.linalg.norm(np.array(motion["positions"][12][j]) - [0.4, 1.3, 0.5]) < 1e-3
         text = client.get(f"/api/sessions/{sid}/export.bvh").text
         assert text.split("{")[0].split() == ["HIERARCHY", "ROOT", "spine"]
+
+
+def test_sessions_on_a_character_sent_by_the_client_and_its_projects(inbetweener, tmp_path):
+    """Issue 19: the editor loads a character: POST /api/sessions with ``character`` (its BVH's text
+    and how to read it) opens a shot on it; /info and /character give its skeleton and file; a
+    project saved from it holds the character (and an edited mapping) and reopens on it, also on
+    a server of another skeleton; a character that cannot be read or mapped is refused in words."""
+    from fastapi.testclient import TestClient
+
+    from betweener.server.app import create_app
+
+    app = create_app(inbetweener, tmp_path / "projects", token="t", allow_hosts=["testserver"])
+    rigify = RIGIFY.read_text()
+    found = CharacterInbetweener(inbetweener, read_character(RIGIFY)).mapping
+    mapping = mapping_dict({**found, "Chest": "spine.002"}, inbetweener.skeleton.joints, "rigify")
+    with TestClient(app, headers={"Authorization": "Bearer t"}) as client:
+        r = client.post("/api/sessions", json={"frames": 20, "character": {"source": "rigify.bvh", "bvh": rigify,
+                                                                           "mapping": mapping}})
+        assert r.status_code == 201, r.text
+        sid = r.json()["id"]
+        assert r.json()["project"]["character"]["up"] == "z" and "bvh" not in r.json()["project"]["character"]
+        info = client.get(f"/api/sessions/{sid}/info").json()
+        assert info["joints"][:2] == ["spine", "spine.001"] and info["character"]["mapping"]["Chest"] == "spine.002"
+        assert client.get("/api/info").json()["joints"][0] == "Hips", "the server's own skeleton is unchanged"
+        assert client.get(f"/api/sessions/{sid}/character").json()["character"]["bvh"] == rigify
+        client.put(f"/api/sessions/{sid}/constraints", json={"frame": 9, "joint": "hand.R", "position": [-0.4, 1.2, 0.4]})
+        before = client.get(f"/api/sessions/{sid}/motion").json()
+        assert client.put("/api/projects/hero", json={"session": sid}).status_code == 200
+        saved = json.loads((tmp_path / "projects" / "hero.json").read_text())
+        assert saved["character"]["bvh"] == rigify and saved["character"]["mapping"]["joints"]["Chest"] == "spine.002"
+        reopened = client.post("/api/sessions", json={"project": "hero"}).json()["id"]
+        after = client.get(f"/api/sessions/{reopened}/motion").json()
+        np.testing.assert_allclose(after["positions"], before["positions"], atol=1e-9)
+        assert client.get(f"/api/sessions/{reopened}/info").json()["character"]["mapping"]["Chest"] == "spine.002"
+        r = client.post("/api/sessions", json={"character": {"bvh": "HIERARCHY\nROOT a\n{\nOFFSET 0 0 0\n"
+                                                                    "CHANNELS 3 Xrotation Yrotation Zrotation\n}\n"
+                                                                    "MOTION\nFrames: 1\nFrame Time: 0.033\n0 0 0\n"}})
+        assert r.status_code == 422 and r.json()["detail"].startswith("character: "), r.text
+    # the project opens on its character on a server of another skeleton (started on a character)
+    other = create_app(CharacterInbetweener(inbetweener, read_character(MIXAMO)), tmp_path / "projects", token="t",
+                       allow_hosts=["testserver"])
+    with TestClient(other, headers={"Authorization": "Bearer t"}) as client:
+        sid = client.post("/api/sessions", json={"project": "hero"}).json()["id"]
+        assert client.get(f"/api/sessions/{sid}/motion").json()["joints"][0] == "spine"

@@ -1,5 +1,5 @@
 import { Quaternion } from 'three';
-import type { Curve, Falloff, Info, Keyframe, Motion, RotationSpace, SessionState, Vec3, WireQuat } from './state';
+import type { CharacterFile, Curve, Falloff, Info, Keyframe, Motion, RotationSpace, SessionState, Vec3, WireQuat } from './state';
 
 // The one place where the server's (w, x, y, z) meets three.js's (x, y, z, w).
 export function toQuaternion(q: WireQuat, target = new Quaternion()): Quaternion {
@@ -63,7 +63,13 @@ const session = (id: string) => `/api/sessions/${encodeURIComponent(id)}`;
 
 export const api = {
   info: () => call<Info>('GET', '/api/info'),
-  newSession: (frames: number) => call<SessionState>('POST', '/api/sessions', { frames }),
+  /** A new shot, on `character` when given (else on the server's skeleton). */
+  newSession: (frames: number, character?: CharacterFile | null) =>
+    call<SessionState>('POST', '/api/sessions', character ? { frames, character } : { frames }),
+  /** The skeleton a session animates (the server's, or its character's). */
+  sessionInfo: (id: string) => call<Info>('GET', `${session(id)}/info`),
+  /** The character a session animates, with its file's text (null on the server's skeleton). */
+  sessionCharacter: (id: string) => call<{ character: CharacterFile | null }>('GET', `${session(id)}/character`),
   openProject: (project: string) => call<SessionState>('POST', '/api/sessions', { project }),
   getSession: (id: string) => call<SessionState>('GET', session(id)),
   closeSession: (id: string) => call<unknown>('DELETE', session(id)),

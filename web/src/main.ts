@@ -8,20 +8,13 @@ import { initKeyframes } from './keyframes';
 import { liveTimings } from './latency';
 import { initMenubar } from './menubar';
 import { markSaved, restoreSaved } from './saving';
-import { SESSION_KEY, fail, openSession, report } from './session';
+import { SESSION_KEY, fail, openSession, report, useSkeleton } from './session';
 import { initShortcuts } from './shortcuts';
 import { takePreview } from './take-browser';
-import { boneFor, state, type GraphLane, type Info, type Vec3 } from './state';
+import { state, type GraphLane, type Vec3 } from './state';
 import { initTimeline } from './timeline';
 import { Viewport } from './viewport';
 import { initViewportTools } from './viewport-tools';
-
-/** Hands and feet first (a character's bones mapped onto them): the joints an animator blocks a motion with. */
-function defaultCurveJoints(info: Info): string[] {
-  const preferred = ['Hand_L', 'Hand_R', 'Foot_L', 'Foot_R'].map((j) => boneFor(info, j)).filter((j): j is string => j !== null);
-  if (preferred.length) return preferred;
-  return info.joints.filter((j) => /hand|wrist|foot|ankle/i.test(j)).slice(0, 4);
-}
 
 /** Read-only views for browser tests (`window.__betweener`); nothing here changes the editor. */
 function exposeTestHooks(viewport: Viewport, graph: GraphEditor): void {
@@ -100,9 +93,7 @@ async function startSession(): Promise<string | null> {
 
 async function main(): Promise<void> {
   const info = await api.info();
-  state.info = info;
-  state.curveJoints = defaultCurveJoints(info);
-  state.selectedJoint = state.curveJoints[0] ?? null;
+  useSkeleton(info);
 
   const viewportElement = document.getElementById('viewport')!;
   const viewport = new Viewport(viewportElement, document.getElementById('tooltip')!);

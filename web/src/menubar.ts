@@ -40,11 +40,28 @@ function initProjects(): void {
   byTestId('new-shot').addEventListener('click', async () => {
     if (!(await mayDiscard())) return;
     try {
-      await openSession(await api.newSession(30));
+      // on a character, the new shot is on it too
+      const character = state.session && state.info?.character ? (await api.sessionCharacter(state.session.id)).character : null;
+      await openSession(await api.newSession(30, character));
       markSaved(null);
       report('new shot: rest pose to rest pose, 30 frames');
     } catch (e) {
       fail(e, 'start a new shot');
+    }
+  });
+  byTestId<HTMLInputElement>('open-character').addEventListener('change', async (e) => {
+    const input = e.target as HTMLInputElement;
+    const file = input.files?.[0];
+    input.value = '';
+    if (!file || !(await mayDiscard())) return;
+    try {
+      const source = file.name.slice(-64);
+      await openSession(await api.newSession(30, { source, bvh: await file.text() }));
+      markSaved(null);
+      const info = state.info!;
+      report(`new shot on the character '${source}': ${info.joints.length} bones, ${Object.keys(info.character?.mapping ?? {}).length} of them the model's joints`);
+    } catch (e) {
+      fail(e, `open the character '${file.name}'`);
     }
   });
   byTestId('save-project').addEventListener('click', () => save(name.value.trim()));

@@ -2,7 +2,7 @@ import { ApiError, api, Live, type LiveEdit, type LiveReply } from './api';
 import { editSent, replyReceived } from './latency';
 import { plainError } from './messages';
 import { signals } from './signals';
-import { MAX_CURVES, frames, state, type SessionState } from './state';
+import { MAX_CURVES, boneFor, frames, state, type Info, type SessionState } from './state';
 
 let live: Live | null = null;
 let clearPreviewAt = 0;
@@ -182,6 +182,20 @@ export async function refreshAll(s?: SessionState): Promise<void> {
 /** Where a tab keeps its session id across reloads. */
 export const SESSION_KEY = 'betweener.session';
 
+/** Hands and feet first (a character's bones mapped onto them): the joints an animator blocks a motion with. */
+function defaultCurveJoints(info: Info): string[] {
+  const preferred = ['Hand_L', 'Hand_R', 'Foot_L', 'Foot_R'].map((j) => boneFor(info, j)).filter((j): j is string => j !== null);
+  if (preferred.length) return preferred;
+  return info.joints.filter((j) => /hand|wrist|foot|ankle/i.test(j)).slice(0, 4);
+}
+
+/** Animate `info`'s skeleton: its hands' and feet's curves shown, the first selected. */
+export function useSkeleton(info: Info): void {
+  state.info = info;
+  state.curveJoints = defaultCurveJoints(info);
+  state.selectedJoint = state.curveJoints[0] ?? null;
+}
+
 export async function openSession(s: SessionState): Promise<void> {
   const previous = state.session?.id;
   sessionStorage.setItem(SESSION_KEY, s.id);
@@ -190,6 +204,9 @@ export async function openSession(s: SessionState): Promise<void> {
   state.curves = {};
   state.preview = {};
   state.frame = 0;
+  // a session may animate another skeleton than the last one (a character)
+  const info = await api.sessionInfo(s.id);
+  if (!state.info || JSON.stringify(info.joints) !== JSON.stringify(state.info.joints) || JSON.stringify(info.offsets) !== JSON.stringify(state.info.offsets)) useSkeleton(info);
   live = new Live(s.id, onReply, (reason) => {
     if (state.session?.id === s.id) report(`Lost the live connection to the server (${reason}); the next edit reconnects.`, true);
   });

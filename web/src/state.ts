@@ -12,6 +12,12 @@ export interface Info {
   character?: { source: string; unit: number; up: string; mapping: Record<string, string> };
 }
 
+/** A character as a new session takes it (the server's request.CharacterFile): its BVH file's text; unit, up axis and mapping found when left out. */
+export interface CharacterFile {
+  source: string;
+  bvh: string;
+}
+
 /** The bone that plays model joint `joint` (a model joint name, e.g. Hand_L): itself on the model's skeleton, its mapped bone on a character, or null. */
 export function boneFor(info: Info, joint: string): string | null {
   const bone = info.character ? info.character.mapping[joint] : joint;

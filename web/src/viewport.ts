@@ -1,5 +1,6 @@
 import {
-  AmbientLight, Color, DirectionalLight, GridHelper, HemisphereLight, PerspectiveCamera, Scene, Vector3, WebGLRenderer,
+  AmbientLight, Color, DirectionalLight, GridHelper, HemisphereLight, type Material, type Mesh, type Object3D, PerspectiveCamera, Scene, Vector3,
+  WebGLRenderer,
 } from 'three';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 import { CurvesView } from './curves';
@@ -11,12 +12,22 @@ import { Picking } from './picking';
 import { Posing } from './posing';
 import { signals } from './signals';
 import { SkeletonView } from './skeleton-view';
-import { state, type Vec3 } from './state';
+import { state, type Info, type Vec3 } from './state';
 
 const SELECTED = new Color(0xff9f1c);
 const CONTACT = new Color(0x3ddc84);
 
 /** Whether WebGL runs on the CPU (SwiftShader, llvmpipe): multisampling there costs more than it gives. */
+/** Take a group out of the scene and free its GPU buffers and materials. */
+function disposeGroup(scene: Scene, group: Object3D): void {
+  scene.remove(group);
+  group.traverse((o) => {
+    const drawn = o as Mesh;
+    drawn.geometry?.dispose();
+    for (const m of ([] as Material[]).concat(drawn.material ?? [])) m.dispose();
+  });
+}
+
 function softwareWebGl(): boolean {
   const gl = document.createElement('canvas').getContext('webgl2');
   if (!gl) return true;
@@ -44,6 +55,7 @@ export class Viewport {
   private ghosts: [SkeletonView, SkeletonView] | null = null;
   /** The motion before the drag being held (ghost.ts). */
   private before: Ghost | null = null;
+  private builtFor: Info | null = null;
   private dirty = true;
   /** Resolution scale while frames follow each other (a drag, playback): adapted to the frame time. */
   private interactiveScale = 1;
@@ -111,10 +123,13 @@ export class Viewport {
     return this.before?.info() ?? null;
   }
 
+  /** The skeleton views, made again when the session animates another skeleton (a character). */
   private rebuild(): void {
     const info = state.info;
     if (!info) return;
-    if (!this.body) {
+    if (this.builtFor !== info) {
+      for (const old of [this.body, ...(this.ghosts ?? []), this.before]) if (old) disposeGroup(this.scene, old.group);
+      this.builtFor = info;
       this.body = new SkeletonView(info, 0xc9ced6);
       this.ghosts = [new SkeletonView(info, 0x4a7dff, 0.22), new SkeletonView(info, 0xff4a5a, 0.22)];
       this.before = new Ghost(info);

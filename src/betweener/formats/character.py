@@ -25,7 +25,7 @@ the character has none.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -66,6 +66,8 @@ class Character:
         unit: meters per file unit; up: the file's up axis, "y" or "z".
         bvh: the file as read (its channel layout is kept when writing back); first: how many
             joints of it were dropped at the top (0, or 1 for a static root).
+        source: the file's name; text: the file's text; rest: how its rest pose was read
+            (RESTS): what a project keeps to read the character again (rig/character.py).
     """
 
     skeleton: Skeleton
@@ -77,6 +79,8 @@ class Character:
     bvh: bvh_format.Bvh
     first: int
     source: str = "character"
+    text: str = ""
+    rest: str = "zero"
 
     @property
     def axes(self) -> np.ndarray:
@@ -94,8 +98,7 @@ class Character:
         """This character with ``feet`` (left, right) as the joints that carry contacts."""
         sk = self.skeleton
         skeleton = Skeleton(sk.joints, sk.parents, sk.offsets, tuple(feet), sk.mirror)
-        return Character(skeleton, self.rest_rotations, self.rest_root, self.end_sites, self.unit, self.up,
-                         self.bvh, self.first, self.source)
+        return replace(self, skeleton=skeleton)
 
 
 def _rest_pose(motion: Motion, rest: str) -> tuple[np.ndarray, np.ndarray]:
@@ -148,8 +151,13 @@ def _file_up(motion: Motion, q: np.ndarray, root: np.ndarray, ends: dict, source
 def read_character(path: str | Path, unit: str | float | None = None, up: str | None = None,
                    rest: str = "zero") -> Character:
     """A character from a BVH file (any skeleton; module docstring for ``unit``, ``up`` and ``rest``)."""
-    source = str(path)
-    raw = bvh_format.read_bvh(path, unit=1.0)                  # file units: the unit may still be guessed
+    return read_character_text(Path(path).read_text(), str(path), unit, up, rest)
+
+
+def read_character_text(text: str, source: str, unit: str | float | None = None, up: str | None = None,
+                        rest: str = "zero") -> Character:
+    """A character from a BVH file's text (read_character)."""
+    raw = bvh_format.parse_bvh(text, source=source, unit=1.0)  # file units: the unit may still be guessed
     # a character is its hierarchy and rest pose: the first frame is all its motion that counts
     raw = bvh_format.Bvh(raw.names, raw.parents, raw.offsets, raw.channels, raw.end_sites, raw.frame_time,
                          raw.motion[:1])
@@ -172,7 +180,7 @@ def read_character(path: str | Path, unit: str | float | None = None, up: str | 
     raw_m = bvh_format.Bvh(raw.names, raw.parents, raw.offsets * scale, raw.channels,
                            {j: np.asarray(o) * scale for j, o in raw.end_sites.items()}, raw.frame_time, raw.motion)
     return Character(skeleton, rest_q, AXES[up] @ root * scale, {j: e * scale for j, e in ends.items()}, scale, up,
-                     raw_m, first, source)
+                     raw_m, first, source, text, rest)
 
 
 def read_character_take(character: Character, text: str, source: str, unit: str | float | None = None) -> Motion:
@@ -257,8 +265,11 @@ def mapping_dict(mapping: dict[str, str | None], model_joints, source: str) -> d
 
 def read_mapping(path: str | Path, character: Character, model_joints) -> dict[str, str | None]:
     """A mapping file, checked against the character and the model: ValueError names the field."""
-    src = str(path)
-    d = parse_json(Path(path).read_bytes(), src)
+    return mapping_from_dict(parse_json(Path(path).read_bytes(), str(path)), character, model_joints, str(path))
+
+
+def mapping_from_dict(d, character: Character, model_joints, src: str) -> dict[str, str | None]:
+    """A ``betweener.character-map/1`` object (mapping_dict), checked as read_mapping does."""
     if not isinstance(d, dict) or d.get("format") != MAP_FORMAT:
         raise ValueError(f"{src}: format: expected '{MAP_FORMAT}'")
     joints = d.get("joints")

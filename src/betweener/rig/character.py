@@ -22,7 +22,10 @@ motion comes back on the character, where
 
 from __future__ import annotations
 
+import hashlib
+import json
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -34,11 +37,19 @@ from betweener.core.retarget import Retarget, build_retarget, character_to_model
 from betweener.core.rotations import matrix_to_quaternion, quaternion_normalize, quaternion_slerp, quaternion_to_matrix
 from betweener.core.skeleton import Skeleton
 from betweener.formats.bvh import format_bvh
-from betweener.formats.character import Character, character_bvh, read_character_take, write_character_bvh
+from betweener.formats.character import (
+    Character,
+    character_bvh,
+    mapping_dict,
+    mapping_from_dict,
+    read_character_take,
+    read_character_text,
+    write_character_bvh,
+)
 from betweener.formats.motion import Motion
 from betweener.models.masks import Masks, keyframe_masks
 from betweener.rig.inference import answer_file, post_pass_rows
-from betweener.rig.request import RequestArrays, RequestError, parse_request
+from betweener.rig.request import MAX_NAME, CharacterFile, RequestArrays, RequestError, parse_request, validated
 
 # the model joints a mapping must give: the root, and what tells facing and the floor
 REQUIRED = ("hips", "upper_leg.L", "upper_leg.R")
@@ -210,6 +221,19 @@ class CharacterInbetweener:
                                "mapping": {m: b for m, b in self.mapping.items() if b is not None}})
         return info
 
+    def file_entry(self, text: bool = True) -> dict:
+        """The character as a project keeps it (request.CharacterFile; without its file's text
+        unless ``text``): character_from_file reads it back to this same character and mapping."""
+        c = self.character
+        entry = {"source": Path(c.source).name[:MAX_NAME], "unit": c.unit, "up": c.up, "rest": c.rest,
+                 "mapping": mapping_dict(self.mapping, self.inbetweener.skeleton.joints, Path(c.source).name[:MAX_NAME])}
+        return {**entry, "bvh": c.text} if text else entry
+
+    @property
+    def digest(self) -> str:
+        """A name for this character and mapping, the same for the same file read the same way."""
+        return hashlib.sha1(json.dumps(self.file_entry(), sort_keys=True).encode()).hexdigest()[:16]
+
     def read_take(self, text: str, source: str, unit: str | float | None = None) -> Motion:
         """A BVH take of the character (its text, in the file's own axes and, by default, unit)."""
         return read_character_take(self.character, text, source, unit)
@@ -350,6 +374,19 @@ class CharacterInbetweener:
             marks = torch.where(r.given_contacts[0], r.contacts[0], torch.zeros_like(contacts))
             q, root = self._hold_feet(r, q, root, marks, r.masks)
         return q, root
+
+
+def character_from_file(inbetweener, entry: Any) -> CharacterInbetweener:
+    """The model answering on a character given as a request.CharacterFile object (a session's or
+    a project's); RequestError names what is wrong with it."""
+    f = validated(CharacterFile, entry, "character")
+    try:
+        character = read_character_text(f.bvh, f.source, f.unit, f.up, f.rest)
+        mapping = (None if f.mapping is None else
+                   mapping_from_dict(f.mapping, character, inbetweener.skeleton.joints, "character.mapping"))
+        return CharacterInbetweener(inbetweener, character, mapping)
+    except (MappingError, ValueError) as e:
+        raise RequestError(f"character: {e}") from None
 
 
 def _unmapped_between_keyframes(q: torch.Tensor, r: RequestArrays, rt: Retarget) -> torch.Tensor:

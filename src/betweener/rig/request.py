@@ -56,6 +56,7 @@ MAX_REQUEST_FRAMES = 1000  # with the exact pass, a request at the limits answer
 MAX_SHOT_FRAMES = 1000   # an authoring session's shot (session.Rig)
 MAX_CONSTRAINTS = 2000
 MAX_NAME = 64            # joint, take and drag names
+MAX_CHARACTER_BYTES = 1024 * 1024  # a character's BVH, its rest pose (Rigify's 159-bone metarig: ~20 kB)
 MAX_COORDINATE = 1e4     # m: a position (a root, a constraint, a base motion's root) lies within this of the origin
 MAX_QUAT_COMPONENT = 1e6  # a quaternion needs no larger numbers to be normalised
 KINDS = ("position", "rotation", "contact")
@@ -131,6 +132,20 @@ Fps = Annotated[float, Field(gt=0, le=1000)]
 class StrictModel(BaseModel):
     # strict: a string is not a number and 1 is not true; unknown fields are typos
     model_config = ConfigDict(extra="forbid", strict=True)
+
+
+class CharacterFile(StrictModel):
+    """A character as sessions and projects take it (rig/character.py): its BVH file's text and how
+    it is read (formats/character.py: ``unit`` in meters per file unit, ``up``, ``rest``), with
+    the mapping of the model's joints onto its bones (a ``betweener.character-map/1`` object;
+    None: found from names and the hierarchy)."""
+
+    source: Name = "character.bvh"
+    bvh: Annotated[str, Field(max_length=MAX_CHARACTER_BYTES)]
+    unit: Annotated[float, Field(gt=0, le=1e3)] | None = None
+    up: Literal["y", "z"] | None = None
+    rest: Literal["zero", "first"] = "zero"
+    mapping: dict[str, Any] | None = None
 
 
 class KeyPose(StrictModel):

@@ -52,6 +52,7 @@ from betweener.core.rotations import matrix_to_euler, quaternion_to_matrix
 from betweener.formats.files import TEMPORARY, atomic_write
 from betweener.formats.jsontext import parse_json
 from betweener.formats.motion import MOTION_FORMAT, Motion, save_motion
+from betweener.rig.character import CharacterInbetweener, character_from_file
 from betweener.rig.inference import Inbetweener
 from betweener.rig.request import (
     EULER_ORDER,
@@ -592,7 +593,8 @@ class Rig:
     def to_project(self, base: bool = True) -> dict:
         """The ``betweener.project/1`` object of this shot (in editing mode with the take being
         edited as ``base_motion``: {"take": name, "motion": betweener.motion/1}, unless ``base``
-        is False, which only names it)."""
+        is False, which only names it; on a character, ``character``: request.CharacterFile, without
+        its file's text unless ``base``)."""
         project = {"format": PROJECT_FORMAT, "frames": self.frames, "fps": self.shot.fps,
                    "skeleton": {"joints": list(self.skeleton.joints), "parents": list(self.skeleton.parents)},
                    "keyframes": [self._keyframe_json(f, f) for f in self.keyframe_frames()],
@@ -600,6 +602,8 @@ class Rig:
         if self.shot.base is not None:
             name, m = self.shot.base
             project["base_motion"] = {"take": name, **({"motion": m.to_json_dict()} if base else {})}
+        if isinstance(self.inbetweener, CharacterInbetweener):  # its file goes along, so the project reopens on it
+            project["character"] = self.inbetweener.file_entry(text=base)
         return project
 
     def save(self, path: str | Path) -> None:
@@ -635,9 +639,12 @@ class Rig:
         """A rig from a ``betweener.project/1`` object; RequestError names what is wrong. Its keyframes
         and constraints are validated as a request's are (request.shot_errors). The takes it lists
         are read from the folder ``takes`` (load passes the project's takes_folder); without one
-        the rig opens without them."""
+        the rig opens without them. A project on a character (``character``) opens on it, with the
+        model ``inbetweener`` answers with (or, on a character, its model); one without, on the model."""
         if not isinstance(project, dict) or project.get("format") != PROJECT_FORMAT:
             raise RequestError(f"format: expected '{PROJECT_FORMAT}'")
+        model = inbetweener.inbetweener if isinstance(inbetweener, CharacterInbetweener) else inbetweener
+        inbetweener = model if project.get("character") is None else character_from_file(model, project["character"])
         sk = inbetweener.skeleton
         skeleton = project.get("skeleton") or {}
         if skeleton.get("joints") != list(sk.joints) or skeleton.get("parents") != list(sk.parents):

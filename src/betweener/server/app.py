@@ -37,6 +37,7 @@ from fastapi.staticfiles import StaticFiles
 from pydantic import ValidationError
 
 from betweener.formats.jsontext import parse_json
+from betweener.rig.character import CharacterInbetweener, character_from_file
 from betweener.rig.inference import Inbetweener
 from betweener.rig.request import RequestError, error_lines
 from betweener.rig.session import Rig
@@ -123,7 +124,14 @@ def _add_stateless_routes(app: FastAPI, inbetweener: Inbetweener) -> None:
 def _add_session_routes(app: FastAPI, inbetweener: Inbetweener, sessions: Sessions, folder: ProjectFolder) -> None:
     @app.post("/api/sessions", status_code=201)
     def new_session(body: NewSession) -> dict:
-        rig = Rig.load(inbetweener, folder.existing(body.project)) if body.project else Rig.new(inbetweener, body.frames)
+        """A new shot (on ``character``, else on the server's own skeleton), or a saved project."""
+        if body.project:
+            rig = Rig.load(inbetweener, folder.existing(body.project))
+        elif body.character is not None:
+            model = inbetweener.inbetweener if isinstance(inbetweener, CharacterInbetweener) else inbetweener
+            rig = Rig.new(character_from_file(model, body.character.model_dump()), body.frames)
+        else:
+            rig = Rig.new(inbetweener, body.frames)
         rig.exact = body.exact
         s = sessions.open(rig)  # may save a session's unsaved work to the projects folder to make room
         with s.lock:
@@ -139,6 +147,19 @@ def _add_session_routes(app: FastAPI, inbetweener: Inbetweener, sessions: Sessio
     def close_session(sid: str) -> dict:
         sessions.close(sid)
         return {"closed": sid}
+
+    @app.get(SESSION + "/info")
+    def session_info(sid: str) -> dict:
+        """The skeleton this session animates (as /api/info: the server's, or its character's)."""
+        s = sessions.get(sid)
+        return s.rig.inbetweener.info()
+
+    @app.get(SESSION + "/character")
+    def session_character(sid: str) -> dict:
+        """The character this session animates as sessions take it (request.CharacterFile, with its
+        file's text), under ``character``; null on the model's own skeleton."""
+        rig = sessions.get(sid).rig
+        return {"character": rig.inbetweener.file_entry() if isinstance(rig.inbetweener, CharacterInbetweener) else None}
 
     @app.get(SESSION + "/motion")
     def motion(sid: str) -> dict:

@@ -20,6 +20,7 @@ from pydantic import Field
 
 from betweener.rig.request import (
     MAX_SHOT_FRAMES,
+    CharacterFile,
     ConstraintValues,
     Falloff,
     JointName,
@@ -36,6 +37,7 @@ class NewSession(StrictModel):
     frames: ShotFrames = 30
     project: str | None = None  # open a saved project instead of a new shot
     exact: bool = True          # meet constraints exactly (the post-pass), or show the network's own answer
+    character: CharacterFile | None = None  # a new shot on this character (rig/character.py)
 
 
 class SaveProject(StrictModel):

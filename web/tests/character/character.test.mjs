@@ -10,7 +10,7 @@ import { tmpdir } from 'node:os';
 import { join } from 'node:path';
 import { promisify } from 'node:util';
 import validator from 'gltf-validator';
-import { openEditor, rest } from '../browser.mjs';
+import { openEditor, rest, timelineMarker } from '../browser.mjs';
 
 const SHOTS = process.env.BETWEENER_SCREENSHOTS;
 const HAND = 'mixamorig:LeftHand';
@@ -100,4 +100,58 @@ test('export GLB: the character skinned and animated, valid glTF, an armature in
   assert.equal(imported.bones, joints.length);
   assert.equal(imported.skinned_meshes, 1);
   assert.ok(imported.frame_range && imported.frame_range[1] > imported.frame_range[0], JSON.stringify(imported));
+});
+
+test('Character… loads another character from the page: a new shot on it, drags on its bones, saved and reopened with it, New stays on it', async () => {
+  await page.setInputFiles('[data-testid=open-character]', '../tests/data/rigify_metarig_zup_in.bvh');
+  // the shot has the drag of the test before: it asks before it is replaced
+  await page.locator('[data-testid=dialog]').waitFor({ state: 'visible' });
+  assert.match(await page.locator('[data-testid=dialog-text]').textContent(), /unsaved changes/);
+  await page.click('[data-testid=dialog-discard]');
+  await page.waitForFunction(() => window.__betweener.motion?.joints.length === 159, null, { timeout: 60_000 });
+  await settle();
+  const info = await rest(`/api/sessions/${await sessionId()}/info`);
+  assert.equal(info.character.up, 'z');
+  assert.deepEqual(await page.evaluate(() => window.__betweener.state.curveJoints), ['hand.L', 'hand.R', 'foot.L', 'foot.R']);
+  assert.match(await page.locator('[data-testid=status]').textContent(), /character 'rigify_metarig_zup_in\.bvh': 159 bones, 21 of them/);
+  // a drag on its hand, at a frame between the keys (on a key the rotate gizmo sits over the hand)
+  const frame = 10;
+  const mark = await timelineMarker(page, frame, 30);
+  await page.mouse.click(mark.x, mark.y);
+  await page.waitForFunction((f) => window.__betweener.state.frame === f, frame);
+  const motion = await page.evaluate(() => window.__betweener.motion);
+  const j = motion.joints.indexOf('hand.L');
+  const start = motion.positions[frame][j];
+  const from = await page.evaluate((f) => window.__betweener.sphereScreen('hand.L', f), frame);
+  const to = await page.evaluate((p) => window.__betweener.worldToScreen(p), [start[0], start[1] + 0.2, start[2]]);
+  await page.mouse.move(from.x, from.y);
+  await page.mouse.down();
+  for (let i = 1; i <= 10; i++) await page.mouse.move(from.x + ((to.x - from.x) * i) / 10, from.y + ((to.y - from.y) * i) / 10);
+  await page.mouse.up();
+  await settle();
+  const project = (await rest(`/api/sessions/${await sessionId()}`)).project;
+  const c = project.constraints.find((x) => x.joint === 'hand.L' && x.frame === frame);
+  assert.ok(c?.position, JSON.stringify(project.constraints));
+  // saved and reopened: the same character, the same motion
+  await page.fill('[data-testid=project-name]', 'rigify-shot');
+  await page.click('[data-testid=save-project]');
+  await page.waitForFunction(() => document.querySelector('[data-testid=unsaved]').hidden);
+  const saved = await rest(`/api/sessions/${await sessionId()}/motion`);
+  await page.setInputFiles('[data-testid=open-character]', '../tests/data/mixamo_tpose.bvh');
+  await page.waitForFunction(() => window.__betweener.motion?.joints.length === 65, null, { timeout: 60_000 });
+  await page.click('[data-testid=project-list]');
+  await page.selectOption('[data-testid=project-list]', 'rigify-shot');
+  await page.click('[data-testid=load-project]');
+  await page.waitForFunction(() => window.__betweener.motion?.joints.length === 159, null, { timeout: 60_000 });
+  await settle();
+  const reopened = await rest(`/api/sessions/${await sessionId()}/motion`);
+  const gap = Math.max(...reopened.positions.flatMap((f, t) => f.map((p, k) => Math.hypot(...p.map((v, i) => v - saved.positions[t][k][i])))));
+  assert.ok(gap < 1e-6, `the reopened project's motion is the saved one (${gap})`);
+  await page.click('[data-testid=new-shot]');
+  await page.waitForFunction(() => document.querySelector('[data-testid=status]').textContent.startsWith('new shot'), null, { timeout: 60_000 });
+  await settle();
+  assert.deepEqual((await rest(`/api/sessions/${await sessionId()}`)).project.constraints, []);
+  assert.equal((await page.evaluate(() => window.__betweener.motion.joints)).length, 159, 'New stays on the character');
+  if (SHOTS) await page.screenshot({ path: join(SHOTS, 'editor-character-rigify.png') });
+  assert.deepEqual(errors, []);
 });
