@@ -180,26 +180,35 @@ def _same_pose(a: dict, b: dict) -> bool:
 
 
 class BETWEENER_OT_setup(ServerOperator, bpy.types.Operator):
-    """Start a session on the server and create the model's armature, or bind the selected one
-    by bone names"""
+    """Start a session on the server and create the model's armature, bind the selected one by
+    bone names, or bind any humanoid armature as a character"""
 
     bl_idname = "betweener.setup"
     bl_label = "Set up"
     bl_options = {"UNDO"}  # no redo panel: redoing would run execute, which waits for the server
 
     mode: bpy.props.EnumProperty(items=[("CREATE", "Create armature", "A new armature on the model's skeleton"),
-                                        ("BIND", "Bind selected", "Bind the active armature by bone names")],
+                                        ("BIND", "Bind selected", "Bind the active armature by bone names"),
+                                        ("CHARACTER", "Bind as character",
+                                         "Bind the active armature, any humanoid skeleton, as a character: the "
+                                         "server maps the model's joints onto its bones and animates them all")],
                                  default="CREATE")
 
     def plan(self, context):
         mode, target = self.mode, context.active_object
-        if mode == "BIND" and (target is None or target.type != "ARMATURE"):
+        if mode != "CREATE" and (target is None or target.type != "ARMATURE"):
             raise ValueError("armature: select the armature to bind first")
-        target_name = target.name if mode == "BIND" else ""
+        target_name = target.name if mode != "CREATE" else ""
         frames = rig.shot_frames(context.scene)
+        # a character: the armature's rest pose as a BVH in its own space (Z up, meters)
+        character = ({"source": target_name[:64], "bvh": rig.armature_bvh(target), "unit": 1.0, "up": "z"}
+                     if mode == "CHARACTER" else None)
 
         def work(srv: client.Server) -> dict:
-            return {"info": srv.get("/api/info"), "state": srv.post("/api/sessions", {"frames": frames})}
+            if character is None:
+                return {"info": srv.get("/api/info"), "state": srv.post("/api/sessions", {"frames": frames})}
+            state = srv.post("/api/sessions", {"frames": frames, "character": character})
+            return {"info": srv.get(f"/api/sessions/{state['id']}/info"), "state": state}
 
         def apply(result: dict):
             context = bpy.context  # the operator's own is gone by the time the answer comes
@@ -208,10 +217,16 @@ class BETWEENER_OT_setup(ServerOperator, bpy.types.Operator):
             props.skeleton_json = json.dumps(info)
             props.session_id = state["id"]
             first = state["project"]["keyframes"][0]  # a new shot starts in the model's neutral pose
-            props.rest_json = json.dumps({"root_position": first["root_position"], "rotations": first["rotations"]})
+            # the pose the armature's rest shows: the model's neutral pose, or a character's own rest
+            rest = info["character"]["rest"] if "character" in info else first
+            props.rest_json = json.dumps({"root_position": rest["root_position"], "rotations": rest["rotations"]})
             scene.render.fps, scene.render.fps_base = round(info["fps"]), 1.0
             if mode == "CREATE":
                 obj = rig.create_armature(context, props)
+            elif mode == "CHARACTER":  # its joints are its bones
+                obj = bpy.data.objects[target_name]
+                props.rest_pose = "NEUTRAL"
+                rig.bind(obj, props)
             else:
                 obj = bpy.data.objects[target_name]
                 unmapped = rig.bind(obj, props)

@@ -92,6 +92,7 @@ class BETWEENER_PT_panel(bpy.types.Panel):
         row = col.row(align=True)
         row.operator("betweener.setup", text="Create armature", icon="ARMATURE_DATA").mode = "CREATE"
         row.operator("betweener.setup", text="Bind selected", icon="LINKED").mode = "BIND"
+        col.operator("betweener.setup", text="Bind as character", icon="OUTLINER_OB_ARMATURE").mode = "CHARACTER"
         col.prop(props, "rest_pose")
         if props.armature is None:
             layout.label(text=f"Shot: frames {context.scene.frame_start}-{context.scene.frame_end}")

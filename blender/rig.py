@@ -101,6 +101,39 @@ def create_armature(context, props, name: str = "Betweener"):
     return obj
 
 
+def armature_bvh(obj) -> str:
+    """The armature's rest pose as BVH text, what the server reads as a character (its
+    rig/character.py maps the model's joints onto the bones): armature space (Z up, meters), every
+    joint's rotation zero in the rest pose, so each joint's frame is the armature's axes; one
+    joint per bone, depth first, end sites at the leaves' tails."""
+    roots = [b for b in obj.data.bones if b.parent is None]
+    if len(roots) != 1:
+        raise ValueError(f"armature: '{obj.name}' has {len(roots)} root bones ({', '.join(b.name for b in roots[:4])}); "
+                         "a character has one (parent the others to it)")
+    lines = ["HIERARCHY"]
+
+    def vec(v) -> str:
+        return f"{v.x:.6f} {v.y:.6f} {v.z:.6f}"
+
+    def write(bone, depth: int) -> None:
+        pad = "  " * depth
+        offset = bone.head_local - (bone.parent.head_local if bone.parent else Vector())
+        channels = "6 Xposition Yposition Zposition" if bone.parent is None else "3"
+        lines.extend([f"{pad}{'JOINT' if bone.parent else 'ROOT'} {bone.name}", f"{pad}{{",
+                      f"{pad}  OFFSET {vec(offset)}", f"{pad}  CHANNELS {channels} Zrotation Xrotation Yrotation"])
+        for child in bone.children:
+            write(child, depth + 1)
+        if not bone.children:
+            lines.extend([f"{pad}  End Site", f"{pad}  {{", f"{pad}    OFFSET {vec(bone.tail_local - bone.head_local)}",
+                          f"{pad}  }}"])
+        lines.append(f"{pad}}}")
+
+    write(roots[0], 0)
+    values = [vec(roots[0].head_local)] + ["0 0 0"] * len(obj.data.bones)
+    lines.extend(["MOTION", "Frames: 1", "Frame Time: 0.0333333", " ".join(values)])
+    return "\n".join(lines) + "\n"
+
+
 def bind(obj, props) -> list[str]:
     """Fill the mapping table from the armature's bone names (exact, then ignoring case and a
     ``prefix:`` such as Mixamo's); returns the joints left without a bone."""

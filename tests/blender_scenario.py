@@ -17,6 +17,7 @@ import json
 import math
 import os
 import sys
+import traceback
 
 import bpy
 from bpy_extras.object_utils import world_to_camera_view
@@ -81,10 +82,52 @@ def without_editing_model():
                          "keys": sum(len(fc.keyframe_points) for fc in props.armature.animation_data.action.fcurves)}
 
 
+def as_character(addon):
+    """Issue 19: Rigify's human metarig (made by the Rigify add-on that ships with Blender, 159 bones,
+    an A-pose with rolled bones) bound as a character: every bone keyed, Blender's evaluation of the
+    keys where the server's motion puts the bones, and a hand constraint met on its own bone."""
+    scene = new_scene()
+    bpy.ops.preferences.addon_enable(module="rigify")
+    bpy.ops.object.armature_human_metarig_add()
+    obj = bpy.context.active_object
+    obj.location = (0.5, 0.2, 0.0)  # the armature's own transform applies on top
+    bpy.ops.betweener.setup(mode="CHARACTER")
+    props = scene.betweener
+    server = addon.client.Server(URL)
+    motion = server.get(f"/api/sessions/{props.session_id}/motion")
+    err = 0.0
+    for t in range(0, LAST - FIRST + 1, 5):
+        scene.frame_set(FIRST + t)
+        for j, bone in enumerate(motion["joints"]):
+            want = addon.rig.world_point(obj, motion["positions"][t][j])
+            err = max(err, (obj.matrix_world @ obj.pose.bones[bone].head - want).length)
+    frame = 18
+    before = joint_world(obj, "hand.L", frame)
+    target = before + Vector((0.1, -0.25, 0.3))
+    bpy.ops.betweener.set_position(bone="hand.L", frame=frame, location=target)
+    after = joint_world(obj, "hand.L", frame)
+    report["character"] = {"bones": len(obj.data.bones), "joints": len(motion["joints"]),
+                           "fcurves": len(obj.animation_data.action.fcurves), "max_fk_error_m": err,
+                           "moved_m": (target - before).length, "distance_m": (after - target).length,
+                           "status": props.status}
+    # a Mixamo-named armature as Blender's BVH importer makes it (Y-up cm file, bones rolled by the importer)
+    bpy.ops.import_anim.bvh(filepath=os.environ["BETWEENER_MIXAMO"], global_scale=0.01)
+    mixamo = bpy.context.active_object
+    mixamo.animation_data_clear()
+    bpy.ops.betweener.setup(mode="CHARACTER")
+    before = joint_world(mixamo, "mixamorig:RightHand", 12)
+    target = before + Vector((-0.1, -0.2, 0.2))
+    bpy.ops.betweener.set_position(bone="mixamorig:RightHand", frame=12, location=target)
+    report["mixamo"] = {"armature": props.armature.name, "bones": len(mixamo.data.bones), "status": props.status,
+                        "distance_m": (joint_world(mixamo, "mixamorig:RightHand", 12) - target).length}
+
+
 def main():
     addon = install()
     if MODE == "no-editing-model":
         return without_editing_model()
+    if MODE == "character":
+        return as_character(addon)
     scene = new_scene()
     props = scene.betweener
 
@@ -258,10 +301,17 @@ def main():
     report["server_stopped"] = {"error": message, "status": props.status, "unchanged": snapshot(obj) == before}
 
 
+code = 1
 try:
     main()
+    code = 0
+except BaseException:
+    traceback.print_exc()
 finally:
     with open(REPORT, "w") as f:
         json.dump(report, f, indent=1)
     import addon_utils
     addon_utils.disable("bl_ext.user_default.betweener")  # unregister (timers, handlers) before exit
+# bpy as a module crashed (SIGSEGV) in its own teardown once Rigify was enabled; everything is written
+sys.stdout.flush()
+os._exit(code)

@@ -66,7 +66,8 @@ def _run_scenario(blender_python: Path, server, tmp_path: Path, mode: str, stop=
     env = {**os.environ, **server.env, "BETWEENER_URL": server.url,
            "BETWEENER_ZIP": str(build_addon_zip(tmp_path / "betweener.zip")),
            "BETWEENER_REPORT": str(report), "BETWEENER_SCENARIO": mode,
-           "BLENDER_USER_RESOURCES": str(tmp_path / "blender-user")}
+           "BLENDER_USER_RESOURCES": str(tmp_path / "blender-user"),
+           "BETWEENER_MIXAMO": str(ROOT / "tests" / "data" / "mixamo_tpose.bvh")}
     run = subprocess.Popen([str(blender_python), str(SCENARIO)], env=env, cwd=tmp_path, text=True,
                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     lines = []
@@ -197,3 +198,19 @@ def _render(items: dict, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def test_addon_binds_any_humanoid_armature_as_a_character(blender_python, server, tmp_path):
+    """Issue 19: "Bind as character" on Rigify's human metarig, generated in the headless Blender by
+    the Rigify add-on: the server maps the model's joints onto its 159 bones, every bone is keyed,
+    Blender's evaluation of the keys puts each bone's head where the server's motion does, and a
+    hand constraint is met on the metarig's own hand; then the same for a Mixamo-named armature
+    that Blender's BVH importer made."""
+    r = _run_scenario(blender_python, server, tmp_path, "character")
+    c = r["character"]
+    assert c["status"] == "" and c["bones"] == c["joints"] == 159
+    assert c["fcurves"] == 159 * 4 + 3
+    assert c["max_fk_error_m"] < 1e-4
+    assert c["moved_m"] > 0.3 and c["distance_m"] < 1e-3
+    m = r["mixamo"]
+    assert m["status"] == "" and m["bones"] == 65 and m["distance_m"] < 1e-3

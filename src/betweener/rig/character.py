@@ -218,7 +218,10 @@ class CharacterInbetweener:
         info.update(joints=list(sk.joints), parents=list(sk.parents), offsets=sk.offsets.tolist(),
                     feet=[sk.joints[f] for f in sk.feet],
                     character={"source": c.source, "unit": c.unit, "up": c.up,
-                               "mapping": {m: b for m, b in self.mapping.items() if b is not None}})
+                               "mapping": {m: b for m, b in self.mapping.items() if b is not None},
+                               # the rest pose, as a keyframe pose (the Blender add-on's rest_json)
+                               "rest": {"rotations": dict(zip(sk.joints, c.rest_rotations.tolist())),
+                                        "root_position": c.rest_root.tolist()}})
         return info
 
     def file_entry(self, text: bool = True) -> dict:
