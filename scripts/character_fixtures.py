@@ -11,6 +11,9 @@
   (``mixamorig:Hips`` ... fingers, ``HeadTop_End``, ``LeftToe_End``), its joints placed on
   the metarig's, arms turned into a T-pose, written Y up in centimeters (as Mixamo's are) by
   Blender's BVH exporter.
+- ``mixamo_skinned.glb``: the same skeleton as Mixamo's files come into Blender (bones in
+  centimeters under an armature object scaled 0.01 and turned a quarter about X), with a box
+  around each bone skinned to it, through Blender's own glTF exporter.
 
 Nothing here runs in the package or the tests: the files are committed (licences in
 docs/characters.md).
@@ -19,6 +22,7 @@ docs/characters.md).
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -128,6 +132,33 @@ def mixamo_armature(joints) -> object:
     return ob
 
 
+def skinned_glb(joints, path: Path) -> None:
+    """The Mixamo skeleton as a skinned GLB (module docstring): boxes 3 cm wide from each bone's
+    head to its tail, every vertex weighted 1 to its bone."""
+    ob = mixamo_armature([(name, parent, pos * 100.0) for name, parent, pos in joints])
+    ob.scale, ob.rotation_euler = (0.01, 0.01, 0.01), (math.pi / 2, 0.0, 0.0)
+    verts, faces, owners = [], [], []
+    for b in ob.data.bones:
+        head, tail = b.head_local, b.tail_local
+        axis = (tail - head).normalized()
+        u = axis.orthogonal().normalized() * 1.5
+        v = axis.cross(u).normalized() * 1.5
+        k = len(verts)
+        verts += [end + su * u + sv * v for end in (head, tail) for su, sv in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+        faces += [(k, k + 1, k + 2, k + 3), (k + 7, k + 6, k + 5, k + 4)]
+        faces += [(k + i, k + 4 + i, k + 4 + (i + 1) % 4, k + (i + 1) % 4) for i in range(4)]
+        owners.append(b.name)
+    mesh = bpy.data.meshes.new("body")
+    mesh.from_pydata([tuple(p) for p in verts], [], faces)
+    body = bpy.data.objects.new("body", mesh)
+    bpy.context.scene.collection.objects.link(body)
+    body.parent = ob
+    for i, name in enumerate(owners):
+        body.vertex_groups.new(name=name).add(list(range(8 * i, 8 * i + 8)), 1.0, "REPLACE")
+    body.modifiers.new("armature", "ARMATURE").object = ob
+    bpy.ops.export_scene.gltf(filepath=str(path), export_format="GLB", export_animations=False, export_yup=True)
+
+
 def main(out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     ob = metarig()
@@ -137,7 +168,9 @@ def main(out: Path) -> None:
             "axes": "Blender armature space: Z up, meters, the character facing -Y", "bones": table}
     (out / "rigify_metarig.json").write_text(json.dumps(meta, indent=1) + "\n")
     export_bvh(ob, out / "rigify_metarig_zup_in.bvh", 1.0 / INCH)
-    export_bvh(mixamo_armature(mixamo_joints(table)), out / "mixamo_tpose.bvh", 100.0)
+    joints = mixamo_joints(table)
+    export_bvh(mixamo_armature(joints), out / "mixamo_tpose.bvh", 100.0)
+    skinned_glb(joints, out / "mixamo_skinned.glb")
     print(f"wrote {out}: {len(table)} metarig bones")
 
 

@@ -37,7 +37,9 @@ from betweener.rig.request import RequestError
 DATA = Path(__file__).resolve().parent / "data"
 MIXAMO, RIGIFY = DATA / "mixamo_tpose.bvh", DATA / "rigify_metarig_zup_in.bvh"
 BVHTOOLS, BVHTOOLS_NO_HANDS = DATA / "bvhtools_test.bvh", DATA / "bvhtools_test3.bvh"
-CHARACTERS = {"mixamo": (MIXAMO, {}), "rigify": (RIGIFY, {}), "bvhtools": (BVHTOOLS, {"rest": "first"})}
+GLTF = DATA / "mixamo_skinned.glb"
+CHARACTERS = {"mixamo": (MIXAMO, {}), "rigify": (RIGIFY, {}), "bvhtools": (BVHTOOLS, {"rest": "first"}),
+              "gltf": (GLTF, {})}
 ENDS = ("Hand_L", "Hand_R", "Foot_L", "Foot_R", "Head")
 
 
@@ -89,6 +91,7 @@ EXPECTED = {
                "Toes_L": "toe.L"},
     "bvhtools": {"Hips": "Hips", "Chest": "Spine2", "Head": "Head", "Hand_R": "RightHand", "Toes_L": "LeftToe"},
 }
+EXPECTED["gltf"] = EXPECTED["mixamo"]
 
 
 @pytest.mark.parametrize("which", sorted(CHARACTERS))
@@ -293,7 +296,7 @@ def test_cli_maps_and_inbetweens_a_character(tmp_path, walk, model_parts):
 def rigged(inbetweener):
     """Characters as a rig and the server answer with them (betweener edit --character)."""
     return {which: CharacterInbetweener(inbetweener, read_character(path, **kw))
-            for which, (path, kw) in CHARACTERS.items() if which != "bvhtools"}
+            for which, (path, kw) in CHARACTERS.items() if which in ("mixamo", "rigify")}
 
 
 @pytest.mark.parametrize("which", ["mixamo", "rigify"])
@@ -414,3 +417,45 @@ def test_sessions_on_a_character_sent_by_the_client_and_its_projects(inbetweener
     with TestClient(other, headers={"Authorization": "Bearer t"}) as client:
         sid = client.post("/api/sessions", json={"project": "hero"}).json()["id"]
         assert client.get(f"/api/sessions/{sid}/motion").json()["joints"][0] == "spine"
+
+
+def test_a_gltf_skin_is_a_character(inbetweener, tmp_path):
+    """Issue 19: a GLB's skin read as a character (formats/gltf.py): Blender's glTF export of the
+    Mixamo skeleton (bones in cm under an armature node turned and scaled 0.01, rolled bone
+    frames) has the BVH fixture's bones and rest joint positions; its local rotations are its
+    nodes' own; files without a usable skin are refused in words, also by the server."""
+    import struct
+
+    from fastapi.testclient import TestClient
+
+    from betweener.formats.gltf import gltf_json, skin_bvh
+    from betweener.server.app import create_app
+
+    glb, bvh = read_character(GLTF), read_character(MIXAMO)
+    assert glb.skeleton.joints == bvh.skeleton.joints and glb.up == "y" and glb.unit == 1.0
+    order = [bvh.skeleton.joints.index(n) for n in glb.skeleton.joints]
+    np.testing.assert_allclose(glb.rest_transforms()[1], bvh.rest_transforms()[1][order], atol=1e-5)
+    data = GLTF.read_bytes()
+    nodes = gltf_json(data)["nodes"]
+    _, order_nodes = skin_bvh(data)
+    spine = glb.skeleton.index("mixamorig:Spine")
+    x, y, z, w = nodes[order_nodes[spine]]["rotation"]
+    assert np.abs(np.abs(np.dot(glb.rest_rotations[spine], [w, x, y, z])) - 1) < 1e-6, "the node's own rotation"
+    d = gltf_json(data)
+    no_skin = json.dumps({**{k: v for k, v in d.items() if k != "skins"}}).encode()
+    with pytest.raises(ValueError, match="no skin 0 .it has 0.: a character needs a skinned mesh"):
+        skin_bvh(no_skin)
+    with pytest.raises(ValueError, match="not glTF"):
+        gltf_json(b"[1, 2]")
+    with pytest.raises(ValueError, match="not a glTF 2.0 binary"):
+        gltf_json(struct.pack("<III", 0x46546C67, 1, 20) + struct.pack("<II", 0, 0x4E4F534A))
+    app = create_app(inbetweener, tmp_path / "projects", token="t", allow_hosts=["testserver"])
+    with TestClient(app, headers={"Authorization": "Bearer t"}) as client:
+        r = client.post("/api/characters/gltf?name=hero", content=data)
+        assert r.status_code == 200, r.text
+        assert r.json()["nodes"] == order_nodes and r.json()["character"]["rest"] == "first"
+        session = client.post("/api/sessions", json={"frames": 20, "character": r.json()["character"]})
+        assert session.status_code == 201, session.text
+        assert client.get(f"/api/sessions/{session.json()['id']}/info").json()["joints"] == list(glb.skeleton.joints)
+        r = client.post("/api/characters/gltf?name=hero", content=no_skin)
+        assert r.status_code == 422 and "a character needs a skinned mesh" in r.json()["detail"]

@@ -42,6 +42,7 @@ from betweener.core.rotations import (
 from betweener.core.skeleton import Skeleton
 from betweener.formats import bvh as bvh_format
 from betweener.formats.files import atomic_write
+from betweener.formats.gltf import gltf_character_file
 from betweener.formats.jsontext import parse_json
 from betweener.formats.motion import Motion
 
@@ -150,7 +151,11 @@ def _file_up(motion: Motion, q: np.ndarray, root: np.ndarray, ends: dict, source
 
 def read_character(path: str | Path, unit: str | float | None = None, up: str | None = None,
                    rest: str = "zero") -> Character:
-    """A character from a BVH file (any skeleton; module docstring for ``unit``, ``up`` and ``rest``)."""
+    """A character from a BVH file (any skeleton; module docstring for ``unit``, ``up`` and ``rest``),
+    or from a glTF/GLB file's skin (formats/gltf.py: meters, Y up, its nodes' rest pose)."""
+    if Path(path).suffix.lower() in (".glb", ".gltf"):
+        f, _ = gltf_character_file(Path(path).read_bytes(), Path(path).name)
+        return read_character_text(f["bvh"], str(path), f["unit"], f["up"], f["rest"])
     return read_character_text(Path(path).read_text(), str(path), unit, up, rest)
 
 

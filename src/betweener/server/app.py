@@ -36,6 +36,7 @@ from fastapi.responses import HTMLResponse, JSONResponse, PlainTextResponse
 from fastapi.staticfiles import StaticFiles
 from pydantic import ValidationError
 
+from betweener.formats.gltf import gltf_character_file
 from betweener.formats.jsontext import parse_json
 from betweener.rig.character import CharacterInbetweener, character_from_file
 from betweener.rig.inference import Inbetweener
@@ -208,6 +209,25 @@ def _add_take_routes(app: FastAPI, sessions: Sessions) -> None:
                 s.rig.import_take(text, name)
                 s.take_bytes[name] = len(body)
                 return s.state()
+
+        return await asyncio.to_thread(read)
+
+    @app.post("/api/characters/gltf")
+    async def character_from_gltf(name: str, request: Request) -> dict:
+        """A glTF/GLB character (the body is the file) as POST /api/sessions takes it: ``character``
+        (request.CharacterFile: its skin's skeleton as a BVH, formats/gltf.py) and ``nodes``, the
+        file's node of each of its joints, in order (what the editor drives the file's mesh by)."""
+        check_name(name)
+        body = await request.body()
+        if len(body) > MAX_TAKE_BYTES:
+            raise HTTPException(status_code=413, detail=f"body: larger than the limit of {MAX_TAKE_BYTES} bytes")
+
+        def read() -> dict:
+            try:
+                character, nodes = gltf_character_file(body, name)
+            except ValueError as e:
+                raise RequestError(f"character: {e}") from None
+            return {"character": character, "nodes": nodes}
 
         return await asyncio.to_thread(read)
 
