@@ -42,8 +42,9 @@ export function apiToken(): string {
 async function call<T>(method: string, path: string, body?: unknown, raw = false): Promise<T> {
   const init: RequestInit = { method, headers: { Authorization: `Bearer ${apiToken()}` } };
   if (body !== undefined) {
-    init.body = raw ? (body as string) : JSON.stringify(body);
-    (init.headers as Record<string, string>)['Content-Type'] = raw ? 'text/plain' : 'application/json';
+    init.body = raw ? (body as string | ArrayBuffer) : JSON.stringify(body);
+    const type = !raw ? 'application/json' : body instanceof ArrayBuffer ? 'application/octet-stream' : 'text/plain';
+    (init.headers as Record<string, string>)['Content-Type'] = type;
   }
   const response = await fetch(path, init);
   if (!response.ok) {
@@ -66,6 +67,9 @@ export const api = {
   /** A new shot, on `character` when given (else on the server's skeleton). */
   newSession: (frames: number, character?: CharacterFile | null) =>
     call<SessionState>('POST', '/api/sessions', character ? { frames, character } : { frames }),
+  /** A glTF/GLB character (the file's bytes) as newSession takes it, and the file's node of each of its joints. */
+  characterFromGltf: (name: string, glb: ArrayBuffer) =>
+    call<{ character: CharacterFile; nodes: number[] }>('POST', `/api/characters/gltf?name=${encodeURIComponent(name)}`, glb, true),
   /** The skeleton a session animates (the server's, or its character's). */
   sessionInfo: (id: string) => call<Info>('GET', `${session(id)}/info`),
   /** The character a session animates, with its file's text (null on the server's skeleton). */

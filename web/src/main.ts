@@ -11,7 +11,7 @@ import { markSaved, restoreSaved } from './saving';
 import { SESSION_KEY, fail, openSession, report, useSkeleton } from './session';
 import { initShortcuts } from './shortcuts';
 import { takePreview } from './take-browser';
-import { state, type GraphLane, type Vec3 } from './state';
+import { shownMesh, state, type GraphLane, type Vec3 } from './state';
 import { initTimeline } from './timeline';
 import { Viewport } from './viewport';
 import { initViewportTools } from './viewport-tools';
@@ -38,6 +38,11 @@ function exposeTestHooks(viewport: Viewport, graph: GraphEditor): void {
       get renderInfo() {
         const { render, memory, programs } = viewport.renderer.info;
         return { calls: render.calls, triangles: render.triangles, programs: programs?.length ?? 0, geometries: memory.geometries };
+      },
+      /** The glTF character's mesh, when one is drawn: its bones' world positions as drawn. */
+      get characterMesh() {
+        const mesh = shownMesh();
+        return mesh ? { joints: mesh.joints, positions: mesh.jointPositions(), inScene: !!mesh.group.parent } : null;
       },
       get gizmo() {
         return viewport.posing.gizmoState();

@@ -1,9 +1,10 @@
 import { api } from './api';
+import { CharacterMesh } from './character-mesh';
 import { motionToGlb } from './gltf';
 import { AUTOSAVE, markSaved, mayDiscard, save, saveAsAsked, unsaved } from './saving';
 import { fail, openSession, redo, report, restEdit, undo } from './session';
 import { signals } from './signals';
-import { state } from './state';
+import { shownMesh, state } from './state';
 
 function download(blob: Blob, name: string): void {
   const url = URL.createObjectURL(blob);
@@ -56,7 +57,17 @@ function initProjects(): void {
     if (!file || !(await mayDiscard())) return;
     try {
       const source = file.name.slice(-64);
-      await openSession(await api.newSession(30, { source, bvh: await file.text() }));
+      if (/\.(glb|gltf)$/i.test(file.name)) {  // its skin's skeleton goes to the server, its mesh is drawn here
+        const bytes = await file.arrayBuffer();
+        const name = file.name.replace(/\.(glb|gltf)$/i, '').replace(/[^A-Za-z0-9_-]/g, '_').replace(/^[^A-Za-z0-9]+/, '').slice(0, 64) || 'character';
+        const { character, nodes } = await api.characterFromGltf(name, bytes);
+        const s = await api.newSession(30, { ...character, source });
+        state.characterMesh = await CharacterMesh.load(bytes, nodes, (await api.sessionInfo(s.id)).joints);
+        await openSession(s);
+      } else {
+        state.characterMesh = null;
+        await openSession(await api.newSession(30, { source, bvh: await file.text() }));
+      }
       markSaved(null);
       const info = state.info!;
       report(`new shot on the character '${source}': ${info.joints.length} bones, ${Object.keys(info.character?.mapping ?? {}).length} of them the model's joints`);
@@ -108,7 +119,8 @@ export function initMenubar(): void {
   byTestId('export-glb').addEventListener('click', async () => {
     if (!state.info || !state.motion) return;
     try {
-      const glb = await motionToGlb(state.info, state.motion);
+      const mesh = shownMesh();
+      const glb = mesh ? await mesh.glb(state.motion) : await motionToGlb(state.info, state.motion);
       download(new Blob([glb], { type: 'model/gltf-binary' }), `${state.projectName ?? 'shot'}.glb`);
       report(`exported GLB (${(glb.byteLength / 1024).toFixed(0)} kB)`);
     } catch (e) {

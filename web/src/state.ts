@@ -1,3 +1,4 @@
+import type { CharacterMesh } from './character-mesh';
 export type Vec3 = [number, number, number];
 /** A quaternion as the server writes it: (w, x, y, z). */
 export type WireQuat = [number, number, number, number];
@@ -16,6 +17,9 @@ export interface Info {
 export interface CharacterFile {
   source: string;
   bvh: string;
+  unit?: number;
+  up?: 'y' | 'z';
+  rest?: 'zero' | 'first';
 }
 
 /** The bone that plays model joint `joint` (a model joint name, e.g. Hand_L): itself on the model's skeleton, its mapped bone on a character, or null. */
@@ -143,6 +147,8 @@ export const state = {
   /** The graph editor's rotation channels (global or local), and the root position lane asked for. */
   graph: { space: 'global' as 'global' | 'local', rootPosition: false },
   preview: {} as Preview,
+  /** A glTF character's own skinned mesh, drawn and exported while its skeleton is the one animated ("Character…"). */
+  characterMesh: null as CharacterMesh | null,
   stats: {
     framesDrawn: 0,
     motionsReceived: 0,
@@ -166,4 +172,10 @@ export function keyframeAt(frame: number): Keyframe | undefined {
 
 export function jointIndex(name: string): number {
   return state.info ? state.info.joints.indexOf(name) : -1;
+}
+
+/** The glTF character's mesh when its skeleton is the one animated (null otherwise). */
+export function shownMesh(): CharacterMesh | null {
+  const mesh = state.characterMesh;
+  return mesh && state.info && mesh.joints.length === state.info.joints.length && mesh.joints.every((j, i) => j === state.info!.joints[i]) ? mesh : null;
 }

@@ -12,7 +12,8 @@ import { Picking } from './picking';
 import { Posing } from './posing';
 import { signals } from './signals';
 import { SkeletonView } from './skeleton-view';
-import { state, type Info, type Vec3 } from './state';
+import type { CharacterMesh } from './character-mesh';
+import { shownMesh, state, type Info, type Vec3 } from './state';
 
 const SELECTED = new Color(0xff9f1c);
 const CONTACT = new Color(0x3ddc84);
@@ -56,6 +57,8 @@ export class Viewport {
   /** The motion before the drag being held (ghost.ts). */
   private before: Ghost | null = null;
   private builtFor: Info | null = null;
+  /** The glTF character's mesh in the scene (state.shownMesh), if any. */
+  private mesh: CharacterMesh | null = null;
   private dirty = true;
   /** Resolution scale while frames follow each other (a drag, playback): adapted to the frame time. */
   private interactiveScale = 1;
@@ -135,6 +138,12 @@ export class Viewport {
       this.before = new Ghost(info);
       this.scene.add(this.body.group, this.ghosts[0].group, this.ghosts[1].group, this.before.group);
     }
+    const mesh = shownMesh();
+    if (mesh !== this.mesh) {
+      if (this.mesh) this.scene.remove(this.mesh.group);
+      if (mesh) this.scene.add(mesh.group);
+      this.mesh = mesh;
+    }
     this.invalidate();
   }
 
@@ -206,6 +215,12 @@ export class Viewport {
     const positions = this.currentPositions();
     if (!positions) return;
     this.body.setPose(positions);
+    if (this.mesh) {
+      const pose = state.preview.pose;
+      const t = Math.min(state.frame, m.rotations.length - 1);
+      if (pose && pose.frame === state.frame) this.mesh.setPose(info.joints.map((j) => pose.rotations[j]), pose.root_position);
+      else this.mesh.setPose(m.rotations[t], m.root_positions[t]);
+    }
     const contacts = m.contacts[Math.min(state.frame, m.contacts.length - 1)] ?? [];
     info.joints.forEach((name, j) => {
       const foot = info.feet.indexOf(name);

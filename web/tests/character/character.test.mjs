@@ -155,3 +155,56 @@ test('Character… loads another character from the page: a new shot on it, drag
   if (SHOTS) await page.screenshot({ path: join(SHOTS, 'editor-character-rigify.png') });
   assert.deepEqual(errors, []);
 });
+
+test('Character… loads a skinned GLB: its own mesh drawn and driven by the motion, a hand drag, its GLB exported with its skin', async () => {
+  await page.setInputFiles('[data-testid=open-character]', '../tests/data/mixamo_skinned.glb');
+  await page.waitForFunction(() => window.__betweener.characterMesh?.inScene === true, null, { timeout: 60_000 });
+  await settle();
+  const meshAgrees = async () => page.evaluate(() => {
+    const b = window.__betweener;
+    const m = b.motion;
+    const drawn = b.characterMesh;
+    const at = m.positions[b.state.frame];
+    return Math.max(...drawn.joints.map((j, k) => Math.hypot(...drawn.positions[k].map((v, i) => v - at[m.joints.indexOf(j)][i]))));
+  });
+  assert.equal((await page.evaluate(() => window.__betweener.motion.joints)).length, 65);
+  assert.ok((await meshAgrees()) < 1e-4, `the mesh's bones are where the motion's joints are (${await meshAgrees()} m)`);
+  // a hand drag between the keys; the mesh follows the new motion
+  const frame = 16;
+  const mark = await timelineMarker(page, frame, 30);
+  await page.mouse.click(mark.x, mark.y);
+  await page.waitForFunction((f) => window.__betweener.state.frame === f, frame);
+  const hand = 'mixamorig:RightHand';
+  const motion = await page.evaluate(() => window.__betweener.motion);
+  const start = motion.positions[frame][motion.joints.indexOf(hand)];
+  const from = await page.evaluate(([b, f]) => window.__betweener.sphereScreen(b, f), [hand, frame]);
+  const to = await page.evaluate((p) => window.__betweener.worldToScreen(p), [start[0], start[1] + 0.25, start[2]]);
+  await page.mouse.move(from.x, from.y);
+  await page.mouse.down();
+  for (let i = 1; i <= 10; i++) await page.mouse.move(from.x + ((to.x - from.x) * i) / 10, from.y + ((to.y - from.y) * i) / 10);
+  await page.mouse.up();
+  await settle();
+  const project = (await rest(`/api/sessions/${await sessionId()}`)).project;
+  assert.ok(project.constraints.some((c) => c.joint === hand && c.frame === frame && c.position), JSON.stringify(project.constraints));
+  assert.ok((await meshAgrees()) < 1e-4, 'and after the drag');
+  if (SHOTS) await page.screenshot({ path: join(SHOTS, 'editor-character-glb.png') });
+  // its GLB: the file's own mesh and skin, animated; valid, and an armature with the mesh in Blender
+  const [download] = await Promise.all([page.waitForEvent('download'), page.click('[data-testid=export-glb]')]);
+  const file = join(work, 'skinned.glb');
+  await download.saveAs(file);
+  const glb = readFileSync(file);
+  const gltf = JSON.parse(glb.toString('utf8', 20, 20 + glb.readUInt32LE(12)));
+  assert.equal(gltf.skins?.length, 1);
+  assert.equal(gltf.skins[0].joints.length, 65);
+  assert.ok(gltf.nodes.some((n) => n.name === 'body' && n.mesh !== undefined && n.skin === 0), `the file's own mesh: ${JSON.stringify(gltf.nodes.filter((n) => n.mesh !== undefined))}`);
+  assert.equal(gltf.accessors[gltf.animations[0].samplers[0].input].count, 30);
+  const report = await validator.validateBytes(new Uint8Array(glb));
+  assert.equal(report.issues.numErrors, 0, JSON.stringify(report.issues.messages.slice(0, 5)));
+  const { stdout } = await execFileAsync('../.venv-blender/bin/python', ['../tests/blender_import_glb.py', file], { timeout: 180_000 });
+  const imported = JSON.parse(stdout.trim().split('\n').pop());
+  assert.equal(imported.armatures, 1);
+  assert.equal(imported.bones, 65);
+  assert.equal(imported.skinned_meshes, 1);
+  assert.ok(imported.frame_range && imported.frame_range[1] > imported.frame_range[0], JSON.stringify(imported));
+  assert.deepEqual(errors, []);
+});
