@@ -84,7 +84,6 @@ export class SkeletonView {
     const { sphere, cylinder } = this;
     const direction = new Vector3();
     const q = new Quaternion();
-    const v = new Vector3();
     let o = 0;
     for (const p of positions) {
       for (let i = 0; i < sphere.positions.length; i += 3) {
@@ -100,12 +99,23 @@ export class SkeletonView {
       direction.subVectors(p, from);
       const length = Math.max(direction.length(), 1e-6);
       q.setFromUnitVectors(UP, length > 1e-6 ? direction.divideScalar(length) : UP);
-      for (let i = 0; i < cylinder.positions.length; i += 3) {
+      // the turn as a matrix, applied by hand: this loop runs for every vertex of every bone of
+      // every skeleton drawn, each frame of a drag (Vector3 calls here were a tenth of the page's time)
+      const { x, y, z, w } = q;
+      const r00 = 1 - 2 * (y * y + z * z), r01 = 2 * (x * y - z * w), r02 = 2 * (x * z + y * w);
+      const r10 = 2 * (x * y + z * w), r11 = 1 - 2 * (x * x + z * z), r12 = 2 * (y * z - x * w);
+      const r20 = 2 * (x * z - y * w), r21 = 2 * (y * z + x * w), r22 = 1 - 2 * (x * x + y * y);
+      const cp = cylinder.positions, cn = cylinder.normals;
+      for (let i = 0; i < cp.length; i += 3) {
         // the cylinder's normals are radial, so stretching it along its axis leaves them as they are
-        v.set(cylinder.normals[i], cylinder.normals[i + 1], cylinder.normals[i + 2]).applyQuaternion(q);
-        v.toArray(normals, o);
-        v.set(cylinder.positions[i], cylinder.positions[i + 1] * length, cylinder.positions[i + 2]).applyQuaternion(q).add(from);
-        v.toArray(out, o);
+        const nx = cn[i], ny = cn[i + 1], nz = cn[i + 2];
+        normals[o] = r00 * nx + r01 * ny + r02 * nz;
+        normals[o + 1] = r10 * nx + r11 * ny + r12 * nz;
+        normals[o + 2] = r20 * nx + r21 * ny + r22 * nz;
+        const px = cp[i], py = cp[i + 1] * length, pz = cp[i + 2];
+        out[o] = r00 * px + r01 * py + r02 * pz + from.x;
+        out[o + 1] = r10 * px + r11 * py + r12 * pz + from.y;
+        out[o + 2] = r20 * px + r21 * py + r22 * pz + from.z;
         o += 3;
       }
     });
