@@ -257,6 +257,20 @@ def test_channels_are_validated(checkpoint, motion, channels, message):
         rig(req)
 
 
+def test_a_rotation_far_from_the_motion_leaves_a_root_constraint_met():
+    """A graph drag's channel constraint (the network does not see it, so the post-pass turns the
+    hand far) and a root raised 40 cm six frames on, where the feet are planted: both are met.
+    The post-pass's first steps were cut short by the hand's turn, and the planted feet, held
+    where the first step left them, kept the root 6 mm off."""
+    from betweener.rig.session import Rig
+
+    rig = Rig.new(Inbetweener.load(), 30)  # the bundled model: the case is its motion's
+    rig.set_constraint(18, "Hand_L", "rotation", [0.98317, -0.11094, 0.03275, -0.14142], channels=[0])
+    target = [-0.004943691, 1.3603616229268998, 0.8493719]
+    rig.set_constraint(24, "Hips", "position", target)
+    assert np.linalg.norm(rig.regenerate().root_positions[24] - target) < 1e-6
+
+
 MODELS = Path(__file__).resolve().parents[1] / "models"
 
 

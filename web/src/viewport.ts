@@ -243,6 +243,8 @@ export class Viewport {
   /** Page coordinates (CSS pixels) of a world point. */
   worldToPage(p: Vec3): { x: number; y: number } {
     const r = this.renderer.domElement.getBoundingClientRect();
+    // the camera as it is now: a follow or a framing may have moved it since the last draw
+    this.camera.updateMatrixWorld();
     const v = new Vector3(...p).project(this.camera);
     return { x: r.left + ((v.x + 1) / 2) * r.width, y: r.top + ((1 - v.y) / 2) * r.height };
   }

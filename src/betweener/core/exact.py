@@ -542,13 +542,16 @@ def _solve_window(L, x, offsets, parents, frames, pt, pm, rt, rm, columns: _Colu
     reach = columns.reach
     hard = softness[pf, pj] == 0                                             # (cp,): soft rows only shape the correction
     shared = np.bincount(rows.row_frame, minlength=len(frames))[pf] > 3      # (cp,) more than one row in its frame
+    whole = False                                                            # a step taken uncut (not shortened to MAX_STEP)
     for step in range(ITERATIONS):
         G, P = forward_kinematics(L[frames], x[frames], offsets, parents)
         e_pos = pt[pf, pj] - P[pf, pj]                                       # (cp, 3)
         e_rot = matrix_to_axis_angle(rt[rf, rj] @ transpose(G[rf, rj]))     # (cr, 3)
-        if step == 1 and not hard.all():
-            # soft rows have had their say: they hold where the first step balanced them, or each
-            # later step would give way a little more, as many times as the hard rows take to converge
+        if (whole or step == STALL_STEP) and not hard.all():
+            # soft rows have had their say: they hold where the first whole step balanced them, or
+            # each later step would give way a little more, as many times as the hard rows take to
+            # converge. Not after a shortened step: held where it stopped half-way (a rotation far
+            # from the motion cut it), a planted foot kept the root 6 mm off a constraint it gave way to
             pt = pt.copy()
             pt[pf[~hard], pj[~hard]] = P[pf[~hard], pj[~hard]]
             e_pos[~hard] = 0.0
@@ -573,6 +576,7 @@ def _solve_window(L, x, offsets, parents, frames, pt, pm, rt, rm, columns: _Colu
         delta = columns.spread(system.per_frame(weighted * lam[:, None]))    # (n_reach, D)
         turn = delta[:, :3 * nd].reshape(-1, nd, 3)
         scale = min(1.0, MAX_STEP / max(float(norm(turn).max(initial=0.0)), 1e-300))
+        whole = scale == 1.0
         G = local_to_global(L[reach], parents)
         G[:, dofs] = axis_angle_to_matrix(turn * scale) @ G[:, dofs]
         L[np.ix_(reach, changed)] = global_to_local(G, parents)[:, changed]  # the others keep their bits

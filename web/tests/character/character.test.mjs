@@ -26,6 +26,25 @@ const settle = async () => {
   await page.evaluate(() => new Promise((done) => requestAnimationFrame(() => requestAnimationFrame(done))));
 };
 
+/** Go to `frame` (between the keys: on a key the rotate gizmo sits over the hand), drag `bone`'s
+ * curve sphere there by `offset` (m, world) with real mouse input, and wait for the answer. */
+async function dragSphere(bone, frame, offset) {
+  const mark = await timelineMarker(page, frame, 30);
+  await page.mouse.click(mark.x, mark.y);
+  await page.waitForFunction((f) => window.__betweener.state.frame === f, frame);
+  const motion = await page.evaluate(() => window.__betweener.motion);
+  const start = motion.positions[frame][motion.joints.indexOf(bone)];
+  const from = await page.evaluate(([b, f]) => window.__betweener.sphereScreen(b, f), [bone, frame]);
+  assert.ok(from, `the ${bone} sphere at frame ${frame} is drawn`);
+  const to = await page.evaluate((p) => window.__betweener.worldToScreen(p), start.map((v, i) => v + offset[i]));
+  await page.mouse.move(from.x, from.y);
+  await page.mouse.down();
+  for (let i = 1; i <= 12; i++) await page.mouse.move(from.x + ((to.x - from.x) * i) / 12, from.y + ((to.y - from.y) * i) / 12);
+  await page.mouse.up();
+  await settle();
+  return start;
+}
+
 before(async () => {
   ({ browser, page, errors } = await openEditor());
 });
@@ -46,18 +65,8 @@ test('the editor draws the character the server animates, its hands and feet on 
 
 test('dragging the character\'s hand makes a constraint on its own bone, met exactly', async () => {
   const frame = 14;
-  const motion = await page.evaluate(() => window.__betweener.motion);
-  const j = motion.joints.indexOf(HAND);
-  const start = motion.positions[frame][j];
-  const from = await page.evaluate(([b, f]) => window.__betweener.sphereScreen(b, f), [HAND, frame]);
-  assert.ok(from, `the ${HAND} sphere at frame ${frame} is drawn`);
-  const goal = [start[0] + 0.15, start[1] + 0.2, start[2]];
-  const to = await page.evaluate((p) => window.__betweener.worldToScreen(p), goal);
-  await page.mouse.move(from.x, from.y);
-  await page.mouse.down();
-  for (let i = 1; i <= 12; i++) await page.mouse.move(from.x + ((to.x - from.x) * i) / 12, from.y + ((to.y - from.y) * i) / 12);
-  await page.mouse.up();
-  await settle();
+  const start = await dragSphere(HAND, frame, [0.15, 0.2, 0]);
+  const j = (await page.evaluate(() => window.__betweener.motion)).joints.indexOf(HAND);
   const project = (await rest(`/api/sessions/${await sessionId()}`)).project;
   const c = project.constraints.find((x) => x.joint === HAND && x.frame === frame && x.position);
   assert.ok(c, `a position constraint on ${HAND} at frame ${frame}: ${JSON.stringify(project.constraints)}`);
@@ -114,21 +123,9 @@ test('Character… loads another character from the page: a new shot on it, drag
   assert.equal(info.character.up, 'z');
   assert.deepEqual(await page.evaluate(() => window.__betweener.state.curveJoints), ['hand.L', 'hand.R', 'foot.L', 'foot.R']);
   assert.match(await page.locator('[data-testid=status]').textContent(), /character 'rigify_metarig_zup_in\.bvh': 159 bones, 21 of them/);
-  // a drag on its hand, at a frame between the keys (on a key the rotate gizmo sits over the hand)
+  // a drag on its hand
   const frame = 10;
-  const mark = await timelineMarker(page, frame, 30);
-  await page.mouse.click(mark.x, mark.y);
-  await page.waitForFunction((f) => window.__betweener.state.frame === f, frame);
-  const motion = await page.evaluate(() => window.__betweener.motion);
-  const j = motion.joints.indexOf('hand.L');
-  const start = motion.positions[frame][j];
-  const from = await page.evaluate((f) => window.__betweener.sphereScreen('hand.L', f), frame);
-  const to = await page.evaluate((p) => window.__betweener.worldToScreen(p), [start[0], start[1] + 0.2, start[2]]);
-  await page.mouse.move(from.x, from.y);
-  await page.mouse.down();
-  for (let i = 1; i <= 10; i++) await page.mouse.move(from.x + ((to.x - from.x) * i) / 10, from.y + ((to.y - from.y) * i) / 10);
-  await page.mouse.up();
-  await settle();
+  await dragSphere('hand.L', frame, [0, 0.2, 0]);
   const project = (await rest(`/api/sessions/${await sessionId()}`)).project;
   const c = project.constraints.find((x) => x.joint === 'hand.L' && x.frame === frame);
   assert.ok(c?.position, JSON.stringify(project.constraints));
@@ -169,21 +166,10 @@ test('Character… loads a skinned GLB: its own mesh drawn and driven by the mot
   });
   assert.equal((await page.evaluate(() => window.__betweener.motion.joints)).length, 65);
   assert.ok((await meshAgrees()) < 1e-4, `the mesh's bones are where the motion's joints are (${await meshAgrees()} m)`);
-  // a hand drag between the keys; the mesh follows the new motion
+  // a hand drag; the mesh follows the new motion
   const frame = 16;
-  const mark = await timelineMarker(page, frame, 30);
-  await page.mouse.click(mark.x, mark.y);
-  await page.waitForFunction((f) => window.__betweener.state.frame === f, frame);
   const hand = 'mixamorig:RightHand';
-  const motion = await page.evaluate(() => window.__betweener.motion);
-  const start = motion.positions[frame][motion.joints.indexOf(hand)];
-  const from = await page.evaluate(([b, f]) => window.__betweener.sphereScreen(b, f), [hand, frame]);
-  const to = await page.evaluate((p) => window.__betweener.worldToScreen(p), [start[0], start[1] + 0.25, start[2]]);
-  await page.mouse.move(from.x, from.y);
-  await page.mouse.down();
-  for (let i = 1; i <= 10; i++) await page.mouse.move(from.x + ((to.x - from.x) * i) / 10, from.y + ((to.y - from.y) * i) / 10);
-  await page.mouse.up();
-  await settle();
+  await dragSphere(hand, frame, [0, 0.25, 0]);
   const project = (await rest(`/api/sessions/${await sessionId()}`)).project;
   assert.ok(project.constraints.some((c) => c.joint === hand && c.frame === frame && c.position), JSON.stringify(project.constraints));
   assert.ok((await meshAgrees()) < 1e-4, 'and after the drag');
