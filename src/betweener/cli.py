@@ -477,8 +477,8 @@ request is refused with the field and the reason; nothing is written then.""")
 
 
 def _add_character_options(p) -> None:
-    p.add_argument("--character", default=None, help="a character's BVH: requests and results name its bones "
-                                                     "(docs/characters.md)")
+    p.add_argument("--character", default=None, help="a character's BVH, or a GLB/glTF with a skin (meters, Y up): "
+                                                     "requests and results name its bones (docs/characters.md)")
     _add_character_file_options(p)
     p.add_argument("--map", default=None, help="with --character: the mapping file (betweener character map); "
                                                "default: the mapping found from names and shape")
