@@ -811,14 +811,19 @@ def continuous_euler(R: torch.Tensor, order: str) -> np.ndarray:
     frame by frame this picks the triple, and the multiple of 2 pi of each angle,
     nearest to the previous frame's, so a graph editor draws continuous curves.
     """
-    angles = matrix_to_euler(R.double(), order).numpy()
-    out = np.empty_like(angles)
-    for t, (a, b, c) in enumerate(angles):
-        options = np.array([[a, b, c], [a + math.pi, math.pi - b, c + math.pi]])
-        if t == 0:
-            out[t] = options[0]
+    turn = 2 * math.pi
+    out: list[list[float]] = []
+    # plain floats: the choice depends on the frame before, and per-frame NumPy calls on three
+    # numbers cost a live reply about 2 ms per curve
+    for a, b, c in matrix_to_euler(R.double(), order).tolist():
+        if not out:
+            out.append([a, b, c])
             continue
-        prev = out[t - 1]
-        options = options + 2 * math.pi * np.round((prev - options) / (2 * math.pi))
-        out[t] = options[np.argmin(np.abs(options - prev).sum(axis=1))]
-    return out
+        prev, best, cost = out[-1], None, math.inf
+        for option in ((a, b, c), (a + math.pi, math.pi - b, c + math.pi)):
+            moved = [v + turn * round((p - v) / turn) for v, p in zip(option, prev)]
+            d = sum(abs(v - p) for v, p in zip(moved, prev))
+            if d < cost:
+                best, cost = moved, d
+        out.append(best)
+    return np.array(out, dtype=np.float64).reshape(-1, 3)
