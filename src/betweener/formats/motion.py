@@ -18,10 +18,10 @@ import numpy as np
 import torch
 
 from betweener.core.contacts import foot_contacts
-from betweener.core.kinematics import forward_kinematics, local_to_global
+from betweener.core import kinematics_np
+from betweener.core.kinematics import local_to_global
 from betweener.core.rotations import (
     axis_angle_to_quaternion,
-    matrix_to_quaternion,
     quaternion_multiply,
     quaternion_normalize,
     quaternion_to_euler,
@@ -88,12 +88,13 @@ class Motion:
         return self.local_rotations.shape[0]
 
     def global_transforms(self) -> tuple[np.ndarray, np.ndarray]:
-        """Global orientations (T, J, 4) quaternions and positions (T, J, 3) meters."""
-        lrot = quaternion_to_matrix(torch.from_numpy(self.local_rotations))
-        grot, gpos = forward_kinematics(
-            lrot, torch.from_numpy(self.root_positions), torch.from_numpy(self.skeleton.offsets),
-            self.skeleton.parents)
-        return matrix_to_quaternion(grot).numpy(), gpos.numpy()
+        """Global orientations (T, J, 4) quaternions and positions (T, J, 3) meters (by the NumPy
+        twin of the kinematics: every live reply and curve asks for them, and on arrays this small
+        torch's per-call cost was most of the time)."""
+        sk = self.skeleton
+        grot, gpos = kinematics_np.forward_kinematics(kinematics_np.quaternion_to_matrix(self.local_rotations),
+                                                      self.root_positions, sk.offsets, tuple(sk.parents))
+        return kinematics_np.matrix_to_quaternion(grot), gpos
 
     def with_contacts(self) -> "Motion":
         """This motion with contact labels detected from its foot motion (if it has none)."""
