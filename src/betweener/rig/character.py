@@ -22,8 +22,6 @@ motion comes back on the character, where
 
 from __future__ import annotations
 
-import hashlib
-import json
 from pathlib import Path
 from typing import Any
 
@@ -228,24 +226,19 @@ class CharacterInbetweener:
         """The character as a project keeps it (request.CharacterFile; without its file's text
         unless ``text``): character_from_file reads it back to this same character and mapping."""
         c = self.character
-        entry = {"source": Path(c.source).name[:MAX_NAME], "unit": c.unit, "up": c.up, "rest": c.rest,
-                 "mapping": mapping_dict(self.mapping, self.inbetweener.skeleton.joints, Path(c.source).name[:MAX_NAME])}
+        name = Path(c.source).name[:MAX_NAME]
+        entry = {"source": name, "unit": c.unit, "up": c.up, "rest": c.rest,
+                 "mapping": mapping_dict(self.mapping, self.inbetweener.skeleton.joints, name)}
         return {**entry, "bvh": c.text} if text else entry
-
-    @property
-    def digest(self) -> str:
-        """A name for this character and mapping, the same for the same file read the same way."""
-        return hashlib.sha1(json.dumps(self.file_entry(), sort_keys=True).encode()).hexdigest()[:16]
 
     def read_take(self, text: str, source: str, unit: str | float | None = None) -> Motion:
         """A BVH take of the character (its text, in the file's own axes and, by default, unit)."""
         return read_character_take(self.character, text, source, unit)
 
-    def bvh_text(self, motion: Motion, unit: str | float | None = None) -> str:
-        """A motion of the character as BVH text in the file's own axes and channel layout, lengths
-        in ``unit`` (default: the file's own)."""
+    def bvh_text(self, motion: Motion) -> str:
+        """A motion of the character as BVH text in the file's own axes, channel layout and unit."""
         return format_bvh(character_bvh(self.character, motion.local_rotations, motion.root_positions, motion.fps),
-                          unit=self.character.unit if unit is None else unit)
+                          unit=self.character.unit)
 
     def __call__(self, request: dict) -> dict:
         """One request on the character -> one ``betweener.motion/1`` on the character."""
@@ -377,6 +370,11 @@ class CharacterInbetweener:
             marks = torch.where(r.given_contacts[0], r.contacts[0], torch.zeros_like(contacts))
             q, root = self._hold_feet(r, q, root, marks, r.masks)
         return q, root
+
+
+def model_of(inbetweener):
+    """The model itself: ``inbetweener``, or the model a CharacterInbetweener answers with."""
+    return inbetweener.inbetweener if isinstance(inbetweener, CharacterInbetweener) else inbetweener
 
 
 def character_from_file(inbetweener, entry: Any) -> CharacterInbetweener:

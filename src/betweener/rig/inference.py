@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import threading
 from collections import OrderedDict
 from pathlib import Path
@@ -55,7 +54,7 @@ from betweener.models.masks import Masks
 from betweener.models.registry import DEFAULT_CHECKPOINT, DEFAULT_EDITING, load_model
 from betweener.models.skel_betweener import Inputs, Outputs, SkelBetweener
 from betweener.rig.longshot import generate_long, is_long
-from betweener.rig.request import EULER_ORDER, RequestArrays, RequestError, parse_request
+from betweener.rig.request import EULER_ORDER, RequestArrays, RequestError, nearest_euler, parse_request
 from betweener.rig.runtime import TracedBetweener, intra_op_threads, load_onnx, session_options
 
 BACKENDS = ("torchscript", "onnx", "torch")
@@ -145,18 +144,19 @@ class Inbetweener:
         return {"joints": list(sk.joints), "parents": list(sk.parents), "offsets": sk.offsets.tolist(),
                 "fps": self.fps, "feet": [sk.joints[f] for f in sk.feet], "config": asdict(self.model.cfg)}
 
-    def read_take(self, text: str, source: str, unit: str | float = "cm") -> Motion:
-        """A BVH take (its text, lengths in ``unit``) on this model's skeleton (ValueError if it is another)."""
-        m = Motion.from_bvh(parse_bvh(text, source=source, unit=unit), source=source)
+    def read_take(self, text: str, source: str, unit: str | float | None = None) -> Motion:
+        """A BVH take (its text, lengths in ``unit``, default cm) on this model's skeleton (ValueError
+        if it is another)."""
+        m = Motion.from_bvh(parse_bvh(text, source=source, unit="cm" if unit is None else unit), source=source)
         sk = self.skeleton
         if not m.skeleton.same_topology(sk):
             raise ValueError(f"the skeleton of '{source}' ({m.skeleton.num_joints} joints) is not the model's "
                              f"({sk.num_joints} joints: {', '.join(sk.joints[:4])}, ...)")
         return Motion(sk, m.local_rotations, m.root_positions, m.fps)
 
-    def bvh_text(self, motion: Motion, unit: str | float = "cm") -> str:
-        """A motion of this model's skeleton as BVH text (lengths in ``unit``)."""
-        return format_bvh(motion.to_bvh(), unit=unit)
+    def bvh_text(self, motion: Motion) -> str:
+        """A motion of this model's skeleton as BVH text, in cm."""
+        return format_bvh(motion.to_bvh())
 
     def __call__(self, request: dict) -> dict:
         """One request object -> one ``betweener.motion/1`` object (RequestError if it is invalid)."""
@@ -339,12 +339,9 @@ def post_pass_rows(r: RequestArrays, pinned: torch.Tensor, local_q: torch.Tensor
 
 
 def _with_channels(free: torch.Tensor, target: torch.Tensor, channels: tuple[int, ...]) -> torch.Tensor:
-    """Euler angles (3,): ``free`` with ``channels`` taken from ``target``. Of the target's two
-    triples, (a, b, c) and (a + pi, pi - b, c + pi), and their turns by 2 pi, the one nearest to
-    ``free`` is taken, so that the mix is of angles on the same branch."""
-    options = torch.stack([target, target * torch.tensor([1.0, -1.0, 1.0], dtype=target.dtype) + math.pi])
-    options = options + 2 * math.pi * torch.round((free - options) / (2 * math.pi))
-    best = options[(options - free).abs().sum(-1).argmin()]
+    """Euler angles (3,): ``free`` with ``channels`` taken from the target's triple nearest to
+    ``free`` (request.nearest_euler), so that the mix is of angles on the same branch."""
+    best = torch.tensor(nearest_euler(target.tolist(), free.tolist()), dtype=free.dtype)
     out = free.clone()
     out[list(channels)] = best[list(channels)]
     return out

@@ -114,6 +114,21 @@ Falloff = Literal[FALLOFF_SHAPES]
 EULER_ORDER = "ZXY"
 
 
+def nearest_euler(angles, reference) -> list[float]:
+    """Of the Euler triples of one rotation, the one nearest to ``reference`` (3 floats each,
+    radians): a rotation has two, (a, b, c) and (a + pi, pi - b, c + pi), each angle up to turns
+    by 2 pi; nearest is the least sum of absolute differences, the first on a tie. Plain floats:
+    the curves call it once per frame, where NumPy calls on three numbers cost most of the time."""
+    a, b, c = angles
+    turn, best, cost = 2 * math.pi, None, math.inf
+    for option in ((a, b, c), (a + math.pi, math.pi - b, c + math.pi)):
+        moved = [v + turn * round((p - v) / turn) for v, p in zip(option, reference)]
+        d = sum(abs(v - p) for v, p in zip(moved, reference))
+        if d < cost:
+            best, cost = moved, d
+    return best
+
+
 def _unique(v: list[int]) -> list[int]:
     if len(set(v)) != len(v):
         raise PydanticCustomError("unique_channels", "each channel at most once")

@@ -52,7 +52,7 @@ from betweener.core.rotations import matrix_to_euler, quaternion_to_matrix
 from betweener.formats.files import TEMPORARY, atomic_write
 from betweener.formats.jsontext import parse_json
 from betweener.formats.motion import MOTION_FORMAT, Motion, save_motion
-from betweener.rig.character import CharacterInbetweener, character_from_file
+from betweener.rig.character import CharacterInbetweener, character_from_file, model_of
 from betweener.rig.inference import Inbetweener
 from betweener.rig.request import (
     EULER_ORDER,
@@ -72,6 +72,7 @@ from betweener.rig.request import (
     frame_errors,
     joint_errors,
     magnitude_errors,
+    nearest_euler,
     parse_base_motion,
     parse_request,
     raise_errors,
@@ -574,17 +575,17 @@ class Rig:
         """Read a BVH take (its text) on this rig's skeleton under ``name``, for keyframe_from_take:
         lengths in ``unit`` (default: cm on the model's skeleton, a character's own unit on it)."""
         try:
-            m = self.inbetweener.read_take(text, name, *(() if unit is None else (unit,)))
+            m = self.inbetweener.read_take(text, name, unit)
         except ValueError as e:
             raise RequestError(f"take: {e}") from None
         raise_errors(magnitude_errors(m.root_positions, f"take '{name}'"))
         self.takes[name] = m
         return name
 
-    def bvh_text(self, unit: str | float | None = None) -> str:
-        """The shot's motion as BVH text: on the model's skeleton in ``unit`` (default cm), on a
-        character (rig/character.py) in its file's own axes, layout and (default) unit."""
-        return self.inbetweener.bvh_text(self.regenerate(), *(() if unit is None else (unit,)))
+    def bvh_text(self) -> str:
+        """The shot's motion as BVH text: on the model's skeleton in cm, on a character
+        (rig/character.py) in its file's own axes, layout and unit."""
+        return self.inbetweener.bvh_text(self.regenerate())
 
     def export_bvh(self, path: str | Path, unit: str | float = "cm") -> None:
         """Write the shot's motion on the model's skeleton as .bvh (in ``unit``), .npz or .json."""
@@ -643,7 +644,7 @@ class Rig:
         model ``inbetweener`` answers with (or, on a character, its model); one without, on the model."""
         if not isinstance(project, dict) or project.get("format") != PROJECT_FORMAT:
             raise RequestError(f"format: expected '{PROJECT_FORMAT}'")
-        model = inbetweener.inbetweener if isinstance(inbetweener, CharacterInbetweener) else inbetweener
+        model = model_of(inbetweener)
         inbetweener = model if project.get("character") is None else character_from_file(model, project["character"])
         sk = inbetweener.skeleton
         skeleton = project.get("skeleton") or {}
@@ -811,19 +812,7 @@ def continuous_euler(R: torch.Tensor, order: str) -> np.ndarray:
     frame by frame this picks the triple, and the multiple of 2 pi of each angle,
     nearest to the previous frame's, so a graph editor draws continuous curves.
     """
-    turn = 2 * math.pi
     out: list[list[float]] = []
-    # plain floats: the choice depends on the frame before, and per-frame NumPy calls on three
-    # numbers cost a live reply about 2 ms per curve
-    for a, b, c in matrix_to_euler(R.double(), order).tolist():
-        if not out:
-            out.append([a, b, c])
-            continue
-        prev, best, cost = out[-1], None, math.inf
-        for option in ((a, b, c), (a + math.pi, math.pi - b, c + math.pi)):
-            moved = [v + turn * round((p - v) / turn) for v, p in zip(option, prev)]
-            d = sum(abs(v - p) for v, p in zip(moved, prev))
-            if d < cost:
-                best, cost = moved, d
-        out.append(best)
+    for angles in matrix_to_euler(R.double(), order).tolist():
+        out.append(nearest_euler(angles, out[-1]) if out else angles)
     return np.array(out, dtype=np.float64).reshape(-1, 3)

@@ -38,7 +38,7 @@ from pydantic import ValidationError
 
 from betweener.formats.gltf import gltf_character_file
 from betweener.formats.jsontext import parse_json
-from betweener.rig.character import CharacterInbetweener, character_from_file
+from betweener.rig.character import CharacterInbetweener, character_from_file, model_of
 from betweener.rig.inference import Inbetweener
 from betweener.rig.request import RequestError, error_lines
 from betweener.rig.session import Rig
@@ -129,8 +129,7 @@ def _add_session_routes(app: FastAPI, inbetweener: Inbetweener, sessions: Sessio
         if body.project:
             rig = Rig.load(inbetweener, folder.existing(body.project))
         elif body.character is not None:
-            model = inbetweener.inbetweener if isinstance(inbetweener, CharacterInbetweener) else inbetweener
-            rig = Rig.new(character_from_file(model, body.character.model_dump()), body.frames)
+            rig = Rig.new(character_from_file(model_of(inbetweener), body.character), body.frames)
         else:
             rig = Rig.new(inbetweener, body.frames)
         rig.exact = body.exact
