@@ -1,7 +1,7 @@
-import { AnimationClip, Matrix4, type Object3D, Quaternion, QuaternionKeyframeTrack, Vector3, VectorKeyframeTrack } from 'three';
-import { GLTFExporter } from 'three/addons/exporters/GLTFExporter.js';
+import { Matrix4, type Object3D, Quaternion, Vector3 } from 'three';
 import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
 import { toQuaternion } from './api';
+import { animatedGlb } from './gltf';
 import type { Motion, Vec3, WireQuat } from './state';
 
 /**
@@ -59,7 +59,6 @@ export class CharacterMesh {
   /** The file's scene with its skin, animated by `motion`: one clip, every bone's rotation and the root's translation. */
   async glb(motion: Motion): Promise<ArrayBuffer> {
     const T = motion.rotations.length;
-    const times = Float32Array.from({ length: T }, (_, t) => t / motion.fps);
     const rotations = this.bones.map(() => new Float32Array(T * 4));
     const root = new Float32Array(T * 3);
     for (let t = 0; t < T; t++) {
@@ -68,12 +67,6 @@ export class CharacterMesh {
       this.bones[0].position.toArray(root, t * 3);
     }
     this.setPose(motion.rotations[0], motion.root_positions[0]);
-    // tracks name bones by uuid: a character's bone names may hold what three.js's track names reserve
-    const tracks = [new VectorKeyframeTrack(`${this.bones[0].uuid}.position`, times, root),
-      ...this.bones.map((bone, j) => new QuaternionKeyframeTrack(`${bone.uuid}.quaternion`, times, rotations[j]))];
-    const clip = new AnimationClip('shot', (T - 1) / motion.fps, tracks);
-    const result = await new GLTFExporter().parseAsync(this.group, { binary: true, animations: [clip] });
-    if (!(result instanceof ArrayBuffer)) throw new Error('GLB export: the exporter returned JSON, not binary');
-    return result;
+    return animatedGlb(this.group, this.bones[0], this.bones, motion.fps, root, rotations);
   }
 }

@@ -1,6 +1,6 @@
 import {
-  AnimationClip, Bone, BufferAttribute, Group, MeshStandardMaterial, Quaternion, QuaternionKeyframeTrack, Scene, Skeleton,
-  SkinnedMesh, VectorKeyframeTrack,
+  AnimationClip, Bone, BufferAttribute, Group, MeshStandardMaterial, type Object3D, Quaternion, QuaternionKeyframeTrack, Scene,
+  Skeleton, SkinnedMesh, VectorKeyframeTrack,
 } from 'three';
 import { toQuaternion } from './api';
 import { GLTFExporter } from 'three/addons/exporters/GLTFExporter.js';
@@ -55,19 +55,30 @@ export async function motionToGlb(info: Info, motion: Motion): Promise<ArrayBuff
   skinnedCapsules(info, rig, bones);
 
   const T = motion.positions.length;
-  const times = Float32Array.from({ length: T }, (_, t) => t / motion.fps);
-  const tracks = [];
   const root = bones[info.parents.indexOf(-1)];
   root.position.set(...motion.root_positions[0]);
-  // tracks name their bones by uuid: a character's bone names may hold what three.js's track names reserve (mixamorig:Hips)
-  tracks.push(new VectorKeyframeTrack(`${root.uuid}.position`, times, motion.root_positions.flat()));
   const q = new Quaternion();
-  bones.forEach((bone, j) => {
+  const rotations = bones.map((_, j) => {
     const values = new Float32Array(T * 4);
     for (let t = 0; t < T; t++) toQuaternion(motion.rotations[t][j], q).toArray(values, t * 4);
-    tracks.push(new QuaternionKeyframeTrack(`${bone.uuid}.quaternion`, times, values));
+    return values;
   });
-  const clip = new AnimationClip('shot', (T - 1) / motion.fps, tracks);
+  return animatedGlb(scene, root, bones, motion.fps, Float32Array.from(motion.root_positions.flat()), rotations);
+}
+
+/**
+ * `scene` as a GLB with one clip, "shot", at `fps`: `root`'s translation per frame (`rootPositions`,
+ * [T * 3], in its parent's space) and each of `bones`' local rotation per frame (`rotations`, one
+ * [T * 4] x, y, z, w array per bone).
+ */
+export async function animatedGlb(scene: Object3D, root: Object3D, bones: Object3D[], fps: number,
+  rootPositions: Float32Array, rotations: Float32Array[]): Promise<ArrayBuffer> {
+  const T = rootPositions.length / 3;
+  const times = Float32Array.from({ length: T }, (_, t) => t / fps);
+  // tracks name their bones by uuid: a character's bone names may hold what three.js's track names reserve (mixamorig:Hips)
+  const tracks = [new VectorKeyframeTrack(`${root.uuid}.position`, times, rootPositions),
+    ...bones.map((bone, j) => new QuaternionKeyframeTrack(`${bone.uuid}.quaternion`, times, rotations[j]))];
+  const clip = new AnimationClip('shot', (T - 1) / fps, tracks);
   const result = await new GLTFExporter().parseAsync(scene, { binary: true, animations: [clip] });
   if (!(result instanceof ArrayBuffer)) throw new Error('GLB export: the exporter returned JSON, not binary');
   return result;

@@ -6,6 +6,11 @@ import { fail, openSession, redo, report, restEdit, undo } from './session';
 import { signals } from './signals';
 import { shownMesh, state } from './state';
 
+/** A file's name without its extension, made a name the server takes (letters, digits, '_', '-'; at most 64). */
+function fileStem(file: File, extension: RegExp, fallback: string): string {
+  return file.name.replace(extension, '').replace(/[^A-Za-z0-9_-]/g, '_').replace(/^[^A-Za-z0-9]+/, '').slice(0, 64) || fallback;
+}
+
 function download(blob: Blob, name: string): void {
   const url = URL.createObjectURL(blob);
   const a = document.createElement('a');
@@ -59,7 +64,7 @@ function initProjects(): void {
       const source = file.name.slice(-64);
       if (/\.(glb|gltf)$/i.test(file.name)) {  // its skin's skeleton goes to the server, its mesh is drawn here
         const bytes = await file.arrayBuffer();
-        const name = file.name.replace(/\.(glb|gltf)$/i, '').replace(/[^A-Za-z0-9_-]/g, '_').replace(/^[^A-Za-z0-9]+/, '').slice(0, 64) || 'character';
+        const name = fileStem(file, /\.(glb|gltf)$/i, 'character');
         const { character, nodes } = await api.characterFromGltf(name, bytes);
         const s = await api.newSession(30, { ...character, source });
         state.characterMesh = await CharacterMesh.load(bytes, nodes, (await api.sessionInfo(s.id)).joints);
@@ -108,7 +113,7 @@ export function initMenubar(): void {
     const file = input.files?.[0];
     input.value = '';
     if (!file) return;
-    const take = file.name.replace(/\.bvh$/i, '').replace(/[^A-Za-z0-9_-]/g, '_').replace(/^[^A-Za-z0-9]+/, '').slice(0, 64) || 'take';
+    const take = fileStem(file, /\.bvh$/i, 'take');
     const text = await file.text();
     await restEdit((id) => api.importTake(id, take, text), `import the take '${take}'`, `imported take '${take}': pick its frame under Keyframe`);
   });

@@ -18,7 +18,6 @@ import { shownMesh, state, type Info, type Vec3 } from './state';
 const SELECTED = new Color(0xff9f1c);
 const CONTACT = new Color(0x3ddc84);
 
-/** Whether WebGL runs on the CPU (SwiftShader, llvmpipe): multisampling there costs more than it gives. */
 /** Take a group out of the scene and free its GPU buffers and materials. */
 function disposeGroup(scene: Scene, group: Object3D): void {
   scene.remove(group);
@@ -29,6 +28,7 @@ function disposeGroup(scene: Scene, group: Object3D): void {
   });
 }
 
+/** Whether WebGL runs on the CPU (SwiftShader, llvmpipe): multisampling there costs more than it gives. */
 function softwareWebGl(): boolean {
   const gl = document.createElement('canvas').getContext('webgl2');
   if (!gl) return true;
