@@ -76,7 +76,7 @@ def main() -> None:
     rig = _shot(model, 30)
     motion = rig.regenerate()
     transforms = motion.global_transforms()
-    out["curves_4"] = cpu_ms(lambda i: [rig.curve(j, motion, transforms=transforms) for j in CURVE_JOINTS], args.steps)
+    out["curves_4"] = cpu_ms(lambda i: rig.curves(CURVE_JOINTS, motion, transforms=transforms), args.steps)
     out["global_transforms"] = cpu_ms(lambda i: motion.global_transforms(), args.steps)
     if args.json:
         print(json.dumps(out))

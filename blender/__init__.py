@@ -2,13 +2,14 @@
 
 The add-on talks HTTP/JSON to the server on localhost (client.py); it never
 imports torch or betweener. Units and axes: convert.py. Modules:
-``rig`` (armature, poses, baking), ``curves`` (viewport curves),
+``rig`` (armature, poses, baking), ``rigify`` (a rig Rigify generated,
+keyed through its FK controls), ``curves`` (viewport curves),
 ``operators`` (the server calls), ``drag`` (the tool that drags curve
 points), ``panel`` (settings and sidebar). Their imports run one way, so
 that each layer loads and reads without the ones above it (layering.py
 checks this line by parsing, without bpy; this module imports them all):
 
-Layers (each imports only those before it): convert, client, rig, curves, operators, drag, panel
+Layers (each imports only those before it): convert, client, rig, rigify, curves, operators, drag, panel
 
 Graph edits: a depsgraph handler notices that the rig's action changed and
 schedules :func:`check_graph_edits`, which waits until no transform runs and

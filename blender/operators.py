@@ -18,7 +18,7 @@ import math
 import bpy
 from mathutils import Quaternion
 
-from . import client, curves, rig
+from . import client, curves, rig, rigify
 
 WAITING = "waiting for the server..."
 TAKE = "blender"      # the name of the action uploaded for editing mode
@@ -67,6 +67,8 @@ def apply_result(result: dict) -> None:
     keyframes = [k["frame"] for k in state["project"]["keyframes"]]
     rotation = {(c["frame"], c["joint"]) for c in state["project"]["constraints"] if "rotation" in c}
     rig.bake(obj, props, scene, result["motion"], keyframes, rotation)
+    if props.control_rig is not None:
+        rigify.follow(props.control_rig, obj, scene)
     curves.store(obj, result["curves"])
     for area in context.screen.areas if context.screen else ():
         area.tag_redraw()
@@ -191,13 +193,18 @@ class BETWEENER_OT_setup(ServerOperator, bpy.types.Operator):
                                         ("BIND", "Bind selected", "Bind the active armature by bone names"),
                                         ("CHARACTER", "Bind as character",
                                          "Bind the active armature, any humanoid skeleton, as a character: the "
-                                         "server maps the model's joints onto its bones and animates them all")],
+                                         "server maps the model's joints onto its bones and animates them all "
+                                         "(a rig Rigify generated: through its metarig, and its FK controls "
+                                         "are keyed to follow)")],
                                  default="CREATE")
 
     def plan(self, context):
         mode, target = self.mode, context.active_object
         if mode != "CREATE" and (target is None or target.type != "ARMATURE"):
             raise ValueError("armature: select the armature to bind first")
+        control_name = ""
+        if mode == "CHARACTER" and rigify.is_generated(target):  # animated through its metarig
+            control_name, target = target.name, rigify.metarig_of(target)
         target_name = target.name if mode != "CREATE" else ""
         frames = rig.shot_frames(context.scene)
         # a character: the armature's rest pose as a BVH in its own space (Z up, meters)
@@ -221,6 +228,7 @@ class BETWEENER_OT_setup(ServerOperator, bpy.types.Operator):
             rest = info["character"]["rest"] if "character" in info else first
             props.rest_json = json.dumps({"root_position": rest["root_position"], "rotations": rest["rotations"]})
             scene.render.fps, scene.render.fps_base = round(info["fps"]), 1.0
+            props.control_rig = bpy.data.objects[control_name] if control_name else None
             if mode == "CREATE":
                 obj = rig.create_armature(context, props)
             elif mode == "CHARACTER":  # its joints are its bones
@@ -264,6 +272,8 @@ class BETWEENER_OT_key_pose(ServerOperator, bpy.types.Operator):
         obj = props.armature
         if obj is None:
             raise ValueError("armature: none is set up (press Set up in the Betweener panel)")
+        if props.control_rig is not None:  # the pose the artist set on the generated rig's controls
+            rigify.pull(props.control_rig, obj)
         # re-keying over a generated key keeps its BREAKDOWN type in Blender, so the type is set here
         rig.key_pose(obj, props, scene.frame_current)
         return regenerate_plan(context)

@@ -50,6 +50,9 @@ class BetweenerSettings(bpy.types.PropertyGroup):
     skeleton_json: StringProperty(description="The model's skeleton, /api/info")
     rest_json: StringProperty(description="The model's neutral pose (a request keyframe)")
     armature: PointerProperty(type=bpy.types.Object, name="Armature", poll=_is_armature)
+    control_rig: PointerProperty(type=bpy.types.Object, name="Control rig", poll=_is_armature,
+                                 description="A rig Rigify generated from the armature (its metarig): keyed "
+                                             "through its FK controls after every bake (rigify.py)")
     rest_pose: EnumProperty(
         name="Rest pose", default="NEUTRAL",
         items=[("NEUTRAL", "Neutral pose", "The armature's rest pose is the model's neutral pose "
@@ -100,6 +103,8 @@ class BETWEENER_PT_panel(bpy.types.Panel):
         obj = props.armature
         layout.label(text=f"{obj.name}: frames {context.scene.frame_start}-{context.scene.frame_end}",
                      icon="OUTLINER_OB_ARMATURE")
+        if props.control_rig is not None:
+            layout.label(text=f"{props.control_rig.name} follows through its FK controls", icon="CON_ARMATURE")
         layout.prop(props, "show_mapping", icon="TRIA_DOWN" if props.show_mapping else "TRIA_RIGHT")
         if props.show_mapping:
             box = layout.box()

@@ -15,9 +15,20 @@ if ! "$PYTHON" -c 'import sys; sys.exit(sys.version_info < (3, 11))'; then
   echo "error: betweener needs Python 3.11 or newer (found $("$PYTHON" --version 2>&1)); set PYTHON=..." >&2
   exit 1
 fi
+# pip keeps no wheel cache: torch's CUDA wheels would take their size twice on disk
+export PIP_NO_CACHE_DIR=1
+need_disk() {  # need_disk GB WHAT: stop early, in words, where pip would fail half way with ENOSPC
+  local free_gb
+  free_gb=$(df -Pk . "${TMPDIR:-/tmp}" | awk 'NR > 1 { print int($4 / 1048576) }' | sort -n | head -1)
+  if [ "$free_gb" -lt "$1" ]; then
+    echo "error: $2 needs about $1 GB of free disk (here and in ${TMPDIR:-/tmp}); $free_gb GB is free" >&2
+    exit 1
+  fi
+}
 stamp=.venv/.betweener-installed
 want=$(cat pyproject.toml | sha256sum | cut -d' ' -f1)
 if ! { [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ] && .venv/bin/python -c 'import betweener' 2>/dev/null; }; then
+  [ -f "$stamp" ] || need_disk 8 ".venv (torch from PyPI comes with its CUDA libraries, 5.7 GB installed)"
   [ -x .venv/bin/python ] || "$PYTHON" -m venv .venv
   .venv/bin/python -m pip install --quiet --upgrade pip
   # torch comes from PyPI (the only index reachable here); its CUDA wheels also run on CPU.
@@ -35,6 +46,7 @@ if [ "${1:-}" = "--blender" ] || [ "${1:-}" = "--browser" ]; then
       echo "error: bpy $bpy_version needs Python 3.11 (found $("$PYTHON" --version 2>&1)); set PYTHON=..." >&2
       exit 1
     fi
+    need_disk 3 ".venv-blender (bpy, 1.6 GB installed)"
     [ -x .venv-blender/bin/python ] || "$PYTHON" -m venv .venv-blender
     .venv-blender/bin/python -m pip install --quiet --upgrade pip
     .venv-blender/bin/python -m pip install --quiet "bpy==$bpy_version"

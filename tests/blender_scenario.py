@@ -17,6 +17,7 @@ import json
 import math
 import os
 import sys
+import time
 import traceback
 
 import bpy
@@ -110,6 +111,7 @@ def as_character(addon):
                            "fcurves": len(obj.animation_data.action.fcurves), "max_fk_error_m": err,
                            "moved_m": (target - before).length, "distance_m": (after - target).length,
                            "status": props.status}
+    generated_rig(addon, obj)
     # a Mixamo-named armature as Blender's BVH importer makes it (Y-up cm file, bones rolled by the importer)
     bpy.ops.import_anim.bvh(filepath=os.environ["BETWEENER_MIXAMO"], global_scale=0.01)
     mixamo = bpy.context.active_object
@@ -120,6 +122,96 @@ def as_character(addon):
     bpy.ops.betweener.set_position(bone="mixamorig:RightHand", frame=12, location=target)
     report["mixamo"] = {"armature": props.armature.name, "bones": len(mixamo.data.bones), "status": props.status,
                         "distance_m": (joint_world(mixamo, "mixamorig:RightHand", 12) - target).length}
+
+
+def deform_error(addon, rig, motion, frames) -> dict:
+    """How far the generated rig's deform bones are from the server's motion over ``frames``
+    (shot frames): the worst head of any DEF bone, and that of the middle of the neck (the one
+    joint Rigify's bendy neck places by itself), in m."""
+    scene = bpy.context.scene
+    worst, neck, where = 0.0, 0.0, ""
+    for t in frames:
+        scene.frame_set(FIRST + t)
+        for j, bone in enumerate(motion["joints"]):
+            pb = rig.pose.bones.get(f"DEF-{bone}")
+            if pb is not None:
+                d = (rig.matrix_world @ pb.head - addon.rig.world_point(scene.betweener.armature, motion["positions"][t][j])).length
+                if bone == "spine.005":
+                    neck = max(neck, d)
+                elif d > worst:
+                    worst, where = d, f"{bone}@{t}"
+    return {"max_def_error_m": worst, "worst": where, "neck_middle_error_m": neck}
+
+
+def generated_rig(addon, metarig):
+    """The rig Rigify generates from the metarig, bound as a character: the metarig becomes the
+    character and the rig's FK controls are keyed to follow; its deform bones where the server's
+    motion puts the joints, a hand constraint met on them, a pose set on its controls keyed by
+    Key pose; then a rig with a tweak moved off its deform bone, refused."""
+    scene, props = bpy.context.scene, bpy.context.scene.betweener
+    # as an artist starts: a metarig fresh from Rigify, the rig generated from it, then bound
+    bpy.ops.object.armature_human_metarig_add()
+    metarig = bpy.context.active_object
+    metarig.location = (0.5, 0.2, 0.0)
+    started = time.perf_counter()
+    bpy.ops.pose.rigify_generate()
+    generate_s = time.perf_counter() - started
+    rig = bpy.context.active_object
+    rig.location = metarig.location  # Rigify places the rig at the world origin; it follows in world space
+    bpy.ops.object.mode_set(mode="OBJECT")
+    started = time.perf_counter()
+    bpy.ops.betweener.setup(mode="CHARACTER")
+    setup_s = time.perf_counter() - started
+    server = addon.client.Server(URL)
+    motion = server.get(f"/api/sessions/{props.session_id}/motion")
+    keyed = sorted({fc.data_path.split('"')[1] for fc in rig.animation_data.action.fcurves})
+    frames = list(range(0, LAST - FIRST + 1, 3))
+    result = {"bound": props.armature.name, "metarig": metarig.name, "follows": props.control_rig.name if props.control_rig else None,
+              "keyed_bones": keyed, "generate_s": generate_s, "setup_s": setup_s,
+              "rig_fcurves": len(rig.animation_data.action.fcurves), "status": props.status,
+              **deform_error(addon, rig, motion, frames)}
+    frame = 18
+    scene.frame_set(frame)
+    before = rig.matrix_world @ rig.pose.bones["DEF-hand.L"].head
+    target = before + Vector((0.15, -0.2, 0.25))
+    bpy.ops.betweener.set_position(bone="hand.L", frame=frame, location=target)
+    scene.frame_set(frame)
+    result["hand_moved_m"] = (target - before).length
+    result["hand_distance_m"] = (rig.matrix_world @ rig.pose.bones["DEF-hand.L"].head - target).length
+    motion = server.get(f"/api/sessions/{props.session_id}/motion")
+    result["after_drag"] = deform_error(addon, rig, motion, frames)
+    # Key pose on a frame whose controls are as the bake left them changes nothing
+    scene.frame_set(5)
+    still = {b.name: rig.matrix_world @ b.head for b in rig.pose.bones if b.name.startswith("DEF-")}
+    bpy.ops.betweener.key_pose()
+    scene.frame_set(5)
+    result["key_unchanged_m"] = max((rig.matrix_world @ rig.pose.bones[b].head - p).length for b, p in still.items())
+    # a pose set on the controls (the left forearm bent, the head turned) keyed with Key pose
+    frame = 10
+    scene.frame_set(frame)
+    unposed = rig.matrix_world @ rig.pose.bones["DEF-hand.L"].head
+    rig.pose.bones["forearm_fk.L"].rotation_quaternion = Quaternion((1, 0, 0), 0.8) @ rig.pose.bones["forearm_fk.L"].rotation_quaternion
+    rig.pose.bones["head"].rotation_quaternion = Quaternion((0, 0, 1), 0.5) @ rig.pose.bones["head"].rotation_quaternion
+    bpy.context.view_layer.update()
+    posed = {b: rig.matrix_world @ rig.pose.bones[b].head for b in ("DEF-hand.L", "DEF-spine.006", "DEF-forearm.L")}
+    head_tail = rig.matrix_world @ rig.pose.bones["DEF-spine.006"].tail
+    bpy.ops.betweener.key_pose()
+    scene.frame_set(frame)
+    result["key_pose_errors_m"] = {**{b: (rig.matrix_world @ rig.pose.bones[b].head - p).length for b, p in posed.items()},
+                                   "DEF-spine.006 tail": (rig.matrix_world @ rig.pose.bones["DEF-spine.006"].tail - head_tail).length}
+    result["key_pose_moved_m"] = (posed["DEF-hand.L"] - unposed).length
+    result["status_after"] = props.status
+    # a tweak built away from its deform bone, as Rigify builds them from a posed metarig: refused
+    bpy.context.view_layer.objects.active = rig
+    bpy.ops.object.mode_set(mode="EDIT")
+    rig.data.edit_bones["foot_tweak.L"].translate(Vector((0.0, 0.3, 0.0)))
+    bpy.ops.object.mode_set(mode="OBJECT")
+    try:
+        bpy.ops.betweener.setup(mode="CHARACTER")
+        result["refused"] = ""
+    except RuntimeError as e:
+        result["refused"] = str(e)
+    report["generated_rig"] = result
 
 
 def main():

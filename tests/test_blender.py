@@ -204,13 +204,28 @@ def test_addon_binds_any_humanoid_armature_as_a_character(blender_python, server
     """Issue 19: "Bind as character" on Rigify's human metarig, generated in the headless Blender by
     the Rigify add-on: the server maps the model's joints onto its 159 bones, every bone is keyed,
     Blender's evaluation of the keys puts each bone's head where the server's motion does, and a
-    hand constraint is met on the metarig's own hand; then the same for a Mixamo-named armature
-    that Blender's BVH importer made."""
+    hand constraint is met on the metarig's own hand. Then the rig Rigify generates from a fresh
+    metarig, bound as a character: the metarig is the character and the rig's FK controls are keyed
+    to follow (only controls keyed); its deform bones sit where the server's motion puts the joints
+    (the neck's middle, which Rigify's bendy neck places itself, within 5 mm), a hand constraint is
+    met on DEF-hand.L, and a pose set on the controls and keyed with Key pose comes back as set. A
+    rig generated from the posed metarig is refused in words. Then the same as the first for a
+    Mixamo-named armature that Blender's BVH importer made."""
     r = _run_scenario(blender_python, server, tmp_path, "character")
     c = r["character"]
     assert c["status"] == "" and c["bones"] == c["joints"] == 159
     assert c["fcurves"] == 159 * 4 + 3
     assert c["max_fk_error_m"] < 1e-4
     assert c["moved_m"] > 0.3 and c["distance_m"] < 1e-3
+    g = r["generated_rig"]
+    assert g["bound"] == g["metarig"] and g["follows"] and g["status"] == g["status_after"] == ""
+    assert {"torso", "spine_fk", "thigh_fk.L", "hand_fk.R", "head"} <= set(g["keyed_bones"])
+    assert not [b for b in g["keyed_bones"] if b.startswith(("DEF-", "ORG-", "MCH-"))]
+    assert g["max_def_error_m"] < 1e-4 and g["after_drag"]["max_def_error_m"] < 1e-4
+    assert g["neck_middle_error_m"] < 5e-3 and g["after_drag"]["neck_middle_error_m"] < 5e-3
+    assert g["hand_moved_m"] > 0.3 and g["hand_distance_m"] < 1e-3
+    assert g["key_unchanged_m"] < 1e-4
+    assert g["key_pose_moved_m"] > 0.1 and max(g["key_pose_errors_m"].values()) < 1e-4
+    assert "DEF-foot.L (its foot_tweak.L)" in g["refused"] and "generate the rig again" in g["refused"]
     m = r["mixamo"]
     assert m["status"] == "" and m["bones"] == 65 and m["distance_m"] < 1e-3

@@ -7,6 +7,7 @@ package bvhtools (MIT): one Mixamo-style with bones along x in its zero pose (re
 frame), one Rigify-style in meters without hands or toes.
 """
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -454,8 +455,23 @@ def test_a_gltf_skin_is_a_character(inbetweener, tmp_path):
         r = client.post("/api/characters/gltf?name=hero", content=data)
         assert r.status_code == 200, r.text
         assert r.json()["nodes"] == order_nodes and r.json()["character"]["rest"] == "first"
+        digest = r.json()["character"]["gltf"]
+        assert digest == hashlib.sha256(data).hexdigest(), "the file is kept by its SHA-256"
+        assert client.get(f"/api/characters/gltf/{digest}").content == data
+        assert client.get(f"/api/characters/gltf/{digest}/nodes").json() == {"nodes": r.json()["nodes"]}
+        assert client.get(f"/api/characters/gltf/{'0' * 64}/nodes").status_code == 404
         session = client.post("/api/sessions", json={"frames": 20, "character": r.json()["character"]})
         assert session.status_code == 201, session.text
-        assert client.get(f"/api/sessions/{session.json()['id']}/info").json()["joints"] == list(glb.skeleton.joints)
+        sid = session.json()["id"]
+        assert client.get(f"/api/sessions/{sid}/info").json()["joints"] == list(glb.skeleton.joints)
+        assert client.get(f"/api/sessions/{sid}/info").json()["character"]["gltf"] == digest
+        # a project on it keeps the file's name: reopened, the editor fetches its mesh by it
+        assert client.put("/api/projects/hero-shot", json={"session": sid}).status_code == 200
+        reopened = client.post("/api/sessions", json={"project": "hero-shot"})
+        assert reopened.status_code == 201, reopened.text
+        assert client.get(f"/api/sessions/{reopened.json()['id']}/info").json()["character"]["gltf"] == digest
+        assert client.get(f"/api/characters/gltf/{'0' * 64}").status_code == 404
+        assert client.get("/api/characters/gltf/..%2Fhero-shot.json").status_code in (400, 404)
+        assert client.get("/api/characters/gltf/ABC").status_code == 400
         r = client.post("/api/characters/gltf?name=hero", content=no_skin)
         assert r.status_code == 422 and "a character needs a skinned mesh" in r.json()["detail"]

@@ -67,9 +67,19 @@ def test_a_planted_span_holds_its_foot_still_and_leaves_the_rest_alone():
     assert torch.equal(lowered, root)                                      # all in reach: the root stays
     before_rot, before = forward_kinematics(local, root, OFFSETS[None, None], PARENTS)
     after_rot, after = forward_kinematics(out, root, OFFSETS[None, None], PARENTS)
-    foot = after[0, 5:15, FOOT]
-    assert (foot - foot[0]).norm(dim=-1).max() < 1e-9                       # one place over the whole span
-    assert (before[0, 5:15, FOOT] - before[0, 5, FOOT]).norm(dim=-1).max() > 0.01  # where it slid before
+    hip = before[0, :, 1]
+    assert torch.equal(after[0, :, 1], hip)
+    # the network's own contact: the leg turns at the hip towards the span's one pin, the knee's
+    # bend (the ankle's distance from the hip) as it was
+    torch.testing.assert_close((after[0, :, FOOT] - hip).norm(dim=-1), (before[0, :, FOOT] - hip).norm(dim=-1),
+                               rtol=0, atol=1e-12)
+    pin = before[0, 5:15, FOOT].mean(0)  # the span's pin: where the network had the foot, on average
+    ray = torch.nn.functional.normalize(after[0, 5:15, FOOT] - hip[5:15], dim=-1)
+    towards = torch.nn.functional.normalize(pin - hip[5:15], dim=-1)
+    assert (ray - towards).norm(dim=-1).max() < 1e-9                        # every frame's leg points at it
+    slid = (before[0, 5:15, FOOT] - before[0, 5, FOOT])[:, [0, 2]].norm(dim=-1).max()
+    assert slid > 0.01                                                      # where it slid before
+    assert (after[0, 5:15, FOOT] - after[0, 5, FOOT])[:, [0, 2]].norm(dim=-1).max() < 0.25 * slid
     assert torch.equal(out[:, :, [0, 5]], local[:, :, [0, 5]])             # root and spine untouched
     assert torch.allclose(after_rot[0, :, FOOT], before_rot[0, :, FOOT], atol=1e-12)  # the foot keeps its turn
     assert torch.equal(out[0, :2], local[0, :2])                            # far from the span (blend 3): as it was

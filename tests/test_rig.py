@@ -236,7 +236,7 @@ def test_curves_are_the_generated_trajectory(model):
     rig.set_constraint(7, hand, "position", [0.3, 1.2, 0.4])
     rig.set_constraint(9, hand, "rotation", [1.0, 0.0, 0.0, 0.0])
     m = rig.regenerate()
-    c = rig.curve(hand, m)
+    c = rig.curves([hand], m)[hand]
     grot, gpos = m.global_transforms()
     j = rig.skeleton.index(hand)
     np.testing.assert_allclose(c["positions"], gpos[:, j])
@@ -245,7 +245,7 @@ def test_curves_are_the_generated_trajectory(model):
     assert c["constrained"] == {"position": [7], "rotation": [9], "contact": []}
     assert c["keyframes"] == [0, 23]
     with pytest.raises(RequestError, match="joint"):
-        rig.curve("Tail")
+        rig.curves(["Tail"])
 
 
 @pytest.mark.parametrize("order", ["ZXY", "XYZ", "YZX"])
@@ -262,6 +262,26 @@ def test_continuous_euler_has_no_jumps(order):
     assert np.abs(np.diff(e, axis=0)).max() < 0.2  # 0.03 rad per step: no 2 pi (or pi) jumps
 
 
+def test_continuous_euler_is_the_nearest_triple_frame_by_frame():
+    # the batched form (branch, then turns) against its definition: each frame's triple the one
+    # nearest to the frame before (request.nearest_euler), curve by curve
+    from betweener.core.rotations import axis_angle_to_matrix, matrix_to_euler
+    from betweener.rig.request import nearest_euler
+
+    g = torch.Generator().manual_seed(3)
+    R = axis_angle_to_matrix(torch.cumsum(0.6 * torch.randn(80, 4, 3, generator=g, dtype=torch.float64), 0))
+    e = continuous_euler(R, "ZXY")
+    assert e.shape == (80, 4, 3)
+    for n in range(4):
+        angles = matrix_to_euler(R[:, n].contiguous(), "ZXY").numpy()
+        want = [angles[0]]
+        for t in range(1, 80):
+            want.append(nearest_euler(angles[t], want[-1]))
+        np.testing.assert_allclose(e[:, n], np.array(want), atol=1e-12, rtol=0)
+    half = math.pi / 2  # both triples of (0, pi/2, 0) are pi from this reference: the first wins
+    assert nearest_euler(np.array([0.0, half, 0.0]), np.full(3, half)).tolist() == [0.0, half, 0.0]
+
+
 def test_a_new_shot_starts_from_the_models_neutral_pose(model):
     pose = {"rotations": [[0.0, 1.0, 0.0, 0.0]] + [[1.0, 0.0, 0.0, 0.0]] * (model.skeleton.num_joints - 1),
             "root_position": [0.0, 0.9, 0.0]}
@@ -273,13 +293,13 @@ def test_a_new_shot_starts_from_the_models_neutral_pose(model):
 
 def test_the_rig_meets_a_dragged_constraint_exactly_by_default(model):
     rig = Rig.new(model, frames=30)
-    before = np.array(rig.curve("Hand_L")["positions"])
+    before = np.array(rig.curves(["Hand_L"])["Hand_L"]["positions"])
     target = (before[12] + [0.0, 0.15, 0.1]).tolist()
     rig.set_constraint(12, "Hand_L", "position", target)
-    after = np.array(rig.curve("Hand_L")["positions"])
+    after = np.array(rig.curves(["Hand_L"])["Hand_L"]["positions"])
     assert np.linalg.norm(after[12] - target) < 1e-3
     rig.exact = False  # the network alone (a tiny untrained one here) stays far from it
-    assert np.linalg.norm(np.array(rig.curve("Hand_L")["positions"])[12] - target) > 0.01
+    assert np.linalg.norm(np.array(rig.curves(["Hand_L"])["Hand_L"]["positions"])[12] - target) > 0.01
 
 
 def test_an_area_of_influence_is_kept_by_drags_and_dropped_with_its_constraint(model):

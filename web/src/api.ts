@@ -39,7 +39,7 @@ export function apiToken(): string {
   return token;
 }
 
-async function call<T>(method: string, path: string, body?: unknown, raw = false): Promise<T> {
+async function send(method: string, path: string, body?: unknown, raw = false): Promise<Response> {
   const init: RequestInit = { method, headers: { Authorization: `Bearer ${apiToken()}` } };
   if (body !== undefined) {
     init.body = raw ? (body as string | ArrayBuffer) : JSON.stringify(body);
@@ -57,7 +57,11 @@ async function call<T>(method: string, path: string, body?: unknown, raw = false
     }
     throw new ApiError(response.status, detail, `${method} ${path}`);
   }
-  return (await response.json()) as T;
+  return response;
+}
+
+async function call<T>(method: string, path: string, body?: unknown, raw = false): Promise<T> {
+  return (await (await send(method, path, body, raw)).json()) as T;
 }
 
 const session = (id: string) => `/api/sessions/${encodeURIComponent(id)}`;
@@ -70,6 +74,10 @@ export const api = {
   /** A glTF/GLB character (the file's bytes) as newSession takes it, and the file's node of each of its joints. */
   characterFromGltf: (name: string, glb: ArrayBuffer) =>
     call<{ character: CharacterFile; nodes: number[] }>('POST', `/api/characters/gltf?name=${encodeURIComponent(name)}`, glb, true),
+  /** A glTF character's file as the server keeps it for projects (CharacterFile.gltf, its SHA-256). */
+  characterGltf: async (digest: string) => (await send('GET', `/api/characters/gltf/${encodeURIComponent(digest)}`)).arrayBuffer(),
+  /** The node of each joint of a kept glTF character's file (as characterFromGltf answers them). */
+  characterGltfNodes: (digest: string) => call<{ nodes: number[] }>('GET', `/api/characters/gltf/${encodeURIComponent(digest)}/nodes`),
   /** The skeleton a session animates (the server's, or its character's). */
   sessionInfo: (id: string) => call<Info>('GET', `${session(id)}/info`),
   /** The character a session animates, with its file's text (null on the server's skeleton). */
@@ -117,21 +125,50 @@ export interface LiveReply {
 }
 
 /**
- * The session's live channel. Edits go out the moment they happen (never waiting for a
- * reply): the server drops the stale ones and answers the newest, so the newest reply is
- * always the one to show.
+ * What a drag's edit changes (its op, drag id and slot), as the server's live.py `_drag_key` has
+ * it; null for any other edit. Of two edits with the same key, the later one sets everything the
+ * earlier one did, so the earlier one need not be applied at all.
+ */
+function dragKey(e: LiveEdit): string | null {
+  if (!('drag' in e) || !e.drag) return null;
+  if (e.op === 'set_constraint') {
+    const kind = e.position ? 'position' : e.rotation ? 'rotation' : 'contact';
+    return JSON.stringify([e.op, e.drag, e.frame, e.joint, kind]);
+  }
+  return e.op === 'set_keyframe' ? JSON.stringify([e.op, e.drag, e.frame]) : null;
+}
+
+interface Outgoing {
+  seq: number;
+  text: string;
+}
+
+/**
+ * The session's live channel. An edit goes out the moment it happens, except a drag's edit while
+ * an earlier one is still being computed: that one is held in the page, a newer edit of the same
+ * drag replaces it, and it goes out when the reply comes. So the server computes the drag's newest
+ * position at once instead of first parsing the positions it has already been overtaken by, and
+ * an edit's time on the wire is its time being answered. The server also drops stale edits that
+ * reach it together and answers the newest, so the newest reply is always the one to show.
  */
 export class Live {
   private socket: WebSocket | null = null;
   private seq = 0;
   private queue: string[] = [];
+  /** A drag's edit waiting for the reply to the edit before it (see the class comment). */
+  private held: (Outgoing & { key: string }) | null = null;
+  /** The newest edit given to `send`, held or sent. */
   lastSent = 0;
+  /** The newest edit on the wire. */
+  private lastTransmitted = 0;
   lastAnswered = 0;
 
   constructor(
     private readonly sessionId: string,
     private readonly onReply: (reply: LiveReply, final: boolean) => void,
     private readonly onClosed: (reason: string) => void,
+    /** Called as each edit goes out on the wire (its `seq`). */
+    private readonly onTransmit: (seq: number) => void = () => {},
   ) {
     this.open();
   }
@@ -147,6 +184,8 @@ export class Live {
     };
     socket.onmessage = (event) => {
       const reply = JSON.parse(event.data as string) as LiveReply;
+      // the edits on the wire are answered (a reply without a seq answers one that could not be read)
+      if (reply.seq === null || reply.seq >= this.lastTransmitted) this.release();
       // an error is worth showing even when a newer motion has overtaken it
       if (!reply.error && reply.seq !== null && reply.seq < this.lastAnswered) return;
       if (reply.seq !== null) this.lastAnswered = Math.max(this.lastAnswered, reply.seq);
@@ -155,23 +194,49 @@ export class Live {
     socket.onclose = (event) => {
       if (this.socket === socket) {
         this.socket = null;
-        // nothing sent so far will be answered; the next edit opens a new connection
-        this.lastAnswered = this.lastSent;
+        // nothing on the wire will be answered; an edit held goes out on a new connection
+        this.lastAnswered = this.lastTransmitted;
         this.onClosed(event.reason || `live connection closed (${event.code})`);
+        this.release();
       }
     };
+  }
+
+  /** The `seq` that the next `send` gives its edit. */
+  get nextSeq(): number {
+    return this.seq + 1;
   }
 
   send(edit: LiveEdit, curves: string[]): number {
     const seq = ++this.seq;
     this.lastSent = seq;
-    const text = JSON.stringify({ edit: { seq, ...edit }, curves });
-    if (this.socket && this.socket.readyState === WebSocket.OPEN) this.socket.send(text);
+    const out = { seq, text: JSON.stringify({ edit: { seq, ...edit }, curves }) };
+    const key = dragKey(edit);
+    if (key !== null && this.lastTransmitted > this.lastAnswered) {
+      if (this.held?.key !== key) this.release();  // another drag's edit goes out first, in order
+      this.held = { ...out, key };  // one of the same drag is replaced: it need not be applied
+      return seq;
+    }
+    this.release();
+    this.transmit(out);
+    return seq;
+  }
+
+  /** The held edit, if any, goes out now. */
+  private release(): void {
+    const held = this.held;
+    this.held = null;
+    if (held) this.transmit(held);
+  }
+
+  private transmit(out: Outgoing): void {
+    this.lastTransmitted = out.seq;
+    if (this.socket && this.socket.readyState === WebSocket.OPEN) this.socket.send(out.text);
     else {
-      this.queue.push(text);
+      this.queue.push(out.text);
       if (!this.socket) this.open();
     }
-    return seq;
+    this.onTransmit(out.seq);
   }
 
   /** Edits sent that no reply has covered yet. */

@@ -21,9 +21,13 @@ export class CharacterMesh {
   private readonly above: Matrix4;
   private readonly rootScale: Vector3;
 
-  private constructor(group: Object3D, joints: string[], bones: Object3D[]) {
+  /** The SHA-256 by which the server keeps the file (CharacterFile.gltf). */
+  readonly digest: string | null;
+
+  private constructor(group: Object3D, joints: string[], bones: Object3D[], digest: string | null) {
     this.group = group;
     this.joints = joints;
+    this.digest = digest;
     this.bones = bones;
     group.updateMatrixWorld(true);
     const root = bones[0];
@@ -34,10 +38,10 @@ export class CharacterMesh {
   }
 
   /** The mesh of a GLB (`data`) whose skin joints are the nodes `nodes`, in the order of `joints`. */
-  static async load(data: ArrayBuffer, nodes: number[], joints: string[]): Promise<CharacterMesh> {
+  static async load(data: ArrayBuffer, nodes: number[], joints: string[], digest: string | null = null): Promise<CharacterMesh> {
     const gltf = await new GLTFLoader().parseAsync(data, '');
     const bones = await Promise.all(nodes.map((n) => gltf.parser.getDependency('node', n) as Promise<Object3D>));
-    return new CharacterMesh(gltf.scene, joints, bones);
+    return new CharacterMesh(gltf.scene, joints, bones, digest);
   }
 
   /** Pose the bones: local rotations [J] (the root's in the world) and the root's world position. */

@@ -61,7 +61,9 @@ export class GraphEditor {
 
   constructor(private readonly section: HTMLElement) {
     this.canvas = section.querySelector('canvas')!;
-    this.ctx = this.canvas.getContext('2d')!;
+    // rasterised on the CPU (willReadFrequently): without a GPU, Chromium's accelerated 2D canvas
+    // goes through software WebGL, which costs a drag's frames more than drawing this small canvas
+    this.ctx = this.canvas.getContext('2d', { willReadFrequently: true })!;
     this.jointSelect = section.querySelector('[data-testid=graph-joint]')!;
     this.rootToggle = section.querySelector('[data-testid=graph-root]')!;
     this.listen();

@@ -67,7 +67,7 @@ function initProjects(): void {
         const name = fileStem(file, /\.(glb|gltf)$/i, 'character');
         const { character, nodes } = await api.characterFromGltf(name, bytes);
         const s = await api.newSession(30, { ...character, source });
-        state.characterMesh = await CharacterMesh.load(bytes, nodes, (await api.sessionInfo(s.id)).joints);
+        state.characterMesh = await CharacterMesh.load(bytes, nodes, (await api.sessionInfo(s.id)).joints, character.gltf);
         await openSession(s);
       } else {
         state.characterMesh = null;

@@ -68,11 +68,6 @@ export class Posing {
     return this.drag !== null;
   }
 
-  /** A sphere, a joint or the gizmo is being dragged. */
-  get dragging(): boolean {
-    return !!this.drag?.moved || !!this.gizmoDrag;
-  }
-
   // ---- keyframe posing with the gizmo ---------------------------------------------------------
 
   /** The keyframe at the current frame, as being edited if it is. */

@@ -1,5 +1,6 @@
 import { ApiError, api, Live, type LiveEdit, type LiveReply } from './api';
-import { editSent, replyReceived } from './latency';
+import { CharacterMesh } from './character-mesh';
+import { editQueued, editSent, replyReceived } from './latency';
 import { plainError } from './messages';
 import { signals } from './signals';
 import { MAX_CURVES, boneFor, frames, state, type Info, type SessionState } from './state';
@@ -100,9 +101,9 @@ function scheduleRefresh(): void {
 /** Send one live edit at once; the newest reply wins (see Live). */
 export function edit(e: LiveEdit): void {
   if (!live) return;
+  if ('drag' in e && e.drag) editQueued(live.nextSeq);  // before send, which may transmit it at once
   const seq = live.send(e, curveRequest());
   editActions.set(seq, ACTIONS[e.op]);
-  if ('drag' in e && e.drag) editSent(seq);
   if (e.op !== 'regenerate') lastEditAt = performance.now();
   state.stats.editsSent++;
   state.stats.pending = live.pending;
@@ -196,6 +197,22 @@ export function useSkeleton(info: Info): void {
   state.selectedJoint = state.curveJoints[0] ?? null;
 }
 
+/** The mesh of a session's glTF character, fetched from the server's projects folder where it is not
+ * the one loaded (a project reopened on it, a recovered session); none on other skeletons. A file the
+ * server no longer keeps leaves the skeleton drawn, and says so. */
+async function useCharacterMesh(info: Info): Promise<void> {
+  const digest = info.character?.gltf ?? null;
+  if (state.characterMesh?.digest === digest && digest) return;
+  state.characterMesh = null;
+  if (!digest) return;
+  try {
+    const [bytes, { nodes }] = await Promise.all([api.characterGltf(digest), api.characterGltfNodes(digest)]);
+    state.characterMesh = await CharacterMesh.load(bytes, nodes, info.joints, digest);
+  } catch (e) {
+    report(`The character's mesh could not be loaded (${e instanceof Error ? e.message : e}); its skeleton is drawn.`, true);
+  }
+}
+
 export async function openSession(s: SessionState): Promise<void> {
   const previous = state.session?.id;
   sessionStorage.setItem(SESSION_KEY, s.id);
@@ -207,9 +224,10 @@ export async function openSession(s: SessionState): Promise<void> {
   // a session may animate another skeleton than the last one (a character)
   const info = await api.sessionInfo(s.id);
   if (!state.info || JSON.stringify(info.joints) !== JSON.stringify(state.info.joints) || JSON.stringify(info.offsets) !== JSON.stringify(state.info.offsets)) useSkeleton(info);
+  await useCharacterMesh(info);
   live = new Live(s.id, onReply, (reason) => {
     if (state.session?.id === s.id) report(`Lost the live connection to the server (${reason}); the next edit reconnects.`, true);
-  });
+  }, editSent);
   await refreshAll(s);
   signals.sessionOpened.dispatch();
   signals.frameChanged.dispatch(0);

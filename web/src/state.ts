@@ -10,7 +10,7 @@ export interface Info {
   fps: number;
   feet: string[];
   /** Set when the server animates a character (betweener edit --character): its file, and which of its bones are the model's joints. */
-  character?: { source: string; unit: number; up: string; mapping: Record<string, string> };
+  character?: { source: string; unit: number; up: string; mapping: Record<string, string>; gltf?: string | null };
 }
 
 /** A character as a new session takes it (the server's request.CharacterFile): its BVH file's text; unit, up axis and mapping found when left out. */
@@ -20,6 +20,8 @@ export interface CharacterFile {
   unit?: number;
   up?: 'y' | 'z';
   rest?: 'zero' | 'first';
+  /** The SHA-256 by which the server keeps the glTF file the character was read from (its mesh). */
+  gltf?: string | null;
 }
 
 /** The bone that plays model joint `joint` (a model joint name, e.g. Hand_L): itself on the model's skeleton, its mapped bone on a character, or null. */

@@ -110,7 +110,9 @@ function drawHandles(ctx: CanvasRenderingContext2D, xOf: (f: number) => number, 
 
 /** Frame ticks, constraint and keyframe markers, the range being marked and the playhead. */
 function drawTrack(track: HTMLCanvasElement): void {
-  const ctx = track.getContext('2d')!;
+  // rasterised on the CPU (willReadFrequently): without a GPU, Chromium's accelerated 2D canvas
+  // goes through software WebGL, which costs a drag's frames more than drawing this small canvas
+  const ctx = track.getContext('2d', { willReadFrequently: true })!;
   const dpr = window.devicePixelRatio || 1;
   const w = track.clientWidth;
   const h = track.clientHeight;

@@ -158,12 +158,12 @@ export class Viewport {
     this.invalidate();
   }
 
+  // Only a change is drawn (a pointer move, a reply, the playhead): a frame drawn again unchanged
+  // takes the CPU that the server's regeneration needs when both share a machine.
   private loop(time: number): void {
     requestAnimationFrame((t) => this.loop(t));
     signals.animationFrame.dispatch(time);
-    // while the pointer holds a sphere, a point or the gizmo, every frame is drawn: replies and
-    // pointer moves arrive unsynchronised and each should show at the next frame
-    if (!this.dirty && !this.posing.dragging) return;
+    if (!this.dirty) return;
     this.dirty = false;
     this.adaptResolution(time);
     this.draw();

@@ -145,6 +145,7 @@ PLANT_SOFTNESS = 0.01
 STALL_STEP = 6
 STALL_DISTANCE = 1e-3
 GIVE = 1e-3
+LET_GO = 1.0                    # m^2: a planted foot's row in such a frame, against a limb's ~0.1: free
 DAMPING = 1e-9                  # added to the system's diagonal: rows that depend on the same joints
 MAX_STEP = 0.5                  # rad: the largest joint turn of one Gauss-Newton step
 ITERATIONS = 20                 # at most this many steps ...
@@ -541,7 +542,9 @@ def _solve_window(L, x, offsets, parents, frames, pt, pm, rt, rm, columns: _Colu
     changed = np.nonzero(rows.need | rows.need[np.maximum(parents, 0)])[0]   # turned, or a turned joint's child
     reach = columns.reach
     hard = softness[pf, pj] == 0                                             # (cp,): soft rows only shape the correction
-    shared = np.bincount(rows.row_frame, minlength=len(frames))[pf] > 3      # (cp,) more than one row in its frame
+    planted = ~hard                                                          # (cp,) the feet's rows, not constraints
+    constraints = np.bincount(pf[hard], minlength=len(frames)) + np.bincount(rf, minlength=len(frames))
+    shared = constraints[pf] > 1                                             # (cp,) another constraint in its frame
     whole = False                                                            # a step taken uncut (not shortened to MAX_STEP)
     for step in range(ITERATIONS):
         G, P = forward_kinematics(L[frames], x[frames], offsets, parents)
@@ -560,13 +563,16 @@ def _solve_window(L, x, offsets, parents, frames, pt, pm, rt, rm, columns: _Colu
         if (norm(e_pos[hard]) < POSITION_TOLERANCE).all() and (norm(e_rot) < ROTATION_TOLERANCE).all():
             break
         if step == STALL_STEP:
-            # constraints that share a frame and are still far off contradict each other (a chest
-            # turned one way, the head and a shoulder on it moved another): they are met in the
-            # least-squares sense, or their ever larger steps would stall every other frame's solve
-            stuck = hard & shared & (norm(e_pos) > STALL_DISTANCE)
-            give = np.isin(pf, pf[stuck]) & hard
-            hard = hard & ~give
-            diag[:3 * cp] += np.repeat(np.where(give, GIVE, 0.0), 3)
+            # a frame with a constraint still far off: first its planted feet let go (a root raised
+            # beyond the legs' reach lifts them), and constraints that share the frame contradict
+            # each other (a chest turned one way, the head and a shoulder on it moved another): they
+            # are met in the least-squares sense, or their ever larger steps would stall every other
+            # frame's solve
+            stuck = np.isin(pf, pf[hard & ~planted & (norm(e_pos) > STALL_DISTANCE)])
+            free = stuck & planted
+            give = stuck & ~planted & shared
+            hard = hard & ~free & ~give
+            diag[:3 * cp] += np.repeat(np.where(free, LET_GO, np.where(give, GIVE, 0.0)), 3)
         # a turn w of dof a moves joint j by w x (bone of a towards j)
         bone = (P[pf[:, None], rows.child] - P[pf[:, None], dofs[None]]) * rows.above[..., None]   # (cp, nd, 3)
         jac[:3 * cp, :3 * nd] = (-skew(bone)).transpose(0, 2, 1, 3).reshape(3 * cp, 3 * nd)

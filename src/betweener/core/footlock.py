@@ -8,6 +8,13 @@ knee turned in the plane of the leg, the foot keeping its own global
 orientation), blended in and out over ``blend`` frames beyond the span's
 ends so the leg does not snap.
 
+For a span of the network's own contacts the leg only turns at the hip, its
+knee keeping the bend the network gave it, to bring the foot as near its pin
+as that reaches: a full reach there made the knee swing to absorb every
+millimetre of the network's hip jitter along a nearly straight leg
+(validation, 200 windows, 5%: knee L2P 0.0120 -> 0.0189 m, mean jerk 1.72x
+-> 2.03x the mocap's). The user's marks are reached by the full two-bone IK.
+
 Where a span's pin lies:
 - a span that holds a keyframe frame is pinned where the keyframe puts the
   foot (keyframes are kept exactly, and the pin must not pull against them);
@@ -152,17 +159,27 @@ def lock_feet(local: torch.Tensor, root: torch.Tensor, offsets: torch.Tensor, pa
         out_root[i, :, 1] -= drop
         p_all = gpos[i].clone()
         p_all[..., 1] -= drop[:, None]
-        for foot, (wanted, amount, _) in pins.items():
+        for foot, (wanted, amount, marked) in pins.items():
             hip, knee = legs[foot]
             frames = (amount > 0).nonzero()[:, 0]
             p = p_all[frames]                                                             # (N, J, 3)
+            target = wanted[frames]
+            soft = ~_near(marked, blend)[frames]  # the network's own contacts: across the ground only
+            target[soft] = _turned(p[soft, hip], p[soft, foot], target[soft])
             new_hip, new_knee = two_bone_ik(grot[i, frames, hip], grot[i, frames, knee], p[:, hip], p[:, knee],
-                                            p[:, foot], wanted[frames])
+                                            p[:, foot], target)
             parent_rot = grot[i, frames, parents[hip]]
             out[i, frames, hip] = parent_rot.transpose(-1, -2) @ new_hip
             out[i, frames, knee] = new_hip.transpose(-1, -2) @ new_knee
             out[i, frames, foot] = new_knee.transpose(-1, -2) @ grot[i, frames, foot]  # the foot keeps its turn
     return out, out_root
+
+
+def _turned(hip: torch.Tensor, ankle: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Of each target (N, 3), the nearest point that the ankle (N, 3) reaches by turning its leg at
+    the hip (N, 3), the knee's bend unchanged: as far from the hip as the ankle is now, towards it."""
+    d = target - hip
+    return hip + d * ((ankle - hip).norm(dim=-1) / d.norm(dim=-1).clamp(min=1e-9))[:, None]
 
 
 def _near(marked: torch.Tensor, blend: int) -> torch.Tensor:

@@ -172,8 +172,10 @@ class CharacterInbetweener:
     ``mapping`` {model joint: character bone or None} defaults to :func:`find_mapping`'s.
     """
 
-    def __init__(self, inbetweener, character: Character, mapping: dict[str, str | None] | None = None):
+    def __init__(self, inbetweener, character: Character, mapping: dict[str, str | None] | None = None,
+                 gltf: str | None = None):
         self.inbetweener = inbetweener
+        self.gltf = gltf  # the kept glTF file the character was read from (request.CharacterFile.gltf)
         sk = inbetweener.skeleton
         neutral = neutral_rotations(inbetweener.neutral_pose, sk)
         self.mapping = mapping if mapping is not None else find_mapping(character, sk, neutral)
@@ -215,7 +217,7 @@ class CharacterInbetweener:
         info = self.inbetweener.info()
         info.update(joints=list(sk.joints), parents=list(sk.parents), offsets=sk.offsets.tolist(),
                     feet=[sk.joints[f] for f in sk.feet],
-                    character={"source": c.source, "unit": c.unit, "up": c.up,
+                    character={"source": c.source, "unit": c.unit, "up": c.up, "gltf": self.gltf,
                                "mapping": {m: b for m, b in self.mapping.items() if b is not None},
                                # the rest pose, as a keyframe pose (the Blender add-on's rest_json)
                                "rest": {"rotations": dict(zip(sk.joints, c.rest_rotations.tolist())),
@@ -228,7 +230,8 @@ class CharacterInbetweener:
         c = self.character
         name = Path(c.source).name[:MAX_NAME]
         entry = {"source": name, "unit": c.unit, "up": c.up, "rest": c.rest,
-                 "mapping": mapping_dict(self.mapping, self.inbetweener.skeleton.joints, name)}
+                 "mapping": mapping_dict(self.mapping, self.inbetweener.skeleton.joints, name),
+                 **({"gltf": self.gltf} if self.gltf else {})}
         return {**entry, "bvh": c.text} if text else entry
 
     def read_take(self, text: str, source: str, unit: str | float | None = None) -> Motion:
@@ -385,7 +388,7 @@ def character_from_file(inbetweener, entry: Any) -> CharacterInbetweener:
         character = read_character_text(f.bvh, f.source, f.unit, f.up, f.rest)
         mapping = (None if f.mapping is None else
                    mapping_from_dict(f.mapping, character, inbetweener.skeleton.joints, "character.mapping"))
-        return CharacterInbetweener(inbetweener, character, mapping)
+        return CharacterInbetweener(inbetweener, character, mapping, f.gltf)
     except (MappingError, ValueError) as e:
         raise RequestError(f"character: {e}") from None
 

@@ -341,7 +341,7 @@ def post_pass_rows(r: RequestArrays, pinned: torch.Tensor, local_q: torch.Tensor
 def _with_channels(free: torch.Tensor, target: torch.Tensor, channels: tuple[int, ...]) -> torch.Tensor:
     """Euler angles (3,): ``free`` with ``channels`` taken from the target's triple nearest to
     ``free`` (request.nearest_euler), so that the mix is of angles on the same branch."""
-    best = torch.tensor(nearest_euler(target.tolist(), free.tolist()), dtype=free.dtype)
+    best = torch.from_numpy(nearest_euler(target.numpy(), free.numpy())).to(free.dtype)
     out = free.clone()
     out[list(channels)] = best[list(channels)]
     return out

@@ -114,19 +114,23 @@ Falloff = Literal[FALLOFF_SHAPES]
 EULER_ORDER = "ZXY"
 
 
-def nearest_euler(angles, reference) -> list[float]:
-    """Of the Euler triples of one rotation, the one nearest to ``reference`` (3 floats each,
-    radians): a rotation has two, (a, b, c) and (a + pi, pi - b, c + pi), each angle up to turns
-    by 2 pi; nearest is the least sum of absolute differences, the first on a tie. Plain floats:
-    the curves call it once per frame, where NumPy calls on three numbers cost most of the time."""
-    a, b, c = angles
-    turn, best, cost = 2 * math.pi, None, math.inf
-    for option in ((a, b, c), (a + math.pi, math.pi - b, c + math.pi)):
-        moved = [v + turn * round((p - v) / turn) for v, p in zip(option, reference)]
-        d = sum(abs(v - p) for v, p in zip(moved, reference))
-        if d < cost:
-            best, cost = moved, d
-    return best
+def euler_triples(angles: np.ndarray) -> np.ndarray:
+    """Both Euler triples (2, ..., 3) of the rotations that ``angles`` (..., 3, radians) give:
+    (a, b, c) and (a + pi, pi - b, c + pi), each angle up to turns by 2 pi."""
+    angles = np.asarray(angles, dtype=np.float64)
+    a, b, c = np.moveaxis(angles, -1, 0)
+    return np.stack([angles, np.stack([a + math.pi, math.pi - b, c + math.pi], -1)])
+
+
+def nearest_euler(angles: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Of the Euler triples of each rotation (euler_triples), the one nearest to ``reference``
+    (both (..., 3), radians, broadcast): the least sum of absolute differences, the first on a tie."""
+    reference = np.asarray(reference, dtype=np.float64)
+    turn = 2 * math.pi
+    options = euler_triples(angles)                                                  # (2, ..., 3)
+    moved = options + turn * np.round((reference - options) / turn)                  # (2, ..., 3)
+    cost = np.abs(moved - reference).sum(-1)                                          # (2, ...)
+    return np.where((cost[1] < cost[0])[..., None], moved[1], moved[0])
 
 
 def _unique(v: list[int]) -> list[int]:
@@ -153,7 +157,8 @@ class CharacterFile(StrictModel):
     """A character as sessions and projects take it (rig/character.py): its BVH file's text and how
     it is read (formats/character.py: ``unit`` in meters per file unit, ``up``, ``rest``), with
     the mapping of the model's joints onto its bones (a ``betweener.character-map/1`` object;
-    None: found from names and the hierarchy)."""
+    None: found from names and the hierarchy), and for a character read from a glTF file, the
+    SHA-256 by which the projects folder keeps that file (its mesh, for the editor)."""
 
     source: Name = "character.bvh"
     bvh: Annotated[str, Field(max_length=MAX_CHARACTER_BYTES)]
@@ -161,6 +166,7 @@ class CharacterFile(StrictModel):
     up: Literal["y", "z"] | None = None
     rest: Literal["zero", "first"] = "zero"
     mapping: dict[str, Any] | None = None
+    gltf: Annotated[str, Field(pattern=r"^[0-9a-f]{64}$")] | None = None
 
 
 class KeyPose(StrictModel):

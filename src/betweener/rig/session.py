@@ -69,10 +69,10 @@ from betweener.rig.request import (
     ShotContent,
     ShotFrames,
     constraint_errors,
+    euler_triples,
     frame_errors,
     joint_errors,
     magnitude_errors,
-    nearest_euler,
     parse_base_motion,
     parse_request,
     raise_errors,
@@ -552,22 +552,28 @@ class Rig:
             self._windows.popitem(last=False)
         return m
 
-    def curve(self, joint: str, motion: Motion | None = None, order: str = EULER_ORDER, transforms=None) -> dict:
-        """The neural motion curve of ``joint``: global positions (T, 3), global orientations (T, 4)
-        and the same as continuous Euler angles (T, 3) in radians, ``order`` being the axes in
-        the order they are applied (intrinsic), plus the frames where it is constrained.
+    def curves(self, joints: list[str], motion: Motion | None = None, order: str = EULER_ORDER,
+               transforms=None) -> dict[str, dict]:
+        """The neural motion curve of each of ``joints`` (by name): global positions (T, 3), global
+        orientations (T, 4) and the same as continuous Euler angles (T, 3) in radians, ``order``
+        being the axes in the order they are applied (intrinsic), plus the frames where it is
+        constrained.
 
         ``transforms`` may pass the motion's ``global_transforms()`` when already computed.
         """
-        j = self._joint(joint)
+        index = [self._joint(j) for j in joints]
         motion = motion if motion is not None else self.regenerate()
         grot, gpos = transforms if transforms is not None else motion.global_transforms()
-        euler = continuous_euler(quaternion_to_matrix(torch.from_numpy(grot[:, j])), order)
-        given = {kind: sorted(f for (f, name, k) in self.shot.constraints if name == joint and k == kind)
-                 for kind in KINDS}
-        return {"joint": joint, "positions": gpos[:, j].tolist(), "rotations": grot[:, j].tolist(),
-                "euler": euler.tolist(), "euler_order": order, "constrained": given,
-                "keyframes": self.keyframe_frames()}
+        euler = continuous_euler(quaternion_to_matrix(torch.from_numpy(grot[:, index])), order)  # (T, N, 3)
+        keyframes = self.keyframe_frames()
+        out = {}
+        for n, (joint, j) in enumerate(zip(joints, index)):
+            given = {kind: sorted(f for (f, name, k) in self.shot.constraints if name == joint and k == kind)
+                     for kind in KINDS}
+            out[joint] = {"joint": joint, "positions": gpos[:, j].tolist(), "rotations": grot[:, j].tolist(),
+                          "euler": euler[:, n].tolist(), "euler_order": order, "constrained": given,
+                          "keyframes": keyframes}
+        return out
 
     # ---- files -----------------------------------------------------------------
 
@@ -806,13 +812,31 @@ def _standing_height(sk) -> float:
 
 
 def continuous_euler(R: torch.Tensor, order: str) -> np.ndarray:
-    """Rotation matrices (T, 3, 3) -> Euler angles (T, 3) radians without jumps over time.
+    """Rotation matrices (T, ..., 3, 3) -> Euler angles (T, ..., 3) radians without jumps over time.
 
     Each rotation has two Euler triples, (a, b, c) and (a + pi, pi - b, c + pi);
     frame by frame this picks the triple, and the multiple of 2 pi of each angle,
-    nearest to the previous frame's, so a graph editor draws continuous curves.
+    nearest to the previous frame's (request.nearest_euler), so a graph editor
+    draws continuous curves. Every curve of the batch (the dimensions after T)
+    is its own.
     """
-    out: list[list[float]] = []
-    for angles in matrix_to_euler(R.double(), order).tolist():
-        out.append(nearest_euler(angles, out[-1]) if out else angles)
-    return np.array(out, dtype=np.float64).reshape(-1, 3)
+    angles = matrix_to_euler(R.double(), order).numpy()                           # (T, ..., 3)
+    if len(angles) < 2:
+        return angles
+    options = euler_triples(angles)                                                # (2, T, ..., 3)
+    # which triple is nearer depends only on which one the frame before took, since turns of
+    # 2 pi change no distance: the second wins where it is strictly nearer (the first on a tie)
+    cost = np.abs(_wrap(options[None, :, 1:] - options[:, None, :-1])).sum(-1)     # (2 before, 2 now, T - 1, ...)
+    second = cost[:, 1] < cost[:, 0]                                                # (2 before, T - 1, ...)
+    branch = np.zeros(angles.shape[:-1], dtype=bool)                                # (T, ...)
+    for t in range(1, len(angles)):
+        branch[t] = np.where(branch[t - 1], second[1, t - 1], second[0, t - 1])
+    chosen = np.where(branch[..., None], options[1], options[0])                    # (T, ..., 3)
+    # then the turns: each frame within pi of the one before, per angle
+    steps = _wrap(np.diff(chosen, axis=0))
+    return np.concatenate([chosen[:1], chosen[:1] + np.cumsum(steps, axis=0)])
+
+
+def _wrap(x: np.ndarray) -> np.ndarray:
+    """Angles (radians) less the nearest whole number of turns: into [-pi, pi]."""
+    return x - 2 * math.pi * np.round(x / (2 * math.pi))

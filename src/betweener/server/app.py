@@ -32,7 +32,7 @@ from pathlib import Path
 
 from fastapi import Body, FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import HTMLResponse, JSONResponse, PlainTextResponse
+from fastapi.responses import HTMLResponse, JSONResponse, PlainTextResponse, Response
 from fastapi.staticfiles import StaticFiles
 from pydantic import ValidationError
 
@@ -175,7 +175,7 @@ def _add_session_routes(app: FastAPI, inbetweener: Inbetweener, sessions: Sessio
         s = sessions.get(sid)
         with s.lock:
             m = s.rig.regenerate()
-            return {name: s.rig.curve(name, m) for name in names}
+            return s.rig.curves(names, m)
 
     _add_take_routes(app, sessions)
 
@@ -208,25 +208,6 @@ def _add_take_routes(app: FastAPI, sessions: Sessions) -> None:
                 s.rig.import_take(text, name)
                 s.take_bytes[name] = len(body)
                 return s.state()
-
-        return await asyncio.to_thread(read)
-
-    @app.post("/api/characters/gltf")
-    async def character_from_gltf(name: str, request: Request) -> dict:
-        """A glTF/GLB character (the body is the file) as POST /api/sessions takes it: ``character``
-        (request.CharacterFile: its skin's skeleton as a BVH, formats/gltf.py) and ``nodes``, the
-        file's node of each of its joints, in order (what the editor drives the file's mesh by)."""
-        check_name(name)
-        body = await request.body()
-        if len(body) > MAX_TAKE_BYTES:
-            raise HTTPException(status_code=413, detail=f"body: larger than the limit of {MAX_TAKE_BYTES} bytes")
-
-        def read() -> dict:
-            try:
-                character, nodes = gltf_character_file(body, name)
-            except ValueError as e:
-                raise RequestError(f"character: {e}") from None
-            return {"character": character, "nodes": nodes}
 
         return await asyncio.to_thread(read)
 
@@ -284,6 +265,42 @@ def _add_project_routes(app: FastAPI, sessions: Sessions, folder: ProjectFolder)
     @app.get("/api/projects")
     def list_projects() -> dict:
         return {"projects": folder.names()}
+
+    @app.post("/api/characters/gltf")
+    async def character_from_gltf(name: str, request: Request) -> dict:
+        """A glTF/GLB character (the body is the file) as POST /api/sessions takes it: ``character``
+        (request.CharacterFile: its skin's skeleton as a BVH, formats/gltf.py; ``gltf``, the SHA-256
+        by which the projects folder now keeps the file) and ``nodes``, the file's node of each of
+        its joints, in order (what the editor drives the file's mesh by)."""
+        check_name(name)
+        body = await request.body()
+        if len(body) > MAX_TAKE_BYTES:
+            raise HTTPException(status_code=413, detail=f"body: larger than the limit of {MAX_TAKE_BYTES} bytes")
+
+        def read() -> dict:
+            try:
+                character, nodes = gltf_character_file(body, name)
+            except ValueError as e:
+                raise RequestError(f"character: {e}") from None
+            return {"character": {**character, "gltf": folder.keep_character(body)}, "nodes": nodes}
+
+        return await asyncio.to_thread(read)
+
+    @app.get("/api/characters/gltf/{digest}")
+    def character_gltf(digest: str) -> Response:
+        """A glTF character's file as POST /api/characters/gltf kept it (``character.gltf``): what
+        the editor draws a project's character with when it reopens."""
+        return Response(folder.character(digest), media_type="model/gltf-binary")
+
+    @app.get("/api/characters/gltf/{digest}/nodes")
+    def character_gltf_nodes(digest: str) -> dict:
+        """``nodes`` of a kept glTF character's file, as POST /api/characters/gltf answered them:
+        so that a reopened project's mesh is driven without sending the file back."""
+        data = folder.character(digest)
+        try:
+            return {"nodes": gltf_character_file(data, "character")[1]}
+        except ValueError as e:
+            raise RequestError(f"character: {e}") from None
 
     @app.get("/api/projects/{name}")
     def get_project(name: str) -> dict:

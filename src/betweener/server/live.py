@@ -216,7 +216,7 @@ def _motion_reply(s: Session, seq: int, curves: list[str], dropped: int) -> dict
             for k, v in motion.to_json_dict(lists=False, transforms=transforms).items()}
     reply = {"seq": seq, "motion": body, "dropped": dropped, "can_undo": rig.can_undo, "can_redo": rig.can_redo}
     if curves:
-        reply["curves"] = {j: rig.curve(j, motion, transforms=transforms) for j in curves}
+        reply["curves"] = rig.curves(curves, motion, transforms=transforms)
     return reply
 
 

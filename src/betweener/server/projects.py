@@ -1,4 +1,5 @@
-"""The projects folder: projects are only ever files ``<name>.json`` directly inside it.
+"""The projects folder: projects are only ever files ``<name>.json`` directly inside it, and
+the glTF characters they use are files ``characters/<sha-256>.glb`` (named by their content).
 
 A client sends a name of letters, digits, ``_`` and ``-``, never a path, and the
 resolved file is checked to lie in the folder. Projects are written by
@@ -9,13 +10,15 @@ the folder is opened (at the server's start).
 
 from __future__ import annotations
 
+import hashlib
 import re
 from pathlib import Path
 
 from fastapi import HTTPException
 
-from betweener.formats.files import remove_stale_temporaries
+from betweener.formats.files import atomic_write, remove_stale_temporaries
 
+DIGEST = re.compile(r"[0-9a-f]{64}")  # a kept character file's name: its bytes' SHA-256
 NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")  # a project's name, and an uploaded take's
 
 
@@ -48,3 +51,26 @@ class ProjectFolder:
 
     def names(self) -> list[str]:
         return sorted(p.stem for p in self.folder.glob("*.json") if NAME.fullmatch(p.stem))
+
+    def keep_character(self, data: bytes) -> str:
+        """Keep a glTF character's file (so that a project on it reopens with its mesh); returns
+        the name it is kept by, its SHA-256 in hex. The same file is kept once."""
+        digest = hashlib.sha256(data).hexdigest()
+        path = self._character_path(digest)
+        if not path.exists():
+            path.parent.mkdir(exist_ok=True)
+            atomic_write(path, data)
+        return digest
+
+    def character(self, digest: str) -> bytes:
+        """A kept character file by its SHA-256 (400 for a name that is not one, 404 if not kept)."""
+        if not DIGEST.fullmatch(digest):
+            raise HTTPException(status_code=400, detail="gltf: a SHA-256 in lowercase hex (64 digits)")
+        path = self._character_path(digest)
+        if not path.exists():
+            raise HTTPException(status_code=404, detail=f"gltf: no character file {digest[:12]}... is kept "
+                                                        "in the projects folder (load the file again)")
+        return path.read_bytes()
+
+    def _character_path(self, digest: str) -> Path:
+        return self.folder / "characters" / f"{digest}.glb"

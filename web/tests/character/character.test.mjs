@@ -153,7 +153,7 @@ test('Character… loads another character from the page: a new shot on it, drag
   assert.deepEqual(errors, []);
 });
 
-test('Character… loads a skinned GLB: its own mesh drawn and driven by the motion, a hand drag, its GLB exported with its skin', async () => {
+test('Character… loads a skinned GLB: its own mesh drawn and driven by the motion, a hand drag, its GLB exported with its skin, the project reopened with its mesh', async () => {
   await page.setInputFiles('[data-testid=open-character]', '../tests/data/mixamo_skinned.glb');
   await page.waitForFunction(() => window.__betweener.characterMesh?.inScene === true, null, { timeout: 60_000 });
   await settle();
@@ -192,5 +192,18 @@ test('Character… loads a skinned GLB: its own mesh drawn and driven by the mot
   assert.equal(imported.bones, 65);
   assert.equal(imported.skinned_meshes, 1);
   assert.ok(imported.frame_range && imported.frame_range[1] > imported.frame_range[0], JSON.stringify(imported));
+  // saved as a project and reopened from another character: its mesh comes back with it
+  await page.fill('[data-testid=project-name]', 'glb-shot');
+  await page.click('[data-testid=save-project]');
+  await page.waitForFunction(() => document.querySelector('[data-testid=unsaved]').hidden);
+  await page.setInputFiles('[data-testid=open-character]', '../tests/data/mixamo_tpose.bvh');
+  await page.waitForFunction(() => window.__betweener.characterMesh === null && window.__betweener.motion?.joints.length === 65, null, { timeout: 60_000 });
+  await page.click('[data-testid=project-list]');
+  await page.selectOption('[data-testid=project-list]', 'glb-shot');
+  await page.click('[data-testid=load-project]');
+  await page.waitForFunction(() => window.__betweener.characterMesh?.inScene === true, null, { timeout: 60_000 });
+  await settle();
+  assert.ok((await meshAgrees()) < 1e-4, `the reopened project's mesh follows its motion (${await meshAgrees()} m)`);
+  assert.ok((await rest(`/api/sessions/${await sessionId()}`)).project.constraints.some((c) => c.joint === hand && c.frame === frame));
   assert.deepEqual(errors, []);
 });
