@@ -44,7 +44,8 @@ def test_two_bone_ik_reaches_every_target_in_reach_and_the_nearest_point_beyond(
     direction = torch.nn.functional.normalize(torch.randn(n, 3, generator=g, dtype=torch.float64), dim=-1)
     reach = 0.05 + 1.0 * torch.rand(n, generator=g, dtype=torch.float64)          # some beyond 0.82 m
     target = hip + direction * reach[:, None]
-    new_hip, new_knee = two_bone_ik(hip_rot, knee_rot, hip, knee, ankle, target)
+    new_hip, new_knee = (torch.from_numpy(m) for m in two_bone_ik(*(x.numpy() for x in (hip_rot, knee_rot, hip, knee,
+                                                                                      ankle, target))))
     got = hip + new_hip @ thigh + new_knee @ shin
     inside = reach < 0.81
     assert (got - target).norm(dim=-1)[inside].max() < 1e-9

@@ -24,6 +24,14 @@ function download(blob: Blob, name: string): void {
 
 const byTestId = <T extends HTMLElement>(id: string) => document.querySelector(`[data-testid=${id}]`) as T;
 
+let replacing: Promise<void> = Promise.resolve();
+/** Actions that replace the open shot (New, Open, a character) run one after another: one asked
+ * for while another is still opening waits for it, so two opens cannot interleave and leave one's
+ * skeleton or mesh beside the other's session. What the action opens is read when it is asked for. */
+function oneAtATime(action: () => Promise<void>): void {
+  replacing = replacing.then(action, action);
+}
+
 /** New, Open, Save and Save As; the project's name and whether it has unsaved changes. */
 function initProjects(): void {
   const name = byTestId<HTMLInputElement>('project-name');
@@ -43,7 +51,7 @@ function initProjects(): void {
     if (document.title !== title) document.title = title;
   };
 
-  byTestId('new-shot').addEventListener('click', async () => {
+  byTestId('new-shot').addEventListener('click', () => oneAtATime(async () => {
     if (!(await mayDiscard())) return;
     try {
       // on a character, the new shot is on it too
@@ -54,12 +62,15 @@ function initProjects(): void {
     } catch (e) {
       fail(e, 'start a new shot');
     }
+  }));
+  const openCharacter = byTestId<HTMLInputElement>('open-character');
+  openCharacter.addEventListener('change', () => {
+    const file = openCharacter.files?.[0];
+    openCharacter.value = '';
+    if (file) oneAtATime(() => openCharacterFile(file));
   });
-  byTestId<HTMLInputElement>('open-character').addEventListener('change', async (e) => {
-    const input = e.target as HTMLInputElement;
-    const file = input.files?.[0];
-    input.value = '';
-    if (!file || !(await mayDiscard())) return;
+  const openCharacterFile = async (file: File) => {
+    if (!(await mayDiscard())) return;
     try {
       const source = file.name.slice(-64);
       if (/\.(glb|gltf)$/i.test(file.name)) {  // its skin's skeleton goes to the server, its mesh is drawn here
@@ -79,12 +90,15 @@ function initProjects(): void {
     } catch (e) {
       fail(e, `open the character '${file.name}'`);
     }
-  });
+  };
   byTestId('save-project').addEventListener('click', () => save(name.value.trim()));
   byTestId('save-project-as').addEventListener('click', () => saveAsAsked());
-  byTestId('load-project').addEventListener('click', async () => {
+  byTestId('load-project').addEventListener('click', () => {
     const project = list.value;
-    if (!project || !(await mayDiscard())) return;
+    if (project) oneAtATime(() => openProject(project));
+  });
+  const openProject = async (project: string) => {
+    if (!(await mayDiscard())) return;
     try {
       await openSession(await api.openProject(project));
       markSaved(project);
@@ -92,7 +106,7 @@ function initProjects(): void {
     } catch (e) {
       fail(e, `open the project '${project}'`);
     }
-  });
+  };
   list.addEventListener('focus', () => refreshProjects(list.value).catch((e) => fail(e, 'list the projects')));
   signals.savedChanged.add(() => {
     name.value = state.projectName ?? '';

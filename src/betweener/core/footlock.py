@@ -32,35 +32,30 @@ asked for, meets them again afterwards with the feet as soft rows.
 
 Shapes: local rotations (..., T, J, 3, 3), root positions (..., T, 3),
 offsets (..., J, 3), contacts (..., T, J) (feet only are read); the leading
-axes are windows, handled one by one (spans differ per window).
+axes are windows, handled one by one (spans differ per window). The work runs
+in NumPy float64 (kinematics_np.py): on a window of tens of frames it is
+several times cheaper than the same steps in torch, and it sits in every
+drag step of the rig.
 """
 
 from __future__ import annotations
 
 from typing import Sequence
 
+import numpy as np
 import torch
 
-from betweener.core.kinematics import forward_kinematics
-from betweener.core.rotations import axis_angle_to_matrix
+from betweener.core import kinematics_np as kn
 
 BLEND = 3          # frames over which a pin fades in before a span and out after it
 MIN_SPAN = 2       # a single planted frame is not pinned: nothing can slide within it
 THRESHOLD = 0.5    # contact probability from which a frame counts as planted
 
 
-def contact_spans(planted: torch.Tensor) -> list[tuple[int, int]]:
+def contact_spans(planted) -> list[tuple[int, int]]:
     """(T,) bool -> [(first, last)] frames of each run of planted frames."""
-    spans, start = [], None
-    for t, p in enumerate(planted.tolist()):
-        if p and start is None:
-            start = t
-        elif not p and start is not None:
-            spans.append((start, t - 1))
-            start = None
-    if start is not None:
-        spans.append((start, len(planted) - 1))
-    return spans
+    edges = np.diff(np.concatenate([[0], np.asarray(planted, dtype=np.int8), [0]]))
+    return list(zip(np.flatnonzero(edges == 1).tolist(), (np.flatnonzero(edges == -1) - 1).tolist()))
 
 
 def leg_of(foot: int, parents: Sequence[int]) -> tuple[int, int]:
@@ -72,38 +67,38 @@ def leg_of(foot: int, parents: Sequence[int]) -> tuple[int, int]:
     return hip, knee
 
 
-def two_bone_ik(hip_rot: torch.Tensor, knee_rot: torch.Tensor, hip: torch.Tensor, knee: torch.Tensor,
-                ankle: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(kn.norm(v), 1e-9)[..., None]
+
+
+def _angle(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return np.arccos(np.clip(kn.dot(_unit(u), _unit(v)), -1.0, 1.0))
+
+
+def two_bone_ik(hip_rot: np.ndarray, knee_rot: np.ndarray, hip: np.ndarray, knee: np.ndarray,
+                ankle: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Global orientations of hip and knee (N, 3, 3) turned so that the ankle reaches ``target``.
 
-    ``hip``, ``knee``, ``ankle``, ``target`` are global positions (N, 3). The
+    ``hip``, ``knee``, ``ankle``, ``target`` are global positions (N, 3), float64. The
     knee bends in the leg's current plane (so the knee keeps pointing where it
     did), then the whole leg swings about the hip onto the target; a target
     out of reach is met as nearly as the bone lengths allow.
     """
-    eps = 1e-9
-    l1, l2 = (knee - hip).norm(dim=-1), (ankle - knee).norm(dim=-1)
-    reach = (target - hip).norm(dim=-1).clamp((l1 - l2).abs() + 1e-6, l1 + l2 - 1e-6)
-
-    def unit(v):
-        return v / v.norm(dim=-1, keepdim=True).clamp(min=eps)
-
-    def angle(u, v):
-        return (unit(u) * unit(v)).sum(-1).clamp(-1.0, 1.0).acos()
-
+    l1, l2 = kn.norm(knee - hip), kn.norm(ankle - knee)
+    reach = np.clip(kn.norm(target - hip), np.abs(l1 - l2) + 1e-6, l1 + l2 - 1e-6)
     # interior angles at the hip (thigh to hip-ankle line) and at the knee, now and wanted
-    hip_now, knee_now = angle(ankle - hip, knee - hip), angle(hip - knee, ankle - knee)
-    hip_want = ((l1 ** 2 + reach ** 2 - l2 ** 2) / (2 * l1 * reach)).clamp(-1.0, 1.0).acos()
-    knee_want = ((l1 ** 2 + l2 ** 2 - reach ** 2) / (2 * l1 * l2)).clamp(-1.0, 1.0).acos()
-    plane = unit(torch.linalg.cross(ankle - hip, knee - hip))
-    bend_hip = axis_angle_to_matrix(plane * (hip_want - hip_now)[..., None])
-    bend_knee = axis_angle_to_matrix(plane * (knee_want - knee_now)[..., None])
+    hip_now, knee_now = _angle(ankle - hip, knee - hip), _angle(hip - knee, ankle - knee)
+    hip_want = np.arccos(np.clip((l1 ** 2 + reach ** 2 - l2 ** 2) / (2 * l1 * reach), -1.0, 1.0))
+    knee_want = np.arccos(np.clip((l1 ** 2 + l2 ** 2 - reach ** 2) / (2 * l1 * l2), -1.0, 1.0))
+    plane = _unit(np.cross(ankle - hip, knee - hip))
+    bend_hip = kn.axis_angle_to_matrix(plane * (hip_want - hip_now)[..., None])
+    bend_knee = kn.axis_angle_to_matrix(plane * (knee_want - knee_now)[..., None])
     # after the bend the hip-ankle line is where it was; swing it onto the target
-    swing_axis = torch.linalg.cross(ankle - hip, target - hip)
-    swing_angle = angle(ankle - hip, target - hip)
-    swing = axis_angle_to_matrix(unit(swing_axis) * swing_angle[..., None])
+    swing_axis = np.cross(ankle - hip, target - hip)
+    swing = kn.axis_angle_to_matrix(_unit(swing_axis) * _angle(ankle - hip, target - hip)[..., None])
     # world-frame turns: the shin about the knee, then the leg about the hip, then the swing
-    return swing @ bend_hip @ hip_rot, swing @ bend_hip @ bend_knee @ knee_rot
+    leg = swing @ bend_hip
+    return leg @ hip_rot, leg @ bend_knee @ knee_rot
 
 
 def lock_feet(local: torch.Tensor, root: torch.Tensor, offsets: torch.Tensor, parents: Sequence[int],
@@ -123,68 +118,103 @@ def lock_feet(local: torch.Tensor, root: torch.Tensor, offsets: torch.Tensor, pa
     Hips, knees and feet turn (the foot keeps its global orientation). Where a pin the user
     marked is out of the leg's reach the root is lowered just enough, smoothly over time
     (``_root_drop``), and every joint comes down with it; elsewhere every other joint keeps its
-    motion.
+    motion. Torch tensors in and out, of the input's dtype; entries left alone keep their bits
+    in float64.
     """
     b, t = local.shape[:2]
-    feet = list(feet)
-    if not feet or t < 2:
+    if not list(feet) or t < 2:
         return local, root
-    parents = list(parents)
-    grot, gpos = forward_kinematics(local, root, offsets[:, None], parents)    # (B, T, J, 3, 3), (B, T, J, 3)
-    out, out_root = local.clone(), root.clone()
-    no = torch.zeros(b, t, len(parents), dtype=torch.bool, device=local.device)
-    key = masks.keyframes if masks is not None else no[..., 0]
-    given = masks.contact if masks is not None else no
-    sparse = masks.constrained() if masks is not None else None
+    out, out_root = _lock_feet(
+        local.detach().cpu().double().numpy(), root.detach().cpu().double().numpy(),
+        offsets.detach().cpu().double().numpy(), tuple(parents), list(feet), contacts.detach().cpu().double().numpy(),
+        None if masks is None else (masks.keyframes.cpu().numpy(), masks.contact.cpu().numpy(),
+                                    masks.constrained().position.cpu().numpy()),
+        None if positions is None else positions.detach().cpu().double().numpy(), blend)
+    return (torch.from_numpy(out).to(local.dtype).to(local.device),
+            torch.from_numpy(out_root).to(root.dtype).to(root.device))
+
+
+def lock_feet_quaternions(local_q: torch.Tensor, root: torch.Tensor, offsets, parents: Sequence[int],
+                          feet: Sequence[int], contacts: torch.Tensor, masks, positions: torch.Tensor | None
+                          ) -> tuple[torch.Tensor, torch.Tensor]:
+    """``lock_feet`` on one motion given as local quaternions (T, J, 4) float64, root (T, 3), offsets
+    (J, 3), contacts (T, J), masks (1, T, J), positions (1, T, J, 3): the quaternions it leaves
+    alone are returned bit for bit, the others on the side of the ones they replace."""
+    if not list(feet) or local_q.shape[0] < 2:
+        return local_q, root
+    q = local_q.numpy()
+    before = kn.quaternion_to_matrix(q)
+    locked, lowered = _lock_feet(
+        before[None], root.numpy()[None], np.asarray(offsets, dtype=np.float64)[None], tuple(parents), list(feet),
+        contacts.double().numpy()[None],
+        (masks.keyframes.numpy(), masks.contact.numpy(), masks.constrained().position.numpy()),
+        None if positions is None else positions.double().numpy(), BLEND)
+    changed = (locked[0] != before).reshape(before.shape[:-2] + (9,)).any(-1)          # (T, J)
+    new = kn.matrix_to_quaternion(locked[0][changed])
+    out = q.copy()
+    out[changed] = new * np.sign(kn.dot(new, q[changed]) + 1e-30)[:, None]
+    return torch.from_numpy(out), torch.from_numpy(lowered[0])
+
+
+def _lock_feet(local: np.ndarray, root: np.ndarray, offsets: np.ndarray, parents: tuple[int, ...], feet: list[int],
+               contacts: np.ndarray, masks, positions: np.ndarray | None, blend: int) -> tuple[np.ndarray, np.ndarray]:
+    """lock_feet on float64 arrays; ``masks`` is (keyframes (B, T), contact marks (B, T, J),
+    sparse position constraints (B, T, J)) or None."""
+    b, t = local.shape[:2]
+    out, out_root = local.copy(), root.copy()
+    if masks is None:
+        key, given, placed_all = np.zeros((b, t), bool), np.zeros((b, t, len(parents)), bool), None
+    else:
+        key, given, placed_all = masks
     legs = {foot: leg_of(foot, parents) for foot in feet}
     for i in range(b):
+        grot, gpos = kn.forward_kinematics(local[i], root[i], offsets[i], parents)     # (T, J, 3, 3), (T, J, 3)
         pins = {}
         for foot in feet:
-            placed = sparse.position[i, :, foot] if sparse is not None else None  # (T,)
-            anchors = gpos[i, :, foot].clone()
+            placed = placed_all[i, :, foot] if placed_all is not None else None           # (T,)
+            anchors = gpos[:, foot].copy()
             if placed is not None and positions is not None and placed.any():
-                anchors[placed] = positions[i, placed, foot].to(anchors.dtype)
+                anchors[placed] = positions[i, placed, foot]
             marked = given[i, :, foot] & ~key[i]  # the user's marks: spans of their own
-            targets, amount = _pins(gpos[i, :, foot], anchors, contacts[i, :, foot].clamp(0.0, 1.0),
+            targets, amount = _pins(gpos[:, foot], anchors, np.clip(contacts[i, :, foot], 0.0, 1.0),
                                     contacts[i, :, foot] > THRESHOLD, marked, key[i], placed, blend)
-            amount = torch.where(key[i], torch.zeros_like(amount), amount)
+            amount[key[i]] = 0.0
             if (amount > 0).any():
-                pins[foot] = (torch.lerp(gpos[i, :, foot], targets, amount[:, None].to(gpos.dtype)), amount, marked)
+                pins[foot] = (gpos[:, foot] + amount[:, None] * (targets - gpos[:, foot]), amount, marked)
         if not pins:
             continue
         # only the user's marks lower the root: for the network's own contacts that cost more than it
         # gave (test, 1000 windows, 5%: motion L2P 0.0148 -> 0.0194 m with it on every span)
-        hard = {f: (w, a * _near(m, blend).to(a.dtype)) for f, (w, a, m) in pins.items() if m.any()}
-        drop = _root_drop(gpos[i], hard, legs, offsets[i], key[i], blend)             # (T,)
+        hard = {f: (w, a * _near(m, blend)) for f, (w, a, m) in pins.items() if m.any()}
+        drop = _root_drop(gpos, hard, legs, offsets[i], key[i], blend)                  # (T,)
         out_root[i, :, 1] -= drop
-        p_all = gpos[i].clone()
+        p_all = gpos.copy()
         p_all[..., 1] -= drop[:, None]
         for foot, (wanted, amount, marked) in pins.items():
             hip, knee = legs[foot]
-            frames = (amount > 0).nonzero()[:, 0]
+            frames = np.flatnonzero(amount > 0)
             p = p_all[frames]                                                             # (N, J, 3)
             target = wanted[frames]
             soft = ~_near(marked, blend)[frames]  # the network's own contacts: across the ground only
             target[soft] = _turned(p[soft, hip], p[soft, foot], target[soft])
-            new_hip, new_knee = two_bone_ik(grot[i, frames, hip], grot[i, frames, knee], p[:, hip], p[:, knee],
+            new_hip, new_knee = two_bone_ik(grot[frames, hip], grot[frames, knee], p[:, hip], p[:, knee],
                                             p[:, foot], target)
-            parent_rot = grot[i, frames, parents[hip]]
-            out[i, frames, hip] = parent_rot.transpose(-1, -2) @ new_hip
-            out[i, frames, knee] = new_hip.transpose(-1, -2) @ new_knee
-            out[i, frames, foot] = new_knee.transpose(-1, -2) @ grot[i, frames, foot]  # the foot keeps its turn
+            out[i, frames, hip] = kn.transpose(grot[frames, parents[hip]]) @ new_hip
+            out[i, frames, knee] = kn.transpose(new_hip) @ new_knee
+            out[i, frames, foot] = kn.transpose(new_knee) @ grot[frames, foot]  # the foot keeps its turn
     return out, out_root
 
 
-def _turned(hip: torch.Tensor, ankle: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+def _turned(hip: np.ndarray, ankle: np.ndarray, target: np.ndarray) -> np.ndarray:
     """Of each target (N, 3), the nearest point that the ankle (N, 3) reaches by turning its leg at
     the hip (N, 3), the knee's bend unchanged: as far from the hip as the ankle is now, towards it."""
     d = target - hip
-    return hip + d * ((ankle - hip).norm(dim=-1) / d.norm(dim=-1).clamp(min=1e-9))[:, None]
+    return hip + d * (kn.norm(ankle - hip) / np.maximum(kn.norm(d), 1e-9))[:, None]
 
 
-def _near(marked: torch.Tensor, blend: int) -> torch.Tensor:
+def _near(marked: np.ndarray, blend: int) -> np.ndarray:
     """(T,) bool: the marked frames and ``blend`` frames either side of them."""
-    near = marked.clone()
+    near = marked.copy()
     for o in range(1, blend + 1):
         near[o:] |= marked[:-o]
         near[:-o] |= marked[o:]
@@ -195,63 +225,62 @@ MAX_DROP = 0.15    # m; the most the root is lowered for a pin out of the leg's 
 REACH = 0.995      # share of the leg's length a pinned leg may stretch to
 
 
-def _root_drop(gpos: torch.Tensor, pins: dict, legs: dict, offsets: torch.Tensor, keyframes: torch.Tensor,
-               blend: int) -> torch.Tensor:
+def _root_drop(gpos: np.ndarray, pins: dict, legs: dict, offsets: np.ndarray, keyframes: np.ndarray,
+               blend: int) -> np.ndarray:
     """(T,) how far to lower the root (m, >= 0) so that every pinned foot is within reach of its
     hip: per frame the least drop that does it, spread over ``blend`` frames each side by a
     raised cosine (the running maximum of bumps, so no frame gets less than it needs) and
     zero on keyframes. ``gpos`` (T, J, 3); ``pins`` {foot: (wanted (T, 3), amount (T,))}."""
     t = gpos.shape[0]
-    need = torch.zeros(t, dtype=gpos.dtype, device=gpos.device)
+    need = np.zeros(t)
     for foot, (wanted, amount) in pins.items():
         hip, knee = legs[foot]
-        length = REACH * (offsets[knee].norm() + offsets[foot].norm()).to(gpos.dtype)
+        length = REACH * (kn.norm(offsets[knee]) + kn.norm(offsets[foot]))
         d = wanted - gpos[:, hip]                                                  # (T, 3) hip to target
-        across = d[:, [0, 2]].norm(dim=-1).clamp(max=length)
+        across = np.minimum(kn.norm(d[:, [0, 2]]), length)
         below = -d[:, 1]                                                           # how far the target is under the hip
-        drop = below - torch.sqrt(length ** 2 - across ** 2)                       # lower by this to reach
-        need = torch.maximum(need, torch.where(amount > 0, drop.clamp(min=0.0, max=MAX_DROP), torch.zeros_like(drop)))
+        drop = below - np.sqrt(length ** 2 - across ** 2)                          # lower by this to reach
+        need = np.maximum(need, np.where(amount > 0, np.clip(drop, 0.0, MAX_DROP), 0.0))
     if not (need > 0).any():
         return need
-    offsets_t = torch.arange(-blend - 1, blend + 2, device=gpos.device)
-    bump = 0.5 * (1 + torch.cos(torch.pi * offsets_t.to(gpos.dtype) / (blend + 2)))  # (2 blend + 3,)
-    spread = torch.zeros_like(need)
-    for k, o in enumerate(offsets_t.tolist()):
-        shifted = torch.roll(need, o)
-        if o > 0:
-            shifted[:o] = 0
-        elif o < 0:
-            shifted[o:] = 0
-        spread = torch.maximum(spread, bump[k] * shifted)
-    return torch.where(keyframes, torch.zeros_like(spread), spread)
+    spread = np.zeros(t)
+    for o in range(-blend - 1, blend + 2):
+        bump = 0.5 * (1 + np.cos(np.pi * o / (blend + 2)))
+        shifted = np.zeros(t)
+        if o >= 0:
+            shifted[o:] = need[:t - o]
+        else:
+            shifted[:o] = need[-o:]
+        spread = np.maximum(spread, bump * shifted)
+    return np.where(keyframes, 0.0, spread)
 
 
-def _pins(foot: torch.Tensor, anchors: torch.Tensor, weight: torch.Tensor, planted: torch.Tensor,
-          marked: torch.Tensor, keyframes: torch.Tensor, placed: torch.Tensor | None,
-          blend: int) -> tuple[torch.Tensor, torch.Tensor]:
+def _pins(foot: np.ndarray, anchors: np.ndarray, weight: np.ndarray, planted: np.ndarray,
+          marked: np.ndarray, keyframes: np.ndarray, placed: np.ndarray | None,
+          blend: int) -> tuple[np.ndarray, np.ndarray]:
     """Per frame, where the foot (T, 3) is pinned (T, 3) and how much (T,) in [0, 1]:
     1 inside a span, a cosine ramp to 0 over ``blend`` frames outside it. ``anchors`` (T, 3)
     are the foot's given positions on keyframes and on ``placed`` (T,) frames. Marked (T,)
     frames and the other planted ones make separate spans: a run the user marked is pinned on
     its own, not merged with the network's contact next to it."""
     t = foot.shape[0]
-    targets = foot.clone()
-    amount = torch.zeros(t, dtype=foot.dtype, device=foot.device)
+    targets = foot.copy()
+    amount = np.zeros(t)
     for first, last in contact_spans(planted & marked) + contact_spans(planted & ~marked):
         if last - first + 1 < MIN_SPAN:
             continue
-        keys = keyframes[first:last + 1].nonzero()[:, 0]
-        given = placed[first:last + 1].nonzero()[:, 0] if placed is not None else keys[:0]
+        keys = np.flatnonzero(keyframes[first:last + 1])
+        given = np.flatnonzero(placed[first:last + 1]) if placed is not None else keys[:0]
         if len(keys):
-            pin = anchors[first + int(keys[0])]
+            pin = anchors[first + keys[0]]
         elif len(given):
-            pin = anchors[first + int(given[0])]
+            pin = anchors[first + given[0]]
         else:
-            w = weight[first:last + 1, None].to(foot.dtype).clamp(min=1e-3)
+            w = np.maximum(weight[first:last + 1, None], 1e-3)
             pin = (foot[first:last + 1] * w).sum(0) / w.sum()
-        frames = torch.arange(max(0, first - blend), min(t, last + blend + 1), device=foot.device)
-        gap = torch.clamp(torch.maximum(first - frames, frames - last), min=0).to(foot.dtype)  # 0 inside
-        ramp = 0.5 * (1 + torch.cos(torch.pi * gap / (blend + 1)))
+        frames = np.arange(max(0, first - blend), min(t, last + blend + 1))
+        gap = np.maximum(np.maximum(first - frames, frames - last), 0)  # 0 inside
+        ramp = 0.5 * (1 + np.cos(np.pi * gap / (blend + 1)))
         take = ramp > amount[frames]  # where two spans' ramps overlap, the nearer pin holds
         targets[frames[take]] = pin
         amount[frames[take]] = ramp[take]

@@ -28,7 +28,7 @@ from typing import Any
 import torch
 
 from betweener.core.exact import meet_constraints
-from betweener.core.footlock import lock_feet
+from betweener.core.footlock import lock_feet_quaternions
 from betweener.core.kinematics import forward_kinematics
 from betweener.core.mapping import ROLES, MappingError, find_roles
 from betweener.core.retarget import Retarget, build_retarget, character_to_model, model_to_character, place_root
@@ -350,14 +350,7 @@ class CharacterInbetweener:
         sk, given = self.skeleton, self.retarget.character_to_model_index
         if not sk.feet or any(sk.parents[f] not in given or sk.parents[sk.parents[f]] not in given for f in sk.feet):
             return q, root
-        before = quaternion_to_matrix(q)
-        locked, lowered = lock_feet(before[None], root[None], torch.as_tensor(sk.offsets, dtype=torch.float64)[None],
-                                    sk.parents, sk.feet, contacts[None], masks, r.positions)
-        changed = (locked[0] != before).flatten(-2).any(-1)                              # (T, C)
-        new = matrix_to_quaternion(locked[0][changed])
-        q = q.clone()
-        q[changed] = new * torch.sign((new * q[changed]).sum(-1, keepdim=True) + 1e-30)
-        return q, lowered[0]
+        return lock_feet_quaternions(q, root, sk.offsets, sk.parents, sk.feet, contacts, masks, r.positions)
 
     def _exact(self, r: RequestArrays, pinned: torch.Tensor, q: torch.Tensor, root: torch.Tensor,
                contacts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

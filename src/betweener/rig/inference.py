@@ -34,7 +34,7 @@ import torch
 
 from betweener.core.contacts import pose_contacts
 from betweener.core.exact import FALLOFF_SHAPES, falloff, meet_constraints
-from betweener.core.footlock import lock_feet
+from betweener.core.footlock import lock_feet_quaternions
 from betweener.core.kinematics import forward_kinematics, local_to_global
 from betweener.core.rotations import (
     euler_to_matrix,
@@ -234,17 +234,7 @@ class Inbetweener:
         """footlock.lock_feet on one motion (local quaternions (T, J, 4), root (T, 3), contacts (T, J));
         the quaternions it leaves alone are returned bit for bit."""
         sk = self.skeleton
-        if not sk.feet:
-            return local_q, root
-        before = quaternion_to_matrix(local_q)
-        locked, lowered = lock_feet(before[None], root[None], torch.as_tensor(sk.offsets, dtype=torch.float64)[None],
-                                    sk.parents, sk.feet, contacts[None], masks, r.positions)
-        locked = locked[0]
-        changed = (locked != before).flatten(-2).any(-1)                                 # (T, J)
-        q = matrix_to_quaternion(locked[changed])
-        local_q = local_q.clone()
-        local_q[changed] = q * torch.sign((q * local_q[changed]).sum(-1, keepdim=True) + 1e-30)
-        return local_q, lowered[0]
+        return lock_feet_quaternions(local_q, root, sk.offsets, sk.parents, sk.feet, contacts, masks, r.positions)
 
     def _cached_window(self, r: RequestArrays, masks: Masks,
                        stride: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
