@@ -189,7 +189,7 @@ def test_exact_option_through_the_request_path(model, walk_motion):
         key = req["keyframes"][0 if f == 0 else 1]
         assert np.array_equal(rot[f], [key["rotations"][n] for n in sk.joints])
         assert np.array_equal(np.asarray(out["root_positions"])[f], key["root_position"])
-    assert np.array_equal(rot[26], plain_rot[26]) and not np.array_equal(rot[25], plain_rot[25])   # radius 6
+    assert not np.array_equal(rot[1:-1], plain_rot[1:-1])                    # the post-pass changed the motion
     back = Motion.from_json_dict(json.loads(json.dumps(out)), sk)            # a valid betweener.motion/1
     np.testing.assert_allclose(back.global_transforms()[1], np.asarray(out["positions"]), atol=1e-9)
 

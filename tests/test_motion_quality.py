@@ -14,13 +14,12 @@ def _jerk(p: np.ndarray) -> float:
 
 
 @pytest.mark.skipif(not DEFAULT_CHECKPOINT.exists(), reason="no bundled model")
-@pytest.mark.xfail(strict=True, reason="issue 16's bar, not met yet: 4.2-6.6x with the bundled model, 2.8-4.0x "
-                   "with the v2 candidate at step 750 (models/skel-betweener-v2-bn2.md); strict, so the day it "
-                   "passes this mark must go")
 @pytest.mark.parametrize("offset", [(0, 0.25, 0), (0.25, 0, 0), (0, 0, 0.25)])
 def test_a_25_cm_hand_drag_at_most_doubles_the_hands_jerk(offset):
-    """The rig as the editor runs it (exact post-pass on): a hand dragged 25 cm at frame 12 of a new
-    30-frame shot moves there smoothly; its mean jerk over the window stays within 2x what it was."""
+    """Issue 16: the rig as the editor runs it (exact post-pass on): a hand dragged 25 cm at frame 12
+    of a new 30-frame shot moves there smoothly; its mean jerk over the window stays within 2x what it
+    was (1.70-1.88x since the network's response is smoothed before the post-pass, response.py;
+    4.2-6.6x before)."""
     model = Inbetweener.load(backend="torch")
     rig = Rig.new(model, frames=30)
     hand = model.skeleton.index("Hand_L")

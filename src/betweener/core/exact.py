@@ -124,6 +124,13 @@ __all__ = [
 # the shapes of falloff(), in this order where a shape is stored as its index
 FALLOFF_SHAPES = ("smooth", "linear", "constant")
 
+# frames over which a correction fades out on each side of its constraint (meet_constraints' default):
+# with the network's response smoothed first (response.py), 10 against 6 took the 25 cm hand drag's
+# jerk from 1.80-2.30x to 1.72-1.96x the undragged hand's (12: 1.70-1.88x, but a character's motion
+# L2P then ends 10.2% over the model's, its bar 10%); on 200 validation windows (bundled model,
+# + exact) motion L2P 0.0110 -> 0.0107 m in distribution and 0.0685 -> 0.0739 m OOD (docs/model.md)
+RADIUS = 10.0
+
 # weight of the root's shift (per m) and turn (per rad) against any other joint's turn (1): a root
 # correction moves every joint, so it is what the solve reaches for last
 ROOT_STIFFNESS = 100.0
@@ -152,7 +159,7 @@ ITERATIONS = 20                 # at most this many steps ...
 POSITION_TOLERANCE = 1e-7       # ... they stop once every constraint is met to this (m) ...
 ROTATION_TOLERANCE = 1e-7       # ... and this (rad)
 # the kernel bands kept for reuse, all together (one is 8 (2 w + 1) T bytes: 350 KB for 4,000 frames and
-# the default radius of 6)
+# a radius of 6)
 KERNEL_CACHE_BYTES = 32 * 2 ** 20
 # rows of the system solved together, at least: the system is block-tridiagonal over blocks of frames
 # (those of a block reach no farther than the next block), solved block by block (1,000 frames with
@@ -671,7 +678,7 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
                      parents: Sequence[int], position_targets: torch.Tensor | None = None,
                      position_mask: torch.Tensor | None = None, rotation_targets: torch.Tensor | None = None,
                      rotation_mask: torch.Tensor | None = None, keyframes: Sequence[int] = (),
-                     radius: float = 6.0, planted: torch.Tensor | None = None,
+                     radius: float = RADIUS, planted: torch.Tensor | None = None,
                      limits: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """A motion changed so that it meets every position and rotation constraint exactly.
 

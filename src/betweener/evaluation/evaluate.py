@@ -43,6 +43,7 @@ from tqdm import tqdm
 from betweener.core.contacts import pose_contacts
 from betweener.core.exact import meet_constraints
 from betweener.core.footlock import lock_feet
+from betweener.core.response import smooth_response
 from betweener.core.kinematics import forward_kinematics
 from betweener.core.rotations import matrix_to_quaternion, quaternion_to_matrix
 from betweener.data.cache import MotionCache, WindowSampler
@@ -223,14 +224,21 @@ def _predictions(models: dict, inbetweeners: dict, sk, w, masks: Masks, target_p
             key_contacts = pose_contacts(w.positions, inbetweener.skeleton)
             given = torch.where(masks.keyframes[..., None], key_contacts, w.contacts)
             out = model(replace(inputs, contacts=given))
-            locked, lowered = lock_feet(out.local_rotations.double(), out.root_positions.double(), w.offsets.double(),
-                                        parents, sk.feet, out.contacts.double(), masks, target_pos.double())
-            out = replace(out, local_rotations=locked, root_positions=lowered)
+
+            def held(local, root):  # planted feet held, as the rig does
+                return lock_feet(local, root, w.offsets.double(), parents, sk.feet, out.contacts.double(), masks,
+                                 target_pos.double())
+            locked, lowered = held(out.local_rotations.double(), out.root_positions.double())
             rot, pos = forward_kinematics(locked, lowered, w.offsets[:, None].double(), parents)
             predictions[m_name] = (pos, rot)
-            if with_exact:
-                predictions[f"{m_name} + exact"] = with_exact_constraints(out, w, masks, target_pos, target_rot,
-                                                                          parents)
+            if with_exact:  # before the exact post-pass, the response to the constraints smoothed (response.py)
+                base = model(replace(inputs, contacts=given, masks=masks.keyframes_only()))
+                smoothed = smooth_response(base.local_rotations.double(), out.local_rotations.double(),
+                                           base.root_positions.double(), out.root_positions.double(), masks.keyframes)
+                locked, lowered = held(*smoothed)
+                predictions[f"{m_name} + exact"] = with_exact_constraints(
+                    replace(out, local_rotations=locked, root_positions=lowered), w, masks, target_pos, target_rot,
+                    parents)
         else:
             out = model(inputs)
             predictions[m_name] = (out.fk_positions, out.fk_rotations)

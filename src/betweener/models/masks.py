@@ -35,6 +35,11 @@ class Masks:
         return Masks(self.keyframes.to(device), self.position.to(device), self.rotation.to(device),
                      self.contact.to(device))
 
+    def keyframes_only(self) -> "Masks":
+        """These masks without their sparse position and rotation constraints (contact entries kept)."""
+        key = self.keyframes[..., None]
+        return Masks(self.keyframes, self.position & key, self.rotation & key, self.contact)
+
     def constrained(self) -> "Masks":
         """The sparse constraints alone: these masks without the keyframe frames."""
         interior = ~self.keyframes[..., None]

@@ -53,8 +53,10 @@ from betweener.rig.request import MAX_NAME, CharacterFile, RequestArrays, Reques
 REQUIRED = ("hips", "upper_leg.L", "upper_leg.R")
 # network passes after the first, each taking the position targets' offsets from the last pass's motion
 # (6 windows of 3 sample takes, hands and feet constrained on 3 frames, exact, on 3 characters: motion
-# L2P over the model's on the same requests +10.4-13.1% with none, +8.0-8.4% with one, +8.3-9.4% with two)
-REFINE = 1
+# L2P over the model's on the same requests +10.4-13.1% with none, +8.0-8.4% with one, +8.3-9.4% with two;
+# since the response is smoothed before the post-pass (response.py), which lowered the model's own L2P
+# there by 10% and the characters' by 8-9%: +8.3-10.1% with one, +8.4-9.95% with two)
+REFINE = 2
 
 
 def neutral_rotations(pose: dict | None, skeleton: Skeleton) -> torch.Tensor:
@@ -288,7 +290,8 @@ class CharacterInbetweener:
 
     def model_request(self, r: RequestArrays, around: tuple[torch.Tensor, torch.Tensor] | None = None) -> RequestArrays:
         """A request on the character as one on the model's skeleton (exact off: the character's
-        own post-pass meets the constraints); a constraint on an unmapped bone needs options.exact."""
+        own post-pass meets the constraints, ``post_pass_after`` when it will); a constraint on an
+        unmapped bone needs options.exact."""
         rt, sk = self.retarget, self.inbetweener.skeleton
         t, nm = r.frames, sk.num_joints
         key_local, key_root = character_to_model(quaternion_to_matrix(r.keyframe_rotations), r.keyframe_roots, rt)
@@ -320,7 +323,7 @@ class CharacterInbetweener:
         if r.base_motion is not None:
             base = motion_to_model(r.base_motion, sk, rt).with_contacts()
         return RequestArrays(t, r.keyframe_frames, matrix_to_quaternion(key_local), key_root, masks, positions,
-                             rotations, contacts, given, radius, falloff, False, base)
+                             rotations, contacts, given, radius, falloff, False, base, post_pass_after=r.exact)
 
     def _interpolated_positions(self, r: RequestArrays) -> tuple[torch.Tensor, torch.Tensor]:
         """Joint positions (T, C, 3) of the character's keyframes interpolated (slerp, lerp) and

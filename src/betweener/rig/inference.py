@@ -27,6 +27,7 @@ import hashlib
 import json
 import threading
 from collections import OrderedDict
+from dataclasses import replace
 from pathlib import Path
 from typing import Callable
 
@@ -36,6 +37,7 @@ from betweener.core.contacts import pose_contacts
 from betweener.core.exact import FALLOFF_SHAPES, falloff, meet_constraints
 from betweener.core.footlock import lock_feet_quaternions
 from betweener.core.kinematics import forward_kinematics, local_to_global
+from betweener.core.response import smooth_response_quaternions
 from betweener.core.rotations import (
     euler_to_matrix,
     matrix_to_euler,
@@ -219,12 +221,22 @@ class Inbetweener:
     def _generate(self, r: RequestArrays, masks: Masks) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The network's motion for a request under ``masks``, in the world frame, float64:
         local rotations (T, J, 4), root positions (T, 3), contacts (T, J); keyframes exact.
-        A long window goes coarse to fine where the model takes a stride; planted feet are
-        then held (footlock.py), before any blend, so an area of influence holds for them too."""
-        if is_long(r.frames) and self.takes_stride and r.base_motion is None:
-            local_q, root, contacts = generate_long(self._cached_window, r, masks)
-        else:
-            local_q, root, contacts = self._window(r, masks, 1.0)
+        A long window goes coarse to fine where the model takes a stride. Where the exact
+        post-pass follows (``options.exact``, ``post_pass_after``), the network's response to the sparse constraints
+        is smoothed in time first (response.py). Planted feet are then held (footlock.py),
+        before any blend, so an area of influence holds for them too."""
+        long = is_long(r.frames) and self.takes_stride and r.base_motion is None
+
+        def network(m: Masks, cached: bool = False):
+            if long:
+                return generate_long(self._cached_window, r if not cached else _keyframes_only(r), m)
+            return self._cached_window(_keyframes_only(r), m, 1.0) if cached else self._window(r, m, 1.0)
+        local_q, root, contacts = network(masks)
+        sparse = (masks.position | masks.rotation) & ~masks.keyframes[..., None]
+        if (r.exact or r.post_pass_after) and r.base_motion is None and sparse.any():
+            # the keyframes-only pass is the same through a drag: answered from the cache of passes
+            base_q, base_root, _ = network(masks.keyframes_only(), cached=True)
+            local_q, root = smooth_response_quaternions(base_q, local_q, base_root, root, masks.keyframes[0])
         if self.lock_feet:
             local_q, root = self._hold_feet(r, masks, local_q, root, contacts)
         return local_q, root, contacts
@@ -302,6 +314,13 @@ class Inbetweener:
         local_q[frames] = r.keyframe_rotations
         root_w[frames] = r.keyframe_roots
         return local_q, root_w, out.contacts[0].double()
+
+
+def _keyframes_only(r: RequestArrays) -> RequestArrays:
+    """The request without the values of its sparse constraints (the masks say which entries are
+    read; zeroed, a pass from the keyframes alone has the same cache key whatever they are)."""
+    return replace(r, positions=torch.zeros_like(r.positions), rotations=torch.eye(3, dtype=r.rotations.dtype)
+                   .expand_as(r.rotations).clone())
 
 
 def post_pass_rows(r: RequestArrays, pinned: torch.Tensor, local_q: torch.Tensor,

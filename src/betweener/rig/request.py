@@ -391,6 +391,9 @@ class RequestArrays:
         pins: the rotation entries that pin some Euler channels only (ChannelPin); the network is
             not given them, the exact post-pass meets them (inference.post_pass_rows). The other
             rotation entries pin all three.
+        post_pass_after: an exact post-pass on another skeleton follows this request's motion (a
+            character's, rig/character.py): the network's response is smoothed as with ``exact``
+            (response.py), though this request's own post-pass does not run.
     """
 
     frames: int
@@ -407,6 +410,7 @@ class RequestArrays:
     exact: bool
     base_motion: Any
     pins: tuple[ChannelPin, ...] = ()
+    post_pass_after: bool = False
 
     def pinned(self) -> torch.Tensor:
         """(1, T, J) bool: the rotation entries of the channel constraints (``pins``)."""
