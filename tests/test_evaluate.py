@@ -62,13 +62,15 @@ def test_long_windows_are_measured_per_bucket_with_the_truths_references(sample_
     torch.manual_seed(0)
     model = SkelBetweener(ModelConfig(width=16, layers=1, heads=2, time_encoding=8), sk.parents, sk.feet).eval()
     report = evaluate({"tiny": model}, cache, windows=10, seed=3, protocols=("in-distribution",), progress=False,
-                      long_windows=10)
+                      long_windows=10, exact=True)
     long = report["long"]
     assert list(long) == [f"{lo}-{hi}" for lo, hi in LONG_BUCKETS]
     for (lo, hi), b in zip(LONG_BUCKETS, long.values()):
         assert b["windows"] == 10 and b["truth"]["jerk"] > 0
         assert set(b["results"]) == {"in-distribution", "ratio-0"}
-        assert {"interpolation", "tiny"} <= set(b["results"]["ratio-0"])
+        assert set(b["results"]["ratio-0"]) == {"interpolation", "slerp-fk", "tiny"}       # no exact rows there
+        inside = b["results"]["in-distribution"]
+        assert inside["tiny"]["constraint_l2p"] > 0.01 > inside["tiny + exact"]["constraint_l2p"]
         assert all(int(f) <= hi for f in b["by_length"]["tiny"])
     assert any("121-240 frames" in line for line in long_tables(long))
 

@@ -192,7 +192,7 @@ def evaluate(models: dict[str, SkelBetweener], cache: MotionCache, windows: int 
     if editing_models:
         report["editing"] = evaluate_editing(editing_models, next(iter(models.values())), batches, sk, seed)
     if long_windows:
-        report["long"] = evaluate_long(models, inbetweeners, cache, long_windows, seed, progress)
+        report["long"] = evaluate_long(models, inbetweeners, cache, long_windows, seed, progress, exact)
     return report
 
 
@@ -217,6 +217,9 @@ def _predictions(models: dict, inbetweeners: dict, sk, w, masks: Masks, target_p
         inbetweener = inbetweeners.get(m_name)
         if inbetweener is not None and w.shape[1] > MAX_FRAMES:  # coarse to fine: window by window
             predictions[m_name] = product_motion(inbetweener, w, masks, target_pos, target_rot)
+            if with_exact:
+                predictions[f"{m_name} + exact"] = product_motion(inbetweener, w, masks, target_pos, target_rot,
+                                                                  exact=True)
         elif inbetweener is not None:
             out = model(inputs)
             predictions[f"{m_name} (network)"] = (out.fk_positions, out.fk_rotations)
@@ -250,8 +253,9 @@ def _predictions(models: dict, inbetweeners: dict, sk, w, masks: Masks, target_p
 
 @torch.no_grad()
 def evaluate_long(models: dict, inbetweeners: dict, cache: MotionCache, windows: int, seed: int,
-                  progress: bool = True) -> dict:
-    """{"a-b": {"windows", "truth", "results": {protocol: {method: metrics}}}} on LONG_BUCKETS."""
+                  progress: bool = True, exact: bool = False) -> dict:
+    """{"a-b": {"windows", "truth", "results": {protocol: {method: metrics}}}} on LONG_BUCKETS; with
+    ``exact``, each model also after the exact post-pass on the in-distribution protocol."""
     sk = cache.skeleton
     out = {}
     for lo, hi in LONG_BUCKETS:
@@ -264,7 +268,8 @@ def evaluate_long(models: dict, inbetweeners: dict, cache: MotionCache, windows:
             for w in tqdm(batches, desc=f"eval {lo}-{hi} frames, {name}", disable=not progress):
                 true_rot = quaternion_to_matrix(w.rotations)
                 masks, target_pos, target_rot = sample_eval_constraints(w.positions, true_rot, protocol(name), g)
-                predictions = _predictions(models, inbetweeners, sk, w, masks, target_pos, target_rot, False)
+                predictions = _predictions(models, inbetweeners, sk, w, masks, target_pos, target_rot,
+                                           exact and name in EXACT_PROTOCOLS)
                 for m_name, (pos, rot) in predictions.items():
                     totals.setdefault(m_name, MetricTotals()).add(pos, rot, w.positions, true_rot, masks, target_pos,
                                                                   target_rot, true_contacts=w.contacts, feet=sk.feet)
@@ -403,7 +408,7 @@ def long_tables(long: dict) -> list[str]:
             for key, label in LONG_ROWS.items():
                 cells = []
                 for m in methods:
-                    v = res[m].get(key, math.nan)
+                    v = res.get(m, {}).get(key, math.nan)
                     if math.isnan(v):
                         cells.append("")
                     elif key == "l2p":
