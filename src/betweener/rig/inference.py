@@ -33,10 +33,11 @@ from typing import Callable
 
 import torch
 
+from betweener.core import kinematics_np as kn
 from betweener.core.contacts import pose_contacts
 from betweener.core.exact import FALLOFF_SHAPES, falloff, meet_constraints
 from betweener.core.footlock import lock_feet_quaternions
-from betweener.core.kinematics import forward_kinematics, local_to_global
+from betweener.core.kinematics import local_to_global
 from betweener.core.response import smooth_response_quaternions
 from betweener.core.rotations import (
     euler_to_matrix,
@@ -273,8 +274,10 @@ class Inbetweener:
         """One pass of the network over a request's window whose samples are ``stride`` frames apart."""
         sk, t = self.skeleton, r.frames
         offsets = torch.as_tensor(sk.offsets, dtype=torch.float64)
-        key_rot_m = quaternion_to_matrix(r.keyframe_rotations)                          # (K, J, 3, 3)
-        key_grot, key_gpos = forward_kinematics(key_rot_m, r.keyframe_roots, offsets, sk.parents)
+        # the small conversions in NumPy (kinematics_np): in torch they cost a drag step 2 ms more
+        key_grot, key_gpos = (torch.from_numpy(x) for x in kn.forward_kinematics(
+            kn.quaternion_to_matrix(r.keyframe_rotations.numpy()), r.keyframe_roots.numpy(), offsets.numpy(),
+            tuple(sk.parents)))                                                          # (K, J, 3, 3), (K, J, 3)
         turn, origin = _canonical_frame(key_gpos[0], key_grot[0], sk)                   # (3, 3), (3,)
         turn_q = matrix_to_quaternion(turn)
 
@@ -283,9 +286,9 @@ class Inbetweener:
 
         frames = r.keyframe_frames
         positions = to_canon(r.positions)
-        rotations = quaternion_multiply(turn_q, matrix_to_quaternion(r.rotations))      # (1, T, J, 4)
+        rotations = quaternion_multiply(turn_q, _quaternions(r.rotations))              # (1, T, J, 4)
         positions[0, frames] = to_canon(key_gpos)
-        rotations[0, frames] = quaternion_multiply(turn_q, matrix_to_quaternion(key_grot))
+        rotations[0, frames] = quaternion_multiply(turn_q, _quaternions(key_grot))
         local = torch.zeros(1, t, sk.num_joints, 4, dtype=torch.float64)
         local[..., 0] = 1.0
         local[0, frames] = r.keyframe_rotations
@@ -307,13 +310,20 @@ class Inbetweener:
         with intra_op_threads(self.threads):
             out = self.forward(inputs)
         # back to the world frame, in float64
-        inv = turn.T
-        local_q = matrix_to_quaternion(out.local_rotations[0].double())                  # (T, J, 4)
-        local_q[:, 0] = quaternion_multiply(matrix_to_quaternion(inv), local_q[:, 0])
+        local_q = _quaternions(out.local_rotations[0].double())                          # (T, J, 4)
+        local_q[:, 0] = quaternion_multiply(turn_q * _CONJUGATE, local_q[:, 0])          # turned back
         root_w = out.root_positions[0].double() @ turn + origin
         local_q[frames] = r.keyframe_rotations
         root_w[frames] = r.keyframe_roots
         return local_q, root_w, out.contacts[0].double()
+
+
+_CONJUGATE = torch.tensor([1.0, -1.0, -1.0, -1.0], dtype=torch.float64)
+
+
+def _quaternions(m: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices (..., 3, 3) float64 -> canonical quaternions (..., 4), by kinematics_np."""
+    return torch.from_numpy(kn.matrix_to_quaternion(m.numpy()))
 
 
 def _keyframes_only(r: RequestArrays) -> RequestArrays:
