@@ -127,9 +127,7 @@ def lock_feet(local: torch.Tensor, root: torch.Tensor, offsets: torch.Tensor, pa
     out, out_root = _lock_feet(
         local.detach().cpu().double().numpy(), root.detach().cpu().double().numpy(),
         offsets.detach().cpu().double().numpy(), tuple(parents), list(feet), contacts.detach().cpu().double().numpy(),
-        None if masks is None else (masks.keyframes.cpu().numpy(), masks.contact.cpu().numpy(),
-                                    masks.constrained().position.cpu().numpy()),
-        None if positions is None else positions.detach().cpu().double().numpy(), blend)
+        _mask_arrays(masks), None if positions is None else positions.detach().cpu().double().numpy(), blend)
     return (torch.from_numpy(out).to(local.dtype).to(local.device),
             torch.from_numpy(out_root).to(root.dtype).to(root.device))
 
@@ -146,14 +144,21 @@ def lock_feet_quaternions(local_q: torch.Tensor, root: torch.Tensor, offsets, pa
     before = kn.quaternion_to_matrix(q)
     locked, lowered = _lock_feet(
         before[None], root.numpy()[None], np.asarray(offsets, dtype=np.float64)[None], tuple(parents), list(feet),
-        contacts.double().numpy()[None],
-        (masks.keyframes.numpy(), masks.contact.numpy(), masks.constrained().position.numpy()),
+        contacts.double().numpy()[None], _mask_arrays(masks),
         None if positions is None else positions.double().numpy(), BLEND)
     changed = (locked[0] != before).reshape(before.shape[:-2] + (9,)).any(-1)          # (T, J)
     new = kn.matrix_to_quaternion(locked[0][changed])
     out = q.copy()
     out[changed] = new * np.sign(kn.dot(new, q[changed]) + 1e-30)[:, None]
     return torch.from_numpy(out), torch.from_numpy(lowered[0])
+
+
+def _mask_arrays(masks) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """What _lock_feet reads of a request's Masks (or None): keyframes (B, T), contact marks
+    (B, T, J) and the sparse position constraints (B, T, J), as NumPy arrays."""
+    if masks is None:
+        return None
+    return masks.keyframes.cpu().numpy(), masks.contact.cpu().numpy(), masks.constrained().position.cpu().numpy()
 
 
 def _lock_feet(local: np.ndarray, root: np.ndarray, offsets: np.ndarray, parents: tuple[int, ...], feet: list[int],
