@@ -227,16 +227,16 @@ class Inbetweener:
         is smoothed in time first (response.py). Planted feet are then held (footlock.py),
         before any blend, so an area of influence holds for them too."""
         long = is_long(r.frames) and self.takes_stride and r.base_motion is None
-
-        def network(m: Masks, cached: bool = False):
-            if long:
-                return generate_long(self._cached_window, r if not cached else _keyframes_only(r), m)
-            return self._cached_window(_keyframes_only(r), m, 1.0) if cached else self._window(r, m, 1.0)
-        local_q, root, contacts = network(masks)
-        sparse = (masks.position | masks.rotation) & ~masks.keyframes[..., None]
-        if (r.exact or r.post_pass_after) and r.base_motion is None and sparse.any():
+        if long:
+            local_q, root, contacts = generate_long(self._cached_window, r, masks)
+        else:
+            local_q, root, contacts = self._window(r, masks, 1.0)
+        sparse = masks.constrained()
+        if (r.exact or r.post_pass_after) and r.base_motion is None and (sparse.position | sparse.rotation).any():
             # the keyframes-only pass is the same through a drag: answered from the cache of passes
-            base_q, base_root, _ = network(masks.keyframes_only(), cached=True)
+            bare, base_masks = _keyframes_only(r), masks.keyframes_only()
+            base_q, base_root, _ = (generate_long(self._cached_window, bare, base_masks) if long
+                                    else self._cached_window(bare, base_masks, 1.0))
             local_q, root = smooth_response_quaternions(base_q, local_q, base_root, root, masks.keyframes[0])
         if self.lock_feet:
             local_q, root = self._hold_feet(r, masks, local_q, root, contacts)
