@@ -112,6 +112,7 @@ Falloff = Literal[FALLOFF_SHAPES]
 # the Euler order of the graph editor's rotation curves (session.Rig.curve), whose channels a
 # rotation constraint may pin one by one
 EULER_ORDER = "ZXY"
+SHA256_HEX = r"[0-9a-f]{64}"  # a kept glTF character file's name (server/projects.py): its bytes' SHA-256
 
 
 def euler_triples(angles: np.ndarray) -> np.ndarray:
@@ -166,7 +167,7 @@ class CharacterFile(StrictModel):
     up: Literal["y", "z"] | None = None
     rest: Literal["zero", "first"] = "zero"
     mapping: dict[str, Any] | None = None
-    gltf: Annotated[str, Field(pattern=r"^[0-9a-f]{64}$")] | None = None
+    gltf: Annotated[str, Field(pattern=f"^{SHA256_HEX}$")] | None = None
 
 
 class KeyPose(StrictModel):

@@ -17,8 +17,9 @@ from pathlib import Path
 from fastapi import HTTPException
 
 from betweener.formats.files import atomic_write, remove_stale_temporaries
+from betweener.rig.request import SHA256_HEX
 
-DIGEST = re.compile(r"[0-9a-f]{64}")  # a kept character file's name: its bytes' SHA-256
+DIGEST = re.compile(SHA256_HEX)  # a kept character file's name: its bytes' SHA-256
 NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")  # a project's name, and an uploaded take's
 
 
