@@ -8,7 +8,7 @@ from betweener.data.windows import MAX_FRAMES
 from betweener.formats.motion import load_motion
 from betweener.models.skel_betweener import ModelConfig, SkelBetweener
 from betweener.rig.inference import Inbetweener, request_from_motion
-from betweener.rig.longshot import coarse_grid, fine_keys
+from betweener.rig.longshot import coarse_grid, coarse_request, fine_keys, plan_joints
 from betweener.rig.request import parse_request
 
 
@@ -77,8 +77,6 @@ def test_an_edit_in_one_place_reruns_one_segment(rig, take):
 
 
 def test_coarse_pass_gets_the_root_constraints_at_their_nearest_samples(rig, take):
-    from betweener.rig.longshot import coarse_request
-
     n = 150
     req = request_from_motion(take, 0, n, positions=[(40, "Hips"), (41, "Hand_L")])
     r = parse_request(req, take.skeleton)
@@ -87,6 +85,56 @@ def test_coarse_pass_gets_the_root_constraints_at_their_nearest_samples(rig, tak
     sample = round(40 / stride)
     assert c.masks.position[0, sample, 0] and c.masks.position[0, 1:-1].sum() == 1   # the hand waits for the fine pass
     np.testing.assert_allclose(c.positions[0, sample, 0], r.positions[0, 40, 0])
+
+
+def test_the_plan_joints_are_the_root_and_the_legs(take):
+    sk = take.skeleton
+    names = {sk.joints[j] for j in plan_joints(sk.parents, sk.feet)}
+    assert names == {"Hips", "UpperLeg_L", "LowerLeg_L", "Foot_L", "Toes_L", "UpperLeg_R", "LowerLeg_R", "Foot_R",
+                     "Toes_R"}
+
+
+def test_coarse_pass_gets_the_legs_constraints_on_its_own_samples_only(take):
+    sk = take.skeleton
+    n = 150
+    grid, stride = coarse_grid(n)
+    on, off = int(grid[7]), int(grid[12]) + 1           # a sample's own frame, and one frame past another
+    req = request_from_motion(take, 0, n, positions=[(on, "Foot_L"), (off, "Foot_R"), (on, "Hand_L")],
+                              rotations=[(on, "LowerLeg_R")])
+    r = parse_request(req, sk)
+    c = coarse_request(r, grid, plan_joints(sk.parents, sk.feet))
+    foot, hand, shin = sk.index("Foot_L"), sk.index("Hand_L"), sk.index("LowerLeg_R")
+    interior = slice(1, -1)
+    assert c.masks.position[0, 7, foot] and c.masks.position[0, interior].sum() == 1   # not the hand, not off the grid
+    np.testing.assert_allclose(c.positions[0, 7, foot], r.positions[0, on, foot])
+    assert c.masks.rotation[0, 7, shin] and c.masks.rotation[0, interior].sum() == 1
+    torch.testing.assert_close(c.rotations[0, 7, shin], r.rotations[0, on, shin])
+    assert not coarse_request(r, grid).masks.position[0, interior].any()               # no plan: the root alone
+
+
+def test_an_edit_of_a_foot_on_a_coarse_sample_makes_the_plan_again(rig, take):
+    n = min(take.num_frames, 200)
+    grid, _ = coarse_grid(n)
+    frame = int(grid[len(grid) // 2])
+    calls = []
+    window = rig._window
+
+    def counting(r, masks, stride):
+        calls.append(stride)
+        return window(r, masks, stride)
+
+    rig._window = counting
+    rig._passes.clear()
+    try:
+        base = request_from_motion(take, 0, n, positions=[(frame, "Foot_L")])
+        first = np.asarray(rig(base)["positions"])
+        runs = len(calls)
+        base["constraints"][0]["position"][0] += 0.05
+        second = np.asarray(rig(base)["positions"])
+        assert len(calls) == 2 * runs and calls[runs] > 1                      # the coarse pass, then every segment
+        assert not np.array_equal(first, second)
+    finally:
+        rig._window = window
 
 
 def test_joins_turn_smoothly_and_nothing_else_moves():

@@ -56,7 +56,7 @@ from betweener.formats.motion import Motion
 from betweener.models.masks import Masks
 from betweener.models.registry import DEFAULT_CHECKPOINT, DEFAULT_EDITING, load_model
 from betweener.models.skel_betweener import Inputs, Outputs, SkelBetweener
-from betweener.rig.longshot import generate_long, is_long
+from betweener.rig.longshot import generate_long, is_long, plan_joints
 from betweener.rig.request import EULER_ORDER, RequestArrays, RequestError, nearest_euler, parse_request
 from betweener.rig.runtime import TracedBetweener, intra_op_threads, load_onnx, session_options
 
@@ -83,6 +83,7 @@ class Inbetweener:
         # the passes of long shots (longshot.py) by their request: an edit reruns only its segment
         self._passes: OrderedDict[str, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = OrderedDict()
         self._passes_lock = threading.Lock()
+        self._plan = plan_joints(skeleton.parents, skeleton.feet)  # joints that steer a long shot's coarse pass
         self.forward, self.threads = forward or self.model, threads
         # {"rotations": (J, 4) local, "root_position": (3,)}: the training data's average pose
         self.neutral_pose = neutral_pose
@@ -228,14 +229,14 @@ class Inbetweener:
         before any blend, so an area of influence holds for them too."""
         long = is_long(r.frames) and self.takes_stride and r.base_motion is None
         if long:
-            local_q, root, contacts = generate_long(self._cached_window, r, masks)
+            local_q, root, contacts = generate_long(self._cached_window, r, masks, self._plan)
         else:
             local_q, root, contacts = self._window(r, masks, 1.0)
         sparse = masks.constrained()
         if (r.exact or r.post_pass_after) and r.base_motion is None and (sparse.position | sparse.rotation).any():
             # the keyframes-only pass is the same through a drag: answered from the cache of passes
             bare, base_masks = _keyframes_only(r), masks.keyframes_only()
-            base_q, base_root, _ = (generate_long(self._cached_window, bare, base_masks) if long
+            base_q, base_root, _ = (generate_long(self._cached_window, bare, base_masks, self._plan) if long
                                     else self._cached_window(bare, base_masks, 1.0))
             local_q, root = smooth_response_quaternions(base_q, local_q, base_root, root, masks.keyframes[0])
         if self.lock_feet:

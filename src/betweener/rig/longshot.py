@@ -9,9 +9,15 @@ in two passes of the same network:
    as an input (the model is trained on such windows, data.WindowSampler):
    the plan of where the body goes. It sees the keyframes (each interior one
    at its nearest sample) and the root's position constraints, which move
-   the whole body; every other constraint acts in the fine pass, at its own
-   frame (on the coarse samples it would land up to s/2 frames off, and the
-   fine pass would then meet it twice, frames apart).
+   the whole body, and the constraints of the root and the legs (``plan``)
+   that fall on a sample's own frame: where the body stands and steps.
+   Every other constraint acts in the fine pass alone, at its own frame (on
+   the coarse samples it would land up to s/2 frames off, and the fine pass
+   would then meet it twice, frames apart). Validation, 30 windows of 61-120
+   frames, 5%, with the exact post-pass: motion L2P 0.0245 -> 0.0224 m, mean
+   jerk 2.19x -> 1.88x the truth's, foot skating 3.33x -> 3.11x (the arms
+   too: 0.0219 m, 1.83x; the arms add little to the plan, and kept out of it
+   an edit of a hand stays in its segment).
 2. **Fine.** The window is cut at some coarse samples (and at every interior
    keyframe) into segments of at most MAX_FRAMES frames; each segment is a
    window of its own between two full poses (the coarse pass's, or the
@@ -28,16 +34,18 @@ in two passes of the same network:
 
 Everything is a :class:`~betweener.request.RequestArrays`, so each pass
 is a request the rig already knows how to run (``run_window``). An edit of
-a hand or a foot changes one segment's request only; the rig keeps the
-other passes' results (inference.Inbetweener's window cache), so a long
-shot edited in one place regenerates that segment alone.
+a hand, or of a foot between the coarse samples, changes one segment's
+request only; the rig keeps the other passes' results
+(inference.Inbetweener's window cache), so a long shot edited in one place
+regenerates that segment alone. An edit of the legs on a sample's frame
+changes the plan, and the whole window is made again.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import replace
-from typing import Callable
+from typing import Callable, Sequence
 
 import torch
 
@@ -81,8 +89,26 @@ def fine_keys(frames: int, grid: torch.Tensor, keyframes: list[int], longest: in
     return sorted(set(keys))
 
 
-def coarse_request(r: RequestArrays, grid: torch.Tensor) -> RequestArrays:
-    """The request on the coarse samples: each given entry and interior keyframe at its nearest sample."""
+def plan_joints(parents: Sequence[int], feet: Sequence[int]) -> list[int]:
+    """The joints whose constraints steer the coarse pass (module docstring): the root, and each
+    foot with the joints above it and below it."""
+    out = {0}
+    for foot in feet:
+        j = foot
+        while j >= 0:
+            out.add(j)
+            j = parents[j]
+        below = [foot]
+        while below:
+            j = below.pop()
+            out.add(j)
+            below += [c for c, p in enumerate(parents) if p == j]
+    return sorted(out)
+
+
+def coarse_request(r: RequestArrays, grid: torch.Tensor, plan: Sequence[int] = ()) -> RequestArrays:
+    """The request on the coarse samples: each interior keyframe and root position constraint at its
+    nearest sample, and the constraints of the ``plan`` joints on the samples' own frames."""
     n, t = len(grid), r.frames
     stride = (t - 1) / (n - 1)
     nearest = torch.round(torch.arange(t, dtype=torch.float64) / stride).long().clamp(0, n - 1)  # (T,)
@@ -108,8 +134,10 @@ def coarse_request(r: RequestArrays, grid: torch.Tensor) -> RequestArrays:
 
     root_only = torch.zeros_like(m.position)
     root_only[..., 0] = True
-    pos_mask, positions = gather(m.position & root_only, r.positions)
-    rot_mask, rotations = gather(torch.zeros_like(m.rotation), r.rotations)
+    on_grid = torch.zeros_like(m.position)
+    on_grid[0, grid[:, None], torch.tensor(list(plan), dtype=torch.long)[None]] = True
+    pos_mask, positions = gather(m.position & (root_only | on_grid), r.positions)
+    rot_mask, rotations = gather(m.rotation & on_grid, r.rotations)
     con_mask, contacts = gather(torch.zeros_like(m.contact), r.contacts)
     given = torch.zeros_like(con_mask)
     radius = torch.full((1, n, m.position.shape[2], 3), math.inf, dtype=r.radius.dtype)
@@ -141,13 +169,14 @@ def segment_request(r: RequestArrays, masks: Masks, a: int, b: int, key_rot: tor
     return seg, seg_masks
 
 
-def generate_long(run_window: WindowRunner, r: RequestArrays,
-                  masks: Masks) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """The motion of a window longer than MAX_FRAMES, coarse to fine (module docstring); same
-    returns as ``run_window``: local rotations (T, J, 4), root (T, 3), contacts (T, J)."""
+def generate_long(run_window: WindowRunner, r: RequestArrays, masks: Masks,
+                  plan: Sequence[int] = ()) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The motion of a window longer than MAX_FRAMES, coarse to fine (module docstring), ``plan``
+    the joints (plan_joints) whose constraints on the coarse samples' frames steer the coarse pass;
+    same returns as ``run_window``: local rotations (T, J, 4), root (T, 3), contacts (T, J)."""
     t = r.frames
     grid, stride = coarse_grid(t)
-    coarse = coarse_request(replace(r, masks=masks), grid)
+    coarse = coarse_request(replace(r, masks=masks), grid, plan)
     c_rot, c_root, _ = run_window(coarse, coarse.masks, stride)                         # (n, J, 4), (n, 3)
     keys = fine_keys(t, grid, r.keyframe_frames)
     pose_rot, pose_root = {}, {}
