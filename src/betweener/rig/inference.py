@@ -229,14 +229,14 @@ class Inbetweener:
         before any blend, so an area of influence holds for them too."""
         long = is_long(r.frames) and self.takes_stride and r.base_motion is None
         if long:
-            local_q, root, contacts = generate_long(self._cached_window, r, masks, self._plan)
+            local_q, root, contacts = generate_long(self._cached_window, r, masks, self._plan, self._cached_long)
         else:
             local_q, root, contacts = self._window(r, masks, 1.0)
         sparse = masks.constrained()
         if (r.exact or r.post_pass_after) and r.base_motion is None and (sparse.position | sparse.rotation).any():
             # the keyframes-only pass is the same through a drag: answered from the cache of passes
             bare, base_masks = _keyframes_only(r), masks.keyframes_only()
-            base_q, base_root, _ = (generate_long(self._cached_window, bare, base_masks, self._plan) if long
+            base_q, base_root, _ = (self._cached_long(bare, base_masks) if long
                                     else self._cached_window(bare, base_masks, 1.0))
             local_q, root = smooth_response_quaternions(base_q, local_q, base_root, root, masks.keyframes[0])
         if self.lock_feet:
@@ -253,7 +253,19 @@ class Inbetweener:
     def _cached_window(self, r: RequestArrays, masks: Masks,
                        stride: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """_window, answered from the cache of passes when the same pass was run before."""
-        digest = hashlib.sha1(repr((r.frames, r.keyframe_frames, stride)).encode())
+        return self._memo(("window", stride), r, masks, lambda: self._window(r, masks, stride))
+
+    def _cached_long(self, r: RequestArrays, masks: Masks) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """A long window's or segment's whole coarse-to-fine motion (generate_long), answered from
+        the cache when it was made before: its assembly from tens of cached passes cost a 240-frame
+        drag step more than its one pass that changed."""
+        return self._memo(("long",), r, masks, lambda: generate_long(self._cached_window, r, masks, self._plan,
+                                                                      self._cached_long))
+
+    def _memo(self, kind: tuple, r: RequestArrays, masks: Masks,
+              compute: Callable[[], tuple[torch.Tensor, ...]]) -> tuple[torch.Tensor, ...]:
+        """``compute()``, or its result kept from the same ``kind`` of pass on the same request."""
+        digest = hashlib.sha1(repr((kind, r.frames, r.keyframe_frames)).encode())
         for x in (r.keyframe_rotations, r.keyframe_roots, masks.keyframes, masks.position, masks.rotation,
                   masks.contact, r.positions, r.rotations, r.contacts, r.given_contacts):
             digest.update(x.contiguous().numpy().tobytes())
@@ -263,7 +275,7 @@ class Inbetweener:
             if hit is not None:
                 self._passes.move_to_end(key)
         if hit is None:
-            hit = self._window(r, masks, stride)
+            hit = compute()
             with self._passes_lock:
                 self._passes[key] = hit
                 while len(self._passes) > CACHED_PASSES:

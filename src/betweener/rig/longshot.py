@@ -21,7 +21,17 @@ in two passes of the same network:
 2. **Fine.** The window is cut at some coarse samples (and at every interior
    keyframe) into segments of at most MAX_FRAMES frames; each segment is a
    window of its own between two full poses (the coarse pass's, or the
-   keyframes), with the request's constraints inside it. (Holding the root
+   keyframes), with the request's constraints inside it. Where the samples
+   are more than 2 frames apart (a window of 60 frames or more), the
+   segments are of up to 2 MAX_FRAMES - 1 frames, and each is made coarse to
+   fine again, so a 240-frame window goes from samples 8 frames apart to 2
+   to 1; a segment that a cut at the nearest sample left a few frames over
+   MAX_FRAMES is made so too. Validation, 30 windows of 121-240 frames, 5%,
+   with the exact post-pass: motion L2P 0.0212 -> 0.0193 m, mean jerk 2.57x
+   -> 2.12x the truth's, foot skating 3.69x -> 3.13x (with segments of up to
+   45 frames: 0.0201 m, 2.26x, 3.18x); 61-120 frames: 0.0224 -> 0.0221 m,
+   1.88x -> 1.87x, 3.11x -> 2.92x; 31-60: 0.0205 -> 0.0204 m, 1.24x ->
+   1.21x, 2.27x -> 2.01x. (Holding the root
    also at the coarse samples between, every s frames, made the motion
    follow the coarse pass's own error: on 20 validation windows of 61-120
    frames, L2P 0.72x against 0.64x interpolation's, jerk 4.8x against 3.4x
@@ -57,6 +67,8 @@ JOIN = 4  # frames on each side of a join between fine segments that are blended
 
 # (request, masks, stride) -> local rotations (T, J, 4), root (T, 3), contacts (T, J), world frame
 WindowRunner = Callable[[RequestArrays, Masks, float], tuple[torch.Tensor, torch.Tensor, torch.Tensor]]
+# (request, masks) -> the same, for a window longer than MAX_FRAMES
+LongRunner = Callable[[RequestArrays, Masks], tuple[torch.Tensor, torch.Tensor, torch.Tensor]]
 
 
 def is_long(frames: int) -> bool:
@@ -169,16 +181,19 @@ def segment_request(r: RequestArrays, masks: Masks, a: int, b: int, key_rot: tor
     return seg, seg_masks
 
 
-def generate_long(run_window: WindowRunner, r: RequestArrays, masks: Masks,
-                  plan: Sequence[int] = ()) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def generate_long(run_window: WindowRunner, r: RequestArrays, masks: Masks, plan: Sequence[int] = (),
+                  run_long: LongRunner | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The motion of a window longer than MAX_FRAMES, coarse to fine (module docstring), ``plan``
     the joints (plan_joints) whose constraints on the coarse samples' frames steer the coarse pass;
-    same returns as ``run_window``: local rotations (T, J, 4), root (T, 3), contacts (T, J)."""
+    same returns as ``run_window``: local rotations (T, J, 4), root (T, 3), contacts (T, J).
+    ``run_long`` makes a segment longer than MAX_FRAMES (default: generate_long itself), so that a
+    cache of whole segments can answer those an edit did not touch."""
     t = r.frames
     grid, stride = coarse_grid(t)
     coarse = coarse_request(replace(r, masks=masks), grid, plan)
     c_rot, c_root, _ = run_window(coarse, coarse.masks, stride)                         # (n, J, 4), (n, 3)
-    keys = fine_keys(t, grid, r.keyframe_frames)
+    # a plan of samples more than 2 frames apart is refined by another level before the frames
+    keys = fine_keys(t, grid, r.keyframe_frames, 2 * MAX_FRAMES - 1 if stride > 2 else MAX_FRAMES)
     pose_rot, pose_root = {}, {}
     for i, g in enumerate(grid.tolist()):
         pose_rot[g], pose_root[g] = c_rot[i], c_root[i]
@@ -191,7 +206,12 @@ def generate_long(run_window: WindowRunner, r: RequestArrays, masks: Masks,
     for a, b in zip(keys[:-1], keys[1:]):
         seg, seg_masks = segment_request(r, masks, a, b, torch.stack([pose_rot[a], pose_rot[b]]),
                                          torch.stack([pose_root[a], pose_root[b]]))
-        q, p, c = run_window(seg, seg_masks, 1.0)
+        if not is_long(seg.frames):
+            q, p, c = run_window(seg, seg_masks, 1.0)
+        elif run_long is not None:
+            q, p, c = run_long(seg, seg_masks)
+        else:
+            q, p, c = generate_long(run_window, seg, seg_masks, plan)
         local[a:b + 1], root[a:b + 1], contacts[a:b + 1] = q, p, c
     joins = [k for k in keys[1:-1] if k not in r.keyframe_frames]
     return (*smooth_joins(local, root, joins, r.keyframe_frames), contacts)
