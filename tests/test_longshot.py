@@ -87,6 +87,27 @@ def test_coarse_pass_gets_the_root_constraints_at_their_nearest_samples(rig, tak
     np.testing.assert_allclose(c.positions[0, sample, 0], r.positions[0, 40, 0])
 
 
+def test_a_long_window_goes_through_a_second_level_and_no_pass_is_longer_than_training(rig, take):
+    n = min(take.num_frames, 200)
+    assert n >= 120
+    calls = []
+    window = rig._window
+
+    def counting(r, masks, stride):
+        calls.append((r.frames, stride))
+        return window(r, masks, stride)
+
+    rig._window = counting
+    rig._passes.clear()
+    try:
+        rig(request_from_motion(take, 0, n, positions=[(n // 2, "Hand_L")]))
+    finally:
+        rig._window = window
+    strides = [s for _, s in calls]
+    assert strides[0] > 2 and any(1 < s <= 2 for s in strides) and strides.count(1.0) >= n // MAX_FRAMES
+    assert all(frames <= MAX_FRAMES for frames, _ in calls)
+
+
 def test_the_plan_joints_are_the_root_and_the_legs(take):
     sk = take.skeleton
     names = {sk.joints[j] for j in plan_joints(sk.parents, sk.feet)}
