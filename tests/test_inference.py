@@ -137,7 +137,8 @@ def test_radius_is_validated(checkpoint, motion):
 
 def test_a_constant_falloff_holds_the_whole_effect_within_the_radius_and_nothing_beyond(checkpoint, motion):
     """falloff "constant" moves the frames inside the radius more than the default smooth one,
-    frames beyond it stay bit for bit those without the constraint, and without a radius a
+    frames beyond it stay those without the constraint (to rounding: the post-pass that keeps
+    the network's reach solves every constraint of the window together), and without a radius a
     falloff changes nothing."""
     rig = Inbetweener.load(checkpoint)
     base = request_from_motion(motion, 20, 30, positions=[(22, "Hand_R")])
@@ -153,7 +154,7 @@ def test_a_constant_falloff_holds_the_whole_effect_within_the_radius_and_nothing
     smooth, constant = moved(radius=4), moved(radius=4, falloff="constant")
     assert np.array_equal(moved(radius=4, falloff="smooth"), smooth)           # the default
     far, near = np.abs(np.arange(30) - 12) > 4, np.abs(np.arange(30) - 12) <= 4
-    assert not constant[far].any() and not smooth[far].any()                   # exactly as without it
+    assert constant[far].max() < 1e-12 and smooth[far].max() < 1e-12           # as without it
     assert constant[12] == smooth[12] and (constant[near] >= smooth[near] - 1e-12).all()
     assert constant[near].sum() > smooth[near].sum() + 1e-4
     assert np.array_equal(moved(falloff="constant"), moved())                 # no radius: no effect

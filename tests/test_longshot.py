@@ -152,7 +152,8 @@ def test_an_edit_of_a_foot_on_a_coarse_sample_makes_the_plan_again(rig, take):
         runs = len(calls)
         base["constraints"][0]["position"][0] += 0.05
         second = np.asarray(rig(base)["positions"])
-        assert len(calls) == 2 * runs and calls[runs] > 1                      # the coarse pass, then every segment
+        again = calls[runs:]
+        assert again[0] > 1 and again.count(1.0) >= n // MAX_FRAMES             # the coarse pass, then every segment
         assert not np.array_equal(first, second)
     finally:
         rig._window = window

@@ -37,7 +37,7 @@ from betweener.core import kinematics_np as kn
 from betweener.core.contacts import pose_contacts
 from betweener.core.exact import FALLOFF_SHAPES, falloff, meet_constraints
 from betweener.core.footlock import lock_feet_quaternions
-from betweener.core.kinematics import local_to_global
+from betweener.core.kinematics import forward_kinematics, local_to_global
 from betweener.core.response import smooth_response_quaternions
 from betweener.core.rotations import (
     euler_to_matrix,
@@ -196,44 +196,60 @@ class Inbetweener:
         sk = self.skeleton
         pinned = r.pinned()
         r = r.without_pins()  # the network sees the rest of the request only
-        local_q, root, contacts = self._generate(r, r.masks)
+        sparse = r.masks.constrained()
+        post = r
+        if (not r.exact and not r.post_pass_after and r.base_motion is None
+                and bool((sparse.position | sparse.rotation).any())):
+            # without options.exact the motion keeps the network's reach: each constrained entry where
+            # the network's own motion has it, met there by the post-pass on the smoothed response
+            raw_q, raw_root, _ = self._blended(r, smooth=False)
+            post = _reached(r, raw_q, raw_root, sk)
+        local_q, root, contacts = self._blended(r, smooth=post.exact or r.post_pass_after)
+        if post.exact or r.pins:  # meet the constraints (or the network's reach) by the post-pass of exact.py
+            position, rotations, rotation = post_pass_rows(post, pinned, local_q, sk.parents)
+            planted = torch.where(r.given_contacts[0], r.contacts[0] > 0.5, contacts > 0.5)
+            # a frame's corrections stay within the smallest area of influence of its entries
+            limits = r.radius[0, :, :, :2].amin((1, 2))                                 # (T,)
+            local_q, root = meet_constraints(local_q, root, torch.as_tensor(sk.offsets, dtype=torch.float64),
+                                             sk.parents, post.positions[0], position, rotations, rotation,
+                                             keyframes=r.keyframe_frames, planted=planted, limits=limits)
+            if post.exact and self.lock_feet and r.given_contacts.any():  # the post-pass's plant rows are soft; marks are hard
+                marks = torch.where(r.given_contacts[0], r.contacts[0], torch.zeros_like(contacts))
+                local_q, root = self._hold_feet(r, r.masks, local_q, root, marks)
+        contacts_out = contacts[:, list(sk.feet)].numpy() if sk.feet else None
+        return Motion(sk, local_q.numpy(), root.numpy(), self.fps, contacts_out)
+
+    def _blended(self, r: RequestArrays, smooth: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The network's motion for a request (_generate), with its constraints that have an area of
+        influence blended in over their areas (run's docstring)."""
+        local_q, root, contacts = self._generate(r, r.masks, smooth)
         limited = torch.isfinite(r.radius[0])                                        # (T, J, 3): given entries only
         if limited.any():
-            base_q, base_root, base_contacts = self._generate(r, r.without_limited())
+            base_q, base_root, base_contacts = self._generate(r, r.without_limited(), smooth)
             frames, _, _ = torch.nonzero(limited, as_tuple=True)
             shapes = [FALLOFF_SHAPES[k] for k in r.falloff[0][limited].tolist()]
             w = falloff(frames.tolist(), r.frames, r.radius[0][limited] + 1, shape=shapes).amax(0)  # (T,)
             local_q = torch.where(w[:, None, None] > 0, quaternion_slerp(base_q, local_q, w[:, None, None]), base_q)
             root = torch.lerp(base_root, root, w[:, None])
             contacts = torch.lerp(base_contacts, contacts, w[:, None])
-        if r.exact or r.pins:  # options.exact: meet every constraint exactly by the post-pass of exact.py
-            position, rotations, rotation = post_pass_rows(r, pinned, local_q, sk.parents)
-            planted = torch.where(r.given_contacts[0], r.contacts[0] > 0.5, contacts > 0.5)
-            # a frame's corrections stay within the smallest area of influence of its entries
-            limits = r.radius[0, :, :, :2].amin((1, 2))                                 # (T,)
-            local_q, root = meet_constraints(local_q, root, torch.as_tensor(sk.offsets, dtype=torch.float64),
-                                             sk.parents, r.positions[0], position, rotations, rotation,
-                                             keyframes=r.keyframe_frames, planted=planted, limits=limits)
-            if r.exact and self.lock_feet and r.given_contacts.any():  # the post-pass's plant rows are soft; marks are hard
-                marks = torch.where(r.given_contacts[0], r.contacts[0], torch.zeros_like(contacts))
-                local_q, root = self._hold_feet(r, r.masks, local_q, root, marks)
-        contacts_out = contacts[:, list(sk.feet)].numpy() if sk.feet else None
-        return Motion(sk, local_q.numpy(), root.numpy(), self.fps, contacts_out)
+        return local_q, root, contacts
 
-    def _generate(self, r: RequestArrays, masks: Masks) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _generate(self, r: RequestArrays, masks: Masks,
+                  smooth: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The network's motion for a request under ``masks``, in the world frame, float64:
         local rotations (T, J, 4), root positions (T, 3), contacts (T, J); keyframes exact.
-        A long window goes coarse to fine where the model takes a stride. Where the exact
-        post-pass follows (``options.exact``, ``post_pass_after``), the network's response to the sparse constraints
-        is smoothed in time first (response.py). Planted feet are then held (footlock.py),
-        before any blend, so an area of influence holds for them too."""
+        A long window goes coarse to fine where the model takes a stride. With ``smooth`` (a
+        post-pass follows), the network's response to the sparse constraints is smoothed in time
+        first (response.py). Planted feet are then held (footlock.py), before any blend, so an
+        area of influence holds for them too. Passes are cached: the two of run (raw, smoothed)
+        share one run of the network."""
         long = is_long(r.frames) and self.takes_stride and r.base_motion is None
         if long:
             local_q, root, contacts = generate_long(self._cached_window, r, masks, self._plan, self._cached_long)
         else:
-            local_q, root, contacts = self._window(r, masks, 1.0)
+            local_q, root, contacts = self._cached_window(r, masks, 1.0)
         sparse = masks.constrained()
-        if (r.exact or r.post_pass_after) and r.base_motion is None and (sparse.position | sparse.rotation).any():
+        if smooth and r.base_motion is None and (sparse.position | sparse.rotation).any():
             # the keyframes-only pass is the same through a drag: answered from the cache of passes
             bare, base_masks = _keyframes_only(r), masks.keyframes_only()
             base_q, base_root, _ = (self._cached_long(bare, base_masks) if long
@@ -337,6 +353,16 @@ _CONJUGATE = torch.tensor([1.0, -1.0, -1.0, -1.0], dtype=torch.float64)
 def _quaternions(m: torch.Tensor) -> torch.Tensor:
     """Rotation matrices (..., 3, 3) float64 -> canonical quaternions (..., 4), by kinematics_np."""
     return torch.from_numpy(kn.matrix_to_quaternion(m.numpy()))
+
+
+def _reached(r: RequestArrays, local_q: torch.Tensor, root: torch.Tensor, sk: Skeleton) -> RequestArrays:
+    """The request with each constrained position and rotation where a motion (local_q (T, J, 4),
+    root (T, 3)) has it, and options.exact on: what the post-pass meets to keep that motion's reach."""
+    grot, gpos = forward_kinematics(quaternion_to_matrix(local_q), root, torch.as_tensor(sk.offsets, dtype=torch.float64),
+                                    sk.parents)                                  # (T, J, 3, 3), (T, J, 3)
+    m = r.masks
+    return replace(r, positions=torch.where(m.position[..., None], gpos[None], r.positions),
+                   rotations=torch.where(m.rotation[..., None, None], grot[None], r.rotations), exact=True)
 
 
 def _keyframes_only(r: RequestArrays) -> RequestArrays:
