@@ -234,14 +234,22 @@ def _predictions(models: dict, inbetweeners: dict, sk, w, masks: Masks, target_p
             locked, lowered = held(out.local_rotations.double(), out.root_positions.double())
             rot, pos = forward_kinematics(locked, lowered, w.offsets[:, None].double(), parents)
             predictions[m_name] = (pos, rot)
-            if with_exact:  # before the exact post-pass, the response to the constraints smoothed (response.py)
+            smooth_out = replace(out, local_rotations=locked, root_positions=lowered)
+            sparse = masks.constrained()
+            if (sparse.position | sparse.rotation).any():
+                # before the post-pass, the response to the constraints smoothed (response.py); without
+                # options.exact the post-pass keeps the network's reach (inference.Inbetweener.run)
                 base = model(replace(inputs, contacts=given, masks=masks.keyframes_only()))
                 smoothed = smooth_response(base.local_rotations.double(), out.local_rotations.double(),
                                            base.root_positions.double(), out.root_positions.double(), masks.keyframes)
                 locked, lowered = held(*smoothed)
-                predictions[f"{m_name} + exact"] = with_exact_constraints(
-                    replace(out, local_rotations=locked, root_positions=lowered), w, masks, target_pos, target_rot,
-                    parents)
+                smooth_out = replace(out, local_rotations=locked, root_positions=lowered)
+                reached_pos = torch.where(sparse.position[..., None], pos.to(target_pos), target_pos)
+                reached_rot = torch.where(sparse.rotation[..., None, None], rot.to(target_rot), target_rot)
+                predictions[m_name] = with_exact_constraints(smooth_out, w, masks, reached_pos, reached_rot, parents)
+            if with_exact:
+                predictions[f"{m_name} + exact"] = with_exact_constraints(smooth_out, w, masks, target_pos, target_rot,
+                                                                          parents)
         else:
             out = model(inputs)
             predictions[m_name] = (out.fk_positions, out.fk_rotations)
