@@ -4,15 +4,16 @@ Given a constraint far from the motion (a hand dragged 25 cm), the network
 reaches for it within a frame or two: the body's response is sound in the
 large but pops at the constrained frame (the dragged hand's mean jerk over a
 30-frame shot 4.2-6.6x what it was before the drag, with the exact
-post-pass on). Where the exact post-pass follows (``options.exact``, the
-rig's default), the constrained joints are put on target by its least-jerk
-corrections anyway, so the network need only give the body's response:
-here that response, the turn of every joint and the shift of the root
-between the network's motion with the constraints and its motion from the
-keyframes alone, is blurred over time (a Gaussian of ``SIGMA`` frames) and
-laid back on the keyframes-only motion. The motion's own detail (the
-keyframes-only pass) is untouched; without the exact post-pass nothing
-here runs, since the raw response is what brings the network near its
+post-pass on). The post-pass puts the constrained joints where they go by
+its least-jerk corrections anyway, so the network need only give the body's
+response: here that response, the turn of every joint and the shift of the
+root between the network's motion with the constraints and its motion from
+the keyframes alone, is blurred over time (a Gaussian of ``SIGMA`` frames)
+and laid back on the keyframes-only motion. The motion's own detail (the
+keyframes-only pass) is untouched. With ``options.exact`` (the rig's
+default) the post-pass then meets the constraints; without it, it meets
+what the network's raw motion reached (``inference.Inbetweener.run``), so
+the blur takes the pop out without taking the network any farther from its
 constraints.
 
 Shapes: local rotation matrices (..., T, J, 3, 3), root positions
