@@ -202,9 +202,9 @@ class Inbetweener:
                 and bool((sparse.position | sparse.rotation).any())):
             # without options.exact the motion keeps the network's reach: each constrained entry where
             # the network's own motion has it, met there by the post-pass on the smoothed response
-            raw_q, raw_root, _ = self._blended(r, smooth=False)
+            raw_q, raw_root, _ = self._blended(r, smooth=False, reuse=True)
             post = _reached(r, raw_q, raw_root, sk)
-        local_q, root, contacts = self._blended(r, smooth=post.exact or r.post_pass_after)
+        local_q, root, contacts = self._blended(r, smooth=post.exact or r.post_pass_after, reuse=post is not r)
         if post.exact or r.pins:  # meet the constraints (or the network's reach) by the post-pass of exact.py
             position, rotations, rotation = post_pass_rows(post, pinned, local_q, sk.parents)
             planted = torch.where(r.given_contacts[0], r.contacts[0] > 0.5, contacts > 0.5)
@@ -219,13 +219,14 @@ class Inbetweener:
         contacts_out = contacts[:, list(sk.feet)].numpy() if sk.feet else None
         return Motion(sk, local_q.numpy(), root.numpy(), self.fps, contacts_out)
 
-    def _blended(self, r: RequestArrays, smooth: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _blended(self, r: RequestArrays, smooth: bool,
+                 reuse: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The network's motion for a request (_generate), with its constraints that have an area of
         influence blended in over their areas (run's docstring)."""
-        local_q, root, contacts = self._generate(r, r.masks, smooth)
+        local_q, root, contacts = self._generate(r, r.masks, smooth, reuse)
         limited = torch.isfinite(r.radius[0])                                        # (T, J, 3): given entries only
         if limited.any():
-            base_q, base_root, base_contacts = self._generate(r, r.without_limited(), smooth)
+            base_q, base_root, base_contacts = self._generate(r, r.without_limited(), smooth, reuse)
             frames, _, _ = torch.nonzero(limited, as_tuple=True)
             shapes = [FALLOFF_SHAPES[k] for k in r.falloff[0][limited].tolist()]
             w = falloff(frames.tolist(), r.frames, r.radius[0][limited] + 1, shape=shapes).amax(0)  # (T,)
@@ -234,20 +235,21 @@ class Inbetweener:
             contacts = torch.lerp(base_contacts, contacts, w[:, None])
         return local_q, root, contacts
 
-    def _generate(self, r: RequestArrays, masks: Masks,
-                  smooth: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _generate(self, r: RequestArrays, masks: Masks, smooth: bool,
+                  reuse: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The network's motion for a request under ``masks``, in the world frame, float64:
         local rotations (T, J, 4), root positions (T, 3), contacts (T, J); keyframes exact.
         A long window goes coarse to fine where the model takes a stride. With ``smooth`` (a
         post-pass follows), the network's response to the sparse constraints is smoothed in time
         first (response.py). Planted feet are then held (footlock.py), before any blend, so an
-        area of influence holds for them too. Passes are cached: the two of run (raw, smoothed)
-        share one run of the network."""
+        area of influence holds for them too. With ``reuse`` the network's pass is kept in the
+        cache of passes, so that run's two motions of one request (raw, smoothed) share it (a drag
+        step of its own pays no cache for it)."""
         long = is_long(r.frames) and self.takes_stride and r.base_motion is None
         if long:
             local_q, root, contacts = generate_long(self._cached_window, r, masks, self._plan, self._cached_long)
         else:
-            local_q, root, contacts = self._cached_window(r, masks, 1.0)
+            local_q, root, contacts = (self._cached_window if reuse else self._window)(r, masks, 1.0)
         sparse = masks.constrained()
         if smooth and r.base_motion is None and (sparse.position | sparse.rotation).any():
             # the keyframes-only pass is the same through a drag: answered from the cache of passes
