@@ -108,6 +108,33 @@ def test_a_long_window_goes_through_a_second_level_and_no_pass_is_longer_than_tr
     assert all(frames <= MAX_FRAMES for frames, _ in calls)
 
 
+def test_a_model_without_a_stride_makes_long_windows_by_its_long_shot_model(rig, take, tmp_path):
+    sk = take.skeleton
+    path = _saved(tmp_path / "long.pt", rig.model, sk)
+    torch.manual_seed(1)
+    plain = SkelBetweener(ModelConfig(width=32, layers=2, heads=2, time_encoding=8, stride_input=False), sk.parents,
+                          sk.feet)
+    short_req = request_from_motion(take, 0, 30, positions=[(15, "Hand_L")])
+    n = min(take.num_frames, 200)
+    long_req = request_from_motion(take, 0, n, positions=[(n // 2, "Hand_L")])
+    with_long = Inbetweener(plain, sk, long_model=path)
+    alone = Inbetweener(plain, sk)
+    assert with_long(short_req) == alone(short_req)                            # short windows: the model itself
+    long_model = Inbetweener.load(path, backend="torch")
+    assert with_long(long_req) == long_model(long_req)                         # long ones: its long-shot model
+    assert with_long(long_req) != alone(long_req)                              # (alone: one pass of 200 frames)
+    with pytest.raises(ValueError, match="long-shot model takes a stride"):
+        Inbetweener(plain, sk, long_model=_saved(tmp_path / "plain.pt", plain, sk))(long_req)
+
+
+def _saved(path, model, sk):
+    from betweener.models.registry import save_checkpoint
+    from betweener.training.train import TrainConfig
+
+    save_checkpoint(path, model, sk, TrainConfig())
+    return path
+
+
 def test_the_plan_joints_are_the_root_and_the_legs(take):
     sk = take.skeleton
     names = {sk.joints[j] for j in plan_joints(sk.parents, sk.feet)}

@@ -29,6 +29,7 @@ CHECKPOINT_FORMAT = "betweener.checkpoint/1"
 MODELS = Path(os.environ.get("BETWEENER_MODELS") or Path(__file__).resolve().parents[3] / "models")
 DEFAULT_CHECKPOINT = MODELS / "skel-betweener-bn2.pt"   # SKEL-Betweener, the bundled model
 DEFAULT_EDITING = MODELS / "skel-betweener-star-bn2.pt"  # SKEL-Betweener*, its editing model
+DEFAULT_LONG = MODELS / "skel-betweener-v2-bn2.pt"       # its long-shot model: windows beyond 30 frames
 
 
 class Architecture:

@@ -54,7 +54,7 @@ from betweener.formats.files import atomic_write
 from betweener.formats.jsontext import parse_json
 from betweener.formats.motion import Motion
 from betweener.models.masks import Masks
-from betweener.models.registry import DEFAULT_CHECKPOINT, DEFAULT_EDITING, load_model
+from betweener.models.registry import DEFAULT_CHECKPOINT, DEFAULT_EDITING, DEFAULT_LONG, load_model
 from betweener.models.skel_betweener import Inputs, Outputs, SkelBetweener
 from betweener.rig.longshot import generate_long, is_long, plan_joints
 from betweener.rig.request import EULER_ORDER, RequestArrays, RequestError, nearest_euler, parse_request
@@ -77,7 +77,8 @@ class Inbetweener:
 
     def __init__(self, model: SkelBetweener, skeleton: Skeleton, fps: float = 30.0,
                  forward: Callable[[Inputs], Outputs] | None = None, threads: int = DEFAULT_THREADS,
-                 neutral_pose: dict | None = None, editing_model: "Inbetweener | None" = None, lock_feet: bool = True):
+                 neutral_pose: dict | None = None, editing_model: "Inbetweener | None" = None, lock_feet: bool = True,
+                 long_model: str | Path | None = None, long_backend: str = "torch"):
         self.model, self.skeleton, self.fps = model.eval(), skeleton, fps
         self.lock_feet = lock_feet  # planted feet held on their spans' pins (footlock.py)
         # the passes of long shots (longshot.py) by their request: an edit reruns only its segment
@@ -90,13 +91,21 @@ class Inbetweener:
         self.editing_model = editing_model  # answers requests with a base motion (None: they are refused)
         if editing_model is not None and not editing_model.skeleton.same_topology(skeleton):
             raise ValueError("the editing model was trained on another skeleton than the model's")
+        # a model without a stride input makes windows beyond MAX_FRAMES by one that has one: the
+        # checkpoint named, loaded on the first such window
+        self._long_path, self._long_backend = None if self.takes_stride else long_model, long_backend
+        self._long: Inbetweener | None = None
+        self._long_lock = threading.Lock()
 
     @classmethod
     def load(cls, checkpoint: str | Path | None = None, backend: str = DEFAULT_BACKEND,
-             threads: int = DEFAULT_THREADS, editing_model: str | Path | None = None) -> "Inbetweener":
+             threads: int = DEFAULT_THREADS, editing_model: str | Path | None = None,
+             long_model: str | Path | None = None) -> "Inbetweener":
         """The model of ``checkpoint`` (default: the bundled one) on a backend of BACKENDS,
         with the editing model of ``editing_model`` (default: with the bundled model, the bundled
-        editing model where it exists).
+        editing model where it exists), and for windows beyond 30 frames, where the model takes no
+        stride, the long-shot model of ``long_model`` (default: with the bundled model, the bundled
+        long-shot model where it exists; loaded on the first such window).
 
         ``torchscript`` traces the model on load (about a second); ``onnx`` runs
         the export kept beside the checkpoint, exporting it first when it is
@@ -119,16 +128,17 @@ class Inbetweener:
         # the bundled model comes with the bundled editing_model; another model with the one named
         editing_model = Path(editing_model) if editing_model else DEFAULT_EDITING if checkpoint is None and DEFAULT_EDITING.exists() else None
         helper = cls.load(editing_model, "torch", threads) if editing_model else None
+        long_model = Path(long_model) if long_model else DEFAULT_LONG if checkpoint is None and DEFAULT_LONG.exists() else None
+        more = dict(neutral_pose=pose, editing_model=helper, long_model=long_model, long_backend=backend)
         if helper is not None and not helper.editing:
             raise ValueError(f"{editing_model}: not an editing model (train one with 'betweener train --config edit')")
         if backend == "torchscript":
             with intra_op_threads(threads):  # its warm-up runs too
-                return cls(model, skeleton, forward=TracedBetweener(model), threads=threads, neutral_pose=pose,
-                           editing_model=helper)
+                return cls(model, skeleton, forward=TracedBetweener(model), threads=threads, **more)
         if backend == "onnx":
             return cls(model, skeleton, forward=load_onnx(path, model, session_options(threads)), threads=threads,
-                       neutral_pose=pose, editing_model=helper)
-        return cls(model, skeleton, threads=threads, neutral_pose=pose, editing_model=helper)
+                       **more)
+        return cls(model, skeleton, threads=threads, **more)
 
     @property
     def editing(self) -> bool:
@@ -139,6 +149,20 @@ class Inbetweener:
     def takes_stride(self) -> bool:
         """Whether the model takes windows of every s-th frame (long shots go coarse to fine)."""
         return bool(getattr(self.model.cfg, "stride_input", False))
+
+    def _long_shots(self) -> "Inbetweener | None":
+        """What runs the passes of a window beyond MAX_FRAMES, coarse to fine: this model where it
+        takes a stride, else its long-shot model (None: the window is one pass of this model)."""
+        if self.takes_stride or self._long_path is None:
+            return self if self.takes_stride else None
+        with self._long_lock:
+            if self._long is None:
+                long = Inbetweener.load(self._long_path, self._long_backend, self.threads)
+                if not long.takes_stride or not long.skeleton.same_topology(self.skeleton):
+                    raise ValueError(f"{self._long_path}: a long-shot model takes a stride input and the model's "
+                                     "skeleton")
+                self._long = long
+            return self._long
 
     def info(self) -> dict:
         """The skeleton and config, as ``betweener info --json`` prints them."""
@@ -245,16 +269,17 @@ class Inbetweener:
         area of influence holds for them too. With ``reuse`` the network's pass is kept in the
         cache of passes, so that run's two motions of one request (raw, smoothed) share it (a drag
         step of its own pays no cache for it)."""
-        long = is_long(r.frames) and self.takes_stride and r.base_motion is None
+        shots = self._long_shots() if is_long(r.frames) and r.base_motion is None else None
+        long = shots is not None
         if long:
-            local_q, root, contacts = generate_long(self._cached_window, r, masks, self._plan, self._cached_long)
+            local_q, root, contacts = generate_long(shots._cached_window, r, masks, self._plan, shots._cached_long)
         else:
             local_q, root, contacts = (self._cached_window if reuse else self._window)(r, masks, 1.0)
         sparse = masks.constrained()
         if smooth and r.base_motion is None and (sparse.position | sparse.rotation).any():
             # the keyframes-only pass is the same through a drag: answered from the cache of passes
             bare, base_masks = _keyframes_only(r), masks.keyframes_only()
-            base_q, base_root, _ = (self._cached_long(bare, base_masks) if long
+            base_q, base_root, _ = (shots._cached_long(bare, base_masks) if long
                                     else self._cached_window(bare, base_masks, 1.0))
             local_q, root = smooth_response_quaternions(base_q, local_q, base_root, root, masks.keyframes[0])
         if self.lock_feet:
