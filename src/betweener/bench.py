@@ -51,8 +51,8 @@ def _drag_position(i: int, frame: int) -> list[float]:
 
 
 def regenerate_latency(model: Inbetweener, frames: int, runs: int, exact: bool = True) -> dict:
-    """Median and p95 of one drag step (move a constraint, regenerate the shot), with the rig's
-    exact post-pass (its default) or without it."""
+    """Median and p95 of one drag step (move a constraint, regenerate the shot), with options.exact
+    (the rig's default) or without it."""
     rig = _shot(model, frames)
     rig.exact = exact
     frame = frames // 2 if frames == LONG_SHOT else min(frames - 2, 14)  # inside the first window
@@ -127,7 +127,7 @@ def run(checkpoint: str | None = None, runs: int = 50, progress=print) -> dict:
         out["regenerate"][str(frames)] = regenerate_latency(fast, frames, runs)
         progress(f"regenerate, {frames} frames (eager torch)")
         out["eager"][str(frames)] = regenerate_latency(eager, frames, runs)
-    progress("regenerate, 30 frames, without the exact post-pass")
+    progress("regenerate, 30 frames, without options.exact")
     without = regenerate_latency(fast, 30, runs, exact=False)
     out["exact_post_pass"] = {"30": {"without_ms": without["median_ms"], "added_ms": round(
         out["regenerate"]["30"]["median_ms"] - without["median_ms"], 2)}}

@@ -314,7 +314,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     f = res["websocket"]["30"]
     print(f"{'websocket round trip, 30':>24} {f['median_ms']:>10} {f['p95_ms']:>8}")
     f = res["exact_post_pass"]["30"]
-    print(f"exact post-pass, 30 frames: adds {f['added_ms']} ms to the median ({f['without_ms']} ms without it)")
+    print(f"options.exact, 30 frames: adds {f['added_ms']} ms to the median ({f['without_ms']} ms without it)")
     return 0
 
 
@@ -672,9 +672,10 @@ def _add_bench(sub) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter, description="""\
 Time one drag step (move a position constraint, regenerate the shot) on
 shots of 30, 60 and 120 frames with a keyframe every 30 frames, for the
-fast backend and for eager torch, what the exact post-pass (the rig's
-default) adds to it, and the round trip of a live edit through the server's
-WebSocket on loopback. With --json it prints one object:
+fast backend and for eager torch, what options.exact (the rig's default)
+adds to it (the step without it runs a post-pass of its own, which keeps
+the network's reach, so this can be negative), and the round trip of a
+live edit through the server's WebSocket on loopback. With --json it prints one object:
   {"hardware": ..., "regenerate": {"30": {"median_ms", "p95_ms"}, "60": ..., "120": ...},
    "eager": {...}, "exact_post_pass": {"30": {"without_ms", "added_ms"}}, "websocket": {"30": {...}}}""")
     p.add_argument("--json", action="store_true", help="print one JSON object")
