@@ -145,13 +145,13 @@ def test_the_plan_joints_are_the_root_and_the_legs(take):
 def test_coarse_pass_gets_the_legs_constraints_on_its_own_samples_only(take):
     sk = take.skeleton
     n = 150
-    grid, stride = coarse_grid(n)
+    grid, _ = coarse_grid(n)
     on, off = int(grid[7]), int(grid[12]) + 1           # a sample's own frame, and one frame past another
     req = request_from_motion(take, 0, n, positions=[(on, "Foot_L"), (off, "Foot_R"), (on, "Hand_L")],
                               rotations=[(on, "LowerLeg_R")])
     r = parse_request(req, sk)
     c = coarse_request(r, grid, plan_joints(sk.parents, sk.feet))
-    foot, hand, shin = sk.index("Foot_L"), sk.index("Hand_L"), sk.index("LowerLeg_R")
+    foot, shin = sk.index("Foot_L"), sk.index("LowerLeg_R")
     interior = slice(1, -1)
     assert c.masks.position[0, 7, foot] and c.masks.position[0, interior].sum() == 1   # not the hand, not off the grid
     np.testing.assert_allclose(c.positions[0, 7, foot], r.positions[0, on, foot])

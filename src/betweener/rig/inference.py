@@ -129,7 +129,7 @@ class Inbetweener:
         editing_model = Path(editing_model) if editing_model else DEFAULT_EDITING if checkpoint is None and DEFAULT_EDITING.exists() else None
         helper = cls.load(editing_model, "torch", threads) if editing_model else None
         long_model = Path(long_model) if long_model else DEFAULT_LONG if checkpoint is None and DEFAULT_LONG.exists() else None
-        more = dict(neutral_pose=pose, editing_model=helper, long_model=long_model, long_backend=backend)
+        more = {"neutral_pose": pose, "editing_model": helper, "long_model": long_model, "long_backend": backend}
         if helper is not None and not helper.editing:
             raise ValueError(f"{editing_model}: not an editing model (train one with 'betweener train --config edit')")
         if backend == "torchscript":
