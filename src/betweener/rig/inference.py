@@ -208,6 +208,11 @@ class Inbetweener:
         has there, its pinned ones its own (post_pass_rows), and the exact
         post-pass meets that whole rotation, with or without ``options.exact``.
 
+        With ``options.exact`` the post-pass meets every constraint. Without it, it
+        meets each constrained entry where the network's raw motion has it: the
+        same smoothed response around it (response.py), the network's own reach
+        at it (docs/model.md, "Without options.exact").
+
         A request with a base motion is answered by the editing model.
         """
         if r.base_motion is not None and not self.editing:
