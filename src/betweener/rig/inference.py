@@ -153,8 +153,10 @@ class Inbetweener:
     def _long_shots(self) -> "Inbetweener | None":
         """What runs the passes of a window beyond MAX_FRAMES, coarse to fine: this model where it
         takes a stride, else its long-shot model (None: the window is one pass of this model)."""
-        if self.takes_stride or self._long_path is None:
-            return self if self.takes_stride else None
+        if self.takes_stride:
+            return self
+        if self._long_path is None:
+            return None
         with self._long_lock:
             if self._long is None:
                 long = Inbetweener.load(self._long_path, self._long_backend, self.threads)

@@ -57,8 +57,10 @@ import math
 from dataclasses import replace
 from typing import Callable, Sequence
 
+import numpy as np
 import torch
 
+from betweener.core.kinematics_np import ancestry
 from betweener.data.windows import MAX_FRAMES, sample_frames
 from betweener.models.masks import Masks
 from betweener.rig.request import RequestArrays
@@ -104,18 +106,11 @@ def fine_keys(frames: int, grid: torch.Tensor, keyframes: list[int], longest: in
 def plan_joints(parents: Sequence[int], feet: Sequence[int]) -> list[int]:
     """The joints whose constraints steer the coarse pass (module docstring): the root, and each
     foot with the joints above it and below it."""
-    out = {0}
-    for foot in feet:
-        j = foot
-        while j >= 0:
-            out.add(j)
-            j = parents[j]
-        below = [foot]
-        while below:
-            j = below.pop()
-            out.add(j)
-            below += [c for c, p in enumerate(parents) if p == j]
-    return sorted(out)
+    anc = ancestry(tuple(int(p) for p in parents))                              # (J, J): [j, a] a is j or above j
+    feet = list(feet)
+    legs = anc[feet].any(0) | anc[:, feet].any(1)                               # above a foot, or below one
+    legs[0] = True
+    return np.flatnonzero(legs).tolist()
 
 
 def coarse_request(r: RequestArrays, grid: torch.Tensor, plan: Sequence[int] = ()) -> RequestArrays:
