@@ -1,5 +1,7 @@
 """Long shots, coarse to fine (longshot.py), through the rig's Inbetweener."""
 
+from contextlib import contextmanager
+
 import numpy as np
 import pytest
 import torch
@@ -51,8 +53,9 @@ def test_a_long_window_is_one_call_with_exact_keyframes_and_its_constraints_acti
     assert np.linalg.norm(hand - moved["constraints"][0]["position"]) < 1e-6
 
 
-def test_an_edit_in_one_place_reruns_one_segment(rig, take):
-    n = min(take.num_frames, 200)
+@contextmanager
+def counted_passes(rig):
+    """The (frames, stride) of every network pass ``rig`` runs inside the block, its cache emptied first."""
     calls = []
     window = rig._window
 
@@ -63,6 +66,14 @@ def test_an_edit_in_one_place_reruns_one_segment(rig, take):
     rig._window = counting
     rig._passes.clear()
     try:
+        yield calls
+    finally:
+        rig._window = window
+
+
+def test_an_edit_in_one_place_reruns_one_segment(rig, take):
+    n = min(take.num_frames, 200)
+    with counted_passes(rig) as calls:
         base = request_from_motion(take, 0, n, positions=[(n // 2, "Hand_L")])
         first = np.asarray(rig(base)["positions"])
         runs = len(calls)
@@ -70,10 +81,8 @@ def test_an_edit_in_one_place_reruns_one_segment(rig, take):
         base["constraints"][0]["position"][0] += 0.05
         second = np.asarray(rig(base)["positions"])
         assert len(calls) == runs + 1 and calls[-1][1] == 1.0                  # the touched segment alone
-        changed = np.linalg.norm(second - first, axis=-1).max(-1) > 0
-        assert changed[n // 2] and not changed[:5].any() and not changed[-5:].any()
-    finally:
-        rig._window = window
+    changed = np.linalg.norm(second - first, axis=-1).max(-1) > 0
+    assert changed[n // 2] and not changed[:5].any() and not changed[-5:].any()
 
 
 def test_coarse_pass_gets_the_root_constraints_at_their_nearest_samples(rig, take):
@@ -90,19 +99,8 @@ def test_coarse_pass_gets_the_root_constraints_at_their_nearest_samples(rig, tak
 def test_a_long_window_goes_through_a_second_level_and_no_pass_is_longer_than_training(rig, take):
     n = min(take.num_frames, 200)
     assert n >= 120
-    calls = []
-    window = rig._window
-
-    def counting(r, masks, stride):
-        calls.append((r.frames, stride))
-        return window(r, masks, stride)
-
-    rig._window = counting
-    rig._passes.clear()
-    try:
+    with counted_passes(rig) as calls:
         rig(request_from_motion(take, 0, n, positions=[(n // 2, "Hand_L")]))
-    finally:
-        rig._window = window
     strides = [s for _, s in calls]
     assert strides[0] > 2 and any(1 < s <= 2 for s in strides) and strides.count(1.0) >= n // MAX_FRAMES
     assert all(frames <= MAX_FRAMES for frames, _ in calls)
@@ -164,26 +162,15 @@ def test_an_edit_of_a_foot_on_a_coarse_sample_makes_the_plan_again(rig, take):
     n = min(take.num_frames, 200)
     grid, _ = coarse_grid(n)
     frame = int(grid[len(grid) // 2])
-    calls = []
-    window = rig._window
-
-    def counting(r, masks, stride):
-        calls.append(stride)
-        return window(r, masks, stride)
-
-    rig._window = counting
-    rig._passes.clear()
-    try:
+    with counted_passes(rig) as calls:
         base = request_from_motion(take, 0, n, positions=[(frame, "Foot_L")])
         first = np.asarray(rig(base)["positions"])
         runs = len(calls)
         base["constraints"][0]["position"][0] += 0.05
         second = np.asarray(rig(base)["positions"])
-        again = calls[runs:]
-        assert again[0] > 1 and again.count(1.0) >= n // MAX_FRAMES             # the coarse pass, then every segment
-        assert not np.array_equal(first, second)
-    finally:
-        rig._window = window
+    again = [stride for _, stride in calls[runs:]]
+    assert again[0] > 1 and again.count(1.0) >= n // MAX_FRAMES                 # the coarse pass, then every segment
+    assert not np.array_equal(first, second)
 
 
 def test_joins_turn_smoothly_and_nothing_else_moves():
