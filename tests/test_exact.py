@@ -146,6 +146,39 @@ def test_corrections_fade_in_and_out_without_a_pop(model, generated, radius, smo
     assert (bool(v1.max() <= bound) and bool(accel1 <= accel_bound)) == smooth
 
 
+def _mean_jerk(sk, q, root):
+    gpos, _ = _speeds(sk, q, root)
+    return float((gpos[3:] - 3 * gpos[2:-1] + 3 * gpos[1:-2] - gpos[:-3]).norm(dim=-1).mean())
+
+
+def test_a_big_correction_spreads_wider_and_smoother(model, generated):
+    """With spread 2, a hand moved 25 cm spreads its correction over up to twice the radius, with
+    less jerk, and still meets its target; a correction under SPREAD_SIZE is as wide as before,
+    bit for bit."""
+    sk = model.skeleton
+    q, root = generated
+    hand, f = sk.index("Hand_L"), 20
+    offsets, before, _, _, _, _ = _moved_targets(sk, q, root)
+    pm = torch.zeros(T, sk.num_joints, dtype=torch.bool)
+    pm[f, hand] = True
+    for size, wider in ((0.25, True), (0.5 * exact.SPREAD_SIZE, False)):
+        pt = before.clone()
+        pt[f, hand] += torch.tensor([size, 0.0, 0.0], dtype=D)
+        narrow = exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, keyframes=[0, T - 1], radius=RADIUS)
+        wide = exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, keyframes=[0, T - 1], radius=RADIUS,
+                                      spread=2.0)
+        if not wider:
+            assert all(torch.equal(a, b) for a, b in zip(narrow, wide))
+            continue
+        pos_err, _ = exact.constraint_errors(*wide, offsets, sk.parents, pt, pm)
+        assert pos_err.max() < 1e-6
+        moved = [t for t in range(T) if not torch.equal(wide[0][t], q[t])]
+        assert min(moved) < f - RADIUS and f - min(moved) < 2 * RADIUS and max(moved) - f < 2 * RADIUS
+        assert _mean_jerk(sk, *wide) < 0.8 * _mean_jerk(sk, *narrow)
+    with pytest.raises(ValueError, match="spread"):
+        exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, keyframes=[0, T - 1], spread=0.5)
+
+
 # ---- the request path --------------------------------------------------------
 
 def _moved_request(motion, sk):

@@ -140,6 +140,13 @@ ROTATION_ROW_SCALE = 0.3        # m per rad: how rotation errors weigh against p
 # frames away (on 200 validation windows, OOD: foot skating +30% at 1e-2, +14% at 3e-2 and 1e-1,
 # constraint L2P 8.4, 7.5 and 7.3 mm; in distribution +3.1%, +2.2% and +2.4%)
 ALPHA = 3e-2
+# with ``spread`` > 1 (meet_constraints), a correction larger than SPREAD_SIZE (m) spreads wider,
+# as the cube root of its size (its jerk then stays that of a correction of SPREAD_SIZE), up to
+# ``spread`` times RADIUS and ALPHA's width; the rig's motion without options.exact spreads up to
+# SPREAD (docs/model.md, "Big corrections spread wider")
+SPREAD_SIZE = 0.02
+SPREAD = 2.0
+SPREAD_STEP = 0.25
 # the diagonal (m^2) of a planted foot's row, against ~0.1 for a limb's own rows: held hard (0),
 # foot skating in distribution is +5.5% of the network's instead of +2.2%, since the network's
 # feet slide a little themselves and the constraints are the true positions; at 0.1 the plant
@@ -297,8 +304,8 @@ class _BytesCache:
 _KERNELS = _BytesCache(KERNEL_CACHE_BYTES)
 
 
-def _banded_system(length: int, free: np.ndarray) -> np.ndarray:
-    """(n, 4): entry (i, k) is entry (i, i + k) of D3' D3 + ALPHA I over the ``free`` (n,) frames
+def _banded_system(length: int, free: np.ndarray, alpha: float = ALPHA) -> np.ndarray:
+    """(n, 4): entry (i, k) is entry (i, i + k) of D3' D3 + alpha I over the ``free`` (n,) frames
     (D3 the third difference over ``length`` frames; 0 past the last): the matrix is symmetric, 3
     entries on each side of the diagonal."""
     c = (-1.0, 3.0, -3.0, 1.0)                                              # a row of D3
@@ -307,7 +314,7 @@ def _banded_system(length: int, free: np.ndarray) -> np.ndarray:
     for k in range(4):
         for s in range(4 - k):                                              # D3's row i - s holds frames i, i + k
             full[(i >= s) & (i - s <= length - 4), k] += c[s] * c[s + k]
-    full[:, 0] += ALPHA
+    full[:, 0] += alpha
     n = len(free)
     out = np.zeros((n, 4))
     for k in range(4):
@@ -349,15 +356,16 @@ def _inverse_band(q: np.ndarray, width: int) -> np.ndarray:
     return np.array(z[:n]).reshape(n, width + 1)
 
 
-def _kernel_band(length: int, keys: tuple[int, ...], width: int) -> np.ndarray:
+def _kernel_band(length: int, keys: tuple[int, ...], width: int, widen: float = 1.0) -> np.ndarray:
     """(T, 2 width + 1): entry (f, width + d) is K[f + d, f] / K[f, f], K the inverse of
-    D3' D3 + ALPHA I over the frames that are not keyframes (0 at keyframes and off the window):
-    row f is the least-jerk correction of unit size at f, out to ``width`` frames on each side.
+    D3' D3 + ALPHA widen^-6 I over the frames that are not keyframes (0 at keyframes and off the
+    window): row f is the least-jerk correction of unit size at f, out to ``width`` frames on each
+    side, ``widen`` times as wide as at ALPHA (the jerk term's weight grows as a width's sixth power).
     Cached (``KERNEL_CACHE_BYTES``)."""
 
     def make() -> np.ndarray:
         free = np.setdiff1d(np.arange(length), keys)
-        z = _inverse_band(_banded_system(length, free), max(width, 3))
+        z = _inverse_band(_banded_system(length, free, ALPHA * widen ** -6), max(width, 3))
         where = np.full(length, -1)
         where[free] = np.arange(len(free))
         out = np.zeros((length, 2 * width + 1))
@@ -369,7 +377,7 @@ def _kernel_band(length: int, keys: tuple[int, ...], width: int) -> np.ndarray:
             out[free[ok], width + d] = z[np.minimum(p, i[ok]), np.abs(i[ok] - p)] / z[p, 0]
         return out
 
-    return _KERNELS.get((length, keys, width), make)
+    return _KERNELS.get((length, keys, width, widen), make)
 
 
 class _Columns:
@@ -401,14 +409,20 @@ class _Columns:
         return np.add.reduceat(parts, self._starts, axis=0)
 
 
-def _columns(frames: np.ndarray, length: int, keys: Sequence[int], spans: np.ndarray) -> _Columns:
+def _columns(frames: np.ndarray, length: int, keys: Sequence[int], spans: np.ndarray,
+             widen: np.ndarray | None = None) -> _Columns:
     """The kernel column of each constrained frame (F,), 1 at its frame and 0 from ``spans`` (F,)
-    frames away (see the module docstring)."""
+    frames away, each ``widen`` (F,) times as wide as at ALPHA (default 1; see the module docstring)."""
     width = int(max(0, min(length, math.ceil(min(float(spans.max()), length))) - 1))  # 0 from spans away
     d = np.arange(-width, width + 1, dtype=np.float64)[None, :]
     r = spans[:, None].astype(np.float64)
     fall = np.where(np.abs(d) < r, 0.5 * (1 + np.cos(math.pi * d / np.maximum(r, 1e-300))), 0.0)
-    return _Columns(frames, width, _kernel_band(length, tuple(keys), width)[frames] * fall)
+    widen = np.ones(len(frames)) if widen is None else widen
+    values = np.empty((len(frames), 2 * width + 1))
+    for w in np.unique(widen).tolist():
+        at = widen == w
+        values[at] = _kernel_band(length, tuple(keys), width, w)[frames[at]]
+    return _Columns(frames, width, values * fall)
 
 
 # ---- the window solve --------------------------------------------------------
@@ -679,7 +693,7 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
                      position_mask: torch.Tensor | None = None, rotation_targets: torch.Tensor | None = None,
                      rotation_mask: torch.Tensor | None = None, keyframes: Sequence[int] = (),
                      radius: float = RADIUS, planted: torch.Tensor | None = None,
-                     limits: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                     limits: torch.Tensor | None = None, spread: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
     """A motion changed so that it meets every position and rotation constraint exactly.
 
     Args:
@@ -692,12 +706,16 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
             (T, J, 4) quaternions, used where rotation_mask (T, J) is True.
         keyframes: frames that must not change (no constraint may be on one).
         radius: frames over which a correction fades out on each side (> 0);
-            frames ``radius`` or more away from every constrained frame are
-            returned unchanged, bit for bit.
+            frames ``radius`` (times its widening, below) or more away from
+            every constrained frame are returned unchanged, bit for bit.
         planted: (T, J) bool, limb ends (feet) in contact: held where the
             input has them while the rest is corrected (module docstring).
         limits: (T,) areas of influence, frames (inf: none): a correction at a
             frame f changes no frame farther than limits[f] from f.
+        spread: at most this many times wider than ``radius`` and ALPHA's
+            width (>= 1) a correction spreads, as the cube root of its size
+            over SPREAD_SIZE (``_widening``); 1: every one as wide (the
+            frames ``radius`` away are then bit for bit the inputs).
 
     Returns:
         local rotations (T, J, 4) and root positions (T, 3), new tensors of
@@ -710,6 +728,8 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
     """
     if radius <= 0:
         raise ValueError(f"radius: must be positive, got {radius}")
+    if not spread >= 1:
+        raise ValueError(f"spread: must be at least 1, got {spread}")
     parents = tuple(int(p) for p in parents)
     q_in, off = _np(local_rotations), _np(offsets)
     t, nj = q_in.shape[:2]
@@ -723,8 +743,9 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
         return local_rotations.clone(), root_positions.clone()
     L0 = quaternion_to_matrix(q_in)
     x0 = _np(root_positions)
+    widen = _widening(L0, x0, off, parents, pt, pm, rt, rm, float(radius), float(spread))                                    # (T,)
     # the falloff is 0 from r frames away, so a limit of n frames is a radius of n + 1
-    span = np.minimum(float(radius), (np.inf if limits is None else _np(limits)) + 1) * np.ones(t)   # (T,)
+    span = np.minimum(float(radius) * widen, (np.inf if limits is None else _np(limits)) + 1)    # (T,)
     # how far the constraints' corrections reach: a planted foot's row spreads no farther
     room = _room(constrained, span)
     room[keys] = 0
@@ -738,7 +759,7 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
     # a plant row spreads as far as the constraints' corrections still reach it, or, on a plant
     # that moves along with its foot's constraint, as far as any
     spans = np.where(constrained[frames], span[frames], np.where(room[frames] > 0, room[frames], span[frames]))
-    columns = _columns(frames, t, keys, spans)
+    columns = _columns(frames, t, keys, spans, widen[frames])
     L, x = L0.copy(), x0.copy()
     # the system's blocks are a few hundred rows: BLAS threads only wait on each other (a 200-row
     # solve took 38 ms with them while training ran on the other cores, 0.7 ms on one thread)
@@ -747,6 +768,30 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
                       soft[frames])
     q, x = _changed(q_in, L0, x0, L, x, columns.reach)
     return _tensor(q, local_rotations), _tensor(x, root_positions)
+
+
+def _widening(L0: np.ndarray, x0: np.ndarray, offsets: np.ndarray, parents: tuple[int, ...], pt: np.ndarray,
+              pm: np.ndarray, rt: np.ndarray, rm: np.ndarray, radius: float, spread: float) -> np.ndarray:
+    """(T,): how many times wider than RADIUS and ALPHA's the corrections reaching each frame
+    spread. A constrained frame's is the cube root of its largest constraint error (m; rotations
+    at ROTATION_ROW_SCALE) over SPREAD_SIZE, from 1 to ``spread`` in steps of SPREAD_STEP (a few
+    kernels serve every window); every frame its correction reaches takes the largest that
+    reaches it, so the rows there (a planted foot's, a small constraint's) spread as wide as the
+    correction they meet."""
+    out = np.ones(len(pm))
+    frames = np.nonzero((pm | rm).any(-1))[0]
+    if spread <= 1 or not len(frames):
+        return out
+    G, P = forward_kinematics(L0[frames], x0[frames], offsets, parents)
+    size = np.where(pm[frames], norm(pt[frames] - P), 0.0)                                     # (F, J)
+    turn = norm(matrix_to_axis_angle(rt[frames] @ transpose(G)))
+    size = np.maximum(size, np.where(rm[frames], ROTATION_ROW_SCALE * turn, 0.0)).max(-1)      # (F,)
+    own = np.round(np.clip(np.cbrt(size / SPREAD_SIZE), 1.0, spread) / SPREAD_STEP) * SPREAD_STEP
+    for w in np.unique(own[own > 1]).tolist():
+        at = np.zeros(len(pm), bool)
+        at[frames[own == w]] = True
+        out[_room(at, np.full(len(pm), radius * w)) > 0] = w   # ascending: the largest wins
+    return out
 
 
 def _changed(q_in: np.ndarray, L0: np.ndarray, x0: np.ndarray, L: np.ndarray, x: np.ndarray,

@@ -35,7 +35,7 @@ import torch
 
 from betweener.core import kinematics_np as kn
 from betweener.core.contacts import pose_contacts
-from betweener.core.exact import FALLOFF_SHAPES, falloff, meet_constraints
+from betweener.core.exact import FALLOFF_SHAPES, SPREAD, falloff, meet_constraints
 from betweener.core.footlock import lock_feet_quaternions
 from betweener.core.kinematics import forward_kinematics, local_to_global
 from betweener.core.response import smooth_response_quaternions
@@ -243,7 +243,8 @@ class Inbetweener:
             limits = r.radius[0, :, :, :2].amin((1, 2))                                 # (T,)
             local_q, root = meet_constraints(local_q, root, torch.as_tensor(sk.offsets, dtype=torch.float64),
                                              sk.parents, post.positions[0], position, rotations, rotation,
-                                             keyframes=r.keyframe_frames, planted=planted, limits=limits)
+                                             keyframes=r.keyframe_frames, planted=planted, limits=limits,
+                                             spread=1.0 if r.exact else SPREAD)
             if post.exact and self.lock_feet and r.given_contacts.any():  # the post-pass's plant rows are soft; marks are hard
                 marks = torch.where(r.given_contacts[0], r.contacts[0], torch.zeros_like(contacts))
                 local_q, root = self._hold_feet(r, r.masks, local_q, root, marks)
