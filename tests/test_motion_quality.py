@@ -1,4 +1,4 @@
-"""What an animator sees of the bundled model: a big drag does not make the hand pop."""
+"""What an animator sees of the bundled model: a big drag does not make the hand pop, with options.exact or without."""
 
 import numpy as np
 import pytest
@@ -29,3 +29,28 @@ def test_a_25_cm_hand_drag_at_most_doubles_the_hands_jerk(offset):
     after = rig.regenerate().global_transforms()[1][:, hand]
     assert np.linalg.norm(after[12] - target) < 1e-6                      # met, as the editor shows it
     assert _jerk(after) <= 2.0 * _jerk(before), f"jerk {_jerk(after) / _jerk(before):.2f}x the undragged hand's"
+
+
+@pytest.mark.skipif(not DEFAULT_CHECKPOINT.exists(), reason="no bundled model")
+def test_without_exact_a_big_reach_spreads_wider_with_less_jerk(monkeypatch):
+    """Without options.exact the post-pass meets the network's own reach for a hand dragged 25 cm,
+    and spreads that correction wider than the radius (exact.SPREAD): less jerk on the hand than
+    the same pass at the radius alone, the hand exactly where the raw network put it either way."""
+    import betweener.rig.inference as inference
+
+    model = Inbetweener.load(backend="torch")
+    hand = model.skeleton.index("Hand_L")
+
+    def dragged():  # a new shot, its hand dragged 25 cm at frame 12: the hand's path, and the target
+        rig = Rig.new(model, frames=30)
+        rig.exact = False
+        target = rig.regenerate().global_transforms()[1][12, hand] + np.array([0.25, 0.0, 0.0])
+        rig.set_constraint(12, "Hand_L", "position", target.tolist())
+        return rig.regenerate().global_transforms()[1][:, hand], target
+
+    spread, target = dragged()
+    monkeypatch.setattr(inference, "SPREAD", 1.0)
+    narrow, _ = dragged()
+    assert np.linalg.norm(spread[12] - narrow[12]) < 1e-6                 # the same reach met
+    assert np.linalg.norm(spread[12] - target) > 0.01                     # the network's reach, not the target
+    assert _jerk(spread) < 0.9 * _jerk(narrow), f"{_jerk(spread) / _jerk(narrow):.2f}x"
