@@ -570,7 +570,8 @@ def _solve_window(L, x, offsets, parents, frames, pt, pm, rt, rm, columns: _Colu
     for step in range(ITERATIONS):
         G, P = forward_kinematics(L[frames], x[frames], offsets, parents)
         e_pos = pt[pf, pj] - P[pf, pj]                                       # (cp, 3)
-        e_rot = matrix_to_axis_angle(rt[rf, rj] @ transpose(G[rf, rj]))     # (cr, 3)
+        # (cr, 3); NumPy's calls cost as much on no rows as on a few (a drag step has none)
+        e_rot = matrix_to_axis_angle(rt[rf, rj] @ transpose(G[rf, rj])) if len(rf) else np.zeros((0, 3))
         if (whole or step == STALL_STEP) and not hard.all():
             # soft rows have had their say: they hold where the first whole step balanced them, or
             # each later step would give way a little more, as many times as the hard rows take to

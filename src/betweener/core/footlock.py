@@ -195,6 +195,8 @@ def _lock_feet(local: np.ndarray, root: np.ndarray, offsets: np.ndarray, parents
         out_root[i, :, 1] -= drop
         p_all = gpos.copy()
         p_all[..., 1] -= drop[:, None]
+        # every foot's frames in one IK call: its many small NumPy calls cost as much for 2 frames as for 30
+        chains, parts = [], []
         for foot, (wanted, amount, marked) in pins.items():
             hip, knee = legs[foot]
             frames = np.flatnonzero(amount > 0)
@@ -202,8 +204,13 @@ def _lock_feet(local: np.ndarray, root: np.ndarray, offsets: np.ndarray, parents
             target = wanted[frames]
             soft = ~_near(marked, blend)[frames]  # the network's own contacts: across the ground only
             target[soft] = _turned(p[soft, hip], p[soft, foot], target[soft])
-            new_hip, new_knee = two_bone_ik(grot[frames, hip], grot[frames, knee], p[:, hip], p[:, knee],
-                                            p[:, foot], target)
+            chains.append((foot, hip, knee, frames))
+            parts.append((grot[frames, hip], grot[frames, knee], p[:, hip], p[:, knee], p[:, foot], target))
+        new_hips, new_knees = two_bone_ik(*(np.concatenate(x) for x in zip(*parts)))  # (sum N, 3, 3) each
+        start = 0
+        for foot, hip, knee, frames in chains:
+            new_hip, new_knee = new_hips[start:start + len(frames)], new_knees[start:start + len(frames)]
+            start += len(frames)
             out[i, frames, hip] = kn.transpose(grot[frames, parents[hip]]) @ new_hip
             out[i, frames, knee] = kn.transpose(new_hip) @ new_knee
             out[i, frames, foot] = kn.transpose(new_knee) @ grot[frames, foot]  # the foot keeps its turn

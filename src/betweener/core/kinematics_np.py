@@ -89,16 +89,33 @@ def axis_angle_to_matrix(v: np.ndarray) -> np.ndarray:
     return EYE + a * k + b * (k @ k)
 
 
+def _shepperd_rows() -> np.ndarray:
+    """(10, 16): the rows of matrix_to_quaternion's candidates, linear in a matrix's 9 entries and 1."""
+    m = {name: i for i, name in enumerate(("00", "01", "02", "10", "11", "12", "20", "21", "22", "1"))}
+    rows = [["1 +00 +11 +22", "21 -12", "02 -20", "10 -01"],
+            ["21 -12", "1 +00 -11 -22", "10 +01", "02 +20"],
+            ["02 -20", "10 +01", "1 -00 +11 -22", "21 +12"],
+            ["10 -01", "02 +20", "21 +12", "1 -00 -11 +22"]]
+    out = np.zeros((10, 4, 4))
+    for k, row in enumerate(rows):
+        for i, terms in enumerate(row):
+            for term in terms.split():
+                out[m[term.lstrip("+-")], k, i] = -1.0 if term[0] == "-" else 1.0
+    return out.reshape(10, 16)
+
+
+_SHEPPERD = _shepperd_rows()
+
+
 def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) -> canonical (w >= 0) unit quaternions (..., 4) (Shepperd's method)."""
-    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
-    cand = np.stack([
-        np.stack([1 + m00 + m11 + m22, R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1),
-        np.stack([R[..., 2, 1] - R[..., 1, 2], 1 + m00 - m11 - m22, R[..., 1, 0] + R[..., 0, 1], R[..., 0, 2] + R[..., 2, 0]], -1),
-        np.stack([R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] + R[..., 0, 1], 1 - m00 + m11 - m22, R[..., 2, 1] + R[..., 1, 2]], -1),
-        np.stack([R[..., 1, 0] - R[..., 0, 1], R[..., 0, 2] + R[..., 2, 0], R[..., 2, 1] + R[..., 1, 2], 1 - m00 - m11 + m22], -1),
-    ], -2)                                                                  # (..., 4, 4): row k is 4 q_k q
-    k = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1).argmax(-1)
+    """Rotation matrices (..., 3, 3) -> canonical (w >= 0) unit quaternions (..., 4) (Shepperd's method).
+
+    Row k of the (..., 4, 4) candidates is 4 q_k q, each entry a sum of R's entries and 1
+    (``_SHEPPERD``), so one matrix product makes all four; the row of the largest q_k^2 is the
+    best conditioned."""
+    flat = np.concatenate([R.reshape(R.shape[:-2] + (9,)), np.ones(R.shape[:-2] + (1,))], -1)
+    cand = (flat @ _SHEPPERD).reshape(R.shape[:-2] + (4, 4))                      # (..., 4, 4): row k is 4 q_k q
+    k = np.einsum("...ii->...i", cand).argmax(-1)
     q = np.take_along_axis(cand, k[..., None, None], -2)[..., 0, :]
     q = q / norm(q)[..., None]
     return np.where(q[..., :1] < 0, -q, q)

@@ -217,6 +217,14 @@ class Inbetweener:
 
         A request with a base motion is answered by the editing model.
         """
+        # every torch operation of a request on the model's threads, not only the network's: the small
+        # ones around it (the canonical frame, conversions) are no faster on two threads, and while
+        # another process holds a core (the editor's browser, training) each cost milliseconds on them
+        with intra_op_threads(self.threads):
+            return self._run(r)
+
+    def _run(self, r: RequestArrays) -> Motion:
+        """run, on the model's threads."""
         if r.base_motion is not None and not self.editing:
             if self.editing_model is None:
                 raise RequestError("base_motion: no editing model (SKEL-Betweener*) is loaded; train one with "
@@ -371,8 +379,7 @@ class Inbetweener:
                     base_contacts[None].float())
         inputs = Inputs(positions.float(), rotations.float(), contacts.float(), local.float(), root.float(),
                         offsets.float()[None], masks, base, torch.tensor([stride]))
-        with intra_op_threads(self.threads):
-            out = self.forward(inputs)
+        out = self.forward(inputs)
         # back to the world frame, in float64
         local_q = _quaternions(out.local_rotations[0].double())                          # (T, J, 4)
         local_q[:, 0] = quaternion_multiply(turn_q * _CONJUGATE, local_q[:, 0])          # turned back
