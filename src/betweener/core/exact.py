@@ -34,7 +34,10 @@ whole window, not one per frame.
   window, zero at keyframes, which must not move) times a raised cosine of
   ``radius`` frames around f. It is the correction of least jerk (and size,
   through ALPHA) that takes a given value at f, cut off so that frames
-  ``radius`` or more from every constraint stay bit for bit.
+  ``radius`` or more from every constraint stay bit for bit. With
+  ``spread`` > 1 a big correction spreads wider (``_widening``): the kernel
+  that falls to half 2 frames away suits the millimetres a network misses a
+  true constraint by, not the 10 cm of a moved one, whose jerk it made.
 - **All constraints at once.** Linearised at the current motion, every
   constraint row (3 per position, 3 per rotation) of every frame is one
   equation in those combinations; their minimum-norm solution, each degree
@@ -744,7 +747,7 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
         return local_rotations.clone(), root_positions.clone()
     L0 = quaternion_to_matrix(q_in)
     x0 = _np(root_positions)
-    widen = _widening(L0, x0, off, parents, pt, pm, rt, rm, float(radius), float(spread))                                    # (T,)
+    widen = _widening(L0, x0, off, parents, pt, pm, rt, rm, float(radius), float(spread))   # (T,)
     # the falloff is 0 from r frames away, so a limit of n frames is a radius of n + 1
     span = np.minimum(float(radius) * widen, (np.inf if limits is None else _np(limits)) + 1)    # (T,)
     # how far the constraints' corrections reach: a planted foot's row spreads no farther
