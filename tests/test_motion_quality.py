@@ -36,7 +36,7 @@ def test_without_exact_a_big_reach_spreads_wider_with_less_jerk(monkeypatch):
     """Without options.exact the post-pass meets the network's own reach for a hand dragged 25 cm,
     and spreads that correction wider than the radius (exact.SPREAD): less jerk on the hand than
     the same pass at the radius alone, the hand exactly where the raw network put it either way."""
-    import betweener.rig.inference as inference
+    from betweener.rig import inference
 
     model = Inbetweener.load(backend="torch")
     hand = model.skeleton.index("Hand_L")
