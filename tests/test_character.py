@@ -475,3 +475,18 @@ def test_a_gltf_skin_is_a_character(inbetweener, tmp_path):
         assert client.get("/api/characters/gltf/ABC").status_code == 400
         r = client.post("/api/characters/gltf?name=hero", content=no_skin)
         assert r.status_code == 422 and "a character needs a skinned mesh" in r.json()["detail"]
+
+
+@pytest.mark.parametrize("which", sorted(CHARACTERS))
+def test_the_trunk_is_stiffer_in_the_characters_post_pass(which, inbetweener):
+    """The bones between the hips and the upper arms (spine bones, clavicles) carry TRUNK_STIFFNESS
+    in the character's exact post-pass; the hips, arms, legs and head carry 1."""
+    from betweener.rig.character import TRUNK_STIFFNESS
+
+    path, kw = CHARACTERS[which]
+    rig = CharacterInbetweener(inbetweener, read_character(path, **kw))
+    sk, m = rig.skeleton, rig.mapping
+    stiff = {sk.joints[j] for j in np.flatnonzero(rig.stiffness == TRUNK_STIFFNESS)}
+    assert {m["Spine"], m["Chest"], m["Shoulder_L"], m["Shoulder_R"]} <= stiff
+    assert not stiff & {m[n] for n in ("Hips", "UpperArm_L", "Hand_R", "Head", "Neck", "UpperLeg_L", "Foot_R")}
+    assert set(np.unique(rig.stiffness)) == {1.0, TRUNK_STIFFNESS}

@@ -179,6 +179,35 @@ def test_a_big_correction_spreads_wider_and_smoother(model, generated):
         exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, keyframes=[0, T - 1], spread=0.5)
 
 
+def test_a_stiffer_joint_takes_less_of_the_correction(model, generated):
+    """A hand moved 10 cm: with the spine and chest 10x stiffer they turn less and the arm more;
+    the hand still meets its target; a stiffness of the wrong shape is refused."""
+    sk = model.skeleton
+    q, root = generated
+    hand, f = sk.index("Hand_L"), 20
+    offsets, before, _, _, _, _ = _moved_targets(sk, q, root)
+    pm = torch.zeros(T, sk.num_joints, dtype=torch.bool)
+    pm[f, hand] = True
+    pt = before.clone()
+    pt[f, hand] += torch.tensor([0.0, 0.1, 0.0], dtype=D)
+    trunk, arm = [sk.index("Spine"), sk.index("Chest")], [sk.index("UpperArm_L"), sk.index("LowerArm_L")]
+    stiff = np.ones(sk.num_joints)
+    stiff[trunk] = 10.0
+
+    def turned(qs, joints):  # the largest change of these joints' local rotations at the frame (rad)
+        return float(matrix_geodesic_distance(quaternion_to_matrix(qs[f, joints]), quaternion_to_matrix(q[f, joints])).max())
+
+    plain = exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, keyframes=[0, T - 1], radius=RADIUS)
+    stiffer = exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, keyframes=[0, T - 1], radius=RADIUS,
+                                     stiffness=stiff)
+    pos_err, _ = exact.constraint_errors(*stiffer, offsets, sk.parents, pt, pm)
+    assert pos_err.max() < 1e-6
+    assert turned(stiffer[0], trunk) < 0.5 * turned(plain[0], trunk)
+    assert turned(stiffer[0], arm) > turned(plain[0], arm)
+    with pytest.raises(ValueError, match="stiffness"):
+        exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, keyframes=[0, T - 1], stiffness=[1.0, 2.0])
+
+
 # ---- the request path --------------------------------------------------------
 
 def _moved_request(motion, sk):

@@ -525,9 +525,10 @@ class _Rows(NamedTuple):
     row_frame: np.ndarray   # (R,) each row's frame (index into frames)
 
 
-def _rows(parents: tuple[int, ...], pm: np.ndarray, rm: np.ndarray) -> _Rows:
+def _rows(parents: tuple[int, ...], pm: np.ndarray, rm: np.ndarray, stiffness: np.ndarray | None = None) -> _Rows:
     """The unknowns and rows of the constraints pm, rm (F, J): joints turned (every ancestor of a
-    position-constrained joint, and each rotation-constrained joint) and the root's shift."""
+    position-constrained joint, and each rotation-constrained joint) and the root's shift; each
+    joint's turn weighed by ``stiffness`` (J,) (default 1)."""
     nj = len(parents)
     strict = ancestry(parents) & ~np.eye(nj, dtype=bool)                   # (J, J): [j, a] a above j
     pf, pj = np.nonzero(pm)                                                  # position rows (frame, joint)
@@ -538,8 +539,8 @@ def _rows(parents: tuple[int, ...], pm: np.ndarray, rm: np.ndarray) -> _Rows:
     nd, cp, cr = len(dofs), len(pf), len(rf)
     col = np.zeros(nj, dtype=int)
     col[dofs] = np.arange(nd)
-    stiff = np.ones(3 * nd + 3)
-    stiff[3 * nd:] = ROOT_STIFFNESS
+    stiff = np.full(3 * nd + 3, ROOT_STIFFNESS)
+    stiff[:3 * nd] = 1.0 if stiffness is None else np.repeat(stiffness[dofs], 3)
     if nd and dofs[0] == 0:
         stiff[:3] = ROOT_ROTATION_STIFFNESS
     jac = np.zeros((3 * cp + 3 * cr, 3 * nd + 3))
@@ -551,13 +552,14 @@ def _rows(parents: tuple[int, ...], pm: np.ndarray, rm: np.ndarray) -> _Rows:
                  row_frame)
 
 
-def _solve_window(L, x, offsets, parents, frames, pt, pm, rt, rm, columns: _Columns, softness) -> None:
+def _solve_window(L, x, offsets, parents, frames, pt, pm, rt, rm, columns: _Columns, softness,
+                  stiffness: np.ndarray | None = None) -> None:
     """Gauss-Newton on the whole window (module docstring); L (T, J, 3, 3) and x (T, 3) change in place.
 
     frames (F,): the constrained frames; pt (F, J, 3), pm (F, J), rt (F, J, 3, 3), rm (F, J) their
     constraints; columns their kernel columns; softness (F, J): diagonal added to each position
     row (0: hard)."""
-    rows = _rows(parents, pm, rm)
+    rows = _rows(parents, pm, rm, stiffness)
     pf, pj, rf, rj, dofs, jac = rows.pf, rows.pj, rows.rf, rows.rj, rows.dofs, rows.jac
     nd, cp = len(dofs), len(pf)
     system = _System(rows.row_frame, columns)
@@ -697,7 +699,8 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
                      position_mask: torch.Tensor | None = None, rotation_targets: torch.Tensor | None = None,
                      rotation_mask: torch.Tensor | None = None, keyframes: Sequence[int] = (),
                      radius: float = RADIUS, planted: torch.Tensor | None = None,
-                     limits: torch.Tensor | None = None, spread: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+                     limits: torch.Tensor | None = None, spread: float = 1.0,
+                     stiffness: Sequence[float] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """A motion changed so that it meets every position and rotation constraint exactly.
 
     Args:
@@ -716,10 +719,12 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
             input has them while the rest is corrected (module docstring).
         limits: (T,) areas of influence, frames (inf: none): a correction at a
             frame f changes no frame farther than limits[f] from f.
-        spread: at most this many times wider than ``radius`` and ALPHA's
-            width (>= 1) a correction spreads, as the cube root of its size
-            over SPREAD_SIZE (``_widening``); 1: every one as wide (the
-            frames ``radius`` away are then bit for bit the inputs).
+        spread: (>= 1) a correction spreads up to this many times wider than
+            ``radius`` and ALPHA's width, by the cube root of its size over
+            SPREAD_SIZE (``_widening``); 1: every one as wide.
+        stiffness: (J,) how stiff each joint's turn is against the others'
+            (> 0; default 1 for every joint; the root keeps its own): a
+            constraint's correction goes to the suppler joints first.
 
     Returns:
         local rotations (T, J, 4) and root positions (T, 3), new tensors of
@@ -730,11 +735,8 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
         forearm's length): then positions in the least-squares sense and
         rotations exactly.
     """
-    if radius <= 0:
-        raise ValueError(f"radius: must be positive, got {radius}")
-    if not spread >= 1:
-        raise ValueError(f"spread: must be at least 1, got {spread}")
     parents = tuple(int(p) for p in parents)
+    stiffness = _checked(radius, spread, stiffness, len(parents))
     q_in, off = _np(local_rotations), _np(offsets)
     t, nj = q_in.shape[:2]
     pt, pm, rt, rm = _targets(t, nj, position_targets, position_mask, rotation_targets, rotation_mask)
@@ -769,9 +771,23 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
     # solve took 38 ms with them while training ran on the other cores, 0.7 ms on one thread)
     with _threadpools().limit(limits=1, user_api="blas"):
         _solve_window(L, x, off, parents, frames, pt[frames], pm[frames], rt[frames], rm[frames], columns,
-                      soft[frames])
+                      soft[frames], stiffness)
     q, x = _changed(q_in, L0, x0, L, x, columns.reach)
     return _tensor(q, local_rotations), _tensor(x, root_positions)
+
+
+def _checked(radius: float, spread: float, stiffness: Sequence[float] | None, joints: int) -> np.ndarray | None:
+    """meet_constraints' radius and spread checked (ValueError), and its stiffness as a (J,) array."""
+    if radius <= 0:
+        raise ValueError(f"radius: must be positive, got {radius}")
+    if not spread >= 1:
+        raise ValueError(f"spread: must be at least 1, got {spread}")
+    if stiffness is None:
+        return None
+    out = np.asarray(stiffness, dtype=np.float64)
+    if out.shape != (joints,) or not (out > 0).all():
+        raise ValueError(f"stiffness: {joints} positive numbers, one per joint")
+    return out
 
 
 def _widening(L0: np.ndarray, x0: np.ndarray, offsets: np.ndarray, parents: tuple[int, ...], pt: np.ndarray,

@@ -25,11 +25,13 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from betweener.core.exact import meet_constraints
 from betweener.core.footlock import lock_feet_quaternions
 from betweener.core.kinematics import forward_kinematics
+from betweener.core.kinematics_np import ancestry
 from betweener.core.mapping import ROLES, MappingError, find_roles
 from betweener.core.retarget import Retarget, build_retarget, character_to_model, model_to_character, place_root
 from betweener.core.rotations import matrix_to_quaternion, quaternion_normalize, quaternion_slerp, quaternion_to_matrix
@@ -57,6 +59,13 @@ REQUIRED = ("hips", "upper_leg.L", "upper_leg.R")
 # since the response is smoothed before the post-pass (response.py), which lowered the model's own L2P
 # there by 10% and the characters' by 8-9%: +8.3-10.1% with one, +8.4-9.95% with two)
 REFINE = 2
+# how stiff the character's trunk (the bones from the hips up to each upper arm: spine bones and
+# clavicles) turns in its exact post-pass, against its limbs' 1: a hand's correction, shared among
+# all of them, moved the character's shoulders away from the retargeted motion (its upper arm's
+# error rose through the pass, 5.99 -> 6.38 cm, where the model's fell); on issue 19's six windows
+# a character's motion L2P fell 2.0% at 3 and 3.5% at 10 (docs/characters.md). The model's own pass keeps
+# 1: there the same trunk at 3 raised OOD jerk (validation, + exact, 6.54x -> 7.02x)
+TRUNK_STIFFNESS = 3.0
 
 
 def neutral_rotations(pose: dict | None, skeleton: Skeleton) -> torch.Tensor:
@@ -185,6 +194,10 @@ class CharacterInbetweener:
                      if self.mapping.get(sk.joints[f]) is not None)
         self.character = character.with_feet(feet) if len(feet) == len(sk.feet) else character.with_feet(())
         self.retarget = retarget_for(self.character, sk, neutral, self.mapping)
+        roles = model_roles(sk, neutral)
+        arms = [self.mapping.get(sk.joints[roles[f"upper_arm.{side}"]]) for side in ("L", "R")]
+        self.stiffness = _trunk_stiffness(self.character.skeleton,
+                                          [self.character.skeleton.index(a) for a in arms if a is not None])
 
     # what a Rig and the server ask of the model they answer with (inference.Inbetweener's names):
     # no editing model (SKEL-Betweener*) on a character
@@ -364,11 +377,20 @@ class CharacterInbetweener:
         limits = r.radius[0, :, :, :2].amin((1, 2))
         q, root = meet_constraints(q, root, torch.as_tensor(sk.offsets, dtype=torch.float64), sk.parents,
                                    r.positions[0], position, rotations, rotation,
-                                   keyframes=r.keyframe_frames, planted=planted, limits=limits)
+                                   keyframes=r.keyframe_frames, planted=planted, limits=limits,
+                                   stiffness=self.stiffness)
         if r.exact and r.given_contacts.any():  # the post-pass's plant rows are soft; marks are hard
             marks = torch.where(r.given_contacts[0], r.contacts[0], torch.zeros_like(contacts))
             q, root = self._hold_feet(r, q, root, marks, r.masks)
         return q, root
+
+
+def _trunk_stiffness(skeleton: Skeleton, upper_arms: list[int]) -> np.ndarray:
+    """(C,): TRUNK_STIFFNESS on the bones strictly between the root and each upper arm, 1 elsewhere."""
+    above = ancestry(tuple(skeleton.parents))[upper_arms].any(0)                  # (C,) an upper arm or above
+    above[upper_arms] = False
+    above[0] = False
+    return np.where(above, TRUNK_STIFFNESS, 1.0)
 
 
 def model_of(inbetweener):
