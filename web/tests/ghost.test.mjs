@@ -26,9 +26,21 @@ after(async () => {
   await browser?.close();
 });
 
+/** To frame `f` with the keyboard (Shift+Left: the first frame, then Right steps). */
+async function goToFrame(f) {
+  await page.click('[data-testid=frame-counter]'); // off any field: keys typed into one are not the editor's
+  await page.keyboard.press('Shift+ArrowLeft');
+  for (let i = 0; i < f; i++) await page.keyboard.press('ArrowRight');
+  await settle();
+  assert.equal(await page.evaluate(() => window.__betweener.state.frame), f);
+}
+
 test('a held curve sphere shows the motion before the drag until release', async () => {
   const joint = 'Hand_L';
   const frame = 14;
+  // a press takes the current frame's sphere where it overlaps another (picking.ts, grabbed): on
+  // frame 14 itself the press holds frame 14's, whatever path the model's hand takes
+  await goToFrame(frame);
   const before = await page.evaluate(([j, f]) => {
     const b = window.__betweener;
     return { curve: b.state.curves[j].positions, pose: b.motion.positions[f], received: b.stats.motionsReceived };
@@ -69,6 +81,7 @@ test('a held curve sphere shows the motion before the drag until release', async
 test('an IK drag of a hand on a keyframe shows the pose before the drag until release', async () => {
   const joint = 'Hand_L';
   const frame = 0; // the first keyframe: a drag of its sphere poses it by two-bone IK
+  await goToFrame(frame);
   const hand = await page.evaluate((j) => window.__betweener.motion.joints.indexOf(j), joint);
   const before = await page.evaluate((f) => window.__betweener.motion.positions[f], frame);
   const from = await page.evaluate(([j, f]) => window.__betweener.sphereScreen(j, f), [joint, frame]);
