@@ -14,6 +14,7 @@ from betweener.core.rotations import (
     matrix_to_quaternion,
     quaternion_to_matrix,
 )
+from betweener.evaluation.metrics import mean_jerk
 from betweener.formats.motion import Motion, load_motion
 from betweener.rig.inference import request_from_motion
 from betweener.rig.request import parse_request
@@ -147,8 +148,20 @@ def test_corrections_fade_in_and_out_without_a_pop(model, generated, radius, smo
 
 
 def _mean_jerk(sk, q, root):
-    gpos, _ = _speeds(sk, q, root)
-    return float((gpos[3:] - 3 * gpos[2:-1] + 3 * gpos[1:-2] - gpos[:-3]).norm(dim=-1).mean())
+    total, count = mean_jerk(_speeds(sk, q, root)[0][None])
+    return total / count
+
+
+def _hand_moved(sk, q, root, offset, frame=20):
+    """The generated motion's Hand_L as a position target at ``frame``, moved by ``offset`` (m):
+    the offsets, targets (T, J, 3) and mask (T, J)."""
+    offsets, before, _, _, _, _ = _moved_targets(sk, q, root)
+    hand = sk.index("Hand_L")
+    pm = torch.zeros(T, sk.num_joints, dtype=torch.bool)
+    pm[frame, hand] = True
+    pt = before.clone()
+    pt[frame, hand] += torch.tensor(offset, dtype=D)
+    return offsets, pt, pm
 
 
 def test_a_big_correction_spreads_wider_and_smoother(model, generated):
@@ -157,13 +170,9 @@ def test_a_big_correction_spreads_wider_and_smoother(model, generated):
     bit for bit."""
     sk = model.skeleton
     q, root = generated
-    hand, f = sk.index("Hand_L"), 20
-    offsets, before, _, _, _, _ = _moved_targets(sk, q, root)
-    pm = torch.zeros(T, sk.num_joints, dtype=torch.bool)
-    pm[f, hand] = True
+    f = 20
     for size, wider in ((0.25, True), (0.5 * exact.SPREAD_SIZE, False)):
-        pt = before.clone()
-        pt[f, hand] += torch.tensor([size, 0.0, 0.0], dtype=D)
+        offsets, pt, pm = _hand_moved(sk, q, root, [size, 0.0, 0.0], f)
         narrow = exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, keyframes=[0, T - 1], radius=RADIUS)
         wide = exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, keyframes=[0, T - 1], radius=RADIUS,
                                       spread=2.0)
@@ -184,12 +193,8 @@ def test_a_stiffer_joint_takes_less_of_the_correction(model, generated):
     the hand still meets its target; a stiffness of the wrong shape is refused."""
     sk = model.skeleton
     q, root = generated
-    hand, f = sk.index("Hand_L"), 20
-    offsets, before, _, _, _, _ = _moved_targets(sk, q, root)
-    pm = torch.zeros(T, sk.num_joints, dtype=torch.bool)
-    pm[f, hand] = True
-    pt = before.clone()
-    pt[f, hand] += torch.tensor([0.0, 0.1, 0.0], dtype=D)
+    f = 20
+    offsets, pt, pm = _hand_moved(sk, q, root, [0.0, 0.1, 0.0], f)
     trunk, arm = [sk.index("Spine"), sk.index("Chest")], [sk.index("UpperArm_L"), sk.index("LowerArm_L")]
     stiff = np.ones(sk.num_joints)
     stiff[trunk] = 10.0
