@@ -307,7 +307,7 @@ class _BytesCache:
 _KERNELS = _BytesCache(KERNEL_CACHE_BYTES)
 
 
-def _banded_system(length: int, free: np.ndarray, alpha: float = ALPHA) -> np.ndarray:
+def _banded_system(length: int, free: np.ndarray, alpha: float) -> np.ndarray:
     """(n, 4): entry (i, k) is entry (i, i + k) of D3' D3 + alpha I over the ``free`` (n,) frames
     (D3 the third difference over ``length`` frames; 0 past the last): the matrix is symmetric, 3
     entries on each side of the diagonal."""
