@@ -10,7 +10,8 @@ Session 14's one-off figures in docs/model.md and docs/results.md (the plan and 
 of long shots, the returned motion keeping the network's reach, the OOD skating near leg
 constraints) are this command's: long buckets with --windows 30 (windows seeded by the bucket's
 last frame, as before), 10-30 frames with --windows 100 (seed 1). Run it on a checkout of the
-code before a change for the "before" column.
+code before a change for the "before" column. Session 15's spread figures: --spread 1 for the
+returned motion before it, --exact --spread 2 for the exact pass with it.
 """
 
 import argparse
@@ -18,12 +19,14 @@ import argparse
 import numpy as np
 import torch
 
+from betweener.core.exact import meet_constraints
 from betweener.core.kinematics import forward_kinematics
 from betweener.core.rotations import quaternion_to_matrix
 from betweener.data.cache import MotionCache
 from betweener.evaluation.evaluate import fixed_windows, window_request
 from betweener.evaluation.metrics import foot_skating, mean_jerk
 from betweener.evaluation.protocols import protocol, sample_eval_constraints
+from betweener.rig import inference
 from betweener.rig.inference import Inbetweener
 from betweener.rig.longshot import plan_joints
 
@@ -39,7 +42,12 @@ def main() -> None:
     p.add_argument("--windows", type=int, default=100)
     p.add_argument("--protocol", default="in-distribution")
     p.add_argument("--exact", action="store_true", help="with options.exact (the rig's default)")
+    p.add_argument("--spread", type=float, default=None,
+                   help="the post-pass's spread (exact.meet_constraints) on either path; default: the rig's "
+                        "(exact.SPREAD without options.exact, 1 with it)")
     args = p.parse_args()
+    if args.spread is not None:  # an experiment: every post-pass of the rig at this spread
+        inference.meet_constraints = lambda *a, **kw: meet_constraints(*a, **{**kw, "spread": args.spread})
     torch.set_num_threads(1)
     lo, hi = args.frames
     cache = MotionCache(args.data, args.split)
