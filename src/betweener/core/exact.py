@@ -145,8 +145,8 @@ ROTATION_ROW_SCALE = 0.3        # m per rad: how rotation errors weigh against p
 ALPHA = 3e-2
 # with ``spread`` > 1 (meet_constraints), a correction larger than SPREAD_SIZE (m) spreads wider,
 # as the cube root of its size (its jerk then stays that of a correction of SPREAD_SIZE), up to
-# ``spread`` times RADIUS and ALPHA's width; the rig's motion without options.exact spreads up to
-# SPREAD (docs/model.md, "Big corrections spread wider")
+# ``spread`` times RADIUS and ALPHA's width; every post-pass of the rig and of `betweener eval`
+# spreads up to SPREAD (docs/model.md, "Big corrections spread wider")
 SPREAD_SIZE = 0.02
 SPREAD = 2.0
 SPREAD_STEP = 0.25
@@ -749,9 +749,10 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
         return local_rotations.clone(), root_positions.clone()
     L0 = quaternion_to_matrix(q_in)
     x0 = _np(root_positions)
-    widen = _widening(L0, x0, off, parents, pt, pm, rt, rm, float(radius), float(spread))   # (T,)
     # the falloff is 0 from r frames away, so a limit of n frames is a radius of n + 1
-    span = np.minimum(float(radius) * widen, (np.inf if limits is None else _np(limits)) + 1)    # (T,)
+    limit = np.broadcast_to((np.inf if limits is None else _np(limits)) + 1, (t,))                 # (T,)
+    widen = _widening(L0, x0, off, parents, pt, pm, rt, rm, float(radius), float(spread), limit)   # (T,)
+    span = np.minimum(float(radius) * widen, limit)                                                # (T,)
     # how far the constraints' corrections reach: a planted foot's row spreads no farther
     room = _room(constrained, span)
     room[keys] = 0
@@ -791,13 +792,14 @@ def _checked(radius: float, spread: float, stiffness: Sequence[float] | None, jo
 
 
 def _widening(L0: np.ndarray, x0: np.ndarray, offsets: np.ndarray, parents: tuple[int, ...], pt: np.ndarray,
-              pm: np.ndarray, rt: np.ndarray, rm: np.ndarray, radius: float, spread: float) -> np.ndarray:
+              pm: np.ndarray, rt: np.ndarray, rm: np.ndarray, radius: float, spread: float,
+              limit: np.ndarray) -> np.ndarray:
     """(T,): how many times wider than RADIUS and ALPHA's the corrections reaching each frame
     spread. A constrained frame's is the cube root of its largest constraint error (m; rotations
     at ROTATION_ROW_SCALE) over SPREAD_SIZE, from 1 to ``spread`` in steps of SPREAD_STEP (a few
-    kernels serve every window); every frame its correction reaches takes the largest that
-    reaches it, so the rows there (a planted foot's, a small constraint's) spread as wide as the
-    correction they meet."""
+    kernels serve every window); every frame its correction reaches (within its frame's ``limit``
+    (T,) of frames) takes the largest that reaches it, so the rows there (a planted foot's, a small
+    constraint's) spread as wide as the correction they meet."""
     out = np.ones(len(pm))
     frames = np.nonzero((pm | rm).any(-1))[0]
     if spread <= 1 or not len(frames):
@@ -810,7 +812,7 @@ def _widening(L0: np.ndarray, x0: np.ndarray, offsets: np.ndarray, parents: tupl
     for w in np.unique(own[own > 1]).tolist():
         at = np.zeros(len(pm), bool)
         at[frames[own == w]] = True
-        out[_room(at, np.full(len(pm), radius * w)) > 0] = w   # ascending: the largest wins
+        out[_room(at, np.minimum(radius * w, limit)) > 0] = w   # ascending: the largest wins
     return out
 
 
