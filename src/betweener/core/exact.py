@@ -145,8 +145,8 @@ ROTATION_ROW_SCALE = 0.3        # m per rad: how rotation errors weigh against p
 ALPHA = 3e-2
 # with ``spread`` > 1 (meet_constraints), a correction larger than SPREAD_SIZE (m) spreads wider,
 # as the cube root of its size (its jerk then stays that of a correction of SPREAD_SIZE), up to
-# ``spread`` times RADIUS and ALPHA's width; every post-pass of the rig and of `betweener eval`
-# spreads up to SPREAD (docs/model.md, "Big corrections spread wider")
+# ``spread`` times RADIUS and ALPHA's width; the rig's motion without options.exact spreads up to
+# SPREAD (docs/model.md, "Big corrections spread wider")
 SPREAD_SIZE = 0.02
 SPREAD = 2.0
 SPREAD_STEP = 0.25
