@@ -36,7 +36,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--characters", nargs="+", default=["gltf", "bvhtools"], choices=sorted(tc.CHARACTERS))
     p.add_argument("--trunk-stiffness", type=float, default=chm.TRUNK_STIFFNESS)
-    p.add_argument("--spread", type=float, default=None, help="default: the rig's (1 with options.exact)")
+    p.add_argument("--spread", type=float, default=None, help="default: the rig's (exact.SPREAD, apart)")
     args = p.parse_args()
     chm.TRUNK_STIFFNESS = args.trunk_stiffness
     if args.spread is not None:  # an experiment: the model's and the characters' post-passes at this spread

@@ -44,7 +44,7 @@ def main() -> None:
     p.add_argument("--exact", action="store_true", help="with options.exact (the rig's default)")
     p.add_argument("--spread", type=float, default=None,
                    help="the post-pass's spread (exact.meet_constraints) on either path; default: the rig's "
-                        "(exact.SPREAD without options.exact, 1 with it)")
+                        "(exact.SPREAD; with options.exact only within each correction's gap, apart)")
     args = p.parse_args()
     if args.spread is not None:  # an experiment: every post-pass of the rig at this spread
         inference.meet_constraints = lambda *a, **kw: meet_constraints(*a, **{**kw, "spread": args.spread})

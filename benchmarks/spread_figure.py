@@ -1,7 +1,7 @@
 """The figure of docs/model.md's "Big corrections spread wider": a new 30-frame shot of the bundled
 model, its left hand dragged 25 cm along x at frame 12; the hand's x and speed over the shot
 before the drag, returned without options.exact at spread 1 (before session 15) and at
-exact.SPREAD (now), and with options.exact.
+exact.SPREAD (now), and with options.exact (spread apart since session 16).
 
     python benchmarks/spread_figure.py --out docs/figures/spread-session15.png
 """
@@ -28,7 +28,7 @@ def main() -> None:
     hand = model.skeleton.index("Hand_L")
 
     def dragged(exact: bool, spread: float) -> tuple[np.ndarray, np.ndarray]:
-        inference.SPREAD = spread  # what Inbetweener.run spreads by without options.exact
+        inference.SPREAD = spread  # what Inbetweener.run's post-pass spreads by
         rig = Rig.new(model, frames=30)
         rig.exact = exact
         before = rig.regenerate().global_transforms()[1][:, hand]                # (T, 3)
@@ -40,7 +40,7 @@ def main() -> None:
     _, exact = dragged(True, SPREAD)
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
     for path, label in ((before, "before the drag"), (narrow, "returned, spread 1 (session 14)"),
-                        (wide, f"returned, spread {SPREAD:g} (now)"), (exact, "options.exact (spread 1)")):
+                        (wide, f"returned, spread {SPREAD:g} (now)"), (exact, f"options.exact (spread {SPREAD:g}, apart)")):
         ax[0].plot(path[:, 0], marker=".", label=label)
         ax[1].plot(100 * np.linalg.norm(np.diff(path, axis=0), axis=-1), marker=".", label=label)
     for a, title in zip(ax, ("Hand_L x (m), dragged 25 cm at frame 12", "Hand_L speed (cm/frame)")):

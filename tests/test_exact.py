@@ -188,6 +188,27 @@ def test_a_big_correction_spreads_wider_and_smoother(model, generated):
         exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, keyframes=[0, T - 1], spread=0.5)
 
 
+def test_apart_a_correction_widens_only_within_its_gap(model, generated):
+    """With ``apart``, a big correction alone in the window widens as without it; beside another
+    constrained frame fewer than ``radius`` frames away, neither widens: bit for bit the narrow pass."""
+    sk = model.skeleton
+    q, root = generated
+    offsets, pt, pm = _hand_moved(sk, q, root, [0.25, 0.0, 0.0], 20)
+    alone = [exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, keyframes=[0, T - 1], radius=RADIUS,
+                                    spread=2.0, apart=apart) for apart in (False, True)]
+    assert all(torch.equal(a, b) for a, b in zip(*alone))
+    hand = sk.index("Hand_R")
+    pm[14, hand] = True
+    pt[14, hand] += torch.tensor([0.0, 0.25, 0.0], dtype=D)
+    narrow = exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, keyframes=[0, T - 1], radius=RADIUS)
+    apart = exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, keyframes=[0, T - 1], radius=RADIUS,
+                                   spread=2.0, apart=True)
+    wide = exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, keyframes=[0, T - 1], radius=RADIUS,
+                                  spread=2.0)
+    assert all(torch.equal(a, b) for a, b in zip(narrow, apart))
+    assert not torch.equal(narrow[0], wide[0])
+
+
 def test_a_stiffer_joint_takes_less_of_the_correction(model, generated):
     """A hand moved 10 cm: with the spine and chest 10x stiffer they turn less and the arm more;
     the hand still meets its target; a stiffness of the wrong shape is refused."""

@@ -699,7 +699,7 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
                      position_mask: torch.Tensor | None = None, rotation_targets: torch.Tensor | None = None,
                      rotation_mask: torch.Tensor | None = None, keyframes: Sequence[int] = (),
                      radius: float = RADIUS, planted: torch.Tensor | None = None,
-                     limits: torch.Tensor | None = None, spread: float = 1.0,
+                     limits: torch.Tensor | None = None, spread: float = 1.0, apart: bool = False,
                      stiffness: Sequence[float] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """A motion changed so that it meets every position and rotation constraint exactly.
 
@@ -722,6 +722,11 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
         spread: (>= 1) a correction spreads up to this many times wider than
             ``radius`` and ALPHA's width, by the cube root of its size over
             SPREAD_SIZE (``_widening``); 1: every one as wide.
+        apart: a correction widens only within the gap to the next
+            constrained frame (one without a limit of its own), so widened
+            corrections never overlap another constraint's frame (for targets
+            that may contradict each other: overlapping ones made
+            Gauss-Newton stall, docs/model.md).
         stiffness: (J,) how stiff each joint's turn is against the others'
             (> 0; default 1 for every joint; the root keeps its own): a
             constraint's correction goes to the suppler joints first.
@@ -751,7 +756,7 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
     x0 = _np(root_positions)
     # the falloff is 0 from r frames away, so a limit of n frames is a radius of n + 1
     limit = np.broadcast_to((np.inf if limits is None else _np(limits)) + 1, (t,))                 # (T,)
-    widen = _widening(L0, x0, off, parents, pt, pm, rt, rm, float(radius), float(spread), limit)   # (T,)
+    widen = _widening(L0, x0, off, parents, pt, pm, rt, rm, float(radius), float(spread), limit, apart)   # (T,)
     span = np.minimum(float(radius) * widen, limit)                                                # (T,)
     # how far the constraints' corrections reach: a planted foot's row spreads no farther
     room = _room(constrained, span)
@@ -793,13 +798,14 @@ def _checked(radius: float, spread: float, stiffness: Sequence[float] | None, jo
 
 def _widening(L0: np.ndarray, x0: np.ndarray, offsets: np.ndarray, parents: tuple[int, ...], pt: np.ndarray,
               pm: np.ndarray, rt: np.ndarray, rm: np.ndarray, radius: float, spread: float,
-              limit: np.ndarray) -> np.ndarray:
+              limit: np.ndarray, apart: bool) -> np.ndarray:
     """(T,): how many times wider than RADIUS and ALPHA's the corrections reaching each frame
     spread. A constrained frame's is the cube root of its largest constraint error (m; rotations
     at ROTATION_ROW_SCALE) over SPREAD_SIZE, from 1 to ``spread`` in steps of SPREAD_STEP (a few
-    kernels serve every window); every frame its correction reaches (within its frame's ``limit``
-    (T,) of frames) takes the largest that reaches it, so the rows there (a planted foot's, a small
-    constraint's) spread as wide as the correction they meet."""
+    kernels serve every window), and with ``apart`` at most the gap to the nearest other
+    constrained frame without a limit of its own, over ``radius``; every frame its correction reaches (within its frame's
+    ``limit`` (T,) of frames) takes the largest that reaches it, so the rows there (a planted
+    foot's, a small constraint's) spread as wide as the correction they meet."""
     out = np.ones(len(pm))
     frames = np.nonzero((pm | rm).any(-1))[0]
     if spread <= 1 or not len(frames):
@@ -808,7 +814,13 @@ def _widening(L0: np.ndarray, x0: np.ndarray, offsets: np.ndarray, parents: tupl
     size = np.where(pm[frames], norm(pt[frames] - P), 0.0)                                     # (F, J)
     turn = norm(matrix_to_axis_angle(rt[frames] @ transpose(G)))
     size = np.maximum(size, np.where(rm[frames], ROTATION_ROW_SCALE * turn, 0.0)).max(-1)      # (F,)
-    own = np.round(np.clip(np.cbrt(size / SPREAD_SIZE), 1.0, spread) / SPREAD_STEP) * SPREAD_STEP
+    own = np.clip(np.cbrt(size / SPREAD_SIZE), 1.0, spread)                                    # (F,)
+    if apart:  # frames whose corrections have a limit of their own narrow no other (they are the user's)
+        others = frames[np.isinf(limit[frames])]
+        gap = np.abs(frames[:, None] - others[None, :]).astype(np.float64)                        # (F, O)
+        gap = np.where(gap > 0, gap, np.inf).min(1, initial=np.inf)                                # (F,)
+        own = np.minimum(own, np.maximum(1.0, gap / radius))
+    own = np.round(own / SPREAD_STEP) * SPREAD_STEP
     for w in np.unique(own[own > 1]).tolist():
         at = np.zeros(len(pm), bool)
         at[frames[own == w]] = True

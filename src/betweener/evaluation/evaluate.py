@@ -102,10 +102,11 @@ def product_motion(inbetweener, w, masks: Masks, target_pos: torch.Tensor, targe
 
 
 def with_exact_constraints(out, w, masks: Masks, target_pos: torch.Tensor, target_rot: torch.Tensor,
-                           parents, spread: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+                           parents, apart: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
     """A model's Outputs after the exact post-pass (feet planted where the model says they are,
-    as the rig does; big corrections spread up to ``spread`` times wider, exact.meet_constraints),
-    window by window: global positions (B, T, J, 3) and orientations (B, T, J, 3, 3)."""
+    as the rig does; big corrections spread up to exact.SPREAD times wider, ``apart`` as with
+    options.exact, exact.meet_constraints), window by window: global positions (B, T, J, 3) and
+    orientations (B, T, J, 3, 3)."""
     local_rotations, root_positions = out.local_rotations, out.root_positions
     planted = torch.where(masks.contact, w.contacts > 0.5, out.contacts > 0.5)
     sparse = masks.constrained()
@@ -115,7 +116,8 @@ def with_exact_constraints(out, w, masks: Masks, target_pos: torch.Tensor, targe
         keys = masks.keyframes[b].nonzero()[:, 0].tolist()
         q, r = meet_constraints(local_q[b], root_positions[b].double(), w.offsets[b].double(), parents,
                                 target_pos[b].double(), sparse.position[b], target_rot[b].double(),
-                                sparse.rotation[b], keyframes=keys, planted=planted[b], spread=spread)
+                                sparse.rotation[b], keyframes=keys, planted=planted[b], spread=SPREAD,
+                                apart=apart)
         rots.append(q)
         roots.append(r)
     rot, pos = forward_kinematics(quaternion_to_matrix(torch.stack(rots)), torch.stack(roots),
@@ -248,7 +250,7 @@ def _predictions(models: dict, inbetweeners: dict, sk, w, masks: Masks, target_p
                 reached_pos = torch.where(sparse.position[..., None], pos.to(target_pos), target_pos)
                 reached_rot = torch.where(sparse.rotation[..., None, None], rot.to(target_rot), target_rot)
                 predictions[m_name] = with_exact_constraints(smooth_out, w, masks, reached_pos, reached_rot, parents,
-                                                             spread=SPREAD)
+                                                             apart=False)
             if with_exact:
                 predictions[f"{m_name} + exact"] = with_exact_constraints(smooth_out, w, masks, target_pos, target_rot,
                                                                           parents)

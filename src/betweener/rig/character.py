@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from betweener.core.exact import meet_constraints
+from betweener.core.exact import SPREAD, meet_constraints
 from betweener.core.footlock import lock_feet_quaternions
 from betweener.core.kinematics import forward_kinematics
 from betweener.core.kinematics_np import ancestry
@@ -378,7 +378,7 @@ class CharacterInbetweener:
         q, root = meet_constraints(q, root, torch.as_tensor(sk.offsets, dtype=torch.float64), sk.parents,
                                    r.positions[0], position, rotations, rotation,
                                    keyframes=r.keyframe_frames, planted=planted, limits=limits,
-                                   stiffness=self.stiffness)
+                                   spread=SPREAD, apart=bool(r.exact), stiffness=self.stiffness)
         if r.exact and r.given_contacts.any():  # the post-pass's plant rows are soft; marks are hard
             marks = torch.where(r.given_contacts[0], r.contacts[0], torch.zeros_like(contacts))
             q, root = self._hold_feet(r, q, root, marks, r.masks)

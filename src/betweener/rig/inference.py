@@ -252,7 +252,7 @@ class Inbetweener:
             local_q, root = meet_constraints(local_q, root, torch.as_tensor(sk.offsets, dtype=torch.float64),
                                              sk.parents, post.positions[0], position, rotations, rotation,
                                              keyframes=r.keyframe_frames, planted=planted, limits=limits,
-                                             spread=1.0 if r.exact else SPREAD)
+                                             spread=SPREAD, apart=bool(r.exact))
             if post.exact and self.lock_feet and r.given_contacts.any():  # the post-pass's plant rows are soft; marks are hard
                 marks = torch.where(r.given_contacts[0], r.contacts[0], torch.zeros_like(contacts))
                 local_q, root = self._hold_feet(r, r.masks, local_q, root, marks)
