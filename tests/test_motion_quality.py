@@ -18,8 +18,8 @@ def _jerk(p: np.ndarray) -> float:
 def test_a_25_cm_hand_drag_at_most_doubles_the_hands_jerk(offset):
     """Issue 16: the rig as the editor runs it (exact post-pass on): a hand dragged 25 cm at frame 12
     of a new 30-frame shot moves there smoothly; its mean jerk over the window stays within 2x what it
-    was (1.70-1.88x since the network's response is smoothed before the post-pass, response.py;
-    4.2-6.6x before)."""
+    was (1.30-1.54x since a lone correction spreads wider, exact.meet_constraints(apart=True);
+    1.72-1.96x with the response smoothed before the post-pass, response.py; 4.2-6.6x before)."""
     model = Inbetweener.load(backend="torch")
     rig = Rig.new(model, frames=30)
     hand = model.skeleton.index("Hand_L")
