@@ -803,9 +803,9 @@ def _widening(L0: np.ndarray, x0: np.ndarray, offsets: np.ndarray, parents: tupl
     spread. A constrained frame's is the cube root of its largest constraint error (m; rotations
     at ROTATION_ROW_SCALE) over SPREAD_SIZE, from 1 to ``spread`` in steps of SPREAD_STEP (a few
     kernels serve every window), and with ``apart`` at most the gap to the nearest other
-    constrained frame without a limit of its own, over ``radius``; every frame its correction reaches (within its frame's
-    ``limit`` (T,) of frames) takes the largest that reaches it, so the rows there (a planted
-    foot's, a small constraint's) spread as wide as the correction they meet."""
+    constrained frame without a limit of its own, over ``radius``; every frame its correction
+    reaches (within its frame's ``limit`` (T,) of frames) takes the largest that reaches it, so the
+    rows there (a planted foot's, a small constraint's) spread as wide as the correction they meet."""
     out = np.ones(len(pm))
     frames = np.nonzero((pm | rm).any(-1))[0]
     if spread <= 1 or not len(frames):
