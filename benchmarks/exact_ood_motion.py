@@ -15,6 +15,7 @@ docs/model.md ("The exact pass's OOD skating: its own, not the network's") quote
 """
 
 import argparse
+import itertools
 from types import SimpleNamespace
 
 import numpy as np
@@ -51,7 +52,7 @@ def least_skating(w, masks, target_pos, feet, parents) -> float:
                         continue
                     discs += [(target[b, k, j, [0, 2]], r) for j, r in chain if masks.position[b, k, j]]
                 total += sum(100 * max(0.0, float(np.linalg.norm(c2 - c1)) - r1 - r2)
-                             for (c1, r1), (c2, r2) in zip(discs, discs[1:]))
+                             for (c1, r1), (c2, r2) in itertools.pairwise(discs))
     return total
 
 
