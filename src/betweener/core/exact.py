@@ -722,11 +722,9 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
         spread: (>= 1) a correction spreads up to this many times wider than
             ``radius`` and ALPHA's width, by the cube root of its size over
             SPREAD_SIZE (``_widening``); 1: every one as wide.
-        apart: a correction widens only within the gap to the next
-            constrained frame (one without a limit of its own), so widened
-            corrections never overlap another constraint's frame (for targets
-            that may contradict each other: overlapping ones made
-            Gauss-Newton stall, docs/model.md).
+        apart: a correction widens only within the gap to the next constrained
+            frame (one without a limit of its own): for targets that may contradict
+            each other, overlapping widened ones made Gauss-Newton stall.
         stiffness: (J,) how stiff each joint's turn is against the others'
             (> 0; default 1 for every joint; the root keeps its own): a
             constraint's correction goes to the suppler joints first.
@@ -752,12 +750,8 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
         raise ValueError("keyframes: a keyframe frame carries a constraint; a keyframe is met already")
     if not constrained.any():
         return local_rotations.clone(), root_positions.clone()
-    L0 = quaternion_to_matrix(q_in)
-    x0 = _np(root_positions)
-    # the falloff is 0 from r frames away, so a limit of n frames is a radius of n + 1
-    limit = np.broadcast_to((np.inf if limits is None else _np(limits)) + 1, (t,))                 # (T,)
-    widen = _widening(L0, x0, off, parents, pt, pm, rt, rm, float(radius), float(spread), limit, apart)   # (T,)
-    span = np.minimum(float(radius) * widen, limit)                                                # (T,)
+    L0, x0 = quaternion_to_matrix(q_in), _np(root_positions)
+    widen, span = _reach(L0, x0, off, parents, pt, pm, rt, rm, float(radius), float(spread), limits, apart)
     # how far the constraints' corrections reach: a planted foot's row spreads no farther
     room = _room(constrained, span)
     room[keys] = 0
@@ -773,8 +767,7 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
     spans = np.where(constrained[frames], span[frames], np.where(room[frames] > 0, room[frames], span[frames]))
     columns = _columns(frames, t, keys, spans, widen[frames])
     L, x = L0.copy(), x0.copy()
-    # the system's blocks are a few hundred rows: BLAS threads only wait on each other (a 200-row
-    # solve took 38 ms with them while training ran on the other cores, 0.7 ms on one thread)
+    # on blocks of a few hundred rows BLAS threads only wait on each other (200 rows: 38 ms beside training, 0.7 ms)
     with _threadpools().limit(limits=1, user_api="blas"):
         _solve_window(L, x, off, parents, frames, pt[frames], pm[frames], rt[frames], rm[frames], columns,
                       soft[frames], stiffness)
@@ -794,6 +787,16 @@ def _checked(radius: float, spread: float, stiffness: Sequence[float] | None, jo
     if out.shape != (joints,) or not (out > 0).all():
         raise ValueError(f"stiffness: {joints} positive numbers, one per joint")
     return out
+
+
+def _reach(L0: np.ndarray, x0: np.ndarray, offsets: np.ndarray, parents: tuple[int, ...], pt: np.ndarray,
+           pm: np.ndarray, rt: np.ndarray, rm: np.ndarray, radius: float, spread: float,
+           limits: torch.Tensor | None, apart: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(T,) each frame's widening (``_widening``) and span, frames: how far a correction there reaches."""
+    # the falloff is 0 from r frames away, so a limit of n frames is a radius of n + 1
+    limit = np.broadcast_to((np.inf if limits is None else _np(limits)) + 1, (len(pm),))            # (T,)
+    widen = _widening(L0, x0, offsets, parents, pt, pm, rt, rm, radius, spread, limit, apart)       # (T,)
+    return widen, np.minimum(radius * widen, limit)
 
 
 def _widening(L0: np.ndarray, x0: np.ndarray, offsets: np.ndarray, parents: tuple[int, ...], pt: np.ndarray,
