@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from betweener.core.footlock import contact_spans
 from betweener.core.rotations import quaternion_to_matrix
 from betweener.data.cache import MotionCache
 from betweener.evaluation.evaluate import PROTOCOL_SEEDS, fixed_windows, with_exact_constraints
@@ -43,10 +44,9 @@ def least_skating(w, masks, target_pos, feet, parents) -> float:
                 j = parents[j]
             chain += [(k, float(np.linalg.norm(off[b, k]))) for k in range(len(parents)) if parents[k] == f]
             planted = (w.contacts[b, :, f] > 0.5).numpy()
-            edges = np.diff(np.concatenate([[0], planted.astype(np.int8), [0]]))
-            for first, end in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)):
+            for first, last in contact_spans(planted):
                 discs = []                                                          # (centre (x, z), radius)
-                for k in range(first, end):
+                for k in range(first, last + 1):
                     if masks.keyframes[b, k]:
                         discs.append((pos[b, k, f, [0, 2]], 0.0))
                         continue
