@@ -54,3 +54,46 @@ def test_without_exact_a_big_reach_spreads_wider_with_less_jerk(monkeypatch):
     assert np.linalg.norm(spread[12] - narrow[12]) < 1e-6                 # the same reach met
     assert np.linalg.norm(spread[12] - target) > 0.01                     # the network's reach, not the target
     assert _jerk(spread) < 0.9 * _jerk(narrow), f"{_jerk(spread) / _jerk(narrow):.2f}x"
+
+
+@pytest.mark.skipif(not DEFAULT_CHECKPOINT.exists(), reason="no bundled model")
+def test_without_exact_a_planted_foot_keeps_its_pin_against_moved_constraints(sample_cache, monkeypatch):
+    """Without options.exact the post-pass meets the network's reach, but not a planted foot's
+    (inference._unplanted): on sample windows with constraints moved off the motion (the OOD
+    protocol) the feet slide less over the take's own contacts than when that reach is met too
+    (0.89x with the bundled model and with training's step 24,000), and the other constraints
+    are met as closely."""
+    import torch
+
+    from betweener.core.kinematics import forward_kinematics
+    from betweener.core.rotations import quaternion_to_matrix
+    from betweener.data.cache import MotionCache
+    from betweener.evaluation.evaluate import fixed_windows, window_request
+    from betweener.evaluation.metrics import foot_skating
+    from betweener.evaluation.protocols import protocol, sample_eval_constraints
+    from betweener.rig import inference
+
+    cache = MotionCache(sample_cache, "train")
+    model = Inbetweener.load(backend="torch")
+    sk = model.skeleton
+    (w,) = fixed_windows(cache, 80, seed=3, batch=80)
+    masks, tp, tr = sample_eval_constraints(w.positions, quaternion_to_matrix(w.rotations), protocol("ood"),
+                                            torch.Generator().manual_seed(5))
+    below_feet = [j for f in sk.feet for j in sk.subtree(f)]
+
+    def returned():
+        out = [model.run(window_request(w, b, masks, tp, tr)) for b in range(w.shape[0])]
+        pos = torch.stack([forward_kinematics(quaternion_to_matrix(torch.from_numpy(m.local_rotations)),
+                                              torch.from_numpy(m.root_positions), w.offsets[b].double(),
+                                              sk.parents)[1] for b, m in enumerate(out)])      # (B, T, J, 3)
+        total, count = foot_skating(pos, w.contacts, list(sk.feet))
+        return total / count, pos
+
+    skating, pos = returned()
+    monkeypatch.setattr(inference, "_unplanted", lambda r, planted, skeleton: r)
+    skating_met, pos_met = returned()
+    assert skating < 0.95 * skating_met, f"{skating / skating_met:.2f}x the sliding with the feet's reach met"
+    others = masks.constrained().position.clone()
+    others[..., below_feet] = False
+    miss, miss_met = ((p - tp.double()).norm(dim=-1)[others].mean() for p in (pos, pos_met))
+    assert miss < 1.02 * miss_met  # the other constraints met as closely

@@ -245,8 +245,10 @@ class Inbetweener:
             post = _reached(r, raw_q, raw_root, sk)
         local_q, root, contacts = self._blended(r, smooth=post.exact or r.post_pass_after, reuse=post is not r)
         if post.exact or r.pins:  # meet the constraints (or the network's reach) by the post-pass of exact.py
-            position, rotations, rotation = post_pass_rows(post, pinned, local_q, sk.parents)
             planted = torch.where(r.given_contacts[0], r.contacts[0] > 0.5, contacts > 0.5)
+            if post is not r:
+                post = _unplanted(post, planted, sk)
+            position, rotations, rotation = post_pass_rows(post, pinned, local_q, sk.parents)
             # a frame's corrections stay within the smallest area of influence of its entries
             limits = r.radius[0, :, :, :2].amin((1, 2))                                 # (T,)
             local_q, root = meet_constraints(local_q, root, torch.as_tensor(sk.offsets, dtype=torch.float64),
@@ -405,6 +407,17 @@ def _reached(r: RequestArrays, local_q: torch.Tensor, root: torch.Tensor, sk: Sk
     m = r.masks
     return replace(r, positions=torch.where(m.position[..., None], gpos[None], r.positions),
                    rotations=torch.where(m.rotation[..., None, None], grot[None], r.rotations), exact=True)
+
+
+def _unplanted(r: RequestArrays, planted: torch.Tensor, sk: Skeleton) -> RequestArrays:
+    """The request (the network's reach, _reached) without the positions of a planted (T, J) foot
+    and the joints below it: where the network reaches for them it contradicts its own contact,
+    and footlock's pin holds them (one on the foot moves the pin). Met there, the reach made the
+    returned motion's feet slide (docs/model.md, "Without options.exact")."""
+    position = r.masks.position.clone()
+    for foot in sk.feet:
+        position[0][:, sk.subtree(foot)] &= ~planted[:, foot, None]
+    return replace(r, masks=replace(r.masks, position=position))
 
 
 def _keyframes_only(r: RequestArrays) -> RequestArrays:
