@@ -2,7 +2,7 @@
 
 import torch
 
-from betweener.core.footlock import contact_spans, lock_feet, two_bone_ik
+from betweener.core.footlock import contact_spans, lock_feet, two_bone_ik, without_pinned
 from betweener.core.kinematics import forward_kinematics
 from betweener.core.rotations import axis_angle_to_matrix, quaternion_to_matrix, random_quaternion
 from betweener.models.masks import keyframe_masks
@@ -123,3 +123,19 @@ def test_a_marked_pin_out_of_reach_lowers_the_root_smoothly_just_enough():
     assert drop.min() >= 0 and 0 < drop.max() <= 0.15 and drop[0] == 0 and drop[-1] == 0
     assert torch.equal(lowered[..., [0, 2]], root[..., [0, 2]])             # only down
     assert (drop[2:] - 2 * drop[1:-1] + drop[:-2]).abs().max() < 0.5 * drop.max()  # no step in it
+
+
+def test_without_pinned_drops_a_planted_foot_and_what_is_below_it_only():
+    """The returned motion's reach is not met where a pin holds (inference.Inbetweener.run): a foot
+    on its planted frames and the joints below it; its knee, the other foot and any unplanted frame
+    keep their entries."""
+    parents = (-1, 0, 1, 2, 3, 0, 5, 6, 7)     # root; leg 1-2-3 (foot), 4 (toe); leg 5-6-7 (foot), 8
+    feet = (3, 7)
+    position = torch.ones(2, 4, 9, dtype=torch.bool)                              # (B, T, J)
+    planted = torch.zeros(2, 4, 9, dtype=torch.bool)
+    planted[0, 1:3, 3] = True
+    out = without_pinned(position, planted, feet, parents)
+    dropped = torch.zeros_like(position)
+    dropped[0, 1:3, 3:5] = True
+    assert torch.equal(out, position & ~dropped)
+    assert torch.equal(position, torch.ones_like(position))                     # the input is left alone

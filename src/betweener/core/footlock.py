@@ -58,6 +58,19 @@ def contact_spans(planted) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(edges == 1).tolist(), (np.flatnonzero(edges == -1) - 1).tolist()))
 
 
+def without_pinned(position: torch.Tensor, planted: torch.Tensor, feet: Sequence[int],
+                   parents: Sequence[int]) -> torch.Tensor:
+    """A position mask (..., T, J) bool without the entries that a pin holds: those of each foot on
+    its planted (..., T, J) frames, and of the joints below it. The returned motion does not meet
+    the network's reach there (inference.Inbetweener.run): it contradicts the network's own contact,
+    and met, it made the feet slide (docs/model.md, "a planted foot keeps its pin")."""
+    below = torch.from_numpy(kn.ancestry(tuple(parents)).copy())                   # (J, J): [j, a] a is j or above
+    out = position.clone()
+    for foot in feet:
+        out &= ~(planted[..., foot, None] & below[:, foot])
+    return out
+
+
 def leg_of(foot: int, parents: Sequence[int]) -> tuple[int, int]:
     """(hip, knee): the foot's grandparent and parent, the two joints that the IK turns."""
     knee = parents[foot]

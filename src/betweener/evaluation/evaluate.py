@@ -42,7 +42,7 @@ from tqdm import tqdm
 
 from betweener.core.contacts import pose_contacts
 from betweener.core.exact import SPREAD, meet_constraints
-from betweener.core.footlock import lock_feet
+from betweener.core.footlock import lock_feet, without_pinned
 from betweener.core.response import smooth_response
 from betweener.core.kinematics import forward_kinematics
 from betweener.core.rotations import matrix_to_quaternion, quaternion_to_matrix
@@ -102,14 +102,17 @@ def product_motion(inbetweener, w, masks: Masks, target_pos: torch.Tensor, targe
 
 
 def with_exact_constraints(out, w, masks: Masks, target_pos: torch.Tensor, target_rot: torch.Tensor,
-                           parents, apart: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+                           parents, apart: bool = True, feet=None) -> tuple[torch.Tensor, torch.Tensor]:
     """A model's Outputs after the exact post-pass (feet planted where the model says they are,
     as the rig does; big corrections spread up to exact.SPREAD times wider, ``apart`` as with
     options.exact, exact.meet_constraints), window by window: global positions (B, T, J, 3) and
-    orientations (B, T, J, 3, 3)."""
+    orientations (B, T, J, 3, 3). With ``feet`` (the network's reach as the targets), the planted
+    ones keep their pins (footlock.without_pinned), as the returned motion does."""
     local_rotations, root_positions = out.local_rotations, out.root_positions
     planted = torch.where(masks.contact, w.contacts > 0.5, out.contacts > 0.5)
     sparse = masks.constrained()
+    if feet is not None:
+        sparse = replace(sparse, position=without_pinned(sparse.position, planted, feet, parents))
     local_q = matrix_to_quaternion(local_rotations.double())
     rots, roots = [], []
     for b in range(local_q.shape[0]):
@@ -250,7 +253,7 @@ def _predictions(models: dict, inbetweeners: dict, sk, w, masks: Masks, target_p
                 reached_pos = torch.where(sparse.position[..., None], pos.to(target_pos), target_pos)
                 reached_rot = torch.where(sparse.rotation[..., None, None], rot.to(target_rot), target_rot)
                 predictions[m_name] = with_exact_constraints(smooth_out, w, masks, reached_pos, reached_rot, parents,
-                                                             apart=False)
+                                                             apart=False, feet=sk.feet)
             if with_exact:
                 predictions[f"{m_name} + exact"] = with_exact_constraints(smooth_out, w, masks, target_pos, target_rot,
                                                                           parents)

@@ -36,7 +36,7 @@ import torch
 from betweener.core import kinematics_np as kn
 from betweener.core.contacts import pose_contacts
 from betweener.core.exact import FALLOFF_SHAPES, SPREAD, falloff, meet_constraints
-from betweener.core.footlock import lock_feet_quaternions
+from betweener.core.footlock import lock_feet_quaternions, without_pinned
 from betweener.core.kinematics import forward_kinematics, local_to_global
 from betweener.core.response import smooth_response_quaternions
 from betweener.core.rotations import (
@@ -411,13 +411,9 @@ def _reached(r: RequestArrays, local_q: torch.Tensor, root: torch.Tensor, sk: Sk
 
 
 def _unplanted(r: RequestArrays, planted: torch.Tensor, sk: Skeleton) -> RequestArrays:
-    """The request (the network's reach, _reached) without the positions of a planted (T, J) foot
-    and the joints below it: where the network reaches for them it contradicts its own contact,
-    and footlock's pin holds them (one on the foot moves the pin). Met there, the reach made the
-    returned motion's feet slide (docs/model.md, "Without options.exact")."""
-    position = r.masks.position.clone()
-    for foot in sk.feet:
-        position[0][:, sk.subtree(foot)] &= ~planted[:, foot, None]
+    """The request (the network's reach, _reached) without the positions that footlock's pins hold
+    on planted (T, J) frames (footlock.without_pinned)."""
+    position = without_pinned(r.masks.position[0], planted, sk.feet, sk.parents)[None]
     return replace(r, masks=replace(r.masks, position=position))
 
 
