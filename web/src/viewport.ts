@@ -201,7 +201,8 @@ export class Viewport {
   currentPositions(): Vector3[] | null {
     const info = state.info;
     const m = state.motion;
-    if (!info || !m) return null;
+    // on a new character its info comes before its first motion: the last one is of other bones
+    if (!info || !m || m.joints.length !== info.joints.length) return null;
     const pose = state.preview.pose;
     if (pose && pose.frame === state.frame) return keyframePose(info, pose).positions;
     const frame = m.positions[Math.min(state.frame, m.positions.length - 1)];
