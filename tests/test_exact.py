@@ -524,3 +524,16 @@ def test_a_long_window_with_many_constraints_takes_little_memory(walk_motion):
     for f in pm.any(-1).nonzero()[:, 0].tolist():
         near[max(0, f - RADIUS + 1):f + RADIUS] = True
     assert torch.equal(q2[~near], q[~near]) and torch.equal(root2[~near], root[~near])
+
+
+def test_kept_reach_meets_a_near_constraint_keeps_a_far_reach_and_is_continuous_between():
+    """Without options.exact the post-pass meets a constraint the motion came within NEAR of, keeps
+    the motion's reach from 2 NEAR away, and moves continuously in between (a drag does not jump)."""
+    target = torch.zeros(3, dtype=torch.float64)
+    along = torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64)
+    distances = torch.linspace(0.0, 4 * exact.NEAR, 401, dtype=torch.float64)
+    reached = distances[:, None] * along                                          # (N, 3)
+    kept = exact.kept_reach(reached, target.expand_as(reached))
+    assert torch.equal(kept[distances <= exact.NEAR], target.expand(int((distances <= exact.NEAR).sum()), 3))
+    assert torch.equal(kept[distances >= 2 * exact.NEAR], reached[distances >= 2 * exact.NEAR])
+    assert (kept[1:] - kept[:-1]).norm(dim=-1).max() <= 3 * (distances[1] - distances[0]) + 1e-12  # at most 3x the drag

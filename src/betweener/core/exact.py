@@ -150,6 +150,11 @@ ALPHA = 3e-2
 SPREAD_SIZE = 0.02
 SPREAD = 2.0
 SPREAD_STEP = 0.25
+# without options.exact the post-pass keeps the network's reach (kept_reach), but meets a position
+# constraint the network came within NEAR (m) of, and part of the way up to 2 NEAR: on 500
+# validation windows (step 24,750) at 5% motion L2P 0.0126 -> 0.0115 m, constraint L2P 0.55 -> 0.28
+# cm, jerk 1.30x -> 1.24x; OOD jerk 2.89x -> 2.93x, skating 2.04x -> 2.08x (2 cm: 0.0114 m, 2.97x)
+NEAR = 0.01
 # the diagonal (m^2) of a planted foot's row, against ~0.1 for a limb's own rows: held hard (0),
 # foot skating in distribution is +5.5% of the network's instead of +2.2%, since the network's
 # feet slide a little themselves and the constraints are the true positions; at 0.1 the plant
@@ -693,6 +698,15 @@ def _plant_rows(L0, x0, offsets, parents, planted, pm, rm, pt, near, whole, keys
 
 
 # ---- the post-pass -----------------------------------------------------------
+
+def kept_reach(reached: torch.Tensor, targets: torch.Tensor, near: float = NEAR) -> torch.Tensor:
+    """Position targets (..., 3) that keep a motion's reach: where the motion has each joint
+    (``reached`` (..., 3)), but a constraint's own target (``targets`` (..., 3)) where the motion
+    came within ``near`` (m) of it, and a linear mix of the two up to ``2 near`` away, so that a drag
+    across that distance moves the joint continuously (at most 3x as fast as the drag)."""
+    w = ((2 * near - (reached - targets).norm(dim=-1, keepdim=True)) / near).clamp(0.0, 1.0)   # (..., 1)
+    return torch.lerp(reached, targets, w)
+
 
 def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor, offsets: torch.Tensor,
                      parents: Sequence[int], position_targets: torch.Tensor | None = None,

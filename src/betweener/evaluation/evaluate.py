@@ -41,7 +41,7 @@ import torch
 from tqdm import tqdm
 
 from betweener.core.contacts import pose_contacts
-from betweener.core.exact import SPREAD, meet_constraints
+from betweener.core.exact import SPREAD, kept_reach, meet_constraints
 from betweener.core.footlock import lock_feet, without_pinned
 from betweener.core.response import smooth_response
 from betweener.core.kinematics import forward_kinematics
@@ -250,7 +250,8 @@ def _predictions(models: dict, inbetweeners: dict, sk, w, masks: Masks, target_p
                                            base.root_positions.double(), out.root_positions.double(), masks.keyframes)
                 locked, lowered = held(*smoothed)
                 smooth_out = replace(out, local_rotations=locked, root_positions=lowered)
-                reached_pos = torch.where(sparse.position[..., None], pos.to(target_pos), target_pos)
+                reached_pos = torch.where(sparse.position[..., None], kept_reach(pos.to(target_pos), target_pos),
+                                          target_pos)
                 reached_rot = torch.where(sparse.rotation[..., None, None], rot.to(target_rot), target_rot)
                 predictions[m_name] = with_exact_constraints(smooth_out, w, masks, reached_pos, reached_rot, parents,
                                                              apart=False, feet=sk.feet)

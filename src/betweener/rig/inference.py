@@ -35,7 +35,7 @@ import torch
 
 from betweener.core import kinematics_np as kn
 from betweener.core.contacts import pose_contacts
-from betweener.core.exact import FALLOFF_SHAPES, SPREAD, falloff, meet_constraints
+from betweener.core.exact import FALLOFF_SHAPES, SPREAD, falloff, kept_reach, meet_constraints
 from betweener.core.footlock import lock_feet_quaternions, without_pinned
 from betweener.core.kinematics import forward_kinematics, local_to_global
 from betweener.core.response import smooth_response_quaternions
@@ -402,11 +402,12 @@ def _quaternions(m: torch.Tensor) -> torch.Tensor:
 
 def _reached(r: RequestArrays, local_q: torch.Tensor, root: torch.Tensor, sk: Skeleton) -> RequestArrays:
     """The request with each constrained position and rotation where a motion (local_q (T, J, 4),
-    root (T, 3)) has it, and options.exact on: what the post-pass meets to keep that motion's reach."""
+    root (T, 3)) has it (a position the motion came near, where it is: exact.kept_reach), and
+    options.exact on: what the post-pass meets to keep that motion's reach."""
     grot, gpos = forward_kinematics(quaternion_to_matrix(local_q), root, torch.as_tensor(sk.offsets, dtype=torch.float64),
                                     sk.parents)                                  # (T, J, 3, 3), (T, J, 3)
     m = r.masks
-    return replace(r, positions=torch.where(m.position[..., None], gpos[None], r.positions),
+    return replace(r, positions=torch.where(m.position[..., None], kept_reach(gpos[None], r.positions), r.positions),
                    rotations=torch.where(m.rotation[..., None, None], grot[None], r.rotations), exact=True)
 
 
