@@ -1,10 +1,12 @@
 import math
 
+import pytest
 import torch
 
 from betweener.data.cache import MotionCache
 from betweener.evaluation.evaluate import BASELINES, evaluate, markdown_table, slerp_fk
 from betweener.models.masks import keyframe_masks
+from betweener.models.registry import DEFAULT_CHECKPOINT
 from betweener.models.skel_betweener import ModelConfig, SkelBetweener
 
 
@@ -142,3 +144,26 @@ def test_every_method_sees_the_same_windows_and_constraints(sample_cache):
         assert both[name]["a"] == both[name]["b"]
         for baseline in BASELINES:
             assert both[name][baseline] == alone[name][baseline]
+
+
+@pytest.mark.skipif(not DEFAULT_CHECKPOINT.exists(), reason="no bundled model")
+@pytest.mark.parametrize("name", ["in-distribution", "ood"])
+def test_eval_batched_rows_are_the_motion_inbetween_returns(sample_cache, name):
+    """`betweener eval` makes its returned and "+ exact" rows in batches, apart from Inbetweener.run;
+    both must be the same motion (session 17's first test run was not: the eval missed a change to
+    the returned path), here within a millimetre on sample windows with either protocol's constraints."""
+    from betweener.core.rotations import quaternion_to_matrix
+    from betweener.data.cache import MotionCache
+    from betweener.evaluation.evaluate import _predictions, fixed_windows, product_motion
+    from betweener.evaluation.protocols import protocol, sample_eval_constraints
+    from betweener.rig.inference import Inbetweener
+
+    rig = Inbetweener.load(backend="torch")
+    (w,) = fixed_windows(MotionCache(sample_cache, "train"), 12, seed=3, batch=12)
+    masks, tp, tr = sample_eval_constraints(w.positions, quaternion_to_matrix(w.rotations), protocol(name),
+                                            torch.Generator().manual_seed(5))
+    batched = _predictions({"m": rig.model}, {"m": rig}, rig.skeleton, w, masks, tp, tr, True)
+    for key, exact in (("m", False), ("m + exact", True)):
+        returned, _ = product_motion(rig, w, masks, tp, tr, exact=exact)                 # (B, T, J, 3)
+        gap = (batched[key][0].double() - returned).norm(dim=-1).max()
+        assert gap < 1e-3, f"{key}: {float(gap):.4f} m apart"
