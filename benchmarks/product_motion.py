@@ -33,42 +33,29 @@ from betweener.rig.longshot import plan_joints
 NEAR = 4  # frames around a leg constraint counted as its neighbourhood
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--checkpoint", default=None, help="default: the bundled model (and its long-shot model)")
-    p.add_argument("--data", default="data/bn2")
-    p.add_argument("--split", default="validation")
-    p.add_argument("--frames", type=int, nargs=2, default=(10, 30), metavar=("MIN", "MAX"))
-    p.add_argument("--windows", type=int, default=100)
-    p.add_argument("--protocol", default="in-distribution")
-    p.add_argument("--exact", action="store_true", help="with options.exact (the rig's default)")
-    p.add_argument("--spread", type=float, default=None,
-                   help="the post-pass's spread (exact.meet_constraints) on either path; default: the rig's "
-                        "(exact.SPREAD; with options.exact only within each correction's gap, apart)")
-    args = p.parse_args()
-    if args.spread is not None:  # an experiment: every post-pass of the rig at this spread
-        inference.meet_constraints = lambda *a, **kw: meet_constraints(*a, **{**kw, "spread": args.spread})
-    torch.set_num_threads(1)
-    lo, hi = args.frames
-    cache = MotionCache(args.data, args.split)
+def measure(rig: Inbetweener, cache: MotionCache, windows: int, protocol_name: str, exact: bool = False,
+            frames: tuple[int, int] = (10, 30)) -> dict:
+    """The returned (or, with ``exact``, exact) motion's figures on fixed windows of ``cache``:
+    motion and constraint L2P (m), mean jerk and foot skating as x the windows' own, and the
+    skating within NEAR frames of a leg constraint (x, and its share of all)."""
     sk = cache.skeleton
-    rig = Inbetweener.load(args.checkpoint, backend="torch")
+    lo, hi = frames
     long = hi > 30
     batch = 10 if long else 50
-    batches = fixed_windows(cache, args.windows, 7 + hi if long else 1, batch=batch, min_frames=lo, max_frames=hi)
+    batches = fixed_windows(cache, windows, 7 + hi if long else 1, batch=batch, min_frames=lo, max_frames=hi)
     g = torch.Generator().manual_seed(700 + hi if long else 11)
     feet, legs = list(sk.feet), [j for j in plan_joints(sk.parents, sk.feet) if j != 0]
     sums = dict.fromkeys(("jerk", "jerk_n", "skate", "skate_n", "near", "near_n", "l2p", "l2p_n", "con", "con_n"), 0.0)
     truth = dict.fromkeys(("jerk", "jerk_n", "skate", "skate_n"), 0.0)
     for w in batches:
         masks, target_pos, target_rot = sample_eval_constraints(w.positions, quaternion_to_matrix(w.rotations),
-                                                                protocol(args.protocol), g)
+                                                                protocol(protocol_name), g)
         for key, (total, count) in (("jerk", mean_jerk(w.positions)),
                                     ("skate", foot_skating(w.positions, w.contacts, feet))):
             truth[key] += total
             truth[f"{key}_n"] += count
         for b in range(w.shape[0]):
-            m = rig.run(window_request(w, b, masks, target_pos, target_rot, args.exact))
+            m = rig.run(window_request(w, b, masks, target_pos, target_rot, exact))
             _, pos = forward_kinematics(quaternion_to_matrix(torch.from_numpy(m.local_rotations))[None],
                                         torch.from_numpy(m.root_positions)[None], w.offsets[b:b + 1, None].double(),
                                         sk.parents)                                        # (1, T, J, 3)
@@ -93,12 +80,37 @@ def main() -> None:
             sums["near_n"] += int(chosen.sum())
     jerk_ref, skate_ref = truth["jerk"] / truth["jerk_n"], truth["skate"] / truth["skate_n"]
     skate = sums["skate"] / max(1, sums["skate_n"])
-    print(f"{args.checkpoint or 'bundled'}, {lo}-{hi} frames, {args.protocol}, {len(batches) * batch} windows, "
-          f"{'exact' if args.exact else 'returned'}: motion L2P {sums['l2p'] / sums['l2p_n']:.4f} m, "
-          f"constraint L2P {100 * sums['con'] / max(1, sums['con_n']):.2f} cm, "
-          f"mean jerk {sums['jerk'] / sums['jerk_n'] / jerk_ref:.2f}x, foot skating {skate / skate_ref:.2f}x; "
-          f"within {NEAR} frames of a leg constraint: {sums['near'] / max(1, sums['near_n']) / skate_ref:.2f}x, "
-          f"{sums['near'] / max(1e-12, sums['skate']):.0%} of the sliding")
+    return {"windows": len(batches) * batch, "l2p": sums["l2p"] / sums["l2p_n"],
+            "constraint_l2p": sums["con"] / max(1, sums["con_n"]), "jerk": sums["jerk"] / sums["jerk_n"] / jerk_ref,
+            "skating": skate / skate_ref, "near": sums["near"] / max(1, sums["near_n"]) / skate_ref,
+            "near_share": sums["near"] / max(1e-12, sums["skate"])}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--checkpoint", default=None, help="default: the bundled model (and its long-shot model)")
+    p.add_argument("--data", default="data/bn2")
+    p.add_argument("--split", default="validation")
+    p.add_argument("--frames", type=int, nargs=2, default=(10, 30), metavar=("MIN", "MAX"))
+    p.add_argument("--windows", type=int, default=100)
+    p.add_argument("--protocol", default="in-distribution")
+    p.add_argument("--exact", action="store_true", help="with options.exact (the rig's default)")
+    p.add_argument("--spread", type=float, default=None,
+                   help="the post-pass's spread (exact.meet_constraints) on either path; default: the rig's "
+                        "(exact.SPREAD; with options.exact only within each correction's gap, apart)")
+    args = p.parse_args()
+    if args.spread is not None:  # an experiment: every post-pass of the rig at this spread
+        inference.meet_constraints = lambda *a, **kw: meet_constraints(*a, **{**kw, "spread": args.spread})
+    torch.set_num_threads(1)
+    cache = MotionCache(args.data, args.split)
+    rig = Inbetweener.load(args.checkpoint, backend="torch")
+    lo, hi = args.frames
+    f = measure(rig, cache, args.windows, args.protocol, args.exact, (lo, hi))
+    print(f"{args.checkpoint or 'bundled'}, {lo}-{hi} frames, {args.protocol}, {f['windows']} windows, "
+          f"{'exact' if args.exact else 'returned'}: motion L2P {f['l2p']:.4f} m, "
+          f"constraint L2P {100 * f['constraint_l2p']:.2f} cm, "
+          f"mean jerk {f['jerk']:.2f}x, foot skating {f['skating']:.2f}x; "
+          f"within {NEAR} frames of a leg constraint: {f['near']:.2f}x, {f['near_share']:.0%} of the sliding")
 
 
 if __name__ == "__main__":

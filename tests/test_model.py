@@ -198,9 +198,12 @@ def test_train_resume_and_release(tmp_path, sample_cache_with_validation):
     assert state["step"] == 3 and "optimizer" in state and state["windows_seen"] == 12
     assert (run / "log.csv").exists() and (run / "training_curve.png").exists() and (run / "best.pt").exists()
     release = tmp_path / "models" / "m.pt"
-    assert main(["train", "--resume", str(run / "last.pt"), "--release", str(release), "--quiet"]) == 0
+    assert main(["train", "--resume", str(run / "last.pt"), "--release", str(release), "--keep-steps", "--quiet"]) == 0
     state = load_checkpoint(run / "last.pt")
     assert state["step"] == 6 and state["windows_seen"] == 24
+    # --keep-steps: each validated step of this run kept as a release candidate
+    assert [p.name for p in sorted((run / "steps").iterdir())] == ["step_6.pt"]
+    assert load_checkpoint(run / "steps" / "step_6.pt")["step"] == 6
     assert len((run / "log.csv").read_text().splitlines()) == 3  # header + steps 3 and 6
     if release.exists():  # written when validation improved
         assert load_checkpoint(release)["step"] in (3, 6)

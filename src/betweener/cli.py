@@ -119,7 +119,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     if release is None and args.resume and Path(args.resume).resolve().parent.name == "models":
         release = args.resume  # continuing the released model: improvements replace it
     last = train(cfg, resume=args.resume, release=release, max_steps=args.max_steps,
-                 max_minutes=args.max_minutes, progress=not args.quiet)
+                 max_minutes=args.max_minutes, progress=not args.quiet, keep_steps=args.keep_steps)
     if last:
         print(f"step {last['step']}: validation L2P {last['val_l2p']:.4f} m = {last['val_l2p_ratio']:.3f} x "
               f"interpolation ({last['windows_seen']} windows seen)")
@@ -448,6 +448,9 @@ Runs data-parallel with PyTorch's own launcher:
                         "threads that wait on each other for a busy core slow a step several times)")
     p.add_argument("--max-steps", type=int, default=None, help="stop this run after so many steps")
     p.add_argument("--max-minutes", type=float, default=None, help="stop this run after so many minutes")
+    p.add_argument("--keep-steps", action="store_true",
+                   help="also keep every validated step's checkpoint in OUT/steps/ (release candidates: "
+                        "python benchmarks/release_candidates.py OUT/steps)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)
 

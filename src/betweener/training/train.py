@@ -248,11 +248,15 @@ def _distributed() -> tuple[int, int, int]:
 
 
 def train(cfg: TrainConfig, resume: str | None = None, release: str | None = None,
-          max_steps: int | None = None, max_minutes: float | None = None, progress: bool = True) -> dict:
+          max_steps: int | None = None, max_minutes: float | None = None, progress: bool = True,
+          keep_steps: bool = False) -> dict:
     """Train (or continue) a model; returns the last validation figures.
 
     ``max_steps`` / ``max_minutes`` stop this invocation early (the schedule
     still runs to ``cfg.steps``), so long training happens in resumable pieces.
+    ``keep_steps`` also keeps each validated step's checkpoint as
+    ``OUT/steps/step_N.pt``: release candidates, which the criterion alone does
+    not rank (benchmarks/release_candidates.py measures what the rig makes of them).
     """
     rank, world, local_rank = _distributed()
     device = torch.device(f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu")
@@ -296,7 +300,7 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
                     **{f"loss_{k}": float(v.detach()) for k, v in terms.items() if k != "total"}}
             last.update(val.evaluate(run.model, run.bf16))
             loss_sum, loss_steps = 0.0, 0
-            improved = run.record(last, elapsed, pose, release)
+            improved = run.record(last, elapsed, pose, release, keep_steps)
             bar.write(f"step {run.step}: val L2P {last['val_l2p']:.4f} m ({last['val_l2p_ratio']:.3f} x "
                       f"interpolation), GeoR {last['val_geor']:.4f}, constraint L2P "
                       f"{last['val_constraint_l2p']:.4f}, OOD {last['val_ood_constraint_l2p']:.4f}"
@@ -380,8 +384,10 @@ class _Run:
         self.seen += b * self.world
         return terms, grad_norm
 
-    def record(self, metrics: dict, elapsed: float, pose: dict | None, release: str | None) -> bool:
-        """Log a validation, write last.pt, and best.pt (and the release) when it improved."""
+    def record(self, metrics: dict, elapsed: float, pose: dict | None, release: str | None,
+               keep_steps: bool = False) -> bool:
+        """Log a validation, write last.pt (kept as steps/step_N.pt too with ``keep_steps``), and
+        best.pt (and the release) when it improved."""
         out = Path(self.cfg.out)
         score = selection_score(self.cfg, metrics)
         improved = score < self.best
@@ -393,6 +399,9 @@ class _Run:
         extra = {"best_val_l2p": self.best, "windows_seen": self.seen, "train_seconds": elapsed, "rng": rng,
                  "metrics": metrics, "neutral_pose": pose}
         save_checkpoint(out / "last.pt", self.model, self.skeleton, self.cfg, self.opt, self.step, extra)
+        if keep_steps:
+            (out / "steps").mkdir(exist_ok=True)
+            atomic_write(out / "steps" / f"step_{self.step}.pt", (out / "last.pt").read_bytes())
         if improved:
             atomic_write(out / "best.pt", (out / "last.pt").read_bytes())
             if release:
