@@ -57,6 +57,7 @@ def test_export_agrees_with_torch_at_any_length_and_batch(rigs):
         assert max(diff.values()) <= runtime.TOLERANCE, diff
 
 
+@pytest.mark.skipif(not runtime.TORCHSCRIPT, reason="this torch has no TorchScript tracer")
 def test_torchscript_agrees_with_torch_at_any_length(rigs):
     model = rigs[0].model
     diff = runtime.max_differences(model, runtime.TracedBetweener(model), frames=(2, 5, 61))
@@ -124,3 +125,11 @@ def test_export_onnx_command_checks_the_graph(tmp_path, capsys, monkeypatch):
     # written where the onnx backend looks for it, and used from there
     monkeypatch.setattr(runtime, "export_onnx", _refuse_export)
     assert Inbetweener.load(ckpt, backend="onnx").forward.path == tmp_path / "tiny.onnx"
+
+
+def test_without_torchscript_the_torchscript_backend_says_so(rigs, monkeypatch):
+    """PyTorch 2.16 has no TorchScript tracer: asking for that backend there is a clear error (the
+    default backend is then eager torch, inference.DEFAULT_BACKEND)."""
+    monkeypatch.setattr(runtime, "TORCHSCRIPT", False)
+    with pytest.raises(RuntimeError, match="no TorchScript tracer"):
+        runtime.TracedBetweener(rigs[0].model)

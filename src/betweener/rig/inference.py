@@ -58,10 +58,11 @@ from betweener.models.registry import DEFAULT_CHECKPOINT, DEFAULT_EDITING, DEFAU
 from betweener.models.skel_betweener import Inputs, Outputs, SkelBetweener
 from betweener.rig.longshot import generate_long, is_long, plan_joints
 from betweener.rig.request import EULER_ORDER, RequestArrays, RequestError, nearest_euler, parse_request
-from betweener.rig.runtime import TracedBetweener, intra_op_threads, load_onnx, session_options
+from betweener.rig.runtime import TORCHSCRIPT, TracedBetweener, intra_op_threads, load_onnx, session_options
 
 BACKENDS = ("torchscript", "onnx", "torch")
-DEFAULT_BACKEND = "torchscript"  # the fastest on a CPU that starts at once: docs/model.md, "Real-time inference"
+# the fastest on a CPU that starts at once (docs/model.md, "Real-time inference"), where torch has it
+DEFAULT_BACKEND = "torchscript" if TORCHSCRIPT else "torch"
 CACHED_PASSES = 256  # coarse and fine passes of long shots kept for reuse (a few shots' worth)
 DEFAULT_THREADS = 1  # 2 threads were 2-15x slower while training held both cores (docs/model.md)
 

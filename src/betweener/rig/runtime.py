@@ -47,6 +47,9 @@ OPSET = 17
 EXPORT_FRAMES = 30  # the example window traced; any length runs
 CHECK_FRAMES = (2, 17, EXPORT_FRAMES, 61, 120)  # window lengths an export is checked on
 TOLERANCE = 1e-4  # largest accepted difference from torch: FK positions (m), local rotation matrix entries
+# PyTorch 2.16 removed TorchScript's tracer (pyproject.toml asks for less; where it is gone anyway, the
+# rig runs eager torch, inference.DEFAULT_BACKEND)
+TORCHSCRIPT = hasattr(torch.jit, "trace") and hasattr(torch.jit, "freeze")
 
 
 def _dynamic_axes() -> dict[str, dict[int, str]]:
@@ -138,6 +141,9 @@ class TracedBetweener:
     """
 
     def __init__(self, model: SkelBetweener):
+        if not TORCHSCRIPT:
+            raise RuntimeError(f"the torchscript backend: PyTorch {torch.__version__} has no TorchScript tracer "
+                               "(removed in 2.16); use the 'torch' or 'onnx' backend")
         example = _example(model)
         with _tracing():
             # frozen: weights become constants the optimiser folds in (about 15% faster, same bits)
