@@ -214,8 +214,9 @@ class Inbetweener:
         With ``options.exact`` the post-pass meets every constraint. Without it, it
         meets each constrained entry where the network's raw motion has it: the
         same smoothed response around it (response.py), the network's own reach
-        at it (docs/model.md, "Without options.exact"), except on a planted foot,
-        which keeps footlock's pin (_unplanted).
+        at it (docs/model.md, "Without options.exact"), except where the network
+        came within exact.NEAR of a position, which is met (exact.kept_reach), and
+        on a planted foot, which keeps footlock's pin (_unplanted).
 
         A request with a base motion is answered by the editing model.
         """
