@@ -65,10 +65,9 @@ def test_without_exact_a_planted_foot_keeps_its_pin_against_moved_constraints(sa
     are met as closely."""
     import torch
 
-    from betweener.core.kinematics import forward_kinematics
     from betweener.core.rotations import quaternion_to_matrix
     from betweener.data.cache import MotionCache
-    from betweener.evaluation.evaluate import fixed_windows, window_request
+    from betweener.evaluation.evaluate import fixed_windows, product_motion
     from betweener.evaluation.metrics import foot_skating
     from betweener.evaluation.protocols import protocol, sample_eval_constraints
     from betweener.rig import inference
@@ -82,10 +81,7 @@ def test_without_exact_a_planted_foot_keeps_its_pin_against_moved_constraints(sa
     below_feet = [j for f in sk.feet for j in sk.subtree(f)]
 
     def returned():
-        out = [model.run(window_request(w, b, masks, tp, tr)) for b in range(w.shape[0])]
-        pos = torch.stack([forward_kinematics(quaternion_to_matrix(torch.from_numpy(m.local_rotations)),
-                                              torch.from_numpy(m.root_positions), w.offsets[b].double(),
-                                              sk.parents)[1] for b, m in enumerate(out)])      # (B, T, J, 3)
+        pos, _ = product_motion(model, w, masks, tp, tr)                                 # (B, T, J, 3)
         total, count = foot_skating(pos, w.contacts, list(sk.feet))
         return total / count, pos
 
