@@ -8,6 +8,7 @@ import torch
 
 from betweener.core import exact
 from betweener.core.kinematics import forward_kinematics
+from betweener.core.mapping import head_of
 from betweener.core.rotations import (
     axis_angle_to_matrix,
     matrix_geodesic_distance,
@@ -232,6 +233,40 @@ def test_a_stiffer_joint_takes_less_of_the_correction(model, generated):
     assert turned(stiffer[0], arm) > turned(plain[0], arm)
     with pytest.raises(ValueError, match="stiffness"):
         exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, keyframes=[0, T - 1], stiffness=[1.0, 2.0])
+
+
+def test_a_stiffer_root_turns_less_and_the_reach_pass_is_soft_on_the_trunk_below_the_head(model, generated):
+    """A hand moved 10 cm: the root's turn takes less of it at root_turn 30 than at 1, the hand
+    meets its target either way, and a root_turn that is not positive is refused. The pass that
+    keeps the network's reach (reach_options) has REACH_TRUNK_STIFFNESS on the spine, chest and
+    neck of the model's skeleton, whose head mapping.head_of finds; no head, no stiffness."""
+    sk = model.skeleton
+    q, root = generated
+    f = 20
+    offsets, pt, pm = _hand_moved(sk, q, root, [0.0, 0.1, 0.0], f)
+
+    def root_turned(qs):  # the root's change of orientation at the frame (rad)
+        return float(matrix_geodesic_distance(quaternion_to_matrix(qs[f, 0]), quaternion_to_matrix(q[f, 0])))
+
+    supple, stiff = (exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, keyframes=[0, T - 1], radius=RADIUS,
+                                            root_turn=turn) for turn in (1.0, 30.0))
+    for out in (supple, stiff):
+        assert exact.constraint_errors(*out, offsets, sk.parents, pt, pm)[0].max() < 1e-6
+    assert root_turned(stiff[0]) < 0.5 * root_turned(supple[0])
+    with pytest.raises(ValueError, match="root_turn"):
+        exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, keyframes=[0, T - 1], root_turn=0.0)
+
+    head = head_of(sk.joints, sk.parents, sk.offsets)
+    assert head == sk.index("Head")
+    options = exact.reach_options(sk.parents, head)
+    trunk = [sk.index(n) for n in ("Spine", "Chest", "Neck")]
+    assert (options["stiffness"][trunk] == exact.REACH_TRUNK_STIFFNESS).all()
+    assert (np.delete(options["stiffness"], trunk) == 1.0).all()
+    assert options["radius"] == exact.REACH_RADIUS and options["root_turn"] == exact.REACH_ROOT_TURN
+    assert exact.reach_options(sk.parents, None)["stiffness"] is None
+    assert head_of(("a", "b", "c"), (-1, 0, 1), np.eye(3)) is None
+    met = exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, keyframes=[0, T - 1], **options)
+    assert exact.constraint_errors(*met, offsets, sk.parents, pt, pm)[0].max() < 1e-6
 
 
 # ---- the request path --------------------------------------------------------

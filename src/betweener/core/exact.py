@@ -122,6 +122,7 @@ __all__ = [
     "falloff",
     "limb_chains",
     "meet_constraints",
+    "reach_options",
 ]
 
 # the shapes of falloff(), in this order where a shape is stored as its index
@@ -138,6 +139,16 @@ RADIUS = 10.0
 # correction moves every joint, so it is what the solve reaches for last
 ROOT_STIFFNESS = 100.0
 ROOT_ROTATION_STIFFNESS = 10.0
+# without options.exact the pass keeps the network's reach (kept_reach), and what it meets are the
+# network's reaches toward moved constraints: met on the smoothed motion in RADIUS frames, by turning
+# the neck, chest and spine (the returned motion's OOD jerk was 4.4x on the neck and head), they
+# popped. So there (reach_options) the trunk below the head turns at REACH_TRUNK_STIFFNESS, the root
+# at REACH_ROOT_TURN, and a correction fades over REACH_RADIUS frames. On 500 validation windows,
+# returned (step 27,750): OOD jerk 2.92x -> 2.77x, skating 2.28x -> 2.23x, motion L2P 0.0802 ->
+# 0.0827 m; at 5% motion L2P 0.0111 m either way, jerk 1.22x -> 1.19x (docs/model.md, with the sweep)
+REACH_TRUNK_STIFFNESS = 2.0
+REACH_ROOT_TURN = 3.0
+REACH_RADIUS = 16.0
 ROTATION_ROW_SCALE = 0.3        # m per rad: how rotation errors weigh against position errors
 # the kernel's size penalty against its jerk: one constraint's correction falls to half about 2
 # frames away (on 200 validation windows, OOD: foot skating +30% at 1e-2, +14% at 3e-2 and 1e-1,
@@ -530,10 +541,11 @@ class _Rows(NamedTuple):
     row_frame: np.ndarray   # (R,) each row's frame (index into frames)
 
 
-def _rows(parents: tuple[int, ...], pm: np.ndarray, rm: np.ndarray, stiffness: np.ndarray | None = None) -> _Rows:
+def _rows(parents: tuple[int, ...], pm: np.ndarray, rm: np.ndarray, stiffness: np.ndarray | None = None,
+          root_turn: float = ROOT_ROTATION_STIFFNESS) -> _Rows:
     """The unknowns and rows of the constraints pm, rm (F, J): joints turned (every ancestor of a
     position-constrained joint, and each rotation-constrained joint) and the root's shift; each
-    joint's turn weighed by ``stiffness`` (J,) (default 1)."""
+    joint's turn weighed by ``stiffness`` (J,) (default 1), the root's by ``root_turn``."""
     nj = len(parents)
     strict = ancestry(parents) & ~np.eye(nj, dtype=bool)                   # (J, J): [j, a] a above j
     pf, pj = np.nonzero(pm)                                                  # position rows (frame, joint)
@@ -547,7 +559,7 @@ def _rows(parents: tuple[int, ...], pm: np.ndarray, rm: np.ndarray, stiffness: n
     stiff = np.full(3 * nd + 3, ROOT_STIFFNESS)
     stiff[:3 * nd] = 1.0 if stiffness is None else np.repeat(stiffness[dofs], 3)
     if nd and dofs[0] == 0:
-        stiff[:3] = ROOT_ROTATION_STIFFNESS
+        stiff[:3] = root_turn
     jac = np.zeros((3 * cp + 3 * cr, 3 * nd + 3))
     jac[:3 * cp, 3 * nd:] = np.tile(EYE, (cp, 1))
     rot_cols = (3 * col[rj][:, None] + np.arange(3)).reshape(-1)
@@ -558,13 +570,13 @@ def _rows(parents: tuple[int, ...], pm: np.ndarray, rm: np.ndarray, stiffness: n
 
 
 def _solve_window(L, x, offsets, parents, frames, pt, pm, rt, rm, columns: _Columns, softness,
-                  stiffness: np.ndarray | None = None) -> None:
+                  stiffness: np.ndarray | None = None, root_turn: float = ROOT_ROTATION_STIFFNESS) -> None:
     """Gauss-Newton on the whole window (module docstring); L (T, J, 3, 3) and x (T, 3) change in place.
 
     frames (F,): the constrained frames; pt (F, J, 3), pm (F, J), rt (F, J, 3, 3), rm (F, J) their
     constraints; columns their kernel columns; softness (F, J): diagonal added to each position
     row (0: hard)."""
-    rows = _rows(parents, pm, rm, stiffness)
+    rows = _rows(parents, pm, rm, stiffness, root_turn)
     pf, pj, rf, rj, dofs, jac = rows.pf, rows.pj, rows.rf, rows.rj, rows.dofs, rows.jac
     nd, cp = len(dofs), len(pf)
     system = _System(rows.row_frame, columns)
@@ -708,13 +720,26 @@ def kept_reach(reached: torch.Tensor, targets: torch.Tensor, near: float = NEAR)
     return torch.lerp(reached, targets, w)
 
 
+def reach_options(parents: Sequence[int], head: int | None) -> dict:
+    """meet_constraints' keywords for the pass that keeps the network's reach (REACH_RADIUS,
+    REACH_ROOT_TURN, and REACH_TRUNK_STIFFNESS on the joints strictly between the root and
+    ``head``: spine, chest, neck; without a head every joint's stiffness is 1)."""
+    stiffness = None
+    if head is not None:
+        trunk = ancestry(tuple(parents))[head].copy()          # (J,) the head and every joint above it
+        trunk[[0, head]] = False
+        stiffness = np.where(trunk, REACH_TRUNK_STIFFNESS, 1.0)
+    return {"radius": REACH_RADIUS, "root_turn": REACH_ROOT_TURN, "stiffness": stiffness}
+
+
 def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor, offsets: torch.Tensor,
                      parents: Sequence[int], position_targets: torch.Tensor | None = None,
                      position_mask: torch.Tensor | None = None, rotation_targets: torch.Tensor | None = None,
                      rotation_mask: torch.Tensor | None = None, keyframes: Sequence[int] = (),
                      radius: float = RADIUS, planted: torch.Tensor | None = None,
                      limits: torch.Tensor | None = None, spread: float = 1.0, apart: bool = False,
-                     stiffness: Sequence[float] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                     stiffness: Sequence[float] | None = None,
+                     root_turn: float = ROOT_ROTATION_STIFFNESS) -> tuple[torch.Tensor, torch.Tensor]:
     """A motion changed so that it meets every position and rotation constraint exactly.
 
     Args:
@@ -740,8 +765,9 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
             frame (one without a limit of its own): for targets that may contradict
             each other, overlapping widened ones made Gauss-Newton stall.
         stiffness: (J,) how stiff each joint's turn is against the others'
-            (> 0; default 1 for every joint; the root keeps its own): a
+            (> 0; default 1 for every joint; the root's turn is ``root_turn``'s): a
             constraint's correction goes to the suppler joints first.
+        root_turn: (> 0) how stiff the root's turn is (its shift is ROOT_STIFFNESS).
 
     Returns:
         local rotations (T, J, 4) and root positions (T, 3), new tensors of
@@ -754,6 +780,8 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
     """
     parents = tuple(int(p) for p in parents)
     stiffness = _checked(radius, spread, stiffness, len(parents))
+    if not root_turn > 0:
+        raise ValueError(f"root_turn: must be positive, got {root_turn}")
     q_in, off = _np(local_rotations), _np(offsets)
     t, nj = q_in.shape[:2]
     pt, pm, rt, rm = _targets(t, nj, position_targets, position_mask, rotation_targets, rotation_mask)
@@ -784,7 +812,7 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
     # on blocks of a few hundred rows BLAS threads only wait on each other (200 rows: 38 ms beside training, 0.7 ms)
     with _threadpools().limit(limits=1, user_api="blas"):
         _solve_window(L, x, off, parents, frames, pt[frames], pm[frames], rt[frames], rm[frames], columns,
-                      soft[frames], stiffness)
+                      soft[frames], stiffness, root_turn)
     q, x = _changed(q_in, L0, x0, L, x, columns.reach)
     return _tensor(q, local_rotations), _tensor(x, root_positions)
 

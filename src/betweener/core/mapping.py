@@ -413,6 +413,18 @@ def find_roles(names: Sequence[str], parents: Sequence[int], positions: np.ndarr
     return {role: roles.get(role) for role in ROLES}, up
 
 
+def head_of(names: Sequence[str], parents: Sequence[int], offsets: np.ndarray) -> int | None:
+    """The head's joint of a skeleton from its names and rest offsets (J, 3) (find_roles), or
+    None where its trunk cannot be told."""
+    positions = np.zeros((len(parents), 3))
+    for j, p in enumerate(parents):
+        positions[j] = offsets[j] + (positions[p] if p >= 0 else 0.0)
+    try:
+        return find_roles(names, parents, positions)[0]["head"]
+    except MappingError:
+        return None
+
+
 def _check(roles: dict, shape: _Shape, names: Sequence[str]) -> None:
     """The roles form a body: every chain in order from the hips, no bone in two roles."""
     taken = [j for j in roles.values() if isinstance(j, int)]

@@ -35,9 +35,10 @@ import torch
 
 from betweener.core import kinematics_np as kn
 from betweener.core.contacts import pose_contacts
-from betweener.core.exact import FALLOFF_SHAPES, SPREAD, falloff, kept_reach, meet_constraints
+from betweener.core.exact import FALLOFF_SHAPES, SPREAD, falloff, kept_reach, meet_constraints, reach_options
 from betweener.core.footlock import lock_feet_quaternions, without_pinned
 from betweener.core.kinematics import forward_kinematics, local_to_global
+from betweener.core.mapping import head_of
 from betweener.core.response import smooth_response_quaternions
 from betweener.core.rotations import (
     euler_to_matrix,
@@ -86,6 +87,9 @@ class Inbetweener:
         self._passes: OrderedDict[str, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = OrderedDict()
         self._passes_lock = threading.Lock()
         self._plan = plan_joints(skeleton.parents, skeleton.feet)  # joints that steer a long shot's coarse pass
+        # the post-pass that keeps the network's reach is softer on the trunk and wider (exact.REACH_RADIUS)
+        self._reach_options = reach_options(skeleton.parents, head_of(skeleton.joints, skeleton.parents,
+                                                                      skeleton.offsets))
         self.forward, self.threads = forward or self.model, threads
         # {"rotations": (J, 4) local, "root_position": (3,)}: the training data's average pose
         self.neutral_pose = neutral_pose
@@ -257,7 +261,8 @@ class Inbetweener:
             local_q, root = meet_constraints(local_q, root, torch.as_tensor(sk.offsets, dtype=torch.float64),
                                              sk.parents, post.positions[0], position, rotations, rotation,
                                              keyframes=r.keyframe_frames, planted=planted, limits=limits,
-                                             spread=SPREAD, apart=bool(r.exact))
+                                             spread=SPREAD, apart=bool(r.exact),
+                                             **(self._reach_options if post is not r else {}))
             if post.exact and self.lock_feet and r.given_contacts.any():  # the post-pass's plant rows are soft; marks are hard
                 marks = torch.where(r.given_contacts[0], r.contacts[0], torch.zeros_like(contacts))
                 local_q, root = self._hold_feet(r, r.masks, local_q, root, marks)
