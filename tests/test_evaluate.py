@@ -151,12 +151,7 @@ def test_every_method_sees_the_same_windows_and_constraints(sample_cache):
 def test_eval_batched_rows_are_the_motion_inbetween_returns(sample_cache, name):
     """`betweener eval` makes its returned and "+ exact" rows in batches, apart from Inbetweener.run;
     both must be the same motion (session 17's first test run was not: the eval missed a change to
-    the returned path), here within a millimetre on sample windows with either protocol's constraints.
-    One OOD window's post-pass stops 3 cm short of its targets (both feet planted throughout, the
-    neck and a shoulder moved 3 frames apart: exact.py's Gauss-Newton does not converge in its 20
-    steps), and where it stops moves with the float32 rounding of a batch of 12 against one: 2.4 mm
-    here. So one window may be up to 1 cm apart; the eval without the returned pass's
-    reach_options puts 10 of 12 windows more than a millimetre (up to 3 cm) apart in distribution."""
+    the returned path), here within a millimetre on sample windows with either protocol's constraints."""
     from betweener.core.rotations import quaternion_to_matrix
     from betweener.data.cache import MotionCache
     from betweener.evaluation.evaluate import _predictions, fixed_windows, product_motion
@@ -170,5 +165,5 @@ def test_eval_batched_rows_are_the_motion_inbetween_returns(sample_cache, name):
     batched = _predictions({"m": rig.model}, {"m": rig}, rig.skeleton, w, masks, tp, tr, True)
     for key, exact in (("m", False), ("m + exact", True)):
         returned, _ = product_motion(rig, w, masks, tp, tr, exact=exact)                 # (B, T, J, 3)
-        gap = (batched[key][0].double() - returned).norm(dim=-1).amax((1, 2))            # (B,) m
-        assert (gap > 1e-3).sum() <= 1 and gap.max() < 1e-2, f"{key}: {gap.tolist()} m apart"
+        gap = (batched[key][0].double() - returned).norm(dim=-1).max()
+        assert gap < 1e-3, f"{key}: {float(gap):.4f} m apart"

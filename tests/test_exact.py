@@ -17,6 +17,7 @@ from betweener.core.rotations import (
 )
 from betweener.evaluation.metrics import mean_jerk
 from betweener.formats.motion import Motion, load_motion
+from betweener.models.registry import DEFAULT_CHECKPOINT
 from betweener.rig.inference import request_from_motion
 from betweener.rig.request import parse_request
 
@@ -267,6 +268,58 @@ def test_a_stiffer_root_turns_less_and_the_reach_pass_is_soft_on_the_trunk_below
     assert head_of(("a", "b", "c"), (-1, 0, 1), np.eye(3)) is None
     met = exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, keyframes=[0, T - 1], **options)
     assert exact.constraint_errors(*met, offsets, sk.parents, pt, pm)[0].max() < 1e-6
+
+
+def test_damping_meets_a_lone_reach(model, generated):
+    """Damped (REACH_DAMPING), a hand moved 10 cm is still met; a damping below DAMPING is refused."""
+    sk = model.skeleton
+    q, root = generated
+    offsets, pt, pm = _hand_moved(sk, q, root, [0.0, 0.1, 0.0], 20)
+    lone = exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, keyframes=[0, T - 1],
+                                  damping=exact.REACH_DAMPING)
+    assert exact.constraint_errors(*lone, offsets, sk.parents, pt, pm)[0].max() < 1e-4
+    with pytest.raises(ValueError, match="damping"):
+        exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, keyframes=[0, T - 1], damping=0.0)
+
+
+@pytest.mark.skipif(not DEFAULT_CHECKPOINT.exists(), reason="no bundled model")
+def test_the_damped_reach_pass_is_continuous_in_its_motion(sample_cache, monkeypatch):
+    """The returned motion's post-pass on sample windows with OOD constraints, its input motion's
+    rotations moved by 1e-6: damped (reach_options), no joint moves 0.1 mm. Undamped, one window
+    (both feet planted throughout, the neck and a shoulder pulled different ways 3 frames apart) is
+    met only by ever larger cut steps that wander, and moves by centimetres."""
+    from betweener.data.cache import MotionCache
+    from betweener.evaluation.evaluate import fixed_windows, product_motion
+    from betweener.evaluation.protocols import protocol, sample_eval_constraints
+    from betweener.rig import inference
+
+    calls = []
+
+    def recorded(*args, **kwargs):
+        calls.append((args, kwargs))
+        return exact.meet_constraints(*args, **kwargs)
+
+    monkeypatch.setattr(inference, "meet_constraints", recorded)
+    rig = inference.Inbetweener.load(backend="torch")
+    (w,) = fixed_windows(MotionCache(sample_cache, "train"), 12, seed=3, batch=12)
+    masks, tp, tr = sample_eval_constraints(w.positions, quaternion_to_matrix(w.rotations), protocol("ood"),
+                                            torch.Generator().manual_seed(5))
+    product_motion(rig, w, masks, tp, tr, exact=False)
+    assert len(calls) == 12 and all(k["damping"] == exact.REACH_DAMPING for _, k in calls)
+    gen = torch.Generator().manual_seed(0)
+
+    def moved(damping):  # (calls,) m: the most a joint moves
+        out = []
+        for (q, *rest), kwargs in calls:
+            nudged = q + 1e-6 * torch.randn(q.shape, generator=gen, dtype=q.dtype)
+            runs = [exact.meet_constraints(x / x.norm(dim=-1, keepdim=True), *rest, **dict(kwargs, damping=damping))
+                    for x in (q, nudged)]
+            a, b = (forward_kinematics(quaternion_to_matrix(lq), r, rest[1], rest[2])[1] for lq, r in runs)
+            out.append(float((a - b).norm(dim=-1).max()))
+        return np.array(out)
+
+    assert moved(exact.REACH_DAMPING).max() < 1e-4
+    assert moved(exact.DAMPING).max() > 1e-2
 
 
 # ---- the request path --------------------------------------------------------

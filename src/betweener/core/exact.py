@@ -143,12 +143,18 @@ ROOT_ROTATION_STIFFNESS = 10.0
 # network's reaches toward moved constraints: met on the smoothed motion in RADIUS frames, by turning
 # the neck, chest and spine (the returned motion's OOD jerk was 4.4x on the neck and head), they
 # popped. So there (reach_options) the trunk below the head turns at REACH_TRUNK_STIFFNESS, the root
-# at REACH_ROOT_TURN, and a correction fades over REACH_RADIUS frames. On 500 validation windows,
-# returned (step 27,750): OOD jerk 2.92x -> 2.77x, skating 2.28x -> 2.23x, motion L2P 0.0802 ->
-# 0.0827 m; at 5% motion L2P 0.0111 m either way, jerk 1.22x -> 1.19x (docs/model.md, with the sweep)
+# at REACH_ROOT_TURN, a correction fades over REACH_RADIUS frames, and the rows are damped by
+# REACH_DAMPING: a reach only a large turn meets (reaches a few frames apart that pull the trunk
+# different ways; Gauss-Newton stalled on 6% of OOD windows) is met as far as small turns take it.
+# On 500 validation windows, returned (step 27,750, then 29,000): OOD jerk 2.92x -> 2.77x, skating
+# 2.28x -> 2.23x, motion L2P 0.0802 -> 0.0827 m; at 5% jerk 1.22x -> 1.19x; then damped (29,000): OOD
+# jerk 2.75x -> 2.49x, skating 2.20x -> 1.90x, motion L2P 0.0822 -> 0.0783 m, constraint L2P 4.52 ->
+# 4.65 cm; at 5% motion L2P 0.0112 -> 0.0110 m, jerk 1.22x -> 1.17x, constraint L2P 0.29 -> 0.30 cm
+# (docs/model.md, with the sweeps)
 REACH_TRUNK_STIFFNESS = 2.0
 REACH_ROOT_TURN = 3.0
 REACH_RADIUS = 16.0
+REACH_DAMPING = 1e-3
 ROTATION_ROW_SCALE = 0.3        # m per rad: how rotation errors weigh against position errors
 # the kernel's size penalty against its jerk: one constraint's correction falls to half about 2
 # frames away (on 200 validation windows, OOD: foot skating +30% at 1e-2, +14% at 3e-2 and 1e-1,
@@ -570,17 +576,18 @@ def _rows(parents: tuple[int, ...], pm: np.ndarray, rm: np.ndarray, stiffness: n
 
 
 def _solve_window(L, x, offsets, parents, frames, pt, pm, rt, rm, columns: _Columns, softness,
-                  stiffness: np.ndarray | None = None, root_turn: float = ROOT_ROTATION_STIFFNESS) -> None:
+                  stiffness: np.ndarray | None = None, root_turn: float = ROOT_ROTATION_STIFFNESS,
+                  damping: float = DAMPING) -> None:
     """Gauss-Newton on the whole window (module docstring); L (T, J, 3, 3) and x (T, 3) change in place.
 
     frames (F,): the constrained frames; pt (F, J, 3), pm (F, J), rt (F, J, 3, 3), rm (F, J) their
     constraints; columns their kernel columns; softness (F, J): diagonal added to each position
-    row (0: hard)."""
+    row (0: hard); damping: every row's diagonal (DAMPING: met exactly)."""
     rows = _rows(parents, pm, rm, stiffness, root_turn)
     pf, pj, rf, rj, dofs, jac = rows.pf, rows.pj, rows.rf, rows.rj, rows.dofs, rows.jac
     nd, cp = len(dofs), len(pf)
     system = _System(rows.row_frame, columns)
-    diag = np.full(len(rows.row_frame), DAMPING)
+    diag = np.full(len(rows.row_frame), damping)
     diag[:3 * cp] += np.repeat(softness[pf, pj], 3)
     changed = np.nonzero(rows.need | rows.need[np.maximum(parents, 0)])[0]   # turned, or a turned joint's child
     reach = columns.reach
@@ -602,7 +609,7 @@ def _solve_window(L, x, offsets, parents, frames, pt, pm, rt, rm, columns: _Colu
             pt = pt.copy()
             pt[pf[~hard], pj[~hard]] = P[pf[~hard], pj[~hard]]
             e_pos[~hard] = 0.0
-            diag[:3 * cp] = DAMPING
+            diag[:3 * cp] = damping
             hard[:] = True
         if (norm(e_pos[hard]) < POSITION_TOLERANCE).all() and (norm(e_rot) < ROTATION_TOLERANCE).all():
             break
@@ -722,14 +729,14 @@ def kept_reach(reached: torch.Tensor, targets: torch.Tensor, near: float = NEAR)
 
 def reach_options(parents: Sequence[int], head: int | None) -> dict:
     """meet_constraints' keywords for the pass that keeps the network's reach (REACH_RADIUS,
-    REACH_ROOT_TURN, and REACH_TRUNK_STIFFNESS on the joints strictly between the root and
-    ``head``: spine, chest, neck; without a head every joint's stiffness is 1)."""
+    REACH_ROOT_TURN, REACH_DAMPING, and REACH_TRUNK_STIFFNESS on the joints strictly between the
+    root and ``head``: spine, chest, neck; without a head every joint's stiffness is 1)."""
     stiffness = None
     if head is not None:
         trunk = ancestry(tuple(parents))[head].copy()          # (J,) the head and every joint above it
         trunk[[0, head]] = False
         stiffness = np.where(trunk, REACH_TRUNK_STIFFNESS, 1.0)
-    return {"radius": REACH_RADIUS, "root_turn": REACH_ROOT_TURN, "stiffness": stiffness}
+    return {"radius": REACH_RADIUS, "root_turn": REACH_ROOT_TURN, "stiffness": stiffness, "damping": REACH_DAMPING}
 
 
 def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor, offsets: torch.Tensor,
@@ -738,8 +745,8 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
                      rotation_mask: torch.Tensor | None = None, keyframes: Sequence[int] = (),
                      radius: float = RADIUS, planted: torch.Tensor | None = None,
                      limits: torch.Tensor | None = None, spread: float = 1.0, apart: bool = False,
-                     stiffness: Sequence[float] | None = None,
-                     root_turn: float = ROOT_ROTATION_STIFFNESS) -> tuple[torch.Tensor, torch.Tensor]:
+                     stiffness: Sequence[float] | None = None, root_turn: float = ROOT_ROTATION_STIFFNESS,
+                     damping: float = DAMPING) -> tuple[torch.Tensor, torch.Tensor]:
     """A motion changed so that it meets every position and rotation constraint exactly.
 
     Args:
@@ -768,6 +775,10 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
             (> 0; default 1 for every joint; the root's turn is ``root_turn``'s): a
             constraint's correction goes to the suppler joints first.
         root_turn: (> 0) how stiff the root's turn is (its shift is ROOT_STIFFNESS).
+        damping: (>= DAMPING, m^2) added to each row of the Gauss-Newton
+            system: a damped row is met as far as small turns meet it within
+            ITERATIONS steps, not by the large ones that targets contradicting
+            each other ask for (REACH_DAMPING).
 
     Returns:
         local rotations (T, J, 4) and root positions (T, 3), new tensors of
@@ -776,12 +787,15 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
         entry meets its target to rounding, unless the targets contradict
         each other (a hand and its elbow moved apart by more than the
         forearm's length): then positions in the least-squares sense and
-        rotations exactly.
+        rotations exactly. A ``damping`` above DAMPING meets its rows as far
+        as ITERATIONS steps take them (rotations still exactly).
     """
     parents = tuple(int(p) for p in parents)
     stiffness = _checked(radius, spread, stiffness, len(parents))
     if not root_turn > 0:
         raise ValueError(f"root_turn: must be positive, got {root_turn}")
+    if not damping >= DAMPING:
+        raise ValueError(f"damping: must be at least {DAMPING}, got {damping}")
     q_in, off = _np(local_rotations), _np(offsets)
     t, nj = q_in.shape[:2]
     pt, pm, rt, rm = _targets(t, nj, position_targets, position_mask, rotation_targets, rotation_mask)
@@ -812,7 +826,7 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
     # on blocks of a few hundred rows BLAS threads only wait on each other (200 rows: 38 ms beside training, 0.7 ms)
     with _threadpools().limit(limits=1, user_api="blas"):
         _solve_window(L, x, off, parents, frames, pt[frames], pm[frames], rt[frames], rm[frames], columns,
-                      soft[frames], stiffness, root_turn)
+                      soft[frames], stiffness, root_turn, damping)
     q, x = _changed(q_in, L0, x0, L, x, columns.reach)
     return _tensor(q, local_rotations), _tensor(x, root_positions)
 
