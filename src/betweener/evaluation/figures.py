@@ -231,8 +231,8 @@ def plot_smoothness(inbetweeners: dict, twostage: dict, cache: MotionCache, png:
         speed = torch.where(planted, step, torch.full_like(step, float("nan")))
         b.plot(range(1, frames), speed[:, 0], "-" if name != "mocap" else "k-", lw=2 if name == "mocap" else 1,
                label=f"{name}")
-    a.set_ylabel("jerk (cm/frame^3), mean over joints")
-    b.set_ylabel("left foot speed while planted (cm/frame)")
+    a.set_ylabel("jerk (cm/frame^3)\nmean over joints")
+    b.set_ylabel("left foot speed (cm/frame)\nwhile planted")
     b.set_xlabel("frame")
     a.legend(fontsize=8)
     a.set_title(f"one {cache.split} window, 5% constraints")
