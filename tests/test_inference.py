@@ -10,6 +10,7 @@ from betweener.formats.motion import Motion, load_motion
 from betweener.models.registry import save_checkpoint
 from betweener.models.skel_betweener import ModelConfig, SkelBetweener
 from betweener.rig.inference import Inbetweener, request_from_motion
+from betweener.rig.request import parse_request
 from betweener.training.train import TrainConfig
 
 
@@ -136,27 +137,37 @@ def test_radius_is_validated(checkpoint, motion):
 
 
 def test_a_constant_falloff_holds_the_whole_effect_within_the_radius_and_nothing_beyond(checkpoint, motion):
-    """falloff "constant" moves the frames inside the radius more than the default smooth one,
-    frames beyond it stay those without the constraint (to rounding: the post-pass that keeps
-    the network's reach solves every constraint of the window together), and without a radius a
-    falloff changes nothing."""
+    """falloff "constant" blends the network's motion with the constraint in more than the default
+    smooth one inside the radius; the returned motion moves there at least as much, frames beyond
+    it stay those without the constraint (to rounding: the post-pass that keeps the network's reach
+    solves every constraint of the window together), and without a radius a falloff changes
+    nothing. (Where the post-pass meets the constraint, within exact.NEAR of the network's reach,
+    its own kernel shapes the motion around it, so the returned motion shows the shape less.)"""
     rig = Inbetweener.load(checkpoint)
     base = request_from_motion(motion, 20, 30, positions=[(22, "Hand_R")])
     before = np.asarray(rig(base)["positions"])
     target = np.asarray(before[12, motion.skeleton.index("Hand_L")]) + [0.15, 0.1, 0.0]
 
+    def pushed(**extra) -> dict:
+        out = json.loads(json.dumps(base))
+        out["constraints"].append({"frame": 12, "joint": "Hand_L", "position": target.tolist(), **extra})
+        return out
+
     def moved(**extra) -> np.ndarray:
-        pushed = json.loads(json.dumps(base))
-        pushed["constraints"].append({"frame": 12, "joint": "Hand_L", "position": target.tolist(), **extra})
-        after = np.asarray(rig(pushed)["positions"])
+        after = np.asarray(rig(pushed(**extra))["positions"])
         return np.linalg.norm(after - before, axis=-1).max(-1)                  # (T,) per frame, m
+
+    def blended(request: dict) -> np.ndarray:  # the network's motion before the post-pass: local rotations (T, J, 4)
+        return rig._blended(parse_request(request, rig.skeleton), smooth=False)[0].numpy()
 
     smooth, constant = moved(radius=4), moved(radius=4, falloff="constant")
     assert np.array_equal(moved(radius=4, falloff="smooth"), smooth)           # the default
     far, near = np.abs(np.arange(30) - 12) > 4, np.abs(np.arange(30) - 12) <= 4
     assert constant[far].max() < 1e-12 and smooth[far].max() < 1e-12           # as without it
     assert constant[12] == smooth[12] and (constant[near] >= smooth[near] - 1e-12).all()
-    assert constant[near].sum() > smooth[near].sum() + 1e-4
+    unpushed = blended(base)
+    turned = [np.abs(blended(pushed(radius=4, falloff=f)) - unpushed)[near].sum() for f in ("smooth", "constant")]
+    assert turned[1] > turned[0] + 1e-3
     assert np.array_equal(moved(falloff="constant"), moved())                 # no radius: no effect
 
 

@@ -170,8 +170,11 @@ SPREAD_STEP = 0.25
 # without options.exact the post-pass keeps the network's reach (kept_reach), but meets a position
 # constraint the network came within NEAR (m) of, and part of the way up to 2 NEAR: on 500
 # validation windows (step 24,750) at 5% motion L2P 0.0126 -> 0.0115 m, constraint L2P 0.55 -> 0.28
-# cm, jerk 1.30x -> 1.24x; OOD jerk 2.89x -> 2.93x, skating 2.04x -> 2.08x (2 cm: 0.0114 m, 2.97x)
-NEAR = 0.01
+# cm, jerk 1.30x -> 1.24x; OOD jerk 2.89x -> 2.93x, skating 2.04x -> 2.08x at 1 cm (session 17).
+# With the reach pass damped (REACH_DAMPING) 5 cm: at 5% motion L2P 0.0112 -> 0.0106 m, constraint
+# L2P 0.29 -> 0.14 cm, jerk 1.16x -> 1.15x; OOD constraint L2P 4.84 -> 3.71 cm, jerk 2.43x -> 2.71x,
+# skating 1.83x -> 2.07x (docs/model.md: from 1 to 10 cm, every cm more meets more and adds OOD jerk)
+NEAR = 0.05
 # the diagonal (m^2) of a planted foot's row, against ~0.1 for a limb's own rows: held hard (0),
 # foot skating in distribution is +5.5% of the network's instead of +2.2%, since the network's
 # feet slide a little themselves and the constraints are the true positions; at 0.1 the plant
