@@ -193,6 +193,10 @@ MAX_STEP = 0.5                  # rad: the largest joint turn of one Gauss-Newto
 ITERATIONS = 20                 # at most this many steps ...
 POSITION_TOLERANCE = 1e-7       # ... they stop once every constraint is met to this (m) ...
 ROTATION_TOLERANCE = 1e-7       # ... and this (rad)
+# a damped solve (damping > DAMPING) converges to what small turns meet, not to 0: it stops once a
+# step changes no row's error by more than this (m; rotations at ROTATION_ROW_SCALE). It ran all 20
+# steps on every window before (22 FK calls against 8 undamped)
+DAMPED_TOLERANCE = 1e-5
 # the kernel bands kept for reuse, all together (one is 8 (2 w + 1) T bytes: 350 KB for 4,000 frames and
 # a radius of 6)
 KERNEL_CACHE_BYTES = 32 * 2 ** 20
@@ -599,6 +603,7 @@ def _solve_window(L, x, offsets, parents, frames, pt, pm, rt, rm, columns: _Colu
     constraints = np.bincount(pf[hard], minlength=len(frames)) + np.bincount(rf, minlength=len(frames))
     shared = constraints[pf] > 1                                             # (cp,) another constraint in its frame
     whole = False                                                            # a step taken uncut (not shortened to MAX_STEP)
+    last = None                                                              # the rows' errors a step ago (damped solves)
     for step in range(ITERATIONS):
         G, P = forward_kinematics(L[frames], x[frames], offsets, parents)
         e_pos = pt[pf, pj] - P[pf, pj]                                       # (cp, 3)
@@ -616,6 +621,11 @@ def _solve_window(L, x, offsets, parents, frames, pt, pm, rt, rm, columns: _Colu
             hard[:] = True
         if (norm(e_pos[hard]) < POSITION_TOLERANCE).all() and (norm(e_rot) < ROTATION_TOLERANCE).all():
             break
+        if damping > DAMPING:
+            errors = np.concatenate([e_pos.reshape(-1), ROTATION_ROW_SCALE * e_rot.reshape(-1)])
+            if last is not None and np.abs(errors - last).max(initial=0.0) < DAMPED_TOLERANCE:
+                break
+            last = errors
         if step == STALL_STEP:
             # a frame with a constraint still far off: first its planted feet let go (a root raised
             # beyond the legs' reach lifts them), and constraints that share the frame contradict
