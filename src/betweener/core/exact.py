@@ -782,16 +782,11 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
             ``radius`` and ALPHA's width, by the cube root of its size over
             SPREAD_SIZE (``_widening``); 1: every one as wide.
         apart: a correction widens only within the gap to the next constrained
-            frame (one without a limit of its own): for targets that may contradict
-            each other, overlapping widened ones made Gauss-Newton stall.
-        stiffness: (J,) how stiff each joint's turn is against the others'
-            (> 0; default 1 for every joint; the root's turn is ``root_turn``'s): a
-            constraint's correction goes to the suppler joints first.
-        root_turn: (> 0) how stiff the root's turn is (its shift is ROOT_STIFFNESS).
-        damping: (>= DAMPING, m^2) added to each row of the Gauss-Newton
-            system: a damped row is met as far as small turns meet it within
-            ITERATIONS steps, not by the large ones that targets contradicting
-            each other ask for (REACH_DAMPING).
+            frame without a limit of its own (overlapping ones made it stall).
+        stiffness: (J,) how stiff each joint's turn is against the others' (> 0;
+            default 1; the root's is ``root_turn``): the suppler ones turn first.
+        damping: (>= DAMPING, m^2) on each row's diagonal: a damped row is met
+            as far as small turns meet it, not by large ones (REACH_DAMPING).
 
     Returns:
         local rotations (T, J, 4) and root positions (T, 3), new tensors of
@@ -799,16 +794,11 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
         (keyframes among them) are bit-for-bit the inputs; every constrained
         entry meets its target to rounding, unless the targets contradict
         each other (a hand and its elbow moved apart by more than the
-        forearm's length): then positions in the least-squares sense and
-        rotations exactly. A ``damping`` above DAMPING meets its rows as far
-        as ITERATIONS steps take them (rotations still exactly).
+        forearm's length), or are damped: then positions in the least-squares
+        sense (damped: as far as ITERATIONS steps go) and rotations exactly.
     """
     parents = tuple(int(p) for p in parents)
-    stiffness = _checked(radius, spread, stiffness, len(parents))
-    if not root_turn > 0:
-        raise ValueError(f"root_turn: must be positive, got {root_turn}")
-    if not damping >= DAMPING:
-        raise ValueError(f"damping: must be at least {DAMPING}, got {damping}")
+    stiffness = _checked(radius, spread, stiffness, len(parents), root_turn, damping)
     q_in, off = _np(local_rotations), _np(offsets)
     t, nj = q_in.shape[:2]
     pt, pm, rt, rm = _targets(t, nj, position_targets, position_mask, rotation_targets, rotation_mask)
@@ -844,10 +834,16 @@ def meet_constraints(local_rotations: torch.Tensor, root_positions: torch.Tensor
     return _tensor(q, local_rotations), _tensor(x, root_positions)
 
 
-def _checked(radius: float, spread: float, stiffness: Sequence[float] | None, joints: int) -> np.ndarray | None:
-    """meet_constraints' radius and spread checked (ValueError), and its stiffness as a (J,) array."""
+def _checked(radius: float, spread: float, stiffness: Sequence[float] | None, joints: int, root_turn: float,
+             damping: float) -> np.ndarray | None:
+    """meet_constraints' radius, spread, root_turn and damping checked (ValueError), and its stiffness
+    as a (J,) array."""
     if radius <= 0:
         raise ValueError(f"radius: must be positive, got {radius}")
+    if not root_turn > 0:
+        raise ValueError(f"root_turn: must be positive, got {root_turn}")
+    if not damping >= DAMPING:
+        raise ValueError(f"damping: must be at least {DAMPING}, got {damping}")
     if not spread >= 1:
         raise ValueError(f"spread: must be at least 1, got {spread}")
     if stiffness is None:
