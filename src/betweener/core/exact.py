@@ -603,7 +603,7 @@ def _solve_window(L, x, offsets, parents, frames, pt, pm, rt, rm, columns: _Colu
     constraints = np.bincount(pf[hard], minlength=len(frames)) + np.bincount(rf, minlength=len(frames))
     shared = constraints[pf] > 1                                             # (cp,) another constraint in its frame
     whole = False                                                            # a step taken uncut (not shortened to MAX_STEP)
-    last = None                                                              # the rows' errors a step ago (damped solves)
+    last = None                                                              # the errors a step ago (damped solves)
     for step in range(ITERATIONS):
         G, P = forward_kinematics(L[frames], x[frames], offsets, parents)
         e_pos = pt[pf, pj] - P[pf, pj]                                       # (cp, 3)
