@@ -287,7 +287,9 @@ def test_the_damped_reach_pass_is_continuous_in_its_motion(sample_cache, monkeyp
     """The returned motion's post-pass on sample windows with OOD constraints, its input motion's
     rotations moved by 1e-6: damped (reach_options), no joint moves 0.1 mm. Undamped, one window
     (both feet planted throughout, the neck and a shoulder pulled different ways 3 frames apart) is
-    met only by ever larger cut steps that wander, and moves by centimetres."""
+    met only by ever larger cut steps that wander, and moves by centimetres (the control that shows
+    these windows can tell: it holds for steps 24,750 and 31,000 of the bundled model; a later
+    release without such a window needs another sample window here)."""
     from betweener.data.cache import MotionCache
     from betweener.evaluation.evaluate import fixed_windows, product_motion
     from betweener.evaluation.protocols import protocol, sample_eval_constraints
