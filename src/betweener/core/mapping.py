@@ -32,6 +32,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from betweener.core.kinematics_np import EYE, forward_kinematics
 from betweener.core.skeleton import children_of
 
 SIDES = ("L", "R")
@@ -416,9 +417,8 @@ def find_roles(names: Sequence[str], parents: Sequence[int], positions: np.ndarr
 def head_of(names: Sequence[str], parents: Sequence[int], offsets: np.ndarray) -> int | None:
     """The head's joint of a skeleton from its names and rest offsets (J, 3) (find_roles), or
     None where its trunk cannot be told."""
-    positions = np.zeros((len(parents), 3))
-    for j, p in enumerate(parents):
-        positions[j] = offsets[j] + (positions[p] if p >= 0 else 0.0)
+    rest = np.broadcast_to(EYE, (len(parents), 3, 3))
+    positions = forward_kinematics(rest, np.zeros(3), np.asarray(offsets, dtype=np.float64), tuple(parents))[1]
     try:
         return find_roles(names, parents, positions)[0]["head"]
     except MappingError:
