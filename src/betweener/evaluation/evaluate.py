@@ -41,13 +41,11 @@ import torch
 from tqdm import tqdm
 
 from betweener.core.contacts import pose_contacts
-from betweener.core.exact import SPREAD, kept_reach, meet_constraints, reach_options
+from betweener.core.exact import SPREAD, kept_reach, meet_constraints
 from betweener.core.footlock import lock_feet, without_pinned
 from betweener.core.kinematics import forward_kinematics
-from betweener.core.mapping import head_of
 from betweener.core.response import smooth_response
 from betweener.core.rotations import matrix_to_quaternion, quaternion_to_matrix
-from betweener.core.skeleton import Skeleton
 from betweener.data.cache import MotionCache, WindowSampler
 from betweener.data.windows import MAX_FRAMES
 from betweener.evaluation.editing import editing_tables, evaluate_editing
@@ -104,21 +102,20 @@ def product_motion(inbetweener, w, masks: Masks, target_pos: torch.Tensor, targe
 
 
 def with_exact_constraints(out, w, masks: Masks, target_pos: torch.Tensor, target_rot: torch.Tensor,
-                           parents, apart: bool = True, reach: Skeleton | None = None
-                           ) -> tuple[torch.Tensor, torch.Tensor]:
+                           parents, apart: bool = True, reach=None) -> tuple[torch.Tensor, torch.Tensor]:
     """A model's Outputs after the exact post-pass (feet planted where the model says they are,
     as the rig does; big corrections spread up to exact.SPREAD times wider, ``apart`` as with
     options.exact, exact.meet_constraints), window by window: global positions (B, T, J, 3) and
-    orientations (B, T, J, 3, 3). With ``reach`` (the skeleton, where the targets are the
-    network's reach), the planted feet keep their pins (footlock.without_pinned) and the trunk and
-    root turn and the corrections fade as in the returned motion's pass (exact.reach_options)."""
+    orientations (B, T, J, 3, 3). With ``reach`` (the Inbetweener whose returned motion this is,
+    where the targets are the network's reach), the planted feet keep their pins
+    (footlock.without_pinned) and the pass is that rig's (Inbetweener.reach_options)."""
     local_rotations, root_positions = out.local_rotations, out.root_positions
     planted = torch.where(masks.contact, w.contacts > 0.5, out.contacts > 0.5)
     sparse = masks.constrained()
     options = {}
     if reach is not None:
-        sparse = replace(sparse, position=without_pinned(sparse.position, planted, reach.feet, parents))
-        options = reach_options(parents, head_of(reach.joints, parents, reach.offsets))
+        sparse = replace(sparse, position=without_pinned(sparse.position, planted, reach.skeleton.feet, parents))
+        options = reach.reach_options
     local_q = matrix_to_quaternion(local_rotations.double())
     rots, roots = [], []
     for b in range(local_q.shape[0]):
@@ -260,7 +257,7 @@ def _predictions(models: dict, inbetweeners: dict, sk, w, masks: Masks, target_p
                                           target_pos)
                 reached_rot = torch.where(sparse.rotation[..., None, None], rot.to(target_rot), target_rot)
                 predictions[m_name] = with_exact_constraints(smooth_out, w, masks, reached_pos, reached_rot, parents,
-                                                             apart=False, reach=sk)
+                                                             apart=False, reach=inbetweener)
             if with_exact:
                 predictions[f"{m_name} + exact"] = with_exact_constraints(smooth_out, w, masks, target_pos, target_rot,
                                                                           parents)

@@ -87,9 +87,9 @@ class Inbetweener:
         self._passes: OrderedDict[str, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = OrderedDict()
         self._passes_lock = threading.Lock()
         self._plan = plan_joints(skeleton.parents, skeleton.feet)  # joints that steer a long shot's coarse pass
-        # the post-pass that keeps the network's reach is softer on the trunk and wider (exact.REACH_RADIUS)
-        self._reach_options = reach_options(skeleton.parents, head_of(skeleton.joints, skeleton.parents,
-                                                                      skeleton.offsets))
+        # meet_constraints' keywords for the post-pass that keeps the network's reach (exact.reach_options)
+        self.reach_options = reach_options(skeleton.parents, head_of(skeleton.joints, skeleton.parents,
+                                                                     skeleton.offsets))
         self.forward, self.threads = forward or self.model, threads
         # {"rotations": (J, 4) local, "root_position": (3,)}: the training data's average pose
         self.neutral_pose = neutral_pose
@@ -262,7 +262,7 @@ class Inbetweener:
                                              sk.parents, post.positions[0], position, rotations, rotation,
                                              keyframes=r.keyframe_frames, planted=planted, limits=limits,
                                              spread=SPREAD, apart=bool(r.exact),
-                                             **(self._reach_options if post is not r else {}))
+                                             **(self.reach_options if post is not r else {}))
             if post.exact and self.lock_feet and r.given_contacts.any():  # the post-pass's plant rows are soft; marks are hard
                 marks = torch.where(r.given_contacts[0], r.contacts[0], torch.zeros_like(contacts))
                 local_q, root = self._hold_feet(r, r.masks, local_q, root, marks)
