@@ -446,6 +446,31 @@ def test_a_planted_foot_moved_by_a_constraint_moves_its_whole_plant(model, gener
     assert float(along.max()) < 0.1 * float(shift.norm()), along  # planted: the whole plant goes along
 
 
+def test_a_keyed_plant_slides_its_foot_once_through_its_moved_constraints(model, generated):
+    # a plant over the whole window holds both keyframes' feet; two constraints move its foot along
+    # the ground, one way at frame 14, the other at 26: the foot slides once from each anchor to the
+    # next (the least path any exact motion has), where holding it put and going to each constraint
+    # and back slid it twice as far
+    sk = model.skeleton
+    q, root = generated
+    foot = sk.index("Foot_L")
+    offsets, before, pt, pm, rt, rm = _moved_targets(sk, q, root, positions=[(14, "Foot_L"), (26, "Foot_L")],
+                                                     rotations=[])
+    pt[14, foot] = before[14, foot] + torch.tensor([0.05, 0.0, 0.02], dtype=D)
+    pt[26, foot] = before[26, foot] + torch.tensor([-0.03, 0.0, -0.02], dtype=D)
+    planted = torch.zeros(T, sk.num_joints, dtype=torch.bool)
+    planted[:, foot] = True
+    q2, root2 = exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, rt, rm, keyframes=[0, T - 1],
+                                       radius=RADIUS, planted=planted)
+    _, after = forward_kinematics(quaternion_to_matrix(q2), root2, offsets, sk.parents)
+    torch.testing.assert_close(after[[14, 26], foot], pt[[14, 26], foot], atol=1e-6, rtol=0)   # met
+    slid = (after[:, foot] - before[:, foot])[:, [0, 2]]                          # (T, 2) off the input's foot
+    path = float((slid[1:] - slid[:-1]).norm(dim=-1).sum())
+    anchors = torch.stack([torch.zeros(2, dtype=D), slid[14], slid[26], torch.zeros(2, dtype=D)])
+    least = float((anchors[1:] - anchors[:-1]).norm(dim=-1).sum())
+    assert path < 1.1 * least, (path, least)
+
+
 def test_planted_feet_stay_where_they_were_while_the_rest_is_corrected(model, generated):
     sk = model.skeleton
     q, root = generated

@@ -63,10 +63,14 @@ whole window, not one per frame.
   correction reaches, its position in the input is one more row, held a
   little softly (``PLANT_SOFTNESS``): the legs bend to keep it where it was
   while the body is corrected, and it gives way to the constraints only as
-  much as they need. A plant in which the foot itself carries a position
-  constraint is held where the constraint moves it (the input's foot plus
-  the constraint's mean displacement), over the whole plant, so a foot put
-  down elsewhere stays put there.
+  much as they need. A plant whose foot (or toe) carries a position
+  constraint follows a path through its anchors, in frame order (a
+  keyframe's foot, a constraint's target), easing from each to the next
+  and holding before the first and after the last: a foot put down
+  elsewhere stays put there, and a plant that holds a keyframe slides once
+  to its moved constraint instead of there and back (on 500 validation
+  windows, OOD, + exact: foot skating 5.48x -> 5.03x the motion's own, jerk
+  6.93x -> 6.67x; at 5% 1.28x -> 1.25x and 1.36x -> 1.34x).
 - Last, each rotation constraint is set exactly by the joint's own local
   rotation (what Gauss-Newton left is rounding).
 
@@ -705,8 +709,8 @@ def _plant_rows(L0, x0, offsets, parents, planted, pm, rm, pt, near, whole, keys
     """Position rows that hold planted feet: (targets (T, J, 3), mask (T, J), softness (T, J)).
 
     On the planted frames in ``near`` (T,) where the foot's limb carries no constraint of its own;
-    a plant in which the foot carries a position constraint is held where the constraint moves it,
-    and with ``whole`` over all its frames, unless it holds one of ``keys``."""
+    a plant whose foot (or toe) carries a position constraint follows its plant path
+    (``_plant_path``), and with ``whole`` over all its frames."""
     t, nj = planted.shape
     targets, mask, soft = np.zeros((t, nj, 3)), np.zeros((t, nj), bool), np.zeros((t, nj))
     chains = limb_chains(parents)
@@ -717,16 +721,43 @@ def _plant_rows(L0, x0, offsets, parents, planted, pm, rm, pt, near, whole, keys
             continue
         p0 = forward_kinematics(L0, x0, offsets, parents)[1] if p0 is None else p0
         held = ((pm | rm) & below[:, chains[end][0]][None]).any(1)          # (T,) the limb carries a constraint
+        tips = [end] + [k for k in range(nj) if parents[k] == end]           # the foot, then its toes
         run = np.cumsum(np.diff(planted[:, end].astype(int), prepend=0) == 1) * planted[:, end]   # (T,) 0: not planted
         for r in np.unique(run[run > 0]):
-            pinned = (run == r) & pm[:, end]
-            shift = (pt[pinned, end] - p0[pinned, end]).mean(0) if pinned.any() else np.zeros(3)
-            along = pinned.any() and whole and not (run[list(keys)] == r).any()
-            rows = (run == r) & (True if along else near) & ~held
-            targets[rows, end] = p0[rows, end] + shift
+            frames = np.nonzero(run == r)[0]
+            shift, moved = _plant_path(frames, p0, pt, pm, tips, keys)
+            rows = (run == r) & (True if moved and whole else near) & ~held
+            targets[rows, end] = p0[rows, end] + shift[rows[frames]]
             mask[rows, end] = True
             soft[rows, end] = PLANT_SOFTNESS
     return targets, mask, soft
+
+
+def _plant_path(frames: np.ndarray, p0: np.ndarray, pt: np.ndarray, pm: np.ndarray, tips: list[int],
+                keys: Sequence[int]) -> tuple[np.ndarray, bool]:
+    """Where a plant's foot goes: (its shift (len(frames), 3) from the input's foot, and whether any
+    frame moves).
+
+    The plant passes its anchors in frame order: a keyframe's foot where it is, a foot constraint's
+    target, a toe constraint's target with the foot shifted as much. Between two anchors it eases
+    from one shift to the next (least jerk: 10 s^3 - 15 s^4 + 6 s^5), before the first and after the
+    last it holds, so the foot slides as far as its anchors lie apart, once, where holding it put
+    and going to each moved constraint and back slid it there and back."""
+    at, shift = [], []
+    for f in frames:
+        tip = None if f in keys else next((j for j in tips if pm[f, j]), None)
+        if f in keys or tip is not None:
+            at.append(f)
+            shift.append(np.zeros(3) if tip is None else pt[f, tip] - p0[f, tip])
+    if not at:
+        return np.zeros((len(frames), 3)), False
+    at, shift = np.asarray(at, dtype=np.float64), np.asarray(shift)
+    i = np.clip(np.searchsorted(at, frames, side="right") - 1, 0, len(at) - 1)     # (n,) the anchor at or before
+    j = np.minimum(i + 1, len(at) - 1)
+    s = np.clip((frames - at[i]) / np.maximum(at[j] - at[i], 1.0), 0.0, 1.0)
+    s = np.where(frames < at[0], 0.0, s)
+    ease = (s ** 3 * (10 - 15 * s + 6 * s ** 2))[:, None]
+    return shift[i] + ease * (shift[j] - shift[i]), bool(np.abs(shift).max() > 0)
 
 
 # ---- the post-pass -----------------------------------------------------------
