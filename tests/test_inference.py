@@ -242,12 +242,19 @@ def test_a_channel_constraint_takes_no_extra_pass(checkpoint, motion, monkeypatc
     calls = []
     generate = rig._generate
     monkeypatch.setattr(rig, "_generate", lambda *a: calls.append(1) or generate(*a))
-    whole = rig(req)
+
+    def answer(req):  # the motion and its passes
+        before = len(calls)
+        return rig(req), len(calls) - before
+
+    whole, passes = answer(req)
     req["constraints"][0]["space"] = "local"
-    assert rig(req)["rotations"] == whole["rotations"]
+    local, local_passes = answer(req)
+    assert local["rotations"] == whole["rotations"] and local_passes == passes
     req["constraints"][0]["channels"] = [2]
-    assert rig(req)["rotations"] != whole["rotations"]
-    assert len(calls) == 3
+    channel, channel_passes = answer(req)
+    assert channel["rotations"] != whole["rotations"]
+    assert channel_passes <= passes
 
 
 @pytest.mark.parametrize("channels, message", [

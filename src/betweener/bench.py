@@ -53,6 +53,7 @@ def _drag_position(i: int, frame: int) -> list[float]:
 def regenerate_latency(model: Inbetweener, frames: int, runs: int, exact: bool = True) -> dict:
     """Median and p95 of one drag step (move a constraint, regenerate the shot), with options.exact
     (the rig's default) or without it."""
+    model.forget_passes()
     rig = _shot(model, frames)
     rig.exact = exact
     frame = frames // 2 if frames == LONG_SHOT else min(frames - 2, 14)  # inside the first window
@@ -73,6 +74,7 @@ def websocket_latency(model: Inbetweener, frames: int, runs: int) -> dict:
     from betweener.server.app import MAX_WS_MESSAGE_BYTES, create_app
     from betweener.server.guard import new_token
 
+    model.forget_passes()
     token = new_token()
     with tempfile.TemporaryDirectory() as projects:
         with socket.socket() as s:
