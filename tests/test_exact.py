@@ -488,6 +488,28 @@ def test_a_keyed_plant_slides_its_foot_once_through_its_moved_constraints(model,
     assert path < 1.1 * least, (path, least)
 
 
+def test_a_planted_foot_turns_toward_its_toes_constraint_and_slides_less(model, generated):
+    # the toe's target is its own place turned 25 degrees about the foot: one toe bone from the
+    # foot, so the plant does not shift, and the foot slides only on the frames where its limb is
+    # free to meet the toe (shifted as far as the toe, the plant slid twice as far: 1.05x the toe's)
+    sk = model.skeleton
+    q, root = generated
+    foot, toe = sk.index("Foot_L"), sk.index("Toes_L")
+    offsets, before, pt, pm, rt, rm = _moved_targets(sk, q, root, positions=[(20, "Toes_L")], rotations=[])
+    bone = before[20, toe] - before[20, foot]
+    axis = torch.linalg.cross(bone, torch.tensor([0.0, 1.0, 0.0], dtype=D))
+    pt[20, toe] = before[20, foot] + axis_angle_to_matrix(0.44 * axis / axis.norm()) @ bone
+    planted = torch.zeros(T, sk.num_joints, dtype=torch.bool)
+    planted[:, foot] = True
+    q2, root2 = exact.meet_constraints(q, root, offsets, sk.parents, pt, pm, rt, rm, keyframes=[0, T - 1],
+                                       radius=RADIUS, planted=planted)
+    _, after = forward_kinematics(quaternion_to_matrix(q2), root2, offsets, sk.parents)
+    torch.testing.assert_close(after[20, toe], pt[20, toe], atol=1e-6, rtol=0)   # met
+    toe_moved = float((pt[20, toe] - before[20, toe]).norm())
+    assert toe_moved > 0.02
+    assert float((after[:, foot] - before[:, foot]).norm(dim=-1).max()) < 0.75 * toe_moved
+
+
 def test_planted_feet_stay_where_they_were_while_the_rest_is_corrected(model, generated):
     sk = model.skeleton
     q, root = generated

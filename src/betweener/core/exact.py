@@ -739,16 +739,27 @@ def _plant_path(frames: np.ndarray, p0: np.ndarray, pt: np.ndarray, pm: np.ndarr
     frame moves).
 
     The plant passes its anchors in frame order: a keyframe's foot where it is, a foot constraint's
-    target, a toe constraint's target with the foot shifted as much. Between two anchors it eases
-    from one shift to the next (least jerk: 10 s^3 - 15 s^4 + 6 s^5), before the first and after the
-    last it holds, so the foot slides as far as its anchors lie apart, once, where holding it put
-    and going to each moved constraint and back slid it there and back."""
+    target, and for a toe constraint the least shift that puts the toe's target one toe bone from
+    the foot (the foot turns for the rest; shifted as far as the toe, validation OOD + exact foot
+    skating was 5.03x the motion's own, against 4.82x). Between two anchors it eases from one
+    shift to the next (least jerk: 10 s^3 - 15 s^4 + 6 s^5), before the first and after the last it
+    holds, so the foot slides as far as its anchors lie apart, once, where holding it put and
+    going to each moved constraint and back slid it there and back."""
     at, shift = [], []
+    foot = tips[0]
     for f in frames:
         tip = None if f in keys else next((j for j in tips if pm[f, j]), None)
-        if f in keys or tip is not None:
-            at.append(f)
-            shift.append(np.zeros(3) if tip is None else pt[f, tip] - p0[f, tip])
+        if f in keys:
+            d = np.zeros(3)
+        elif tip == foot:
+            d = pt[f, foot] - p0[f, foot]
+        elif tip is not None:
+            away = pt[f, tip] - p0[f, foot]
+            d = away * (1.0 - norm(p0[f, tip] - p0[f, foot]) / max(float(norm(away)), 1e-12))
+        else:
+            continue
+        at.append(f)
+        shift.append(d)
     if not at:
         return np.zeros((len(frames), 3)), False
     at, shift = np.asarray(at, dtype=np.float64), np.asarray(shift)

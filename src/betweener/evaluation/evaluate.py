@@ -36,6 +36,7 @@ import json
 import math
 from dataclasses import replace
 from pathlib import Path
+from types import SimpleNamespace
 
 import torch
 from tqdm import tqdm
@@ -111,10 +112,10 @@ def with_exact_constraints(out, w, masks: Masks, target_pos: torch.Tensor, targe
 
 def exact_post_pass(out, w, masks: Masks, target_pos: torch.Tensor, target_rot: torch.Tensor,
                     parents, apart: bool = True, reach=None):
-    """A model's Outputs after the exact post-pass (feet planted where the model says they are,
-    as the rig does; big corrections spread up to exact.SPREAD times wider, ``apart`` as with
-    options.exact, exact.meet_constraints), window by window, with float64 local rotation matrices
-    and root positions. With ``reach`` (the Inbetweener whose returned motion this is, where the
+    """A model's motion (``out``: its local_rotations, root_positions, contacts) after the exact
+    post-pass (feet planted where the model says they are, as the rig does; big corrections spread
+    up to exact.SPREAD times wider, ``apart`` as with options.exact, exact.meet_constraints), window
+    by window: the same three, the rotations as float64 matrices. With ``reach`` (the Inbetweener whose returned motion this is, where the
     targets are the network's reach), the planted feet keep their pins (footlock.without_pinned)
     and the pass is that rig's (Inbetweener.reach_options)."""
     planted = torch.where(masks.contact, w.contacts > 0.5, out.contacts > 0.5)
@@ -133,7 +134,8 @@ def exact_post_pass(out, w, masks: Masks, target_pos: torch.Tensor, target_rot: 
                                 apart=apart, **options)
         rots.append(q)
         roots.append(r)
-    return replace(out, local_rotations=quaternion_to_matrix(torch.stack(rots)), root_positions=torch.stack(roots))
+    return SimpleNamespace(local_rotations=quaternion_to_matrix(torch.stack(rots)), root_positions=torch.stack(roots),
+                           contacts=out.contacts)
 
 
 def slerp_fk(w, masks: Masks, parents) -> tuple[torch.Tensor, torch.Tensor]:
