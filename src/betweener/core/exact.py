@@ -745,23 +745,23 @@ def _plant_path(frames: np.ndarray, p0: np.ndarray, pt: np.ndarray, pm: np.ndarr
     shift to the next (least jerk: 10 s^3 - 15 s^4 + 6 s^5), before the first and after the last it
     holds, so the foot slides as far as its anchors lie apart, once, where holding it put and
     going to each moved constraint and back slid it there and back."""
+    hit = pm[np.ix_(frames, tips)]                                           # (n, tips)
+    if not hit.any():   # keyframes alone: the foot stays where the input has it
+        return np.zeros((len(frames), 3)), False
     at, shift = [], []
     foot = tips[0]
-    for f in frames:
-        tip = None if f in keys else next((j for j in tips if pm[f, j]), None)
-        if f in keys:
+    keyed = np.isin(frames, keys)
+    for f in frames[keyed | hit.any(1)]:
+        tip = None if f in keys else tips[int(np.argmax(pm[f, tips]))]
+        if tip is None:
             d = np.zeros(3)
         elif tip == foot:
             d = pt[f, foot] - p0[f, foot]
-        elif tip is not None:
+        else:
             away = pt[f, tip] - p0[f, foot]
             d = away * (1.0 - norm(p0[f, tip] - p0[f, foot]) / max(float(norm(away)), 1e-12))
-        else:
-            continue
         at.append(f)
         shift.append(d)
-    if not at:
-        return np.zeros((len(frames), 3)), False
     at, shift = np.asarray(at, dtype=np.float64), np.asarray(shift)
     i = np.clip(np.searchsorted(at, frames, side="right") - 1, 0, len(at) - 1)     # (n,) the anchor at or before
     j = np.minimum(i + 1, len(at) - 1)
