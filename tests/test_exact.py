@@ -372,23 +372,6 @@ def test_exact_option_through_the_request_path(model, walk_motion):
     np.testing.assert_allclose(back.global_transforms()[1], np.asarray(out["positions"]), atol=1e-9)
 
 
-def test_the_exact_option_starts_from_the_returned_motion(walk_motion):
-    # options.exact meets what the returned motion (the bundled network's reach) still misses, from
-    # that motion: it moves the motion about as far as the misses, and little elsewhere (a pass from
-    # the network's smoothed motion instead moved every joint 2.3 cm on average here, against 1.2)
-    from betweener.rig.inference import Inbetweener
-
-    model = Inbetweener.load(backend="torch")
-    sk = model.skeleton
-    req = _moved_request(walk_motion, sk)
-    returned = model(dict(req, options={"exact": False}))
-    exact = model(dict(req, options={"exact": True}))
-    miss, _ = _request_errors(returned, req, sk)
-    moved = np.linalg.norm(np.asarray(exact["positions"]) - np.asarray(returned["positions"]), axis=-1)   # (T, J)
-    assert miss > 0.02                                                        # there is something left to meet
-    assert moved.max() < 1.5 * miss and moved.mean() < 0.1 * miss, (moved.max(), moved.mean(), miss)
-
-
 def test_contradictory_targets_cost_only_their_least_error_and_hold_back_no_other(model, generated):
     """A hand and its elbow moved apart beyond the forearm's length: together they miss by the
     least any pose can (the excess, split between them); a head alone in its frame is still met."""

@@ -36,7 +36,6 @@ import json
 import math
 from dataclasses import replace
 from pathlib import Path
-from types import SimpleNamespace
 
 import torch
 from tqdm import tqdm
@@ -104,38 +103,32 @@ def product_motion(inbetweener, w, masks: Masks, target_pos: torch.Tensor, targe
 
 def with_exact_constraints(out, w, masks: Masks, target_pos: torch.Tensor, target_rot: torch.Tensor,
                            parents, apart: bool = True, reach=None) -> tuple[torch.Tensor, torch.Tensor]:
-    """exact_post_pass's motion: global positions (B, T, J, 3) and orientations (B, T, J, 3, 3)."""
-    out = exact_post_pass(out, w, masks, target_pos, target_rot, parents, apart, reach)
-    rot, pos = forward_kinematics(out.local_rotations, out.root_positions, w.offsets[:, None].double(), parents)
-    return pos, rot
-
-
-def exact_post_pass(out, w, masks: Masks, target_pos: torch.Tensor, target_rot: torch.Tensor,
-                    parents, apart: bool = True, reach=None):
-    """A model's motion (``out``: its local_rotations, root_positions, contacts) after the exact
-    post-pass (feet planted where the model says they are, as the rig does; big corrections spread
-    up to exact.SPREAD times wider, ``apart`` as with options.exact, exact.meet_constraints), window
-    by window: the same three, the rotations as float64 matrices. With ``reach`` (the Inbetweener whose returned motion this is, where the
-    targets are the network's reach), the planted feet keep their pins (footlock.without_pinned)
-    and the pass is that rig's (Inbetweener.reach_options)."""
+    """A model's Outputs after the exact post-pass (feet planted where the model says they are,
+    as the rig does; big corrections spread up to exact.SPREAD times wider, ``apart`` as with
+    options.exact, exact.meet_constraints), window by window: global positions (B, T, J, 3) and
+    orientations (B, T, J, 3, 3). With ``reach`` (the Inbetweener whose returned motion this is,
+    where the targets are the network's reach), the planted feet keep their pins
+    (footlock.without_pinned) and the pass is that rig's (Inbetweener.reach_options)."""
+    local_rotations, root_positions = out.local_rotations, out.root_positions
     planted = torch.where(masks.contact, w.contacts > 0.5, out.contacts > 0.5)
     sparse = masks.constrained()
     options = {}
     if reach is not None:
         sparse = replace(sparse, position=without_pinned(sparse.position, planted, reach.skeleton.feet, parents))
         options = reach.reach_options
-    local_q = matrix_to_quaternion(out.local_rotations.double())
+    local_q = matrix_to_quaternion(local_rotations.double())
     rots, roots = [], []
     for b in range(local_q.shape[0]):
         keys = masks.keyframes[b].nonzero()[:, 0].tolist()
-        q, r = meet_constraints(local_q[b], out.root_positions[b].double(), w.offsets[b].double(), parents,
+        q, r = meet_constraints(local_q[b], root_positions[b].double(), w.offsets[b].double(), parents,
                                 target_pos[b].double(), sparse.position[b], target_rot[b].double(),
                                 sparse.rotation[b], keyframes=keys, planted=planted[b], spread=SPREAD,
                                 apart=apart, **options)
         rots.append(q)
         roots.append(r)
-    return SimpleNamespace(local_rotations=quaternion_to_matrix(torch.stack(rots)), root_positions=torch.stack(roots),
-                           contacts=out.contacts)
+    rot, pos = forward_kinematics(quaternion_to_matrix(torch.stack(rots)), torch.stack(roots),
+                                  w.offsets[:, None].double(), parents)
+    return pos, rot
 
 
 def slerp_fk(w, masks: Masks, parents) -> tuple[torch.Tensor, torch.Tensor]:
@@ -263,12 +256,8 @@ def _predictions(models: dict, inbetweeners: dict, sk, w, masks: Masks, target_p
                 reached_pos = torch.where(sparse.position[..., None], kept_reach(pos.to(target_pos), target_pos),
                                           target_pos)
                 reached_rot = torch.where(sparse.rotation[..., None, None], rot.to(target_rot), target_rot)
-                # with options.exact, the pass that meets every constraint starts from this motion
-                smooth_out = exact_post_pass(smooth_out, w, masks, reached_pos, reached_rot, parents, apart=False,
-                                             reach=inbetweener)
-                rot, pos = forward_kinematics(smooth_out.local_rotations, smooth_out.root_positions,
-                                              w.offsets[:, None].double(), parents)
-                predictions[m_name] = (pos, rot)
+                predictions[m_name] = with_exact_constraints(smooth_out, w, masks, reached_pos, reached_rot, parents,
+                                                             apart=False, reach=inbetweener)
             if with_exact:
                 predictions[f"{m_name} + exact"] = with_exact_constraints(smooth_out, w, masks, target_pos, target_rot,
                                                                           parents)

@@ -215,13 +215,12 @@ class Inbetweener:
         has there, its pinned ones its own (post_pass_rows), and the exact
         post-pass meets that whole rotation, with or without ``options.exact``.
 
-        The post-pass meets each constrained entry where the network's raw motion
-        has it: the same smoothed response around it (response.py), the network's
-        own reach at it (docs/model.md, "Without options.exact"), except where the
-        network came within exact.NEAR of a position, which is met
-        (exact.kept_reach), and on a planted foot, which keeps footlock's pin
-        (_unplanted). With ``options.exact`` a second pass then meets every
-        constraint exactly, from that motion.
+        With ``options.exact`` the post-pass meets every constraint. Without it, it
+        meets each constrained entry where the network's raw motion has it: the
+        same smoothed response around it (response.py), the network's own reach
+        at it (docs/model.md, "Without options.exact"), except where the network
+        came within exact.NEAR of a position, which is met (exact.kept_reach), and
+        on a planted foot, which keeps footlock's pin (_unplanted).
 
         A request with a base motion is answered by the editing model.
         """
@@ -244,32 +243,27 @@ class Inbetweener:
         pinned = r.pinned()
         r = r.without_pins()  # the network sees the rest of the request only
         sparse = r.masks.constrained()
-        reach = None
-        if not r.post_pass_after and r.base_motion is None and bool((sparse.position | sparse.rotation).any()):
-            # the motion keeps the network's reach: each constrained entry where the network's own
-            # motion has it, met there by the post-pass on the smoothed response
+        post = r
+        if (not r.exact and not r.post_pass_after and r.base_motion is None
+                and bool((sparse.position | sparse.rotation).any())):
+            # without options.exact the motion keeps the network's reach: each constrained entry where
+            # the network's own motion has it, met there by the post-pass on the smoothed response
             raw_q, raw_root, _ = self._blended(r, smooth=False, reuse=True)
-            reach = _reached(r, raw_q, raw_root, sk)
-        local_q, root, contacts = self._blended(r, smooth=r.exact or reach is not None or r.post_pass_after,
-                                                reuse=reach is not None)
-        planted = torch.where(r.given_contacts[0], r.contacts[0] > 0.5, contacts > 0.5)
-        # a frame's corrections stay within the smallest area of influence of its entries
-        limits = r.radius[0, :, :, :2].amin((1, 2))                                     # (T,)
-
-        def post_pass(post: RequestArrays, q: torch.Tensor, x: torch.Tensor, **options) -> tuple[torch.Tensor, ...]:
-            position, rotations, rotation = post_pass_rows(post, pinned, q, sk.parents)
-            return meet_constraints(q, x, torch.as_tensor(sk.offsets, dtype=torch.float64), sk.parents,
-                                    post.positions[0], position, rotations, rotation, keyframes=r.keyframe_frames,
-                                    planted=planted, limits=limits, spread=SPREAD, **options)
-
-        if reach is not None:  # the network's reach, by exact.py's post-pass
-            local_q, root = post_pass(_unplanted(reach, planted, sk), local_q, root, **self.reach_options)
-        if r.exact or (r.pins and reach is None):
-            # with options.exact, what the reach still misses, met exactly: its corrections are the
-            # smaller for it (500 validation windows: OOD jerk 6.67x -> 5.18x the motion's own, at 5%
-            # 1.34x -> 1.22x; docs/model.md, "Exact after the reach")
-            local_q, root = post_pass(r, local_q, root, apart=bool(r.exact))
-            if r.exact and self.lock_feet and r.given_contacts.any():  # the post-pass's plant rows are soft; marks are hard
+            post = _reached(r, raw_q, raw_root, sk)
+        local_q, root, contacts = self._blended(r, smooth=post.exact or r.post_pass_after, reuse=post is not r)
+        if post.exact or r.pins:  # meet the constraints (or the network's reach) by the post-pass of exact.py
+            planted = torch.where(r.given_contacts[0], r.contacts[0] > 0.5, contacts > 0.5)
+            if post is not r:
+                post = _unplanted(post, planted, sk)
+            position, rotations, rotation = post_pass_rows(post, pinned, local_q, sk.parents)
+            # a frame's corrections stay within the smallest area of influence of its entries
+            limits = r.radius[0, :, :, :2].amin((1, 2))                                 # (T,)
+            local_q, root = meet_constraints(local_q, root, torch.as_tensor(sk.offsets, dtype=torch.float64),
+                                             sk.parents, post.positions[0], position, rotations, rotation,
+                                             keyframes=r.keyframe_frames, planted=planted, limits=limits,
+                                             spread=SPREAD, apart=bool(r.exact),
+                                             **(self.reach_options if post is not r else {}))
+            if post.exact and self.lock_feet and r.given_contacts.any():  # the post-pass's plant rows are soft; marks are hard
                 marks = torch.where(r.given_contacts[0], r.contacts[0], torch.zeros_like(contacts))
                 local_q, root = self._hold_feet(r, r.masks, local_q, root, marks)
         contacts_out = contacts[:, list(sk.feet)].numpy() if sk.feet else None
