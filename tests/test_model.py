@@ -218,6 +218,19 @@ def test_train_resume_and_release(tmp_path, sample_cache_with_validation):
         assert len(release.with_suffix(".log.csv").read_text().splitlines()) == 4
 
 
+def test_resuming_a_checkpoint_behind_its_run_says_so_and_keeps_one_row_per_step(tmp_path, capsys,
+                                                                                   sample_cache_with_validation):
+    cfg = _tiny_config(tmp_path, sample_cache_with_validation)
+    assert main(["train", "--config", str(cfg), "--keep-steps", "--quiet"]) == 0      # steps 3 and 6
+    run = tmp_path / "run"
+    capsys.readouterr()
+    assert main(["train", "--resume", str(run / "steps" / "step_3.pt"), "--out", str(run), "--quiet"]) == 0
+    said = capsys.readouterr()
+    assert "is at step 6, ahead of" in said.out + said.err
+    steps = [line.split(",")[0] for line in (run / "log.csv").read_text().splitlines()[1:]]
+    assert steps == ["3", "6"]                                                        # replayed, not repeated
+
+
 def test_resumed_training_matches_an_uninterrupted_run(tmp_path, sample_cache_with_validation):
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()

@@ -17,6 +17,7 @@ the training data's neutral pose (data.neutral_pose), where new shots start.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import os
@@ -283,6 +284,7 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
     started = time.perf_counter()
     bar = tqdm(total=end, initial=run.step, desc="train", unit="step", disable=not progress or rank != 0)
     if resume and rank == 0:
+        _warn_of_a_replay(out / "last.pt", Path(resume), run.step)
         _continue_log(out / "log.csv", Path(resume), run.step)
     last = {}
     loss_sum, loss_steps = 0.0, 0  # the mean training loss since the last validation
@@ -417,23 +419,51 @@ def selection_score(cfg: TrainConfig, metrics: dict) -> float:
     return metrics["val_l2p"] + cfg.select_ood_weight * metrics["val_ood_constraint_l2p"]
 
 
+def _warn_of_a_replay(last: Path, resume: Path, step: int) -> None:
+    """Say so when the run folder's own last checkpoint is ahead of the one resumed: training is
+    deterministic (data order and RNG are in the checkpoint), so those steps would only be redone."""
+    if not last.exists() or last.resolve() == resume.resolve():
+        return
+    ahead = int(load_checkpoint(last).get("step", 0))
+    if ahead > step:
+        tqdm.write(f"note: {last} is at step {ahead:,}, ahead of {resume} (step {step:,}): steps {step:,}-{ahead:,} "
+                   f"will be trained again exactly as before; '--resume {last}' goes on from step {ahead:,}")
+
+
 def _continue_log(log_path: Path, resume: Path, step: int) -> None:
     """Start a fresh run folder's log with the history of the resumed checkpoint (the log beside a
-    released file, or its own run's), so that a release never replaces a long log by a short one."""
+    released file, or its own run's), so that a release never replaces a long log by a short one.
+    A run folder's own log drops the rows after ``step`` (training writes them again) and keeps
+    one row per step (the last: older replays wrote some twice)."""
     if log_path.exists():
+        header, rows = _log_rows(log_path)
+        kept = {int(float(r["step"])): r for r in rows}
+        kept = [kept[k] for k in sorted(kept) if k <= step]
+        if len(kept) < len(rows):
+            _write_rows(log_path, header, kept)
         return
     for source in (resume.with_suffix(".log.csv"), resume.parent / "log.csv"):
         if source.exists() and source.resolve() != log_path.resolve():
-            with open(source, newline="") as f:
-                reader = csv.DictReader(f)
-                rows = [r for r in reader if r.get("step") and int(float(r["step"])) <= step]
-                header = reader.fieldnames or []
+            header, rows = _log_rows(source)
             log_path.parent.mkdir(parents=True, exist_ok=True)
-            with open(log_path, "w", newline="") as f:
-                writer = csv.DictWriter(f, fieldnames=header, restval="")
-                writer.writeheader()
-                writer.writerows(rows)
+            _write_rows(log_path, header, [r for r in rows if int(float(r["step"])) <= step])
             return
+
+
+def _log_rows(path: Path) -> tuple[list[str], list[dict]]:
+    """A training log's header and its rows (those with a step)."""
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        rows = [r for r in reader if r.get("step")]
+        return list(reader.fieldnames or []), rows
+
+
+def _write_rows(path: Path, header: list[str], rows: list[dict]) -> None:
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=header, restval="")
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write(path, text.getvalue())
 
 
 def _append_csv(path: Path, row: dict) -> None:
