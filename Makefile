@@ -16,9 +16,10 @@ bench: install
 	.venv/bin/python benchmarks/sampler.py --cache data/bn2
 
 # docs/results.md's tables, reports/eval-test.json and docs/figures/: every method on the same 1000 test windows
-# (and 1000 more in each long-window bucket)
+# (and LONG_WINDOWS more in each long-window bucket: at 1000 they take about 3 h on two cores)
+LONG_WINDOWS ?= 1000
 results: install
-	.venv/bin/betweener eval --data data/bn2 --split test --windows 1000 --long-windows 1000 --seed 0 --exact \
+	.venv/bin/betweener eval --data data/bn2 --split test --windows 1000 --long-windows $(LONG_WINDOWS) --seed 0 --exact \
 	  --checkpoint models/skel-betweener-bn2.pt \
 	  $$([ -f models/skel-betweener-v2-bn2.pt ] && echo --checkpoint models/skel-betweener-v2-bn2.pt) \
 	  $$([ -f models/twostage-bn2.pt ] && echo --checkpoint models/twostage-bn2.pt) \
