@@ -6,7 +6,8 @@ window, as a drag does, and regenerates the shot: the touched window runs,
 the others are reused. The long shot (240 frames) has its two keyframes
 only, and the drag is in its middle: one window, made coarse to fine
 (longshot.py), of which the drag reruns one segment. Measured for the fast backend and for eager torch,
-then end to end through ``betweener serve``'s WebSocket on loopback.
+then end to end through ``betweener serve``'s WebSocket on loopback; each figure starts from an empty
+cache of passes (Inbetweener.forget_passes), so none is answered from another figure's drag.
 """
 
 from __future__ import annotations
