@@ -242,19 +242,12 @@ def test_a_channel_constraint_takes_no_extra_pass(checkpoint, motion, monkeypatc
     calls = []
     generate = rig._generate
     monkeypatch.setattr(rig, "_generate", lambda *a: calls.append(1) or generate(*a))
-
-    def answer(req):  # the motion and its passes
-        before = len(calls)
-        return rig(req), len(calls) - before
-
-    whole, passes = answer(req)
+    whole = rig(req)
     req["constraints"][0]["space"] = "local"
-    local, local_passes = answer(req)
-    assert local["rotations"] == whole["rotations"] and local_passes == passes
+    assert rig(req)["rotations"] == whole["rotations"]
     req["constraints"][0]["channels"] = [2]
-    channel, channel_passes = answer(req)
-    assert channel["rotations"] != whole["rotations"]
-    assert channel_passes <= passes
+    assert rig(req)["rotations"] != whole["rotations"]
+    assert len(calls) == 3
 
 
 @pytest.mark.parametrize("channels, message", [
