@@ -22,7 +22,7 @@ from betweener.core.footlock import contact_spans
 from betweener.core.rotations import quaternion_to_matrix
 from betweener.data.cache import MotionCache
 from betweener.evaluation.evaluate import PROTOCOL_SEEDS, _predictions, fixed_windows
-from betweener.evaluation.metrics import foot_skating
+from betweener.evaluation.metrics import foot_skating, jerk_norms, mean_jerk
 from betweener.evaluation.protocols import protocol, sample_eval_constraints
 from betweener.rig.inference import Inbetweener
 
@@ -78,9 +78,8 @@ def main() -> None:
                     skating[c] += 100 * float(step.double().norm(dim=-1).sum())
                     spans[c] += 1
         truth_skating += foot_skating(w.positions, w.contacts, sk.feet)[0]
-        p, t = pos.double(), w.positions.double()
-        jerk = 100 * (p[:, 3:] - 3 * p[:, 2:-1] + 3 * p[:, 1:-2] - p[:, :-3]).norm(dim=-1)          # (B, T-3, J)
-        truth_jerk += float((100 * (t[:, 3:] - 3 * t[:, 2:-1] + 3 * t[:, 1:-2] - t[:, :-3]).norm(dim=-1)).sum())
+        jerk = jerk_norms(pos)                                                                 # (B, T-3, J)
+        truth_jerk += mean_jerk(w.positions)[0]
         constrained = (sparse.position | sparse.rotation).any(-1).double()[:, None]           # (B, 1, T)
         close = torch.nn.functional.max_pool1d(constrained, 2 * NEAR_FRAMES + 1, 1, NEAR_FRAMES)[:, 0] > 0
         close = close[:, 1:-2]                                   # (B, T-3) the frame at the stencil's middle

@@ -131,10 +131,15 @@ def foot_skating(positions: torch.Tensor, contacts: torch.Tensor, feet) -> tuple
     return masked_sum(speed, planted)
 
 
-def mean_jerk(positions: torch.Tensor) -> tuple[float, int]:
-    """Summed norm (cm/frame^3) of the third differences of positions (B, T, J, 3) over frames, and the count."""
+def jerk_norms(positions: torch.Tensor) -> torch.Tensor:
+    """(B, T-3, J) norms (cm/frame^3, float64) of the third differences of positions (B, T, J, 3) over frames."""
     p = positions.double()
-    jerk = 100.0 * (p[:, 3:] - 3 * p[:, 2:-1] + 3 * p[:, 1:-2] - p[:, :-3]).norm(dim=-1)     # (B, T-3, J)
+    return 100.0 * (p[:, 3:] - 3 * p[:, 2:-1] + 3 * p[:, 1:-2] - p[:, :-3]).norm(dim=-1)
+
+
+def mean_jerk(positions: torch.Tensor) -> tuple[float, int]:
+    """Summed jerk_norms of positions (B, T, J, 3), and their count."""
+    jerk = jerk_norms(positions)
     return float(jerk.sum()), jerk.numel()
 
 
