@@ -69,8 +69,8 @@ whole window, not one per frame.
   and holding before the first and after the last: a foot put down
   elsewhere stays put there, and a plant that holds a keyframe slides once
   to its moved constraint instead of there and back (on 500 validation
-  windows, OOD, + exact: foot skating 5.48x -> 5.03x the motion's own, jerk
-  6.93x -> 6.67x; at 5% 1.28x -> 1.25x and 1.36x -> 1.34x).
+  windows, OOD, + exact: foot skating 5.48x -> 4.84x the motion's own, jerk
+  6.93x -> 6.69x; at 5% 1.28x -> 1.25x and 1.36x -> 1.35x).
 - Last, each rotation constraint is set exactly by the joint's own local
   rotation (what Gauss-Newton left is rounding).
 
@@ -741,7 +741,7 @@ def _plant_path(frames: np.ndarray, p0: np.ndarray, pt: np.ndarray, pm: np.ndarr
     The plant passes its anchors in frame order: a keyframe's foot where it is, a foot constraint's
     target, and for a toe constraint the least shift that puts the toe's target one toe bone from
     the foot (the foot turns for the rest; shifted as far as the toe, validation OOD + exact foot
-    skating was 5.03x the motion's own, against 4.82x). Between two anchors it eases from one
+    skating was 5.03x the motion's own, against 4.84x). Between two anchors it eases from one
     shift to the next (least jerk: 10 s^3 - 15 s^4 + 6 s^5), before the first and after the last it
     holds, so the foot slides as far as its anchors lie apart, once, where holding it put and
     going to each moved constraint and back slid it there and back."""
@@ -751,9 +751,10 @@ def _plant_path(frames: np.ndarray, p0: np.ndarray, pt: np.ndarray, pm: np.ndarr
     at, shift = [], []
     foot = tips[0]
     keyed = np.isin(frames, keys)
-    for f in frames[keyed | hit.any(1)]:
-        tip = None if f in keys else tips[int(np.argmax(pm[f, tips]))]
-        if tip is None:
+    anchored = keyed | hit.any(1)
+    for f, key in zip(frames[anchored], keyed[anchored]):
+        tip = tips[int(np.argmax(pm[f, tips]))]
+        if key:
             d = np.zeros(3)
         elif tip == foot:
             d = pt[f, foot] - p0[f, foot]
