@@ -139,3 +139,25 @@ def test_without_pinned_drops_a_planted_foot_and_what_is_below_it_only():
     dropped[0, 1:3, 3:5] = True
     assert torch.equal(out, position & ~dropped)
     assert torch.equal(position, torch.ones_like(position))                     # the input is left alone
+
+
+def test_a_span_holding_two_keyframes_far_apart_steps_between_them_instead_of_jumping_into_the_last():
+    # the network calls the foot planted throughout while the body walks 46 cm: the keyframes' feet
+    # lie far apart, so the foot must step between them somewhere
+    local, root = _walk()
+    t = local.shape[1]
+    root[0, :, 0] = 0.02 * torch.arange(t, dtype=torch.float64)
+    contacts = torch.full((1, t, 6), 0.9, dtype=torch.float64)
+    masks = keyframe_masks(1, t, 6, keyframes=(0, t - 1))
+    out, lowered = lock_feet(local, root, OFFSETS[None], PARENTS, [FOOT], contacts, masks)
+    _, before = forward_kinematics(local, root, OFFSETS[None, None], PARENTS)
+    _, after = forward_kinematics(out, lowered, OFFSETS[None, None], PARENTS)
+    foot, own = after[0, :, FOOT], before[0, :, FOOT]
+    assert torch.equal(foot[[0, -1]], own[[0, -1]])                          # the keyframes as given
+    steps, own_steps = (foot[1:] - foot[:-1]).norm(dim=-1), (own[1:] - own[:-1]).norm(dim=-1)
+    # pinned to the first keyframe's foot throughout, it jumped 45 cm into the last one (11x the network's step)
+    assert steps.max() < 2.5 * own_steps.max()
+    # and it is planted near each keyframe: nearer the keyframe's foot than the network had it
+    early, late = slice(1, 4), slice(t - 4, t - 1)
+    assert ((foot[early] - own[0]).norm(dim=-1) < 0.5 * (own[early] - own[0]).norm(dim=-1)).all()
+    assert ((foot[late] - own[-1]).norm(dim=-1) < 0.5 * (own[late] - own[-1]).norm(dim=-1)).all()

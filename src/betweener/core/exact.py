@@ -104,6 +104,7 @@ import numpy as np
 import torch
 from threadpoolctl import ThreadpoolController
 
+from betweener.core.footlock import least_jerk_ease
 from betweener.core.kinematics_np import (
     EYE,
     ancestry,
@@ -768,7 +769,7 @@ def _plant_path(frames: np.ndarray, p0: np.ndarray, pt: np.ndarray, pm: np.ndarr
     j = np.minimum(i + 1, len(at) - 1)
     s = np.clip((frames - at[i]) / np.maximum(at[j] - at[i], 1.0), 0.0, 1.0)
     s = np.where(frames < at[0], 0.0, s)
-    ease = (s ** 3 * (10 - 15 * s + 6 * s ** 2))[:, None]
+    ease = least_jerk_ease(s)[:, None]
     return shift[i] + ease * (shift[j] - shift[i]), bool(np.abs(shift).max() > 0)
 
 

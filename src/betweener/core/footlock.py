@@ -18,6 +18,9 @@ millimetre of the network's hip jitter along a nearly straight leg
 Where a span's pin lies:
 - a span that holds a keyframe frame is pinned where the keyframe puts the
   foot (keyframes are kept exactly, and the pin must not pull against them);
+  one that holds two keyframes eases from the one's foot to the other's, or,
+  where they lie more than ``SPLIT`` apart, steps between them where the
+  network's own foot does (``_keyed_path``);
 - else a span that holds a position constraint on the foot is pinned there;
 - otherwise at the contact-weighted mean of the network's own foot
   positions over the span: its best estimate of where the foot is.
@@ -50,6 +53,12 @@ from betweener.core import kinematics_np as kn
 BLEND = 3          # frames over which a pin fades in before a span and out after it
 MIN_SPAN = 2       # a single planted frame is not pinned: nothing can slide within it
 THRESHOLD = 0.5    # contact probability from which a frame counts as planted
+# two keyframes in one span whose feet lie farther apart than SPLIT (m) are two plants with a step
+# between them (within one true contact span of the validation split the feet of its first and last
+# frames lay at most 7.9 cm apart, 2.9 cm at the 99th percentile)
+SPLIT = 0.1
+STEP = (0.2, 0.8)  # the shares of the way between their feet where the network's foot has left, has landed
+MIN_STEP = 4       # frames: the least a step between two such plants takes
 
 
 def contact_spans(planted) -> list[tuple[int, int]]:
@@ -280,6 +289,55 @@ def _root_drop(gpos: np.ndarray, pins: dict, legs: dict, offsets: np.ndarray, ke
     return np.where(keyframes, 0.0, spread)
 
 
+def least_jerk_ease(s: np.ndarray) -> np.ndarray:
+    """(...,) shares s in [0, 1] -> 10 s^3 - 15 s^4 + 6 s^5: the least-jerk way from 0 to 1, at rest at both ends."""
+    return s ** 3 * (10 - 15 * s + 6 * s ** 2)
+
+
+def _step_frames(foot: np.ndarray, a: int, b: int, pa: np.ndarray, pb: np.ndarray) -> tuple[int, int]:
+    """Where a foot held at ``pa`` on frame a and at ``pb`` on frame b leaves the one and lands on the
+    other (a <= left < landed <= b): by how far along pa -> pb the network's own foot (T, 3) is
+    (below STEP[0] still on pa, above STEP[1] already on pb), at least MIN_STEP frames apart."""
+    d = pb - pa
+    s = (foot[a:b + 1] - pa) @ d / max(float(d @ d), 1e-12)                       # (b - a + 1,)
+    left, landed = a, b
+    while left + 1 < b and s[left + 1 - a] < STEP[0]:
+        left += 1
+    while landed - 1 > a and s[landed - 1 - a] > STEP[1]:
+        landed -= 1
+    if landed - left < MIN_STEP:  # the network's foot jumps, or goes back: a step of MIN_STEP frames about it
+        middle = (left + landed) // 2
+        left = max(a, min(middle - MIN_STEP // 2, b - MIN_STEP))
+        landed = min(b, left + MIN_STEP)
+    return left, landed
+
+
+def _keyed_path(foot: np.ndarray, anchors: np.ndarray, keys: np.ndarray, first: int, last: int) -> np.ndarray:
+    """(last - first + 1, 3): where a span holding the keyframes ``keys`` (ascending frames) pins its
+    foot (T, 3), frame by frame. Before the first keyframe and after the last the pin is that
+    keyframe's foot (``anchors`` (T, 3)). Between two keyframes whose feet lie within SPLIT the pin
+    eases from one to the other (least jerk). Farther apart, the foot must have stepped between
+    them, whatever the contacts say: it holds on the first up to where the network's own foot
+    leaves, then follows the network's foot, shifted by an offset that eases from the one pin's to
+    the other's, and holds on the second from where the network's foot lands (``_step_frames``).
+    Pinned to the first keyframe's foot throughout, it jumped to the last keyframe's on its frame."""
+    path = np.repeat(anchors[keys[0]][None], last - first + 1, axis=0)
+    path[keys[-1] - first:] = anchors[keys[-1]]
+    for a, b in zip(keys[:-1].tolist(), keys[1:].tolist()):
+        pa, pb = anchors[a], anchors[b]
+        if kn.norm(pb - pa) <= SPLIT:
+            u = least_jerk_ease((np.arange(a, b + 1) - a) / max(b - a, 1))[:, None]
+            path[a - first:b - first + 1] = pa + u * (pb - pa)
+            continue
+        left, landed = _step_frames(foot, a, b, pa, pb)
+        path[a - first:left - first + 1] = pa
+        path[landed - first:b - first + 1] = pb
+        u = least_jerk_ease((np.arange(left + 1, landed) - left) / (landed - left))[:, None]
+        shift = (1 - u) * (pa - foot[left]) + u * (pb - foot[landed])
+        path[left + 1 - first:landed - first] = foot[left + 1:landed] + shift
+    return path
+
+
 def _pins(foot: np.ndarray, anchors: np.ndarray, weight: np.ndarray, planted: np.ndarray,
           marked: np.ndarray, keyframes: np.ndarray, placed: np.ndarray | None,
           blend: int) -> tuple[np.ndarray, np.ndarray]:
@@ -294,19 +352,21 @@ def _pins(foot: np.ndarray, anchors: np.ndarray, weight: np.ndarray, planted: np
     for first, last in contact_spans(planted & marked) + contact_spans(planted & ~marked):
         if last - first + 1 < MIN_SPAN:
             continue
-        keys = np.flatnonzero(keyframes[first:last + 1])
+        keys = first + np.flatnonzero(keyframes[first:last + 1])
         given = np.flatnonzero(placed[first:last + 1]) if placed is not None else keys[:0]
         if len(keys):
-            pin = anchors[first + keys[0]]
-        elif len(given):
-            pin = anchors[first + given[0]]
+            path = _keyed_path(foot, anchors, keys, first, last)
         else:
-            w = np.maximum(weight[first:last + 1, None], 1e-3)
-            pin = (foot[first:last + 1] * w).sum(0) / w.sum()
+            if len(given):
+                pin = anchors[first + given[0]]
+            else:
+                w = np.maximum(weight[first:last + 1, None], 1e-3)
+                pin = (foot[first:last + 1] * w).sum(0) / w.sum()
+            path = np.repeat(pin[None], last - first + 1, axis=0)
         frames = np.arange(max(0, first - blend), min(t, last + blend + 1))
         gap = np.maximum(np.maximum(first - frames, frames - last), 0)  # 0 inside
         ramp = 0.5 * (1 + np.cos(np.pi * gap / (blend + 1)))
         take = ramp > amount[frames]  # where two spans' ramps overlap, the nearer pin holds
-        targets[frames[take]] = pin
+        targets[frames[take]] = path[np.clip(frames[take] - first, 0, last - first)]
         amount[frames[take]] = ramp[take]
     return targets, amount
