@@ -161,3 +161,22 @@ def test_a_span_holding_two_keyframes_far_apart_steps_between_them_instead_of_ju
     early, late = slice(1, 4), slice(t - 4, t - 1)
     assert ((foot[early] - own[0]).norm(dim=-1) < 0.5 * (own[early] - own[0]).norm(dim=-1)).all()
     assert ((foot[late] - own[-1]).norm(dim=-1) < 0.5 * (own[late] - own[-1]).norm(dim=-1)).all()
+
+
+def test_between_two_spans_nearer_than_their_blends_the_foot_steps_from_one_pin_to_the_other():
+    local, root = _walk()
+    t = local.shape[1]
+    root[0, :, 0] = 0.02 * torch.arange(t, dtype=torch.float64)
+    contacts = torch.zeros(1, t, 6, dtype=torch.float64)
+    contacts[0, 2:7, FOOT] = contacts[0, 10:21, FOOT] = 0.9                 # three frames apart
+    masks = keyframe_masks(1, t, 6, keyframes=(0, t - 1))
+    out, lowered = lock_feet(local, root, OFFSETS[None], PARENTS, [FOOT], contacts, masks)
+    _, before = forward_kinematics(local, root, OFFSETS[None, None], PARENTS)
+    _, after = forward_kinematics(out, lowered, OFFSETS[None, None], PARENTS)
+    foot, own = after[0, :, FOOT], before[0, :, FOOT]
+    steps, own_steps = (foot[1:] - foot[:-1]).norm(dim=-1), (own[1:] - own[:-1]).norm(dim=-1)
+    # where their blends met, the nearer pin held: the foot jumped from one to the other in one
+    # frame (25 cm, 6.3x the network's largest step); now it takes four (11 cm at most)
+    assert steps[6:10].max() < 3 * own_steps.max()
+    for span in (slice(2, 5), slice(12, 19)):                              # still held inside each span
+        assert (foot[span] - foot[span].mean(0)).norm(dim=-1).max() < 0.25 * (own[span] - own[span].mean(0)).norm(dim=-1).max()

@@ -25,6 +25,13 @@ Where a span's pin lies:
 - otherwise at the contact-weighted mean of the network's own foot
   positions over the span: its best estimate of where the foot is.
 
+Between two spans nearer than their blends, the foot steps from the one's
+pin to the other's over ``MIN_STEP`` frames or more, following the network's
+own foot (``_step``): the pin nearer each frame held it, so the foot jumped
+the pins' distance in one frame. With the two keyframes' step above, windows
+whose largest foot step exceeds the mocap's by 10 cm or more went from 12 to
+1 of 500 (validation, 5%; OOD 24 -> 14; ``benchmarks/foot_pops.py``).
+
 User contact marks (``contact`` constraints) are planted frames whatever the
 network says (a mark of "not planted" breaks a span there), and a run of
 marked frames is a span of its own, pinned apart from any contact the
@@ -43,6 +50,7 @@ drag step of the rig.
 
 from __future__ import annotations
 
+import itertools
 from typing import Sequence
 
 import numpy as np
@@ -58,7 +66,7 @@ THRESHOLD = 0.5    # contact probability from which a frame counts as planted
 # frames lay at most 7.9 cm apart, 2.9 cm at the 99th percentile)
 SPLIT = 0.1
 STEP = (0.2, 0.8)  # the shares of the way between their feet where the network's foot has left, has landed
-MIN_STEP = 4       # frames: the least a step between two such plants takes
+MIN_STEP = 4       # frames: the least a step between two holds takes
 
 
 def contact_spans(planted) -> list[tuple[int, int]]:
@@ -338,35 +346,74 @@ def _keyed_path(foot: np.ndarray, anchors: np.ndarray, keys: np.ndarray, first: 
     return path
 
 
+def _holds(foot: np.ndarray, anchors: np.ndarray, weight: np.ndarray, planted: np.ndarray, marked: np.ndarray,
+           keyframes: np.ndarray, placed: np.ndarray | None) -> list[tuple[int, int, np.ndarray, bool]]:
+    """[(first, last, path (last - first + 1, 3), marked)] in frame order: the runs of frames on
+    which a foot (T, 3) is held, where, frame by frame (module docstring), and whether the user
+    marked them."""
+    holds = []
+    for spans, mark in ((contact_spans(planted & marked), True), (contact_spans(planted & ~marked), False)):
+        for first, last in spans:
+            if last - first + 1 < MIN_SPAN:
+                continue
+            keys = first + np.flatnonzero(keyframes[first:last + 1])
+            given = first + np.flatnonzero(placed[first:last + 1]) if placed is not None else keys[:0]
+            if len(keys):
+                path = _keyed_path(foot, anchors, keys, first, last)
+            else:
+                if len(given):
+                    pin = anchors[given[0]]
+                else:
+                    w = np.maximum(weight[first:last + 1, None], 1e-3)
+                    pin = (foot[first:last + 1] * w).sum(0) / w.sum()
+                path = np.repeat(pin[None], last - first + 1, axis=0)
+            holds.append((first, last, path, mark))
+    return sorted(holds, key=lambda h: h[0])
+
+
 def _pins(foot: np.ndarray, anchors: np.ndarray, weight: np.ndarray, planted: np.ndarray,
           marked: np.ndarray, keyframes: np.ndarray, placed: np.ndarray | None,
           blend: int) -> tuple[np.ndarray, np.ndarray]:
     """Per frame, where the foot (T, 3) is pinned (T, 3) and how much (T,) in [0, 1]:
-    1 inside a span, a cosine ramp to 0 over ``blend`` frames outside it. ``anchors`` (T, 3)
-    are the foot's given positions on keyframes and on ``placed`` (T,) frames. Marked (T,)
+    1 on a hold (``_holds``), a cosine ramp to 0 over ``blend`` frames outside it. ``anchors``
+    (T, 3) are the foot's given positions on keyframes and on ``placed`` (T,) frames. Marked (T,)
     frames and the other planted ones make separate spans: a run the user marked is pinned on
-    its own, not merged with the network's contact next to it."""
+    its own, not merged with the network's contact next to it. Between two holds nearer than
+    their ramps reach, the foot steps from the one to the other (``_step``)."""
     t = foot.shape[0]
     targets = foot.copy()
     amount = np.zeros(t)
-    for first, last in contact_spans(planted & marked) + contact_spans(planted & ~marked):
-        if last - first + 1 < MIN_SPAN:
-            continue
-        keys = first + np.flatnonzero(keyframes[first:last + 1])
-        given = np.flatnonzero(placed[first:last + 1]) if placed is not None else keys[:0]
-        if len(keys):
-            path = _keyed_path(foot, anchors, keys, first, last)
-        else:
-            if len(given):
-                pin = anchors[first + given[0]]
-            else:
-                w = np.maximum(weight[first:last + 1, None], 1e-3)
-                pin = (foot[first:last + 1] * w).sum(0) / w.sum()
-            path = np.repeat(pin[None], last - first + 1, axis=0)
+    holds = _holds(foot, anchors, weight, planted, marked, keyframes, placed)
+    for first, last, path, _ in holds:
         frames = np.arange(max(0, first - blend), min(t, last + blend + 1))
         gap = np.maximum(np.maximum(first - frames, frames - last), 0)  # 0 inside
         ramp = 0.5 * (1 + np.cos(np.pi * gap / (blend + 1)))
-        take = ramp > amount[frames]  # where two spans' ramps overlap, the nearer pin holds
+        take = ramp > amount[frames]
         targets[frames[take]] = path[np.clip(frames[take] - first, 0, last - first)]
         amount[frames[take]] = ramp[take]
+    for before, after in itertools.pairwise(holds):
+        if after[0] - before[1] <= 2 * blend + 1:  # their ramps overlap: where they met, the pin jumped
+            _step(foot, targets, amount, before, after)
     return targets, amount
+
+
+def _step(foot: np.ndarray, targets: np.ndarray, amount: np.ndarray, before: tuple, after: tuple) -> None:
+    """The foot (T, 3) steps from the hold ``before`` to ``after`` (``_holds``' tuples), MIN_STEP
+    frames or more (taken from the ends of holds the user did not mark): it follows the network's
+    own foot, shifted by an offset that eases (least jerk) from the one pin's to the other's, so it
+    leaves the one and lands on the other where the network's foot does. ``targets`` (T, 3) and
+    ``amount`` (T,) change in place."""
+    (first, left, path0, m0), (landed, last, path1, m1) = before, after
+    while landed - left < MIN_STEP:
+        moved = False
+        if not m0 and left > first:
+            left, moved = left - 1, True
+        if landed - left < MIN_STEP and not m1 and landed < last:
+            landed, moved = landed + 1, True
+        if not moved:
+            break
+    p0, p1 = path0[left - first], path1[landed - after[0]]
+    frames = np.arange(left, landed + 1)
+    u = least_jerk_ease((frames - left) / max(landed - left, 1))[:, None]
+    targets[frames] = foot[frames] + (1 - u) * (p0 - foot[left]) + u * (p1 - foot[landed])
+    amount[frames] = 1.0
