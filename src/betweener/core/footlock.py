@@ -326,8 +326,8 @@ def _keyed_path(foot: np.ndarray, anchors: np.ndarray, keys: np.ndarray, first: 
     keyframe's foot (``anchors`` (T, 3)). Between two keyframes whose feet lie within SPLIT the pin
     eases from one to the other (least jerk). Farther apart, the foot must have stepped between
     them, whatever the contacts say: it holds on the first up to where the network's own foot
-    leaves, then follows the network's foot, shifted by an offset that eases from the one pin's to
-    the other's, and holds on the second from where the network's foot lands (``_step_frames``).
+    leaves, steps along the network's foot (``_along``), and holds on the second from where the
+    network's foot lands (``_step_frames``).
     Pinned to the first keyframe's foot throughout, it jumped to the last keyframe's on its frame."""
     path = np.repeat(anchors[keys[0]][None], last - first + 1, axis=0)
     path[keys[-1] - first:] = anchors[keys[-1]]
@@ -338,12 +338,19 @@ def _keyed_path(foot: np.ndarray, anchors: np.ndarray, keys: np.ndarray, first: 
             path[a - first:b - first + 1] = pa + u * (pb - pa)
             continue
         left, landed = _step_frames(foot, a, b, pa, pb)
-        path[a - first:left - first + 1] = pa
-        path[landed - first:b - first + 1] = pb
-        u = least_jerk_ease((np.arange(left + 1, landed) - left) / (landed - left))[:, None]
-        shift = (1 - u) * (pa - foot[left]) + u * (pb - foot[landed])
-        path[left + 1 - first:landed - first] = foot[left + 1:landed] + shift
+        path[a - first:left - first] = pa
+        path[landed + 1 - first:b - first + 1] = pb
+        path[left - first:landed - first + 1] = _along(foot, left, landed, pa, pb)
     return path
+
+
+def _along(foot: np.ndarray, left: int, landed: int, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
+    """(landed - left + 1, 3): a step from ``p0`` on frame ``left`` to ``p1`` on frame ``landed`` along
+    the network's own foot (T, 3), shifted by an offset that eases (least jerk) from the one pin's to
+    the other's: it leaves and lands where the network's foot does."""
+    frames = np.arange(left, landed + 1)
+    u = least_jerk_ease((frames - left) / max(landed - left, 1))[:, None]
+    return foot[frames] + (1 - u) * (p0 - foot[left]) + u * (p1 - foot[landed])
 
 
 def _holds(foot: np.ndarray, anchors: np.ndarray, weight: np.ndarray, planted: np.ndarray, marked: np.ndarray,
@@ -398,11 +405,9 @@ def _pins(foot: np.ndarray, anchors: np.ndarray, weight: np.ndarray, planted: np
 
 
 def _step(foot: np.ndarray, targets: np.ndarray, amount: np.ndarray, before: tuple, after: tuple) -> None:
-    """The foot (T, 3) steps from the hold ``before`` to ``after`` (``_holds``' tuples), MIN_STEP
-    frames or more (taken from the ends of holds the user did not mark): it follows the network's
-    own foot, shifted by an offset that eases (least jerk) from the one pin's to the other's, so it
-    leaves the one and lands on the other where the network's foot does. ``targets`` (T, 3) and
-    ``amount`` (T,) change in place."""
+    """The foot (T, 3) steps from the hold ``before`` to ``after`` (``_holds``' tuples) along the
+    network's own foot (``_along``), MIN_STEP frames or more, taken from the ends of holds the user
+    did not mark. ``targets`` (T, 3) and ``amount`` (T,) change in place."""
     (first, left, path0, m0), (landed, last, path1, m1) = before, after
     while landed - left < MIN_STEP:
         moved = False
@@ -412,8 +417,5 @@ def _step(foot: np.ndarray, targets: np.ndarray, amount: np.ndarray, before: tup
             landed, moved = landed + 1, True
         if not moved:
             break
-    p0, p1 = path0[left - first], path1[landed - after[0]]
-    frames = np.arange(left, landed + 1)
-    u = least_jerk_ease((frames - left) / max(landed - left, 1))[:, None]
-    targets[frames] = foot[frames] + (1 - u) * (p0 - foot[left]) + u * (p1 - foot[landed])
-    amount[frames] = 1.0
+    targets[left:landed + 1] = _along(foot, left, landed, path0[left - first], path1[landed - after[0]])
+    amount[left:landed + 1] = 1.0
