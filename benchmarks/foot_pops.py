@@ -1,6 +1,7 @@
 """How often the rig's returned motion makes a foot jump: windows whose largest foot step (cm per
 frame, either foot) exceeds the mocap's own largest by 10 or 20 cm, on the eval's own windows and
-constraints, at 5% and OOD.
+constraints, at 5% and OOD. Also how far the mocap's own foot moves between the first and last
+frame of a true contact span that holds both keyframes (what footlock.SPLIT is set against).
 
     python benchmarks/foot_pops.py [--checkpoint ...] [--windows 500] [--seed 11]
 
@@ -13,6 +14,7 @@ import argparse
 import torch
 from tqdm import tqdm
 
+from betweener.core.footlock import contact_spans
 from betweener.core.rotations import quaternion_to_matrix
 from betweener.data.cache import MotionCache
 from betweener.evaluation.evaluate import PROTOCOL_SEEDS, fixed_windows, product_motion
@@ -24,6 +26,17 @@ def largest_steps(positions: torch.Tensor, feet: list[int]) -> torch.Tensor:
     """(B,) the largest frame-to-frame step (cm) of any foot in positions (B, T, J, 3)."""
     step = 100 * (positions[:, 1:, feet] - positions[:, :-1, feet]).double().norm(dim=-1)   # (B, T-1, F)
     return step.amax((1, 2))
+
+
+def keyed_span_drift(w, feet: list[int]) -> list[float]:
+    """The mocap's foot travel (cm, first frame to last) over each true contact span that holds both
+    keyframes of a window (the whole window), for the windows of batch ``w``."""
+    out = []
+    for b in range(w.shape[0]):
+        for f in feet:
+            if contact_spans((w.contacts[b, :, f] > 0.5).numpy()) == [(0, w.shape[1] - 1)]:
+                out.append(100 * float((w.positions[b, -1, f] - w.positions[b, 0, f]).norm()))
+    return out
 
 
 def main() -> None:
@@ -38,6 +51,9 @@ def main() -> None:
     rig = Inbetweener.load(args.checkpoint, backend="torch")
     cache = MotionCache(args.data, args.split)
     feet = list(cache.skeleton.feet)
+    drift = torch.tensor([d for w in fixed_windows(cache, args.windows, args.seed) for d in keyed_span_drift(w, feet)])
+    print(f"true contact spans holding both keyframes: {len(drift)}; the mocap's foot moves {float(drift.median()):.1f} cm "
+          f"over one (median), {float(drift.quantile(0.99)):.1f} cm at the 99th percentile, {float(drift.max()):.1f} cm at most")
     for name in ("in-distribution", "ood"):
         g = torch.Generator().manual_seed(args.seed * 100 + PROTOCOL_SEEDS.index(name))   # the eval's own draws
         excess = []

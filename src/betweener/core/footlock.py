@@ -63,7 +63,7 @@ MIN_SPAN = 2       # a single planted frame is not pinned: nothing can slide wit
 THRESHOLD = 0.5    # contact probability from which a frame counts as planted
 # two keyframes in one span whose feet lie farther apart than SPLIT (m) are two plants with a step
 # between them (within one true contact span of the validation split the feet of its first and last
-# frames lay at most 7.9 cm apart, 2.9 cm at the 99th percentile)
+# frames lay at most 7.9 cm apart, 2.9 cm at the 99th percentile: benchmarks/foot_pops.py)
 SPLIT = 0.1
 STEP = (0.2, 0.8)  # the shares of the way between their feet where the network's foot has left, has landed
 MIN_STEP = 4       # frames: the least a step between two holds takes
