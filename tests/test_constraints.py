@@ -41,6 +41,21 @@ def test_training_masks_statistics():
     assert per_window.std() > 0.01
 
 
+def test_a_share_of_training_windows_gets_the_keyframes_alone():
+    b, t, j = 4000, 20, 21
+    plain = sample_training_masks(b, t, j, SK.feet, generator=torch.Generator().manual_seed(0))
+    off = sample_training_masks(b, t, j, SK.feet, generator=torch.Generator().manual_seed(0), keyframes_only=0.0)
+    assert torch.equal(plain.position, off.position)  # 0 draws nothing more: old runs resume on the same stream
+    m = sample_training_masks(b, t, j, SK.feet, generator=torch.Generator().manual_seed(0), keyframes_only=0.3)
+    interior = m.constrained()
+    bare = ~(interior.position | interior.rotation | interior.contact).any(dim=(1, 2))
+    assert 0.28 < bare.float().mean() < 0.34
+    # under p ~ U(0, 10%) alone about 1% of 20-frame windows are bare
+    plain_bare = ~(plain.constrained().position | plain.constrained().rotation).any(dim=(1, 2))
+    assert plain_bare.float().mean() < 0.03
+    assert m.position[:, [0, -1]].all()
+
+
 def test_eval_protocols():
     g = torch.Generator().manual_seed(1)
     b, t, j = 500, 30, 7

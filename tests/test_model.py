@@ -197,6 +197,7 @@ def test_train_resume_and_release(tmp_path, sample_cache_with_validation):
     state = load_checkpoint(run / "last.pt")
     assert state["step"] == 3 and "optimizer" in state and state["windows_seen"] == 12
     assert (run / "log.csv").exists() and (run / "training_curve.png").exists() and (run / "best.pt").exists()
+    assert 0 < state["metrics"]["val_keyframes_l2p"] < 1  # the keyframes-only figure is validated too
     release = tmp_path / "models" / "m.pt"
     assert main(["train", "--resume", str(run / "last.pt"), "--release", str(release), "--keep-steps", "--quiet"]) == 0
     state = load_checkpoint(run / "last.pt")

@@ -9,6 +9,9 @@ Training (:func:`sample_training_masks`) draws p uniformly in [0, p_max]
 per window (p_max = 10%, the paper's section 5); every interior (frame,
 joint) entry is then a position constraint with probability p, and,
 independently, a rotation constraint and (feet only) a contact constraint.
+A share ``keyframes_only`` of windows instead gets p = 0, the keyframes
+alone: under p ~ U(0, 10%) only about 1% of 20-frame windows of 21 joints
+draw no interior constraint, so that case is otherwise all but unseen.
 The evaluation's protocols are in evaluation/protocols.py; requests
 (``betweener.request/1``) become masks in rig/request.py.
 """
@@ -56,10 +59,13 @@ def keyframe_masks(batch: int, frames: int, joints: int, keyframes=(0, -1), devi
 
 
 def sample_training_masks(batch: int, frames: int, joints: int, feet: tuple[int, ...], p_max: float = 0.1,
-                          generator: torch.Generator | None = None, device=None) -> Masks:
+                          generator: torch.Generator | None = None, device=None,
+                          keyframes_only: float = 0.0) -> Masks:
     """Keyframes at the ends plus random interior constraints (see the module docstring)."""
     masks = keyframe_masks(batch, frames, joints, device=device)
     p = torch.rand(batch, 1, 1, generator=generator) * p_max                     # (B, 1, 1)
+    if keyframes_only > 0:  # drawn only when asked: older runs resume on the same random stream
+        p = torch.where(torch.rand(batch, 1, 1, generator=generator) < keyframes_only, 0.0, p)
     draws = torch.rand(3, batch, frames, joints, generator=generator) < p        # (3, B, T, J)
     draws[:, :, [0, -1]] = False
     is_foot = torch.zeros(joints, dtype=torch.bool)

@@ -36,7 +36,7 @@ from betweener.evaluation.metrics import MetricTotals
 from betweener.evaluation.protocols import PROTOCOLS, sample_eval_constraints
 from betweener.formats.files import atomic_write
 from betweener.models.base_motion import base_from_model, random_bases, with_base
-from betweener.models.masks import Masks, move_constraints, position_set, sample_training_masks
+from betweener.models.masks import Masks, keyframe_masks, move_constraints, position_set, sample_training_masks
 from betweener.models.registry import (
     architecture,
     architecture_of,
@@ -75,6 +75,7 @@ class TrainConfig:
     strided: float = 0.3
     max_stride: float = 9.0
     max_constraint_ratio: float = 0.1
+    keyframes_only: float = 0.0  # share of windows with no interior constraint (models/masks.py)
     # share of windows whose sparse constraints are moved off the motion as in
     # the OOD protocol, the handle losses aimed at the moved values: windows
     # cut from real motion never ask for a reach the motion does not make
@@ -150,7 +151,8 @@ def learning_rate(cfg: TrainConfig, step: int) -> float:
 @dataclass
 class ValidationSet:
     """Fixed validation batches: windows with in-distribution and OOD constraint sets, and for
-    an editing model a base motion each, made from a disjoint set of positions (5%)."""
+    an editing model a base motion each, made from a disjoint set of positions (5%). The
+    in-distribution windows are also measured with their keyframes alone (val_keyframes_l2p)."""
 
     batches: list
 
@@ -178,7 +180,7 @@ class ValidationSet:
     @torch.no_grad()
     def evaluate(self, model: SkelBetweener, bf16: bool) -> dict[str, float]:
         model.eval()
-        ours, interp, ours_ood, bases = MetricTotals(), MetricTotals(), MetricTotals(), MetricTotals()
+        ours, interp, ours_ood, bases, keys = (MetricTotals() for _ in range(5))
         loss_sum = 0.0
         device = next(model.parameters()).device
         for w, masks, (ood_masks, ood_pos, ood_rot), base in self.batches:
@@ -190,9 +192,14 @@ class ValidationSet:
             inputs, inputs_ood = inputs_from_windows(w, masks), constrained_inputs(w, ood_masks, ood_pos, ood_rot)
             if base is not None:
                 inputs, inputs_ood = with_base(inputs, base), with_base(inputs_ood, base)
+            key_masks = keyframe_masks(*w.shape, device=device)
+            inputs_keys = inputs_from_windows(w, key_masks)
+            if base is not None:
+                inputs_keys = with_base(inputs_keys, base)
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
                 outputs = arch.outputs(model, inputs)
                 out_ood = model(inputs_ood)
+                out_keys = model(inputs_keys)
             loss_sum += float(arch.losses(outputs, w, masks, model.feet, arch.loss_type())["total"])
             out = arch.motion(outputs)
             true_rot = quaternion_to_matrix(w.rotations)
@@ -200,6 +207,7 @@ class ValidationSet:
                      true_contacts=w.contacts, feet=model.feet)
             ours_ood.add(out_ood.fk_positions, out_ood.fk_rotations, w.positions, true_rot, ood_masks,
                          ood_pos, ood_rot)
+            keys.add(out_keys.fk_positions, out_keys.fk_rotations, w.positions, true_rot, key_masks)
             guess = _interpolation(model, w, masks)
             interp.add(guess[0], guess[1], w.positions, true_rot, masks, true_contacts=w.contacts, feet=model.feet)
             if base is not None:
@@ -208,6 +216,7 @@ class ValidationSet:
         res = {f"val_{k}": v for k, v in ours.result().items()}
         res.update({f"interp_{k}": v for k, v in interp.result().items()})
         res["val_ood_constraint_l2p"] = ours_ood.result()["constraint_l2p"]
+        res["val_keyframes_l2p"] = keys.result()["l2p"]
         res["val_loss"] = loss_sum / len(self.batches)
         res["val_l2p_ratio"] = res["val_l2p"] / res["interp_l2p"]
         if bases.counts["l2p"]:
@@ -364,7 +373,8 @@ class _Run:
             masks_a, masks = sample_edit_masks(b, t, j, feet, cfg.max_constraint_ratio, self.mask_rng)
             masks_a, masks = masks_a.to(self.device), masks.to(self.device)
         else:
-            masks = sample_training_masks(b, t, j, feet, cfg.max_constraint_ratio, self.mask_rng).to(self.device)
+            masks = sample_training_masks(b, t, j, feet, cfg.max_constraint_ratio, self.mask_rng,
+                                          keyframes_only=cfg.keyframes_only).to(self.device)
         targets = off_motion_constraints(w, masks, cfg.ood_fraction, self.mask_rng)
         inputs = constrained_inputs(w, masks, *targets)
         with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
@@ -507,9 +517,11 @@ def plot_training_curve(log: Path, png: Path) -> None:
     a.plot(x, column("loss"), label="train loss (mean since last point)")
     a.plot(x, column("val_loss"), label="validation loss")
     a.set_yscale("log")
-    b.plot(x, [100 * v for v in column("val_l2p")], label="SKEL-Betweener")
-    b.plot(x, [100 * v for v in column("interp_l2p")], "--", label="interpolation")
-    b.set_ylabel("validation L2P (cm), 5% constraints")
+    b.plot(x, [100 * v for v in column("val_l2p")], label="SKEL-Betweener, 5% constraints")
+    b.plot(x, [100 * v for v in column("interp_l2p")], "--", label="interpolation, 5%")
+    if any(r.get("val_keyframes_l2p") for r in rows):
+        b.plot(x, [100 * v for v in column("val_keyframes_l2p")], label="SKEL-Betweener, keyframes only")
+    b.set_ylabel("validation L2P (cm)")
     c.plot(x, [100 * v for v in column("val_constraint_l2p")], label="in-distribution (5%)")
     c.plot(x, [100 * v for v in column("val_ood_constraint_l2p")], label="OOD (1%, moved up to 28 cm)")
     c.set_ylabel("validation constraint L2P (cm)")
