@@ -240,10 +240,22 @@ def test_resumed_training_matches_an_uninterrupted_run(tmp_path, sample_cache_wi
     assert main(["train", "--config", str(a), "--quiet"]) == 0
     assert main(["train", "--config", str(b), "--max-steps", "3", "--quiet"]) == 0
     assert main(["train", "--resume", str(tmp_path / "b" / "run" / "last.pt"), "--quiet"]) == 0
-    sa = load_checkpoint(tmp_path / "a" / "run" / "last.pt")["model"]
-    sb = load_checkpoint(tmp_path / "b" / "run" / "last.pt")["model"]
-    for k in sa:
-        torch.testing.assert_close(sa[k], sb[k], atol=1e-5, rtol=1e-4)
+    ca, cb = (load_checkpoint(tmp_path / x / "run" / "last.pt") for x in "ab")
+    for name in ("model", "raw_model"):  # the weights' average, and the weights training goes on from
+        for k in ca[name]:
+            torch.testing.assert_close(ca[name][k], cb[name][k], atol=1e-5, rtol=1e-4)
+    moved = [k for k in ca["model"] if not torch.equal(ca["model"][k], ca["raw_model"][k])]
+    assert moved  # what ships is the average, not the last step's weights
+
+
+def test_a_checkpoint_from_before_the_average_resumes_without_one(tmp_path, sample_cache_with_validation):
+    cfg = _tiny_config(tmp_path, sample_cache_with_validation, ema=0.0, steps=3)
+    assert main(["train", "--config", str(cfg), "--quiet"]) == 0
+    state = load_checkpoint(tmp_path / "run" / "last.pt")
+    assert "raw_model" not in state  # no average: the trained weights are what ships
+    old = {k: v for k, v in state["train_config"].items() if k != "ema"}
+    assert TrainConfig.from_dict(old, checkpoint=True).ema == 0.0
+    assert TrainConfig.from_dict(old).ema > 0.99  # a new run averages by default
 
 
 def test_data_parallel_training_with_two_gloo_processes(tmp_path, sample_cache_with_validation):

@@ -16,6 +16,7 @@ the training data's neutral pose (data.neutral_pose), where new shots start.
 
 from __future__ import annotations
 
+import copy
 import csv
 import io
 import json
@@ -102,6 +103,11 @@ class TrainConfig:
     # what "improved" means: validation motion L2P + this x the OOD constraint L2P (both m); 0 is
     # motion L2P alone, 0.1 trades 1 mm of motion error for 1 cm of constraint reach
     select_ood_weight: float = 0.0
+    # decay of an exponential moving average of the weights (0: none). Validation measures the
+    # average, and checkpoints ship it as "model" (what every reader runs) beside the raw weights
+    # ("raw_model"), which training resumes from. Averaging steps 39,000-40,000 of the released
+    # run's five kept checkpoints lowered its criterion 0.01586 -> 0.01566 (docs/model.md).
+    ema: float = 0.999
 
     def __post_init__(self):
         if self.base not in ("", "model", "random"):
@@ -132,6 +138,8 @@ class TrainConfig:
         if isinstance(d.get("loss"), dict):
             d["loss"] = arch.loss_weights(d["loss"], checkpoint)
         d.setdefault("loss", arch.loss_type())
+        if checkpoint:
+            d.setdefault("ema", 0.0)
         return cls(**d)
 
     def to_dict(self) -> dict:
@@ -309,7 +317,7 @@ def train(cfg: TrainConfig, resume: str | None = None, release: str | None = Non
             last = {"step": run.step, "windows_seen": run.seen, "train_seconds": round(elapsed, 1),
                     "lr": learning_rate(cfg, run.step), "loss": loss_sum / loss_steps, "grad_norm": float(grad_norm),
                     **{f"loss_{k}": float(v.detach()) for k, v in terms.items() if k != "total"}}
-            last.update(val.evaluate(run.model, run.bf16))
+            last.update(val.evaluate(run.released, run.bf16))
             loss_sum, loss_steps = 0.0, 0
             improved = run.record(last, elapsed, pose, release, keep_steps)
             bar.write(f"step {run.step}: val L2P {last['val_l2p']:.4f} m ({last['val_l2p_ratio']:.3f} x "
@@ -342,12 +350,15 @@ class _Run:
                 print(f"from {cfg.init}; new or widened: {', '.join(fresh)}")
         self.base_model = load_model(cfg.base_model)[0].to(device) if cfg.base else None
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        self.average = copy.deepcopy(self.model).requires_grad_(False) if cfg.ema else None
         self.bf16 = cfg.bf16 and device.type == "cpu" and native_bf16()
         self.step, self.best, self.seen, self.wall = 0, math.inf, 0, 0.0
 
     def resume(self, state: dict) -> None:
         """Continue exactly where a checkpoint stopped: weights, optimizer, progress and RNG streams."""
-        self.model.load_state_dict(state["model"])
+        self.model.load_state_dict(state.get("raw_model", state["model"]))
+        if self.average is not None:  # a checkpoint written without an average starts one from its weights
+            self.average.load_state_dict(state["model"])
         if "optimizer" in state:
             self.opt.load_state_dict(state["optimizer"])
         self.step = state["step"]
@@ -392,9 +403,26 @@ class _Run:
         terms["total"].backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip)
         self.opt.step()
+        self._update_average()
         self.step += 1
         self.seen += b * self.world
         return terms, grad_norm
+
+    @torch.no_grad()
+    def _update_average(self) -> None:
+        if self.average is None:
+            return
+        decay = min(self.cfg.ema, (1 + self.step) / (10 + self.step))  # a fresh run's first steps weigh less
+        for a, w in zip(self.average.state_dict().values(), self.model.state_dict().values()):
+            if a.is_floating_point():
+                a.lerp_(w, 1 - decay)
+            else:
+                a.copy_(w)
+
+    @property
+    def released(self) -> torch.nn.Module:
+        """The weights validation measures and checkpoints ship: the average where there is one."""
+        return self.model if self.average is None else self.average
 
     def record(self, metrics: dict, elapsed: float, pose: dict | None, release: str | None,
                keep_steps: bool = False) -> bool:
@@ -410,14 +438,16 @@ class _Run:
                                 "torch": torch.get_rng_state()}}
         extra = {"best_val_l2p": self.best, "windows_seen": self.seen, "train_seconds": elapsed, "rng": rng,
                  "metrics": metrics, "neutral_pose": pose}
-        save_checkpoint(out / "last.pt", self.model, self.skeleton, self.cfg, self.opt, self.step, extra)
+        if self.average is not None:
+            extra["raw_model"] = self.model.state_dict()
+        save_checkpoint(out / "last.pt", self.released, self.skeleton, self.cfg, self.opt, self.step, extra)
         if keep_steps:
             (out / "steps").mkdir(exist_ok=True)
             atomic_write(out / "steps" / f"step_{self.step}.pt", (out / "last.pt").read_bytes())
         if improved:
             atomic_write(out / "best.pt", (out / "last.pt").read_bytes())
             if release:
-                save_checkpoint(release, self.model, self.skeleton, self.cfg, self.opt, self.step, extra)
+                save_checkpoint(release, self.released, self.skeleton, self.cfg, self.opt, self.step, extra)
                 stem = Path(release).with_suffix("")
                 shutil.copyfile(out / "log.csv", f"{stem}.log.csv")
                 shutil.copyfile(out / "training_curve.png", f"{stem}.curve.png")
