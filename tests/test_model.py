@@ -248,14 +248,16 @@ def test_resumed_training_matches_an_uninterrupted_run(tmp_path, sample_cache_wi
     assert moved  # what ships is the average, not the last step's weights
 
 
-def test_a_checkpoint_from_before_the_average_resumes_without_one(tmp_path, sample_cache_with_validation):
+def test_a_checkpoint_from_before_the_average_resumes_as_it_ran(tmp_path, sample_cache_with_validation):
     cfg = _tiny_config(tmp_path, sample_cache_with_validation, ema=0.0, steps=3)
     assert main(["train", "--config", str(cfg), "--quiet"]) == 0
     state = load_checkpoint(tmp_path / "run" / "last.pt")
     assert "raw_model" not in state  # no average: the trained weights are what ships
-    old = {k: v for k, v in state["train_config"].items() if k != "ema"}
-    assert TrainConfig.from_dict(old, checkpoint=True).ema == 0.0
-    assert TrainConfig.from_dict(old).ema > 0.99  # a new run averages by default
+    old = {k: v for k, v in state["train_config"].items() if k not in ("ema", "keyframes_only")}
+    before = TrainConfig.from_dict(old, checkpoint=True)
+    assert before.ema == 0.0 and before.keyframes_only == 0.0
+    fresh = TrainConfig.from_dict(old)  # a new run averages and shows some windows their keyframes alone
+    assert fresh.ema > 0.99 and fresh.keyframes_only > 0
 
 
 def test_data_parallel_training_with_two_gloo_processes(tmp_path, sample_cache_with_validation):

@@ -99,7 +99,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     elif args.config in (None, "cpu"):
         cfg = TrainConfig()
     elif args.config == "paper":
-        cfg = TrainConfig(model=PRESETS["paper"], out="runs/paper")
+        # the paper's constraint sampling and plain weights
+        cfg = TrainConfig(model=PRESETS["paper"], out="runs/paper", keyframes_only=0.0, ema=0.0)
     elif args.config in ("edit", "edit-random"):
         # SKEL-Betweener* (training/editing.py), fine-tuned from the released inbetweening model, whose
         # motions from a disjoint constraint set are the base motions ("edit-random": the ablation)

@@ -76,7 +76,8 @@ class TrainConfig:
     strided: float = 0.3
     max_stride: float = 9.0
     max_constraint_ratio: float = 0.1
-    keyframes_only: float = 0.0  # share of windows with no interior constraint (models/masks.py)
+    # share of windows with no interior constraint (models/masks.py; 0 in checkpoints that predate it)
+    keyframes_only: float = 0.25
     # share of windows whose sparse constraints are moved off the motion as in
     # the OOD protocol, the handle losses aimed at the moved values: windows
     # cut from real motion never ask for a reach the motion does not make
@@ -140,6 +141,7 @@ class TrainConfig:
         d.setdefault("loss", arch.loss_type())
         if checkpoint:
             d.setdefault("ema", 0.0)
+            d.setdefault("keyframes_only", 0.0)
         return cls(**d)
 
     def to_dict(self) -> dict:
