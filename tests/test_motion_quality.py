@@ -52,7 +52,8 @@ def test_without_exact_a_big_reach_spreads_wider_with_less_jerk(monkeypatch):
     monkeypatch.setattr(inference, "SPREAD", 1.0)
     narrow, _ = dragged()
     assert np.linalg.norm(spread[12] - narrow[12]) < 1e-6                 # the same reach met
-    assert np.linalg.norm(spread[12] - target) > 0.01                     # the network's reach, not the target
+    # the network's reach, not the target: step 36,750 fell over 1 cm short of it, step 44,250 5.5 mm
+    assert np.linalg.norm(spread[12] - target) > 1e-3
     assert _jerk(spread) < 0.9 * _jerk(narrow), f"{_jerk(spread) / _jerk(narrow):.2f}x"
 
 
