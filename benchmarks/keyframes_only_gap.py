@@ -21,8 +21,9 @@ from betweener.models.registry import load_model
 from betweener.models.skel_betweener import Inputs
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def against_twostage(description: str):
+    """The options both gap scripts take; returns them, the split's cache and the two networks."""
+    p = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", default="models/skel-betweener-bn2.pt")
     p.add_argument("--twostage", default="models/twostage-bn2.pt")
     p.add_argument("--data", default="data/bn2")
@@ -31,9 +32,13 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=11)
     args = p.parse_args()
     torch.set_num_threads(1)
-    cache = MotionCache(args.data, args.split)
-    sk = cache.skeleton
     models = {"skel-betweener": load_model(args.checkpoint)[0].eval(), "twostage": load_model(args.twostage)[0].eval()}
+    return args, MotionCache(args.data, args.split), models
+
+
+def main() -> None:
+    args, cache, models = against_twostage(__doc__)
+    sk = cache.skeleton
     g = torch.Generator().manual_seed(args.seed * 100 + PROTOCOL_SEEDS.index("ratio-0"))   # the eval's own draws
     by_joint = {m: torch.zeros(sk.num_joints, dtype=torch.float64) for m in models}
     by_length: dict[int, dict[str, float]] = {}

@@ -9,33 +9,20 @@ below the truth's means too little change over the window, above it too much.
     python benchmarks/npss_gap.py [--windows 600] [--seed 11]
 """
 
-import argparse
-
 import torch
+from keyframes_only_gap import against_twostage
 from tqdm import tqdm
 
 from betweener.core.rotations import matrix_to_quaternion, quaternion_to_matrix
-from betweener.data.cache import MotionCache
 from betweener.evaluation.evaluate import PROTOCOL_SEEDS, fixed_windows
 from betweener.evaluation.metrics import continuous_quaternions, npss
 from betweener.evaluation.protocols import protocol, sample_eval_constraints
-from betweener.models.registry import load_model
 from betweener.models.skel_betweener import Inputs
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--checkpoint", default="models/skel-betweener-bn2.pt")
-    p.add_argument("--twostage", default="models/twostage-bn2.pt")
-    p.add_argument("--data", default="data/bn2")
-    p.add_argument("--split", default="validation")
-    p.add_argument("--windows", type=int, default=600)
-    p.add_argument("--seed", type=int, default=11)
-    args = p.parse_args()
-    torch.set_num_threads(1)
-    cache = MotionCache(args.data, args.split)
+    args, cache, models = against_twostage(__doc__)
     sk = cache.skeleton
-    models = {"skel-betweener": load_model(args.checkpoint)[0].eval(), "twostage": load_model(args.twostage)[0].eval()}
     g = torch.Generator().manual_seed(args.seed * 100 + PROTOCOL_SEEDS.index("in-distribution"))  # the eval's draws
     sums = {m: torch.zeros(sk.num_joints, dtype=torch.float64) for m in models}
     weights = torch.zeros(sk.num_joints, dtype=torch.float64)
