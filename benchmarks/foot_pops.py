@@ -51,13 +51,14 @@ def main() -> None:
     rig = Inbetweener.load(args.checkpoint, backend="torch")
     cache = MotionCache(args.data, args.split)
     feet = list(cache.skeleton.feet)
-    drift = torch.tensor([d for w in fixed_windows(cache, args.windows, args.seed) for d in keyed_span_drift(w, feet)])
+    windows = fixed_windows(cache, args.windows, args.seed)
+    drift = torch.tensor([d for w in windows for d in keyed_span_drift(w, feet)])
     print(f"true contact spans holding both keyframes: {len(drift)}; the mocap's foot moves {float(drift.median()):.1f} cm "
           f"over one (median), {float(drift.quantile(0.99)):.1f} cm at the 99th percentile, {float(drift.max()):.1f} cm at most")
     for name in ("in-distribution", "ood"):
         g = torch.Generator().manual_seed(args.seed * 100 + PROTOCOL_SEEDS.index(name))   # the eval's own draws
         excess = []
-        for w in tqdm(fixed_windows(cache, args.windows, args.seed), desc=name):
+        for w in tqdm(windows, desc=name):
             masks, tp, tr = sample_eval_constraints(w.positions, quaternion_to_matrix(w.rotations), protocol(name), g)
             pos, _ = product_motion(rig, w, masks, tp, tr)
             excess.append(largest_steps(pos, feet) - largest_steps(w.positions, feet))

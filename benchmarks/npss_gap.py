@@ -33,17 +33,16 @@ def main() -> None:
         tq = torch.where(masks.rotation[..., None], matrix_to_quaternion(tr), w.rotations)
         inputs = Inputs(tp, tq, w.contacts, w.local_rotations, w.root_positions, w.offsets, masks)
         truth = continuous_quaternions(matrix_to_quaternion(true_rot.double()))           # (B, T, J, 4)
-        moving["truth"] += _moving_share(truth)
+        total, away = _power(truth)
+        weights += total
+        moving["truth"] += away
         for m, model in models.items():
             with torch.no_grad():
                 out = model(inputs)
             pred = continuous_quaternions(matrix_to_quaternion(out.fk_rotations.double()))  # (B, T, J, 4)
-            moving[m] += _moving_share(pred)
+            moving[m] += _power(pred)[1]
             for j in range(sk.num_joints):
-                s, weight = npss(pred[:, :, j], truth[:, :, j])
-                sums[m][j] += s
-                if m == "skel-betweener":
-                    weights[j] += weight
+                sums[m][j] += npss(pred[:, :, j], truth[:, :, j])[0]
     total = {m: float(sums[m].sum() / weights.sum()) for m in models}
     print(f"{args.split}, {args.windows} windows, 5% constraints, the networks' own output: "
           f"NPSS {total['skel-betweener']:.4f} / {total['twostage']:.4f} (SKEL-Betweener / TwoStage)")
@@ -59,11 +58,11 @@ def main() -> None:
               f"moving {ac}")
 
 
-def _moving_share(q: torch.Tensor) -> torch.Tensor:
-    """(B, T, J, 4) -> (J,): the power away from frequency 0 summed over windows and components, in
-    the units of ``npss``'s weights (the FFT's real part squared)."""
+def _power(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, T, J, 4) -> each (J,): the power at every frequency (for the truth, ``npss``'s weights), and
+    away from frequency 0, summed over windows and components (the FFT's real part squared, as npss)."""
     power = torch.fft.fft(q, dim=1).real ** 2                                              # (B, T, J, 4)
-    return power[:, 1:].sum(dim=(0, 1, 3))
+    return power.sum(dim=(0, 1, 3)), power[:, 1:].sum(dim=(0, 1, 3))
 
 
 if __name__ == "__main__":
