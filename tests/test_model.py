@@ -351,23 +351,42 @@ def test_a_checkpoint_from_before_the_new_options_loads_as_it_was_built(cache):
     assert legacy.loss.velocity == 0.0 and legacy.strided == 0.0  # no stride input: no coarse windows
 
 
-def test_new_parts_start_as_the_old_model_did(cache):
-    """Warm start (train.load_weights): with the smoother off, pose context and stride input added at
-    zero give the old model's output exactly."""
+@pytest.mark.parametrize("pool_first", [False, True])
+def test_new_parts_start_as_the_old_model_did(cache, pool_first):
+    """Warm start (train.load_weights): with the smoother off, pose context (either form) and stride
+    input added at zero give the old model's output exactly."""
     from betweener.models.registry import load_weights
     from betweener.models.skel_betweener import LEGACY
 
     torch.manual_seed(0)
     old = SkelBetweener(ModelConfig(**{**TINY.__dict__, **LEGACY}), cache.skeleton.parents, cache.skeleton.feet)
     torch.nn.init.normal_(old.decoder.net[-1].weight, std=0.05)
-    new = SkelBetweener(ModelConfig(**{**TINY.__dict__, "smooth_output": 0.0}), cache.skeleton.parents,
-                        cache.skeleton.feet)
+    new = SkelBetweener(ModelConfig(**{**TINY.__dict__, "smooth_output": 0.0, "pose_pool_first": pool_first}),
+                        cache.skeleton.parents, cache.skeleton.feet)
     fresh = load_weights(new, old.state_dict())
     assert "encoder.state.0.weight" in fresh and any(".pose." in n for n in fresh)
     w, masks = _batch(cache)
     with torch.no_grad():
         torch.testing.assert_close(new.eval()(inputs_from_windows(w, masks)).fk_positions,
                                    old.eval()(inputs_from_windows(w, masks)).fk_positions)
+
+
+def test_the_pooled_first_pose_summary_reads_only_the_frames_mean_node():
+    """pose_pool_first maps the mean of a frame's nodes, where the per-node form maps every node
+    first: states moved with the same mean per frame give the same summary in the one, not the other."""
+    from betweener.models.skel_betweener import PoseContext
+
+    torch.manual_seed(0)
+    pooled = PoseContext(TINY)
+    torch.nn.init.normal_(pooled.spread.weight)  # it starts at zero
+    per_node = PoseContext(ModelConfig(**{**TINY.__dict__, "pose_pool_first": False}))
+    per_node.load_state_dict(pooled.state_dict())
+    state = torch.randn(2, 5, 21, TINY.width)                                   # (B, T, J, h)
+    moved = state + torch.randn_like(state)
+    moved = moved - moved.mean(dim=2, keepdim=True) + state.mean(dim=2, keepdim=True)
+    assert pooled(state).shape == (2, 5, 1, TINY.width)
+    torch.testing.assert_close(pooled(moved), pooled(state))
+    assert (per_node(moved) - per_node(state)).abs().max() > 1e-3
 
 
 def test_strided_windows_hold_every_sth_frame_and_the_model_takes_them(cache):

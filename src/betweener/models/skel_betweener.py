@@ -23,7 +23,8 @@ Beyond the paper (docs/model.md, "Beyond the paper"), each measured:
 
 - **Whole-pose context** (``pose_context``): every layer adds to each node a
   summary of all nodes of its frame, so a joint sees the whole pose, not
-  only its skeletal neighbours.
+  only its skeletal neighbours (``pose_pool_first``: a map of the frame's
+  mean node rather than a mean of every node's map, a J-th of the work).
 - **Smooth corrections** (``smooth_output``): the decoder's position and
   orientation corrections pass through a least-acceleration smoother over
   frames that is zero at both ends of the window (exactly diagonal in the
@@ -84,6 +85,7 @@ class ModelConfig:
     editing: bool = False
     # beyond the paper (module docstring); a checkpoint without these fields had none of them
     pose_context: bool = True   # a per-frame summary of all nodes added to each node in every layer
+    pose_pool_first: bool = True  # the summary maps the frame's mean node (T h^2 per layer, not T J h^2)
     smooth_output: float = 2.0  # lambda of the corrections' smoother over frames (0: none)
     reach_spread: float = 64.0  # lambda of the smoother whose columns spread a constrained node's reach
     stride_input: bool = True   # windows may hold every s-th frame; s is an input
@@ -102,7 +104,7 @@ POSITION_SCALE = 0.05
 ROTATION_SCALE = 0.1
 
 # what a checkpoint written before these options existed was built with
-LEGACY = {"pose_context": False, "smooth_output": 0.0, "stride_input": False}
+LEGACY = {"pose_context": False, "pose_pool_first": False, "smooth_output": 0.0, "stride_input": False}
 
 
 PRESETS = {
@@ -261,6 +263,7 @@ class PoseContext(nn.Module):
     def __init__(self, cfg: ModelConfig):
         super().__init__()
         h = cfg.width
+        self.pool_first = cfg.pose_pool_first
         self.norm = nn.LayerNorm(h)
         self.gather = nn.Linear(h, h)
         self.spread = nn.Linear(h, h)
@@ -269,7 +272,10 @@ class PoseContext(nn.Module):
 
     def forward(self, state: torch.Tensor) -> torch.Tensor:
         """(B, T, J, h) -> the per-frame update (B, T, 1, h), added to every joint."""
-        pooled = nn.functional.gelu(self.gather(self.norm(state))).mean(dim=2, keepdim=True)  # (B, T, 1, h)
+        if self.pool_first:  # a J-th of the work: 0.35 ms of a drag step's network pass, not 1.3 (docs/model.md)
+            pooled = nn.functional.gelu(self.gather(self.norm(state.mean(dim=2, keepdim=True))))  # (B, T, 1, h)
+        else:
+            pooled = nn.functional.gelu(self.gather(self.norm(state))).mean(dim=2, keepdim=True)  # (B, T, 1, h)
         return self.spread(pooled)
 
 
