@@ -1,7 +1,7 @@
 """Forward latency of the model on each CPU inference backend, batch 1.
 
     python benchmarks/inference_backends.py [--checkpoint models/skel-betweener-bn2.pt]
-        [--frames 30 60 120] [--runs 30] [--threads 1 2] [--compile] [--json]
+        [--frames 30 60 120] [--runs 30] [--threads 1 2] [--compile] [--json] [--compare B.pt ...]
 
 Backends: eager torch, TorchScript (runtime.TracedBetweener) and ONNX
 Runtime (runtime.OnnxBetweener), each on every --threads count; on 1
@@ -95,6 +95,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="intra-op thread counts to try")
     parser.add_argument("--compile", action="store_true", help="also torch.compile (slow to compile)")
     parser.add_argument("--json", action="store_true", help="print the rows as JSON instead of a table")
+    parser.add_argument("--compare", nargs="+", default=[], metavar="CHECKPOINT",
+                        help="also these checkpoints (same skeleton) on TorchScript, 1 thread, in the same blocks")
     args = parser.parse_args()
     model, skeleton, _ = load_model(args.checkpoint)
     offsets = torch.as_tensor(skeleton.offsets)
@@ -103,14 +105,19 @@ def main() -> None:
         path = export_onnx(model, Path(tmp) / "model.onnx")
         export_s = time.perf_counter() - start
         runners = backends(model, path, args.threads, args.compile)
+    eager = dict.fromkeys(runners, model)  # each runner's own model, which its FK difference is taken from
+    for other in args.compare:
+        m = load_model(other)[0]
+        name = f"TorchScript, 1 thread, {Path(other).name}"
+        runners[name], eager[name] = Threads(TracedBetweener(m), 1), m
     rows = []
     g = torch.Generator().manual_seed(0)
     for frames in args.frames:
         inputs = example_inputs(model, frames, offsets=offsets, generator=g)
         with torch.no_grad():
-            want = model(inputs).fk_positions
+            want = {id(m): m(inputs).fk_positions for m in eager.values()}
         for name, ms in measure(runners, inputs, args.runs).items():
-            error = (runners[name](inputs).fk_positions - want).abs().max().item()
+            error = (runners[name](inputs).fk_positions - want[id(eager[name])]).abs().max().item()
             rows.append({"backend": name, "frames": frames, "median_ms": statistics.median(ms),
                          "p95_ms": percentile(ms, 95), "max_fk_difference_m": error, "runs": len(ms)})
     if args.json:
