@@ -21,6 +21,7 @@ LONG_WINDOWS ?= 1000
 results: install
 	.venv/bin/betweener eval --data data/bn2 --split test --windows 1000 --long-windows $(LONG_WINDOWS) --seed 0 --exact \
 	  --checkpoint models/skel-betweener-bn2.pt \
+	  $$([ -f models/skel-betweener-paper-bn2.pt ] && echo --checkpoint models/skel-betweener-paper-bn2.pt) \
 	  $$([ -f models/skel-betweener-v2-bn2.pt ] && echo --checkpoint models/skel-betweener-v2-bn2.pt) \
 	  $$([ -f models/twostage-bn2.pt ] && echo --checkpoint models/twostage-bn2.pt) \
 	  $$([ -f models/skel-betweener-star-bn2.pt ] && echo --checkpoint models/skel-betweener-star-bn2.pt) \

@@ -35,25 +35,25 @@ def test_a_25_cm_hand_drag_at_most_doubles_the_hands_jerk(offset):
 def test_without_exact_a_big_reach_spreads_wider_with_less_jerk(monkeypatch):
     """Without options.exact the post-pass meets the network's own reach for a hand dragged 25 cm,
     and spreads that correction wider than the radius (exact.SPREAD): less jerk on the hand than
-    the same pass at the radius alone, the hand exactly where the raw network put it either way."""
+    the same pass at the radius alone, the hand met at the same place either way."""
     from betweener.rig import inference
 
     model = Inbetweener.load(backend="torch")
     hand = model.skeleton.index("Hand_L")
 
-    def dragged():  # a new shot, its hand dragged 25 cm at frame 12: the hand's path, and the target
+    def dragged():  # a new shot, its hand dragged 25 cm at frame 12: the hand's path
         rig = Rig.new(model, frames=30)
         rig.exact = False
         target = rig.regenerate().global_transforms()[1][12, hand] + np.array([0.25, 0.0, 0.0])
         rig.set_constraint(12, "Hand_L", "position", target.tolist())
-        return rig.regenerate().global_transforms()[1][:, hand], target
+        return rig.regenerate().global_transforms()[1][:, hand]
 
-    spread, target = dragged()
+    spread = dragged()
     monkeypatch.setattr(inference, "SPREAD", 1.0)
-    narrow, _ = dragged()
-    assert np.linalg.norm(spread[12] - narrow[12]) < 1e-6                 # the same reach met
-    # the network's reach, not the target: step 36,750 fell over 1 cm short of it, step 44,250 5.5 mm
-    assert np.linalg.norm(spread[12] - target) > 1e-3
+    narrow = dragged()
+    # the same reach met. No check that it falls short of the target: the pose-context model's
+    # network comes within exact.NEAR of this drag, so the pass then meets the target itself
+    assert np.linalg.norm(spread[12] - narrow[12]) < 1e-6
     assert _jerk(spread) < 0.9 * _jerk(narrow), f"{_jerk(spread) / _jerk(narrow):.2f}x"
 
 

@@ -165,8 +165,9 @@ test('a first-run hint over the viewport says what to drag; dismissed, it stays 
 
 test('dragging a hand curve sphere makes a position constraint the motion meets', async () => {
   const frame = 12;
-  // off the keyframe, so no gizmo is up: only the curves are in the way
-  await page.keyboard.press('ArrowRight');
+  // on the sphere's own frame, not a keyframe (no gizmo is up): where the hand's spheres of
+  // neighbouring frames overlap on screen, a press takes the current frame's (picking.grabbed)
+  await goToFrame(frame);
   const { start } = await dragSphere(HAND, frame, [0.0, 0.1, 0.06]);
   const s = await session();
   const c = findConstraint(s.project, frame, HAND, 'position');
