@@ -19,10 +19,12 @@ def main() -> None:
     p.add_argument("--twostage", default="models/twostage-bn2.pt")
     p.add_argument("--data", default="data/bn2")
     p.add_argument("--out", required=True)
+    p.add_argument("--label", help="the model's name on the figure (default: its step; a run started "
+                   "from another's weights counts its steps from 0)")
     args = p.parse_args()
     model, skeleton, ckpt = load_model(args.checkpoint)
     twostage, _, _ = load_model(args.twostage)
-    name = f"skel-betweener (step {ckpt['step']:,})"
+    name = args.label or f"skel-betweener (step {ckpt['step']:,})"
     plot_smoothness({name: Inbetweener(model.eval(), skeleton)}, {"twostage": twostage.eval()},
                     MotionCache(args.data, "test"), args.out, seed=0)
 
