@@ -272,7 +272,7 @@ class PoseContext(nn.Module):
 
     def forward(self, state: torch.Tensor) -> torch.Tensor:
         """(B, T, J, h) -> the per-frame update (B, T, 1, h), added to every joint."""
-        if self.pool_first:  # a J-th of the work: 0.35 ms of a drag step's network pass, not 1.3 (docs/model.md)
+        if self.pool_first:  # a J-th of the work, on the drag step's network pass (cost measured: docs/model.md)
             pooled = nn.functional.gelu(self.gather(self.norm(state.mean(dim=2, keepdim=True))))  # (B, T, 1, h)
         else:
             pooled = nn.functional.gelu(self.gather(self.norm(state))).mean(dim=2, keepdim=True)  # (B, T, 1, h)
