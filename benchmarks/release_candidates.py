@@ -19,7 +19,7 @@ import torch
 from product_motion import measure
 
 from betweener.data.cache import MotionCache
-from betweener.models.registry import load_checkpoint
+from betweener.models.registry import lineage, load_checkpoint
 from betweener.rig.inference import Inbetweener
 from betweener.training.train import TrainConfig, selection_score
 
@@ -49,7 +49,7 @@ def main() -> None:
         o = measure(rig, cache, args.windows, "ood")
         keeps = o["jerk"] <= JERK_BAR - MARGIN and o["skating"] <= SKATING_BAR - MARGIN
         e = measure(rig, cache, args.windows, "ood", exact=True) if args.exact else None
-        print(f"| {path} (step {ckpt['step']:,}) | {score:.5f} | {a['l2p']:.4f} m, {100 * a['constraint_l2p']:.2f} cm, "
+        print(f"| {path} (step {lineage(ckpt)['steps']:,}) | {score:.5f} | {a['l2p']:.4f} m, {100 * a['constraint_l2p']:.2f} cm, "
               f"{a['jerk']:.2f}x, {a['skating']:.2f}x | {o['jerk']:.2f}x, {o['skating']:.2f}x, "
               f"{100 * o['constraint_l2p']:.2f} cm | {'yes' if keeps else 'no'} |"
               + (f" {e['jerk']:.3f}x, {e['skating']:.3f}x |" if e else ""), flush=True)

@@ -9,7 +9,7 @@ import argparse
 
 from betweener.data.cache import MotionCache
 from betweener.evaluation.figures import plot_smoothness
-from betweener.models.registry import DEFAULT_CHECKPOINT, load_model
+from betweener.models.registry import DEFAULT_CHECKPOINT, lineage, load_model
 from betweener.rig.inference import Inbetweener
 
 
@@ -19,12 +19,12 @@ def main() -> None:
     p.add_argument("--twostage", default="models/twostage-bn2.pt")
     p.add_argument("--data", default="data/bn2")
     p.add_argument("--out", required=True)
-    p.add_argument("--label", help="the model's name on the figure (default: its step; a run started "
-                   "from another's weights counts its steps from 0)")
+    p.add_argument("--label", help="the model's name on the figure (default: its step, counted over "
+                   "the runs it started from)")
     args = p.parse_args()
     model, skeleton, ckpt = load_model(args.checkpoint)
     twostage, _, _ = load_model(args.twostage)
-    name = args.label or f"skel-betweener (step {ckpt['step']:,})"
+    name = args.label or f"skel-betweener (step {lineage(ckpt)['steps']:,})"
     plot_smoothness({name: Inbetweener(model.eval(), skeleton)}, {"twostage": twostage.eval()},
                     MotionCache(args.data, "test"), args.out, seed=0)
 

@@ -12,7 +12,7 @@ from betweener.core.rotations import matrix_geodesic_distance, quaternion_to_mat
 from betweener.data.cache import MotionCache, WindowSampler
 from betweener.models.features import initial_guess
 from betweener.models.masks import keyframe_masks, sample_training_masks
-from betweener.models.registry import architecture, load_checkpoint
+from betweener.models.registry import architecture, lineage, load_checkpoint
 from betweener.models.skel_betweener import (
     LossWeights,
     ModelConfig,
@@ -217,6 +217,22 @@ def test_train_resume_and_release(tmp_path, sample_cache_with_validation):
     assert steps == ["3", "6", "9"]
     if load_checkpoint(release)["step"] == 9:  # released again: its log is the whole one
         assert len(release.with_suffix(".log.csv").read_text().splitlines()) == 4
+
+
+def test_a_run_started_from_another_counts_its_training_on_from_it(tmp_path, sample_cache_with_validation):
+    """lineage: a run from another's weights (TrainConfig.init) counts its own steps from 0, and its
+    checkpoints carry the training before it, through a resume too."""
+    first = _tiny_config(tmp_path, sample_cache_with_validation, steps=3)
+    assert main(["train", "--config", str(first), "--quiet"]) == 0
+    base = load_checkpoint(tmp_path / "run" / "last.pt")
+    assert lineage(base) == {"steps": 3, "windows_seen": 12, "train_seconds": base["train_seconds"]}
+    (tmp_path / "b").mkdir()
+    second = _tiny_config(tmp_path / "b", sample_cache_with_validation, init=str(tmp_path / "run" / "last.pt"))
+    assert main(["train", "--config", str(second), "--max-steps", "3", "--quiet"]) == 0
+    assert main(["train", "--resume", str(tmp_path / "b" / "run" / "last.pt"), "--quiet"]) == 0
+    state = load_checkpoint(tmp_path / "b" / "run" / "last.pt")
+    assert state["step"] == 6 and lineage(state)["steps"] == 9 and lineage(state)["windows_seen"] == 36
+    assert lineage(state)["train_seconds"] == base["train_seconds"] + state["train_seconds"]
 
 
 def test_resuming_a_checkpoint_behind_its_run_says_so_and_keeps_one_row_per_step(tmp_path, capsys,

@@ -163,6 +163,16 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
     return state
 
 
+def lineage(state: dict) -> dict:
+    """The training behind a checkpoint, counted from the first run of its line: its own run's
+    steps, windows and seconds plus those of the runs it started from (``TrainConfig.init``),
+    which a run started from another's weights counts from 0."""
+    before = state.get("lineage", {})
+    return {"steps": before.get("steps", 0) + state.get("step", 0),
+            "windows_seen": before.get("windows_seen", 0) + state.get("windows_seen", 0),
+            "train_seconds": before.get("train_seconds", 0.0) + state.get("train_seconds", 0.0)}
+
+
 def load_model(path: str | os.PathLike) -> tuple[nn.Module, Skeleton, dict]:
     """A trained model in eval mode, its skeleton and the whole checkpoint."""
     state = load_checkpoint(path)

@@ -41,6 +41,7 @@ from betweener.models.masks import Masks, keyframe_masks, move_constraints, posi
 from betweener.models.registry import (
     architecture,
     architecture_of,
+    lineage,
     load_checkpoint,
     load_model,
     load_weights,
@@ -346,8 +347,11 @@ class _Run:
         self.mask_rng = torch.Generator().manual_seed(cfg.seed + 7 + 1000 * rank)
         self.arch = architecture(cfg.arch)
         self.model = self.arch.build(cfg.model, self.skeleton).to(device)
+        self.before = lineage({})  # the training of the runs this one started from
         if cfg.init and start_from_init:  # a fresh run from another run's weights
-            fresh = load_weights(self.model, load_checkpoint(cfg.init)["model"])
+            init = load_checkpoint(cfg.init)
+            fresh = load_weights(self.model, init["model"])
+            self.before = lineage(init)
             if fresh and rank == 0:
                 print(f"from {cfg.init}; new or widened: {', '.join(fresh)}")
         self.base_model = load_model(cfg.base_model)[0].to(device) if cfg.base else None
@@ -369,6 +373,7 @@ class _Run:
         if state["train_config"].get("select_ood_weight", 0.0) != self.cfg.select_ood_weight and metrics:
             self.best = selection_score(self.cfg, metrics)  # a new criterion: the resumed checkpoint sets the bar
         self.seen, self.wall = state.get("windows_seen", 0), state.get("train_seconds", 0.0)
+        self.before = state.get("lineage", self.before)
         streams = state.get("rng", {}).get(str(self.rank))
         if streams:
             self.sampler.load_state_dict(streams["sampler"])
@@ -439,7 +444,7 @@ class _Run:
         rng = {str(self.rank): {"sampler": self.sampler.state_dict(), "masks": self.mask_rng.get_state(),
                                 "torch": torch.get_rng_state()}}
         extra = {"best_val_l2p": self.best, "windows_seen": self.seen, "train_seconds": elapsed, "rng": rng,
-                 "metrics": metrics, "neutral_pose": pose}
+                 "metrics": metrics, "neutral_pose": pose, "lineage": self.before}
         if self.average is not None:
             extra["raw_model"] = self.model.state_dict()
         save_checkpoint(out / "last.pt", self.released, self.skeleton, self.cfg, self.opt, self.step, extra)
