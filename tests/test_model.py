@@ -369,16 +369,15 @@ def test_a_checkpoint_from_before_the_new_options_loads_as_it_was_built(cache):
 
 @pytest.mark.parametrize("pool_first", [False, True])
 def test_new_parts_start_as_the_old_model_did(cache, pool_first):
-    """Warm start (train.load_weights): with the smoother off, pose context (either form), sequence
-    context and stride input added at zero give the old model's output exactly."""
+    """Warm start (train.load_weights): with the smoother off, pose context (either form) and stride
+    input added at zero give the old model's output exactly."""
     from betweener.models.registry import load_weights
     from betweener.models.skel_betweener import LEGACY
 
     torch.manual_seed(0)
     old = SkelBetweener(ModelConfig(**{**TINY.__dict__, **LEGACY}), cache.skeleton.parents, cache.skeleton.feet)
     torch.nn.init.normal_(old.decoder.net[-1].weight, std=0.05)
-    new = SkelBetweener(ModelConfig(**{**TINY.__dict__, "smooth_output": 0.0, "pose_pool_first": pool_first,
-                                       "sequence_context": True}),
+    new = SkelBetweener(ModelConfig(**{**TINY.__dict__, "smooth_output": 0.0, "pose_pool_first": pool_first}),
                         cache.skeleton.parents, cache.skeleton.feet)
     fresh = load_weights(new, old.state_dict())
     assert "encoder.state.0.weight" in fresh and any(".pose." in n for n in fresh)
@@ -399,30 +398,11 @@ def test_the_pooled_first_pose_summary_reads_only_the_frames_mean_node():
     per_node = PoseContext(ModelConfig(**{**TINY.__dict__, "pose_pool_first": False}))
     per_node.load_state_dict(pooled.state_dict())
     state = torch.randn(2, 5, 21, TINY.width)                                   # (B, T, J, h)
-    time = torch.randn(2, 5, TINY.time_encoding)                                 # (B, T, te)
     moved = state + torch.randn_like(state)
     moved = moved - moved.mean(dim=2, keepdim=True) + state.mean(dim=2, keepdim=True)
-    assert pooled(state, time).shape == (2, 5, 1, TINY.width)
-    torch.testing.assert_close(pooled(moved, time), pooled(state, time))
-    assert (per_node(moved, time) - per_node(state, time)).abs().max() > 1e-3
-
-
-def test_with_sequence_context_a_frame_hears_the_far_end_of_the_window_in_one_layer():
-    """sequence_context: a change at the last frame reaches the first frame's pose update in the
-    same layer; without it the update is per frame."""
-    from betweener.models.skel_betweener import PoseContext
-
-    torch.manual_seed(0)
-    state = torch.randn(2, 9, 21, TINY.width)                                   # (B, T, J, h)
-    time = torch.randn(2, 9, TINY.time_encoding)                                 # (B, T, te)
-    moved = state.clone()
-    moved[:, -1] += torch.randn_like(moved[:, -1])
-    for sequence in (False, True):
-        context = PoseContext(ModelConfig(**{**TINY.__dict__, "sequence_context": sequence}))
-        for layer in (context.spread, *((context.frames.out,) if sequence else ())):
-            torch.nn.init.normal_(layer.weight)  # they start at zero
-        change = (context(moved, time) - context(state, time))[:, 0].abs().max()
-        assert (change > 1e-3) == sequence
+    assert pooled(state).shape == (2, 5, 1, TINY.width)
+    torch.testing.assert_close(pooled(moved), pooled(state))
+    assert (per_node(moved) - per_node(state)).abs().max() > 1e-3
 
 
 def test_strided_windows_hold_every_sth_frame_and_the_model_takes_them(cache):

@@ -25,10 +25,6 @@ Beyond the paper (docs/model.md, "Beyond the paper"), each measured:
   summary of all nodes of its frame, so a joint sees the whole pose, not
   only its skeletal neighbours (``pose_pool_first``: a map of the frame's
   mean node rather than a mean of every node's map, a J-th of the work).
-- **Whole-window context** (``sequence_context``): that per-frame summary
-  also attends to every frame's summary of the window, so each frame sees
-  the whole window in one layer, where skeletal attention reaches
-  ``temporal_radius`` frames per layer.
 - **Smooth corrections** (``smooth_output``): the decoder's position and
   orientation corrections pass through a least-acceleration smoother over
   frames that is zero at both ends of the window (exactly diagonal in the
@@ -90,7 +86,6 @@ class ModelConfig:
     # beyond the paper (module docstring); a checkpoint without these fields had none of them
     pose_context: bool = True   # a per-frame summary of all nodes added to each node in every layer
     pose_pool_first: bool = True  # the summary maps the frame's mean node (T h^2 per layer, not T J h^2)
-    sequence_context: bool = False  # each frame's summary attends to every frame's (needs pose_context)
     smooth_output: float = 2.0  # lambda of the corrections' smoother over frames (0: none)
     reach_spread: float = 64.0  # lambda of the smoother whose columns spread a constrained node's reach
     stride_input: bool = True   # windows may hold every s-th frame; s is an input
@@ -100,8 +95,6 @@ class ModelConfig:
             raise ValueError(f"width {self.width} must be a multiple of heads {self.heads}")
         if self.width <= self.time_encoding + 3:
             raise ValueError("width must exceed time_encoding + 3 (the masks)")
-        if self.sequence_context and not self.pose_context:
-            raise ValueError("sequence_context attends between the pose context's summaries: set pose_context")
 
 
 # The decoder's outputs are corrections in these units (m, 6D components): an
@@ -257,36 +250,6 @@ class SkeletalAttention(nn.Module):
         return self.out(out.transpose(2, 3).reshape(b, t, j, h))
 
 
-class FrameAttention(nn.Module):
-    """Each frame's pose summary attends to every frame's of the window (multi-head, T x T).
-
-    Queries and keys read the summary and the frame's time encoding (what
-    and when), values the summary alone. The output map starts at zero, so
-    a model warm-started without it begins as it was.
-    """
-
-    def __init__(self, cfg: ModelConfig):
-        super().__init__()
-        h = cfg.width
-        self.heads = cfg.heads
-        self.qk = nn.Linear(h + cfg.time_encoding, 2 * h)
-        self.value = nn.Linear(h, h)
-        self.out = nn.Linear(h, h)
-        nn.init.zeros_(self.out.weight)
-        nn.init.zeros_(self.out.bias)
-
-    def forward(self, pooled: torch.Tensor, time: torch.Tensor) -> torch.Tensor:
-        """pooled (B, T, 1, h), time (B, T, te) -> the update (B, T, 1, h)."""
-        b, t, _, h = pooled.shape
-        nh, d = self.heads, h // self.heads
-        x = pooled[:, :, 0]                                                                 # (B, T, h)
-        qk = self.qk(torch.cat([x, time.to(x.dtype)], dim=-1))
-        qk = qk.view(b, t, 2, nh, d).permute(2, 0, 3, 1, 4)                                 # (2, B, H, T, d)
-        v = self.value(x).view(b, t, nh, d).transpose(1, 2)                                 # (B, H, T, d)
-        attn = (qk[0] @ qk[1].transpose(-1, -2) * d ** -0.5).softmax(dim=-1).to(v.dtype)  # (B, H, T, T)
-        return self.out((attn @ v).transpose(1, 2).reshape(b, t, 1, h))
-
-
 class PoseContext(nn.Module):
     """Each node gets a summary of every node of its frame (the whole pose).
 
@@ -306,17 +269,13 @@ class PoseContext(nn.Module):
         self.spread = nn.Linear(h, h)
         nn.init.zeros_(self.spread.weight)
         nn.init.zeros_(self.spread.bias)
-        self.frames = FrameAttention(cfg) if cfg.sequence_context else None
 
-    def forward(self, state: torch.Tensor, time: torch.Tensor) -> torch.Tensor:
-        """state (B, T, J, h), time (B, T, te) the frame encoding -> the per-frame update (B, T, 1, h),
-        added to every joint."""
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        """(B, T, J, h) -> the per-frame update (B, T, 1, h), added to every joint."""
         if self.pool_first:  # a J-th of the work, on the drag step's network pass (cost measured: docs/model.md)
             pooled = nn.functional.gelu(self.gather(self.norm(state.mean(dim=2, keepdim=True))))  # (B, T, 1, h)
         else:
             pooled = nn.functional.gelu(self.gather(self.norm(state))).mean(dim=2, keepdim=True)  # (B, T, 1, h)
-        if self.frames is not None:
-            pooled = pooled + self.frames(pooled, time)
         return self.spread(pooled)
 
 
@@ -335,7 +294,7 @@ class SkeletalLayer(nn.Module):
     def forward(self, emb: NodeEmbedding, state: torch.Tensor, spatial_bias: torch.Tensor) -> torch.Tensor:
         mixed = state + self.attention(emb, self.norm(state), spatial_bias)
         if self.pose is not None:
-            mixed = mixed + self.pose(mixed, emb.time)
+            mixed = mixed + self.pose(mixed)
         return state + self.ffn(mixed)
 
 
