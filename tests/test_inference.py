@@ -7,7 +7,7 @@ import torch
 
 from betweener.cli import main
 from betweener.formats.motion import Motion, load_motion
-from betweener.models.registry import save_checkpoint
+from betweener.models.registry import load_checkpoint, load_model, save_checkpoint
 from betweener.models.skel_betweener import ModelConfig, SkelBetweener
 from betweener.rig.inference import Inbetweener, request_from_motion
 from betweener.rig.request import parse_request
@@ -302,3 +302,12 @@ def test_every_committed_checkpoint_answers_inbetween(tmp_path, checkpoint, walk
                  "--backend", "torch"]) == 0
     out = json.loads((tmp_path / "m.json").read_text())
     assert len(out["root_positions"]) == 30 and np.isfinite(np.asarray(out["positions"])).all()
+
+
+def test_a_checkpoint_with_options_this_version_lacks_says_which(tmp_path, checkpoint):
+    state = load_checkpoint(checkpoint)
+    state["model_config"]["halo"] = True  # as a later version might write
+    newer = tmp_path / "newer.pt"
+    torch.save(state, newer)
+    with pytest.raises(ValueError, match="unknown ModelConfig options: halo"):
+        load_model(newer)
