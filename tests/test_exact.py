@@ -288,10 +288,11 @@ def test_the_damped_reach_pass_is_continuous_in_its_motion(sample_cache, monkeyp
     rotations moved by 1e-6: damped (reach_options), no joint moves 0.1 mm. Undamped, one window
     (both feet planted throughout, the neck and a shoulder pulled different ways 3 frames apart) is
     met only by ever larger cut steps that wander, and moves by centimetres (the control that shows
-    these windows can tell). The constraints' seed is one where both hold for steps 31,000 and
-    36,750 of the bundled model (a later release without such a window needs another seed here:
-    with seed 5, step 36,750's undamped pass moved 7 mm). It is not every window: with seed 6 the
-    damped pass moved 8 mm (step 31,000) and 3.6 cm (step 36,750) under the same nudge."""
+    these windows can tell). The constraints' seed is one where both hold for the bundled model
+    (a later release without such a window needs another seed here): seed 4 held for steps 31,000
+    to 53,250, but step 58,750's undamped pass moved only 2.4 mm there; with seed 5 it moves 4.6 cm
+    (step 36,750's: 7 mm) and the damped pass 0.05 mm. It is not every window: with seed 6 the
+    damped pass moved 8 mm (steps 31,000 and 58,750) and 3.6 cm (step 36,750) under the same nudge."""
     from betweener.data.cache import MotionCache
     from betweener.evaluation.evaluate import fixed_windows, product_motion
     from betweener.evaluation.protocols import protocol, sample_eval_constraints
@@ -307,7 +308,7 @@ def test_the_damped_reach_pass_is_continuous_in_its_motion(sample_cache, monkeyp
     rig = inference.Inbetweener.load(backend="torch")
     (w,) = fixed_windows(MotionCache(sample_cache, "train"), 12, seed=3, batch=12)
     masks, tp, tr = sample_eval_constraints(w.positions, quaternion_to_matrix(w.rotations), protocol("ood"),
-                                            torch.Generator().manual_seed(4))
+                                            torch.Generator().manual_seed(5))
     product_motion(rig, w, masks, tp, tr, exact=False)
     assert len(calls) == 12 and all(k["damping"] == exact.REACH_DAMPING for _, k in calls)
     gen = torch.Generator().manual_seed(0)
