@@ -32,13 +32,13 @@ DEFAULT_EDITING = MODELS / "skel-betweener-star-bn2.pt"  # SKEL-Betweener*, its 
 DEFAULT_LONG = MODELS / "skel-betweener-v2-bn2.pt"       # its long-shot model: windows beyond 30 frames
 
 
-def _known(cls: type, d: dict) -> dict:
+def known_options(cls: type, d: dict) -> dict:
     """``d`` when every key is a field of the dataclass ``cls``, else a one-line error naming the rest
-    (a config or checkpoint written by another version of betweener)."""
+    (a typo in a config, or a config or checkpoint written by another version of betweener)."""
     unknown = set(d) - {f.name for f in fields(cls)}
     if unknown:
-        raise ValueError(f"unknown {cls.__name__} options: {', '.join(sorted(unknown))} (written by another "
-                         "version of betweener?)")
+        raise ValueError(f"unknown {cls.__name__} options: {', '.join(sorted(unknown))} (a typo, or written by "
+                         "another version of betweener?)")
     return d
 
 
@@ -56,10 +56,10 @@ class Architecture:
     def config(self, d: dict, checkpoint: bool = False):
         """A config from a JSON object; ``checkpoint``: stored by an older version, so missing
         options take their legacy values instead of today's defaults."""
-        return self.config_type(**_known(self.config_type, {**self.legacy_config, **d} if checkpoint else d))
+        return self.config_type(**known_options(self.config_type, {**self.legacy_config, **d} if checkpoint else d))
 
     def loss_weights(self, d: dict, checkpoint: bool = False):
-        return self.loss_type(**_known(self.loss_type, {**self.legacy_loss, **d} if checkpoint else d))
+        return self.loss_type(**known_options(self.loss_type, {**self.legacy_loss, **d} if checkpoint else d))
 
     def takes_stride(self, config) -> bool:
         """Whether the model is told a window's stride (coarse windows of long shots)."""

@@ -24,7 +24,7 @@ import math
 import os
 import shutil
 import time
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import torch
@@ -41,6 +41,7 @@ from betweener.models.masks import Masks, keyframe_masks, move_constraints, posi
 from betweener.models.registry import (
     architecture,
     architecture_of,
+    known_options,
     lineage,
     load_checkpoint,
     load_model,
@@ -126,11 +127,7 @@ class TrainConfig:
     def from_dict(cls, d: dict, checkpoint: bool = False) -> "TrainConfig":
         """A config from a JSON object; ``checkpoint``: one stored in a checkpoint, whose missing
         fields predate them (the model's options then take model.LEGACY, the velocity loss 0)."""
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"unknown training config fields: {', '.join(sorted(unknown))}")
-        d = dict(d)
+        d = dict(known_options(cls, d))
         arch = architecture(d.setdefault("arch", "skel-betweener"))
         if isinstance(d.get("model"), str):
             d["model"] = PRESETS[d["model"]]
