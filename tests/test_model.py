@@ -433,3 +433,32 @@ def test_a_checkpoint_that_would_run_code_is_refused(tmp_path):
     with pytest.raises(ValueError, match="not a betweener checkpoint"):
         load_checkpoint(bad)
     assert not (tmp_path / "ran").exists()
+
+
+@pytest.mark.parametrize("radius", [1, 2])
+def test_skeletal_attention_equals_masked_attention_over_every_node(radius):
+    # eq. 4 as written: each node (t, j) attends over all T * J nodes, masked to its neighbours (itself,
+    # its parent and children at frame t, its own joint at frames t-r .. t+r); the module's per-frame
+    # blocks and aligned frame slices must be that, also at the window's ends
+    from betweener.models.skel_betweener import JointEncoder, SkeletalAttention
+
+    torch.manual_seed(0)
+    parents = [-1, 0, 1, 1, 3]
+    cfg = ModelConfig(width=32, layers=1, heads=2, time_encoding=8, temporal_radius=radius)
+    t, j, h, nh = 6, len(parents), cfg.width, cfg.heads
+    emb, state = JointEncoder(cfg, j)(torch.randn(2, t, j, 10), torch.randn(2, t, j, 3),
+                                      (torch.rand(2, t, j, 3) < 0.5).float(), torch.tensor([1.0, 2.0]))
+    attention = SkeletalAttention(cfg)
+    bias = torch.zeros(j, j).masked_fill(~spatial_neighbours(parents), float("-inf"))
+    got = attention(emb, state, bias)
+
+    frame, joint = torch.arange(t).repeat_interleave(j), torch.arange(j).repeat(t)    # node n = (frame, joint)
+    same_frame = (frame[:, None] == frame[None]) & spatial_neighbours(parents)[joint[:, None], joint[None]]
+    near = (joint[:, None] == joint[None]) & ((frame[:, None] - frame[None]).abs() <= radius)
+    allowed = same_frame | near                                                        # (T J, T J)
+    qk = emb.project(attention.qk).reshape(2, t * j, 2, nh, h // nh).permute(2, 0, 3, 1, 4)  # (2, B, H, TJ, d)
+    v = attention.value(state).reshape(2, t * j, nh, h // nh).transpose(1, 2)                # (B, H, TJ, d)
+    scores = (qk[0] @ qk[1].transpose(-1, -2)) * (h // nh) ** -0.5
+    mixed = scores.masked_fill(~allowed, float("-inf")).softmax(-1) @ v                      # (B, H, TJ, d)
+    expected = attention.out(mixed.transpose(1, 2).reshape(2, t, j, h))
+    torch.testing.assert_close(got, expected, atol=1e-5, rtol=1e-5)
