@@ -172,6 +172,15 @@ def depth_levels(parents: tuple[int, ...]) -> tuple[tuple[np.ndarray, np.ndarray
 
 
 @functools.lru_cache(maxsize=16)
+def _non_roots(parents: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Every joint with a parent (n,) and its parent (n,), read-only."""
+    js = np.array([j for j, p in enumerate(parents) if p >= 0], dtype=int)
+    ps = np.array([parents[j] for j in js], dtype=int)
+    js.flags.writeable = ps.flags.writeable = False
+    return js, ps
+
+
+@functools.lru_cache(maxsize=16)
 def ancestry(parents: tuple[int, ...]) -> np.ndarray:
     """(J, J) bool, read-only: entry (j, a) is True when a is j or one of j's ancestors."""
     anc = np.zeros((len(parents), len(parents)), dtype=bool)
@@ -211,6 +220,6 @@ def global_to_local(global_rotations: np.ndarray, parents: tuple[int, ...]) -> n
     """Global orientations (..., J, 3, 3), orthonormal -> local rotations (..., J, 3, 3):
     ``R_parent^T @ R_j``, the root keeping its own."""
     L = np.array(global_rotations, dtype=np.float64)
-    for js, ps in depth_levels(parents):
-        L[..., js, :, :] = transpose(global_rotations[..., ps, :, :]) @ global_rotations[..., js, :, :]
+    js, ps = _non_roots(parents)  # each joint reads global rotations only: one product, no walk down
+    L[..., js, :, :] = transpose(global_rotations[..., ps, :, :]) @ global_rotations[..., js, :, :]
     return L
